@@ -1,6 +1,7 @@
 """The FMUs on their own: conformance, structure, determinism, error handling, accuracy."""
 import math
 import zipfile
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -201,3 +202,47 @@ def test_sensor_noise_is_seeded_and_of_the_stated_size(fmu_dir):
     assert not np.array_equal(runs[0]["y"], runs[2]["y"])
     residual = runs[0]["y"] - runs[0]["x2"]
     assert 0.08 < np.std(residual) < 0.12 and abs(np.mean(residual)) < 0.03
+
+
+def test_outputs_are_computed_in_initialization_mode(fmu_dir, tmp_path):
+    """FMI 2.0 lets an importer read calculated outputs in Initialization Mode, after setting
+    parameters and inputs there; libcosim does so to propagate initial values along connections.
+    The controller's u must already be the control law at those inputs, the plant's y its x2_0."""
+    from fmus.components import equations as eq
+
+    controller, plant = _component(fmu_dir, tmp_path / "c", "FLController"), _component(fmu_dir, tmp_path / "p", "CSTRPlant")
+    try:
+        inputs = {"xhat1": 0.6, "xhat2": 3.9, "yr": 4.0, "dyr": 0.1, "k_e": 12.0}
+        controller.fmu.setupExperiment(startTime=0.0)
+        controller.fmu.enterInitializationMode()
+        controller.fmu.setReal([controller.variables[n].valueReference for n in inputs], list(inputs.values()))
+        (u,) = controller.fmu.getReal([controller.variables["u"].valueReference])
+        s = {**eq.NOMINAL, **inputs}
+        expected = eq.fl_control(s["xhat1"], s["xhat2"], s["yr"], s["dyr"], s["Da"], s["b"], s["gamma"], s["k_e"],
+                                 -1.0e6, 1.0e6)
+        assert abs(expected) > 1.0 and u == pytest.approx(expected, rel=1e-15)
+        controller.fmu.exitInitializationMode()
+        assert controller.fmu.getReal([controller.variables["u"].valueReference]) == [u]
+
+        plant.fmu.setupExperiment(startTime=0.0)
+        plant.fmu.enterInitializationMode()
+        plant.fmu.setReal([plant.variables["x2_0"].valueReference], [0.7])
+        assert plant.fmu.getReal([plant.variables["y"].valueReference]) == [0.7]
+        plant.fmu.exitInitializationMode()
+    finally:
+        controller.free()
+        plant.free()
+
+
+@pytest.mark.parametrize("name", FMU_NAMES)
+def test_model_description_is_valid_against_the_fmi2_schema(fmu_dir, name):
+    """The FMI 2.0 XSD (as fmpy ships it) accepts each modelDescription.xml, and rejects it once
+    broken, so the check is live."""
+    import fmpy
+    from lxml import etree
+
+    schema = etree.XMLSchema(file=str(Path(fmpy.__file__).parent / "schema" / "fmi2" / "fmi2ModelDescription.xsd"))
+    xml = zipfile.ZipFile(fmu_dir / f"{name}.fmu").read("modelDescription.xml")
+    assert schema.validate(etree.fromstring(xml)), [str(e) for e in schema.error_log]
+    broken = xml.replace(b'causality="output"', b'causality="outlet"', 1)
+    assert not schema.validate(etree.fromstring(broken))

@@ -57,7 +57,8 @@ class CstrComponent(Fmi2Slave):
         self.start_time = 0.0
         self.problem = None  # why this instance refuses to step, once it does
         self.params_changed = True
-        self.running = False  # outputs are computed from initialization on
+        self.running = False  # outputs follow the inputs from exitInitializationMode on
+        self.initializing = False  # in Initialization Mode outputs are computed when read
         self._names = {}
         self._settable = {}
         for var in self.VARIABLES:
@@ -80,6 +81,8 @@ class CstrComponent(Fmi2Slave):
     # --- FMI access -------------------------------------------------------------------------
 
     def get_real(self, vrs):
+        if self.initializing:
+            self.compute_initial_outputs()
         values, names = self.__dict__, self._names
         return [values[names[vr]] for vr in vrs]
 
@@ -121,11 +124,22 @@ class CstrComponent(Fmi2Slave):
     def setup_experiment(self, start_time, stop_time, tolerance):
         self.start_time = start_time
 
+    def enter_initialization_mode(self):
+        self.initializing = True
+
     def exit_initialization_mode(self):
+        self.initializing = False
+        self.compute_initial_outputs()
+        if self.problem is None:
+            self.running = True
+
+    def compute_initial_outputs(self):
+        """States and outputs at the start time from the current parameters and inputs. FMI 2.0
+        lets an importer read calculated outputs in Initialization Mode (libcosim does, to
+        propagate initial values along connections), so they are computed when read there."""
         self.check_parameters()
         if self.problem is None:
             self.initialize(self.start_time)
-            self.running = True
             self.update_outputs()
 
     def check_parameters(self):
