@@ -22,12 +22,12 @@ from pathlib import Path
 from xml.dom.minidom import parseString
 from xml.etree import ElementTree
 
+from fmus.archive import write_zip
 from fmus.components import slaves
 
 COMPONENTS_DIR = Path(slaves.__file__).parent
 FMU_NAMES = tuple(slaves.SLAVES)  # CSTRPlant, HighGainObserver, FLController, Signals, PIDController
 DEFAULT_OUT = Path("build/fmus")
-_ZIP_TIME = (2020, 1, 1, 0, 0, 0)
 # Units used by the slaves: name -> exponents of SI base units (plus rad).
 _UNITS = {"1": {}, "s": {"s": "1"}, "1/s": {"s": "-1"}, "rad/s": {"rad": "1", "s": "-1"}}
 
@@ -111,14 +111,7 @@ def _rewrite(raw: Path, target: Path, slave_class: type, guid: str) -> None:
     with zipfile.ZipFile(raw) as source:
         entries = {info.filename: source.read(info) for info in source.infolist() if not info.is_dir()}
     entries["modelDescription.xml"] = complete_model_description(entries["modelDescription.xml"], slave_class, guid)
-    tmp = target.with_suffix(".fmu.part")
-    with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as out:
-        for filename in sorted(entries):
-            info = zipfile.ZipInfo(filename, date_time=_ZIP_TIME)
-            info.compress_type = zipfile.ZIP_DEFLATED
-            info.external_attr = 0o644 << 16
-            out.writestr(info, entries[filename])
-    tmp.replace(target)
+    write_zip(target, entries)
 
 
 def complete_model_description(xml: bytes, slave_class: type, guid: str) -> bytes:

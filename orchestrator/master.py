@@ -29,6 +29,7 @@ from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFr
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
 from fmpy.logging import addLoggerProxy
 
+from fmus.archive import escaping_entry
 from orchestrator.result import SimulationResult
 from orchestrator.system import ConfigError, Experiment, SystemDescription, split_name
 
@@ -118,11 +119,10 @@ def _check_archive(name: str, path: Path) -> list[str]:
             description = archive.read("modelDescription.xml") if "modelDescription.xml" in entries else None
     except zipfile.BadZipFile:
         raise ConfigError(f"component {name}: {path} is not a zip archive, so not an FMU") from None
-    for entry in entries:
-        parts = entry.replace("\\", "/").split("/")
-        if entry.startswith(("/", "\\")) or ".." in parts or (len(parts[0]) == 2 and parts[0][1] == ":"):
-            raise ConfigError(f"component {name}: {path} holds the path {entry!r}, which escapes the FMU's "
-                              f"folder; refused")
+    entry = escaping_entry(entries)
+    if entry is not None:
+        raise ConfigError(f"component {name}: {path} holds the path {entry!r}, which escapes the FMU's "
+                          f"folder; refused")
     if description is None:
         raise ConfigError(f"component {name}: {path} has no modelDescription.xml")
     try:
