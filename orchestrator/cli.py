@@ -1,4 +1,4 @@
-"""The `orchestrator` command: build, simulate, bench.
+"""The `orchestrator` command: build, simulate, tune, campaign, report, export-ssp, bench.
 
 Bad input is a one-line error naming what is wrong and exit status 2, before anything is
 written; a co-simulation that fails is data: its samples and reason are written, exit status 1.
@@ -76,6 +76,12 @@ def _parser() -> argparse.ArgumentParser:
     report.add_argument("dir", type=Path)
     report.set_defaults(command=_report, name="report")
 
+    export_ssp = commands.add_parser("export-ssp", help="write the loop as an SSP 1.0 archive for other FMI tools")
+    _system_arguments(export_ssp)
+    export_ssp.add_argument("--tune", type=Path, help="a tune.json whose tuned gains the archive carries")
+    export_ssp.add_argument("--out", type=Path, required=True, help="the archive to write, e.g. loop.ssp")
+    export_ssp.set_defaults(command=_export_ssp, name="export-ssp")
+
     bench = commands.add_parser("bench", help="measure the master against the FMI-call floor and a monolithic RK4")
     bench.add_argument("--json", action="store_true", help="print one JSON object")
     bench.add_argument("--repeats", type=int, default=5, help="runs per figure; the median is reported")
@@ -92,7 +98,8 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _system_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", type=Path, help="TOML system description (default: the paper loop)")
+    parser.add_argument("--config", type=Path,
+                        help="system description: TOML or an SSP archive (.ssp) (default: the paper loop)")
     parser.add_argument("--controller", choices=("fl", "pid"), default="fl",
                         help="built-in loop when no --config: FL on the HGO (paper) or PID")
     parser.add_argument("--set", action="append", default=[], metavar="COMPONENT.PARAM=VALUE",
@@ -106,13 +113,19 @@ def _system_arguments(parser: argparse.ArgumentParser) -> None:
 
 def load_system_from_args(args: argparse.Namespace) -> SystemDescription:
     """The system the arguments describe, with --set and experiment overrides applied."""
-    fmu_dir = args.fmu_dir
+    fmu_dir, tuned = args.fmu_dir, {}
+    if getattr(args, "tune", None) is not None:
+        from orchestrator.campaign import ControllerSpec
+
+        spec = ControllerSpec.from_dict({"tune": str(args.tune)}, base=Path.cwd(), index=0)
+        args.controller, tuned = spec.kind, spec.parameters()
     if args.config is not None:
         system = load_system(args.config, fmu_dir=fmu_dir)
     else:
         system = builtin_system(args.controller, fmu_dir=fmu_dir)
-    prepare_fmus(fmu_dir)
-    system = system.with_parameters(dict(parse_assignment(text) for text in args.set))
+    if args.config is None or args.config.suffix.lower() != ".ssp":  # an archive carries its FMUs
+        prepare_fmus(fmu_dir)
+    system = system.with_parameters({**tuned, **dict(parse_assignment(text) for text in args.set)})
     changes = {key: value for key, value in (("step", args.step), ("stop", args.stop),
                                              ("output_interval", args.output_interval),
                                              ("algorithm", args.algorithm)) if value is not None}
@@ -304,6 +317,16 @@ def _report(args: argparse.Namespace) -> int:
     if not (args.dir / "campaign.sqlite").exists():
         raise ConfigError(f"{args.dir}: no campaign.sqlite (run `orchestrator campaign --out {args.dir}` first)")
     print(f"wrote {_write_report(args.dir)}")
+    return 0
+
+
+def _export_ssp(args: argparse.Namespace) -> int:
+    from orchestrator.ssp import export_ssp
+
+    system = load_system_from_args(args)
+    path = export_ssp(system, args.out)
+    print(f"wrote {path} ({len(system.components)} components, {len(system.connections)} connections, "
+          f"step {system.experiment.step:g}, stop {system.experiment.stop:g})")
     return 0
 
 

@@ -142,8 +142,13 @@ def read_settings_table(path: Path | str, name: str, keys: set[str]) -> dict:
 
 
 def load_system(path: Path | str, fmu_dir: Path | str | None = None) -> SystemDescription:
-    """Read a TOML system description; FMU names resolve in fmu_dir (or the file's fmu_dir key)."""
+    """Read a system description: TOML, whose FMU names resolve in fmu_dir (or the file's fmu_dir
+    key), or an SSP archive (.ssp), which carries its FMUs."""
     path = Path(path)
+    if path.suffix.lower() == ".ssp":
+        from orchestrator.ssp import load_ssp
+
+        return load_ssp(path)
     data = read_toml(path)
     try:
         return system_from_dict(data, base=path.parent, fmu_dir=fmu_dir, source=str(path))
