@@ -1,4 +1,4 @@
-"""The `orchestrator` command: build, simulate, tune, campaign, report, export-ssp, bench.
+"""The `orchestrator` command: build, simulate, tune, campaign, report, export-ssp, host-env, bench.
 
 Bad input is a one-line error naming what is wrong and exit status 2, before anything is
 written; a co-simulation that fails is data: its samples and reason are written, exit status 1.
@@ -81,6 +81,12 @@ def _parser() -> argparse.ArgumentParser:
     export_ssp.add_argument("--tune", type=Path, help="a tune.json whose tuned gains the archive carries")
     export_ssp.add_argument("--out", type=Path, required=True, help="the archive to write, e.g. loop.ssp")
     export_ssp.set_defaults(command=_export_ssp, name="export-ssp")
+
+    host_env = commands.add_parser("host-env", help="the environment a C host needs for these FMUs (LD_PRELOAD, "
+                                                    "PYTHONHOME): print it, or run COMMAND with it")
+    host_env.add_argument("host_command", nargs=argparse.REMAINDER, metavar="COMMAND",
+                          help="a host to run with the environment (default: print shell exports)")
+    host_env.set_defaults(command=_host_env, name="host-env")
 
     bench = commands.add_parser("bench", help="measure the master against the FMI-call floor and a monolithic RK4")
     bench.add_argument("--json", action="store_true", help="print one JSON object")
@@ -328,6 +334,21 @@ def _export_ssp(args: argparse.Namespace) -> int:
     print(f"wrote {path} ({len(system.components)} components, {len(system.connections)} connections, "
           f"step {system.experiment.step:g}, stop {system.experiment.stop:g})")
     return 0
+
+
+def _host_env(args: argparse.Namespace) -> int:
+    from orchestrator.host_env import host_environment, shell_exports
+
+    variables = host_environment()
+    command = args.host_command[1:] if args.host_command[:1] == ["--"] else args.host_command
+    if not command:
+        print(shell_exports(variables), end="")
+        return 0
+    sys.stdout.flush()
+    try:
+        os.execvpe(command[0], command, {**os.environ, **variables})
+    except OSError as error:
+        raise ConfigError(f"cannot run {command[0]!r}: {error.strerror}") from None
 
 
 def _bench(args: argparse.Namespace) -> int:
