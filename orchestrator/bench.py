@@ -60,7 +60,7 @@ def run_bench(fmu_dir: Path | None = None, repeats: int = 5, stop: float = 4.0) 
     n_steps = experiment.n_steps
     samples = {"cosim": [], "floor": [], "monolithic": [], "fresh_load": [], "reset": []}
     with CoSimulation(system) as cosim:
-        settings = cosim._check_parameters(system.parameters)
+        settings = cosim.check_parameters(system.parameters)
         cosim.run(experiment=experiment)  # warm-up
         for _ in range(repeats):
             result = cosim.run(experiment=experiment)
@@ -77,7 +77,7 @@ def run_bench(fmu_dir: Path | None = None, repeats: int = 5, stop: float = 4.0) 
             samples["reset"].append(time.perf_counter() - started)
             started = time.perf_counter()
             fresh = CoSimulation(system)
-            fresh._initialize(fresh._check_parameters(system.parameters), experiment)
+            fresh._initialize(fresh.check_parameters(system.parameters), experiment)
             samples["fresh_load"].append(time.perf_counter() - started)
             fresh.close()
     median = {name: statistics.median(values) for name, values in samples.items()}

@@ -280,7 +280,7 @@ def run_campaign(settings: CampaignSettings, out_dir: Path, fmu_dir: Path | None
 
     for controller in settings.controllers:
         with CoSimulation(sims[controller.kind]) as cosim:
-            cosim._check_parameters(sims[controller.kind].with_parameters(
+            cosim.check_parameters(sims[controller.kind].with_parameters(
                 {**controller.parameters(), **draws[0]}).parameters)
     out_dir.mkdir(parents=True, exist_ok=True)
     store = ResultStore(out_dir / "campaign.sqlite")

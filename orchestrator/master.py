@@ -174,7 +174,7 @@ class CoSimulation:
             self._check_connections()
             self.order = self._stepping_order()
             self._build_plans()
-            self._check_parameters(system.parameters)
+            self.check_parameters(system.parameters)
         except BaseException:
             self.close()
             raise
@@ -299,7 +299,7 @@ class CoSimulation:
         self.columns = ["time"] + [r[0] for r in self.recorded]
         self.dtype = np.dtype([(name, np.float64) for name in self.columns])
 
-    def _check_parameters(self, parameters: dict[str, dict[str, object]]) -> list:
+    def check_parameters(self, parameters: dict[str, dict[str, object]]) -> list:
         """Resolve parameter values to (component, setter, value-reference, value) or raise."""
         resolved = []
         for component_name, values in parameters.items():
@@ -330,7 +330,7 @@ class CoSimulation:
         """
         experiment = experiment or self.system.experiment
         merged = self.system.with_parameters(parameters or {}).parameters
-        settings = self._check_parameters(merged)
+        settings = self.check_parameters(merged)
         started = time.perf_counter()
         table = np.empty((experiment.n_steps // experiment.record_every + 1, len(self.columns)))
         rows: list[list[float]] = []  # time and every output, appended as recorded
@@ -365,13 +365,14 @@ class CoSimulation:
                 phase = f"{setter} of a parameter"
                 getattr(component.fmu, setter)([vr], [value])
             for component in self.components.values():
-                phase = "initialization"
+                phase = "fmi2EnterInitializationMode"
                 component.fmu.enterInitializationMode()
-                component.fmu.exitInitializationMode()
         except Exception as error:
             return self._failure(component, experiment.start, f"{phase} failed: {error}")
-        # Initial outputs: read all (state outputs), then exchange in stepping order so that
-        # feedthrough outputs see inputs of this run, never a previous run's buffers.
+        # Initial values, in Initialization Mode (as FMI 2.0 intends, and libcosim and fmpy's
+        # container do): read all outputs, then exchange in stepping order, so that every FMU
+        # leaves initialization with its inputs connected (a PID's derivative filter starts on
+        # the true error) and no buffer holds a previous run's values.
         for plan in self.plans:
             c = plan.component
             if c.c_get_real(c.handle, plan.out_vr, len(plan.out_val), plan.out_val) > 1:
@@ -380,6 +381,15 @@ class CoSimulation:
             status = self._exchange(plan)
             if status > 1:
                 return self._failure(plan.component, experiment.start, f"initial exchange: status {_STATUS[status]}")
+        try:
+            for component in self.components.values():
+                component.fmu.exitInitializationMode()
+        except Exception as error:
+            return self._failure(component, experiment.start, f"fmi2ExitInitializationMode failed: {error}")
+        for plan in self.plans:  # the outputs as the FMUs start stepping
+            c = plan.component
+            if c.c_get_real(c.handle, plan.out_vr, len(plan.out_val), plan.out_val) > 1:
+                return self._failure(c, experiment.start, "initial fmi2GetReal failed")
         return None
 
     def _exchange(self, plan: _Plan) -> int:

@@ -105,6 +105,18 @@ def test_pid_loop_runs_and_tracks(fmu_dir):
     assert np.sqrt(np.mean((result["signals.yr"] - result["plant.y"])[late] ** 2)) < 0.2
 
 
+def test_inputs_are_connected_before_the_fmus_leave_initialization(fmu_dir):
+    """The initial exchange happens in Initialization Mode: a PID with a derivative term starts its
+    filter on the true error, so u(0) = Kp*(yr(0) - y(0)), with no derivative kick."""
+    gains = {"controller.Kp": 6.0, "controller.Kd": 0.05, "controller.Tf": 0.01, "plant.x2_0": 0.5}
+    with CoSimulation(builtin_system("pid", fmu_dir=fmu_dir)) as cosim:
+        result = cosim.run(gains)
+    assert result.ok
+    yr0, y0 = result["signals.yr"][0], result["plant.y"][0]
+    assert (yr0, y0) == (4.0, 0.5)
+    assert result["controller.u"][0] == 6.0 * (4.0 - 0.5)  # a kick would add Kd*e/Tf = 17.5
+
+
 def _system(fmu_dir, connections, components=None, parameters=None):
     components = components or {"signals": "Signals", "controller": "FLController", "plant": "CSTRPlant",
                                 "observer": "HighGainObserver"}

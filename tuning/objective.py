@@ -92,7 +92,7 @@ class Objective:
         self.scenarios = [{f"plant.{k}": v for k, v in s.items()} for s in spec.scenarios] or [{}]
         self.cosim = CoSimulation(spec.system)
         # One check of every name and value before any run (raises ConfigError).
-        self.cosim._check_parameters(spec.system.with_parameters({**spec.fixed, **self.scenarios[0]}).parameters)
+        self.cosim.check_parameters(spec.system.with_parameters({**spec.fixed, **self.scenarios[0]}).parameters)
         self.monitor_every = max(1, round(1.0 / self.experiment.output_interval))  # every simulated second
 
     def weighted(self, terms: dict[str, float]) -> float:
