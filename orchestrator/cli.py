@@ -1,4 +1,4 @@
-"""The `orchestrator` command: build, simulate, tune, campaign, report, export-ssp, host-env, bench.
+"""The `orchestrator` command: build, simulate, tune, campaign, report, export-ssp, export-fmu, host-env, bench.
 
 Bad input is a one-line error naming what is wrong and exit status 2, before anything is
 written; a co-simulation that fails is data: its samples and reason are written, exit status 1.
@@ -81,6 +81,13 @@ def _parser() -> argparse.ArgumentParser:
     export_ssp.add_argument("--tune", type=Path, help="a tune.json whose tuned gains the archive carries")
     export_ssp.add_argument("--out", type=Path, required=True, help="the archive to write, e.g. loop.ssp")
     export_ssp.set_defaults(command=_export_ssp, name="export-ssp")
+
+    export_fmu = commands.add_parser("export-fmu", help="write the whole loop as one co-simulation FMU "
+                                                        "(fmpy's container FMU)")
+    _system_arguments(export_fmu)
+    export_fmu.add_argument("--tune", type=Path, help="a tune.json whose tuned gains become the FMU's start values")
+    export_fmu.add_argument("--out", type=Path, required=True, help="the FMU to write, e.g. ClosedLoop.fmu")
+    export_fmu.set_defaults(command=_export_fmu, name="export-fmu")
 
     host_env = commands.add_parser("host-env", help="the environment a C host needs for these FMUs (LD_PRELOAD, "
                                                     "PYTHONHOME): print it, or run COMMAND with it")
@@ -333,6 +340,19 @@ def _export_ssp(args: argparse.Namespace) -> int:
     path = export_ssp(system, args.out)
     print(f"wrote {path} ({len(system.components)} components, {len(system.connections)} connections, "
           f"step {system.experiment.step:g}, stop {system.experiment.stop:g})")
+    return 0
+
+
+def _export_fmu(args: argparse.Namespace) -> int:
+    from orchestrator.container import export_closed_loop_fmu
+
+    if args.algorithm is not None or args.output_interval is not None:
+        raise ConfigError("--algorithm and --output-interval do not apply to a closed-loop FMU (its coupling is "
+                          "fixed, and the importing tool chooses what it records)")
+    system = load_system_from_args(args)
+    path = export_closed_loop_fmu(system, args.out)
+    print(f"wrote {path} ({', '.join(system.components)} inside; fixed internal step {system.experiment.step:g}: "
+          f"a communication step must be a whole multiple of it)")
     return 0
 
 

@@ -1,0 +1,314 @@
+"""The whole closed loop as one FMI 2.0 co-simulation FMU (fmpy's container FMU).
+
+A tool that cannot wire four FMUs (or should not have to) gets one: `export_closed_loop_fmu`
+packs a system's FMUs, its connections and its parameter values into a container FMU that
+fmpy 0.3.32 ships (a Rust implementation of the FMI 2.0 co-simulation API, binaries in
+fmpy/container_fmu/binaries; it reads resources/container.json and instantiates the nested
+FMUs from resources/<instance>/).
+
+What one container doStep does (fmpy's container-fmu, lib.rs `doFixedStep`): it steps every
+nested FMU from t to t + h with the inputs it holds (one after another; `parallelDoStep` would
+use threads, which pythonfmu FMUs embedding one Python interpreter gain nothing from), then
+copies every connection, in the order listed in container.json, with one fmi2GetReal on the
+source and one fmi2SetReal on the destination. A communication step of n * h is n such fixed
+steps. fmi2ExitInitializationMode copies the connections once, *before* the nested FMUs leave
+initialization mode, and never again before the first step.
+
+So the coupling is Jacobi for the dynamic components (plant, observer, signals step in parallel
+on the values of the communication point t_k), and the direct-feedthrough controller is
+resolved at every communication point: its input connections are listed before its output
+connections, so at t_k it sees this point's observer estimates and reference, and the plant and
+observer step [t_k, t_k + h] with u_k = u(xhat_k, yr_k, dyr_k), y_k and d_k. That is neither the
+master's Gauss-Seidel (order signals, controller, plant, observer: the controller sees the
+reference of t_{k+1}, the plant the disturbance of t_{k+1}, the observer y_{k+1}) nor its Jacobi
+(every input read from the outputs of t_k, u's own included, so u is one step older: u of
+xhat_{k-1}). All three are zero-order holds that agree to first order in h; the tests measure
+the difference and show it halves with h. At the start the initialization copy reads the
+outputs in Initialization Mode, which FMI 2.0 allows and our FMUs answer (they compute their
+outputs when read there), so the first step already uses u_0 = u(xhat_0, yr_0, dyr_0).
+
+Names, chosen for a user of another tool: the outputs carry the loop's signal names (`y`, `u`,
+`yr`, `xhat1`, `xhat2`, `x1`, `x2`, `d`); every parameter of every component is a container
+parameter named `component.parameter` (variableNamingConvention="structured", so tools show
+plant / observer / controller / signals groups). The prefix is needed: `Da`, `b` and `gamma`
+exist in the plant (the true process) and in the observer and the controller (their nominal
+model); a bare `Da` would hide which one a value changes. The names are also the master's
+parameter keys (`--set observer.epsilon=0.3`, tune.json gains), so a tuned design carries over
+unchanged. The start values are the system's values merged with `parameters`.
+"""
+from __future__ import annotations
+
+import graphlib
+import hashlib
+import json
+import shutil
+import tempfile
+import uuid
+import zipfile
+from pathlib import Path
+
+from fmus.archive import write_zip
+from orchestrator.system import ConfigError, Connection, SystemDescription, split_name
+
+# Container output name -> "component.variable" of the loop (the built-in fl and pid systems).
+OUTPUTS = {
+    "y": "plant.y",
+    "u": "controller.u",
+    "yr": "signals.yr",
+    "xhat1": "observer.xhat1",
+    "xhat2": "observer.xhat2",
+    "x1": "plant.x1",
+    "x2": "plant.x2",
+    "d": "signals.d",
+}
+_OUTPUT_DESCRIPTIONS = {
+    "y": "measured plant output (plant.y)",
+    "u": "control input (controller.u)",
+    "yr": "reference (signals.yr)",
+    "xhat1": "observer estimate of x1 (observer.xhat1)",
+    "xhat2": "observer estimate of x2 (observer.xhat2)",
+    "x1": "plant concentration, the true state (plant.x1)",
+    "x2": "plant temperature, the true state (plant.x2)",
+    "d": "disturbance (signals.d)",
+}
+# FMI 2 type of a variable -> the container's type name (container.json uses FMI 3's names).
+_CONTAINER_TYPES = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean", "String": "String"}
+# fmpy's container binaries: fmpy folder -> FMI 2 platform folder, file.
+_BINARIES = {"x86_64-linux": ("linux64", "container_fmu.so"),
+             "x86_64-windows": ("win64", "container_fmu.dll"),
+             "x86_64-darwin": ("darwin64", "container_fmu.dylib")}
+MODEL_IDENTIFIER = "container_fmu"
+
+
+def export_closed_loop_fmu(system: SystemDescription, out: Path | str, parameters: dict[str, object] | None = None,
+                           outputs: dict[str, str] | None = None, model_name: str = "ClosedLoop") -> Path:
+    """Write the system (default: the whole FL or PID loop) as one co-simulation FMU at `out`.
+
+    `parameters` ("component.parameter" -> value, e.g. a tuned {"observer.epsilon": 0.3}) are
+    merged over the system's parameter values; the result becomes the start values of the
+    container's parameters, which carry the same "component.parameter" names. `outputs` maps
+    container output names to "component.variable" (default OUTPUTS). The default experiment
+    is the system's; the container's fixed step is the system's step, and a communication step
+    must be a whole multiple of it. The FMU is checked with fmpy's validation before it is kept.
+
+    Bad input raises ConfigError naming it: a missing or broken FMU, an unknown component,
+    parameter or output, a parameter that is not one (the same checks as the master's, which
+    loads the system once to make them). Returns `out`.
+    """
+    from orchestrator.master import CoSimulation
+
+    out = Path(out)
+    if out.suffix != ".fmu":
+        raise ConfigError(f"{out}: the file name of an FMU must end in .fmu")
+    merged = system.with_parameters(parameters or {})
+    # Loading the system checks FMUs, connections, causalities, unconnected inputs, algebraic
+    # loops and parameter names and values, with the master's messages; it also gives each
+    # output's direct feedthrough from the ModelStructure.
+    with CoSimulation(merged) as cosim:
+        descriptions = {name: component.md for name, component in cosim.components.items()}
+        feedthrough = {name: component.feedthrough for name, component in cosim.components.items()}
+        fed = set(cosim.fed)
+        # The master's checked and coerced values, in the order of merged.parameters.
+        resolved = cosim.check_parameters(merged.parameters)
+        keys = [(component, name) for component, params in merged.parameters.items() for name in params]
+        values = {key: setting[3] for key, setting in zip(keys, resolved)}
+    if outputs is None:  # the loop's signals this system has
+        outputs = {name: source for name, source in OUTPUTS.items() if _real_output(descriptions, source)}
+        if not outputs:
+            raise ConfigError(f"the system has none of the loop's outputs ({', '.join(OUTPUTS.values())}); "
+                              f"name the container's outputs")
+    for name, source in outputs.items():
+        component, variable = split_name(source, f"container output {name}")
+        if component not in descriptions:
+            raise ConfigError(f"container output {name} = {source}: no component named {component!r} "
+                              f"(components: {', '.join(descriptions)})")
+        if not _real_output(descriptions, source):
+            raise ConfigError(f"container output {name} = {source}: {component} has no Real output {variable!r}")
+
+    connections = order_connections(merged.connections, feedthrough)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="cstr_container_") as tmp:
+        entries = _container_entries(merged, descriptions, values, fed, outputs, connections, model_name, Path(tmp))
+    target = write_zip(out, entries)
+    problems = validate_container(target)
+    if problems:
+        target.unlink()
+        raise ConfigError(f"the exported FMU fails fmpy's validation: {problems[0]}")
+    return target
+
+
+def order_connections(connections: list[Connection], feedthrough: dict[str, dict[str, list[str]]]) -> list[Connection]:
+    """The connections in the order the container copies them: a connection out of a
+    direct-feedthrough output after every connection into the inputs it depends on, so the
+    copy reads an output already updated from this communication point's inputs; otherwise
+    the declared order. (The master refuses algebraic loops, so the order exists.)"""
+    into = {}
+    for index, c in enumerate(connections):
+        into.setdefault((c.dst, c.input), []).append(index)
+    graph = graphlib.TopologicalSorter()
+    for index, c in enumerate(connections):
+        graph.add(index)
+        for i in feedthrough.get(c.src, {}).get(c.output, []):
+            for before in into.get((c.src, i), []):
+                graph.add(index, before)
+    graph.prepare()
+    order = []
+    while graph.is_active():
+        ready = sorted(graph.get_ready())
+        order.extend(ready)
+        graph.done(*ready)
+    return [connections[i] for i in order]
+
+
+def validate_container(path: Path | str) -> list[str]:
+    """fmpy's validation of an FMU (schema, names, ModelStructure, start values, units)."""
+    from fmpy.validation import validate_fmu
+
+    return validate_fmu(str(path))
+
+
+# --- writing -------------------------------------------------------------------------------
+
+def _real_output(descriptions: dict, source: str) -> bool:
+    component, _, variable = source.partition(".")
+    md = descriptions.get(component)
+    return md is not None and any(v.name == variable and v.causality == "output" and v.type == "Real"
+                                  for v in md.modelVariables)
+
+
+def _container_entries(system: SystemDescription, descriptions: dict, values: dict, fed: set,
+                       outputs: dict[str, str], connections: list[Connection], model_name: str,
+                       tmp: Path) -> dict[str, bytes]:
+    """The files of the container FMU: modelDescription.xml, resources/container.json, the
+    nested FMUs extracted under resources/<instance>/, the container binaries."""
+    from fmpy import container_fmu
+    from fmpy.container_fmu import Configuration, write_configuration
+    from fmpy.container_fmu.config import Component, Connection as ContainerConnection
+    from fmpy.model_description import (CoSimulation, DefaultExperiment, ModelDescription, ModelVariable, Unknown,
+                                        write_model_description)
+
+    experiment = system.experiment
+    # Each nested FMU under the name of its instance (fmpy names the folder after the file).
+    components = {}
+    for name, path in system.components.items():
+        copy = tmp / "nested" / f"{name}.fmu"
+        copy.parent.mkdir(exist_ok=True)
+        shutil.copyfile(path, copy)
+        components[name] = Component(name=name, filename=copy, modelDescription=descriptions[name])
+    inner = {name: {v.name: v for v in md.modelVariables} for name, md in descriptions.items()}
+
+    # No declared independent variable (FMI 2.0: then it is "time" implicitly); the container
+    # answers value reference 0 with its time, variable i is container.json's variables[i - 1].
+    variables, mappings = [], {}
+    for name, source in outputs.items():
+        component, variable = split_name(source, "output")
+        v = inner[component][variable]
+        container_variable = ModelVariable(name=name, type="Real", causality="output", variability="continuous",
+                                           initial="calculated", unit=v.unit, canHandleMultipleSetPerTimeInstant=False,
+                                           description=_OUTPUT_DESCRIPTIONS.get(name, source))
+        variables.append(container_variable)
+        mappings[container_variable] = [(components[component], v)]
+    inputs = []
+    for component, md in descriptions.items():
+        for v in md.modelVariables:
+            # Parameters, and inputs no connection feeds (they become the container's inputs).
+            if v.causality != "parameter" and not (v.causality == "input" and (component, v.name) not in fed):
+                continue
+            value = values.get((component, v.name), _start(v))
+            container_variable = ModelVariable(name=f"{component}.{v.name}", type=v.type, causality=v.causality,
+                                               variability=v.variability, unit=v.unit,
+                                               initial="exact" if v.causality == "parameter" else None,
+                                               start=_literal(value), description=v.description,
+                                               canHandleMultipleSetPerTimeInstant=False)
+            variables.append(container_variable)
+            mappings[container_variable] = [(components[component], v)]
+            if v.causality == "input":
+                inputs.append(container_variable)
+    seen_names = set()
+    for variable in variables:
+        if variable.name in seen_names:
+            raise ConfigError(f"container variable {variable.name!r} would be declared twice (rename the output)")
+        seen_names.add(variable.name)
+    for index, variable in enumerate(variables, start=1):
+        variable.valueReference = index
+
+    units, seen = [], set()
+    for md in descriptions.values():
+        for unit in md.unitDefinitions:
+            if unit.name not in seen:
+                seen.add(unit.name)
+                units.append(unit)
+    output_variables = variables[:len(outputs)]
+    description = ModelDescription(
+        fmiVersion="2.0", modelName=model_name,
+        description=f"Closed loop {', '.join(system.components)} as one FMU (fmpy container FMU); "
+                    f"connections: {'; '.join(str(c) for c in connections)}",
+        generationTool="cstr-cosim orchestrator.container (fmpy container FMU)",
+        variableNamingConvention="structured",
+        defaultExperiment=DefaultExperiment(startTime=repr(float(experiment.start)),
+                                            stopTime=repr(float(experiment.stop)),
+                                            stepSize=repr(float(experiment.step))),
+        coSimulation=CoSimulation(modelIdentifier=MODEL_IDENTIFIER, fixedInternalStepSize=float(experiment.step)),
+        unitDefinitions=units, modelVariables=variables,
+        # Without container inputs no output depends on one; with some, any may (not derived).
+        outputs=[Unknown(variable=v, dependencies=None if inputs else []) for v in output_variables],
+        initialUnknowns=[Unknown(variable=v) for v in output_variables],
+    )
+    container_connections = [
+        ContainerConnection(components[c.src], [inner[c.src][c.output]], components[c.dst], [inner[c.dst][c.input]])
+        for c in connections]
+    configuration = Configuration(parallelDoStep=False, modelDescription=description,
+                                  components=list(components.values()), connections=container_connections,
+                                  variableMappings=mappings)
+    # The token ties container.json to the modelDescription: derived from what the FMU holds.
+    digest = hashlib.sha256(json.dumps({
+        "guids": {n: md.guid for n, md in descriptions.items()},
+        "variables": [(v.name, v.type, v.start) for v in variables],
+        "connections": [str(c) for c in connections], "step": experiment.step,
+        "experiment": [experiment.start, experiment.stop],
+    }, sort_keys=True).encode()).hexdigest()
+    description.guid = "{" + str(uuid.UUID(digest[:32])) + "}"
+
+    write_model_description(description, tmp / "modelDescription.xml")
+    write_configuration(configuration, tmp / "container.json")
+    config = json.loads((tmp / "container.json").read_text())
+    # fmpy 0.3.32 writes an FMI 2 connection's type as "Real"; the container only knows
+    # "Float64" (and refuses to instantiate otherwise), "Int32" for Integer.
+    for connection in config["connections"]:
+        connection["variableType"] = _CONTAINER_TYPES.get(connection["variableType"], connection["variableType"])
+    entries = {"modelDescription.xml": (tmp / "modelDescription.xml").read_bytes(),
+               "resources/container.json": json.dumps(config, indent=2).encode()}
+    nested_platforms = None
+    for name, component in components.items():
+        with zipfile.ZipFile(component.filename) as archive:
+            for info in archive.infolist():
+                if not info.is_dir():
+                    entries[f"resources/{name}/{info.filename}"] = archive.read(info)
+            platforms = {n.split("/")[1] for n in archive.namelist() if n.startswith("binaries/") and n.count("/") >= 2}
+        nested_platforms = platforms if nested_platforms is None else nested_platforms & platforms
+    binaries = Path(container_fmu.__file__).parent / "binaries"
+    for folder, (platform, library) in _BINARIES.items():
+        if platform in (nested_platforms or set()) and (binaries / folder / library).is_file():
+            entries[f"binaries/{platform}/{library}"] = (binaries / folder / library).read_bytes()
+    return entries
+
+
+def _start(v):
+    """A variable's start value as Python value."""
+    if v.type == "Real":
+        return float(v.start)
+    if v.type == "Integer":
+        return int(v.start)
+    if v.type == "Boolean":
+        return v.start in ("true", "1", True)
+    return v.start if v.start is not None else ""
+
+
+def _literal(value) -> str:
+    """A start value as the modelDescription and container.json write it."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
+
