@@ -246,3 +246,57 @@ def test_model_description_is_valid_against_the_fmi2_schema(fmu_dir, name):
     assert schema.validate(etree.fromstring(xml)), [str(e) for e in schema.error_log]
     broken = xml.replace(b'causality="output"', b'causality="outlet"', 1)
     assert not schema.validate(etree.fromstring(broken))
+
+
+def test_etdrk4_is_exact_on_the_linear_observer():
+    """With Da = 0 the observer is linear with constant forcing: z' = A z + c. ETDRK4 integrates
+    that exactly, whatever the stiffness; checked against scipy's matrix exponential."""
+    from scipy.linalg import expm, solve
+
+    from fmus.components import equations as eq
+
+    l1, l2, y, u, h = 100.0, 4000.0, 4.0, 10.0, 0.02
+    A = np.array([[-1.0, -l1], [0.0, -(1.0 + l2)]])
+    c = np.array([l1 * y, u + l2 * y])
+    z0 = np.array([0.3, 1.0])
+    expected = expm(A * h) @ z0 + solve(A, (expm(A * h) - np.eye(2)) @ c)
+    got = eq.advance_observer(*z0, y, u, 0.0, 8.0, 20.0, l1, l2, h, 0)
+    np.testing.assert_allclose(got, expected, rtol=1e-12)
+    assert eq.observer_substeps(h, l1, l2, 0) > 40  # RK4 would need many substeps
+
+
+def test_phi_functions_match_their_definitions_near_and_far_from_zero():
+    from fmus.components import equations as eq
+
+    for x in (-40.0, -2.0, -0.6, -0.45, -0.02, -1e-9, 0.0, 0.3):
+        e, p1, p2, p3 = eq.phi_functions(x)
+        assert e == pytest.approx(math.exp(x), rel=1e-15)
+        if abs(x) > 1e-3:  # the definitions, where they do not cancel
+            assert p1 == pytest.approx(math.expm1(x) / x, rel=1e-13)
+            assert p2 == pytest.approx((math.expm1(x) - x) / x**2, rel=1e-9)
+            assert p3 == pytest.approx((math.expm1(x) - x - x * x / 2) / x**3, rel=1e-6)
+        else:  # the Taylor limits 1, 1/2, 1/6
+            assert (p1, p2, p3) == pytest.approx((1.0, 0.5, 1.0 / 6.0), rel=1e-3)
+
+
+@pytest.mark.parametrize("epsilon, L1, L2, scaling", [(0.1, 10.0, 199.82, "paper"), (0.02, 50.0, 400.0, "paper"),
+                                                      (0.1, 10.0, 199.82, "khalil")])
+def test_stiff_observer_alone_matches_solve_ivp(fmu_dir, epsilon, L1, L2, scaling):
+    """The HGO FMU at the tuning step 0.02 and at 0.001, held y and u, an initial estimate far
+    off (xhat2 jumps 0 -> 4 on the fast pole), against Radau on the same ODE. At 0.02 the fast
+    pole (up to -20000) is far outside RK4's reach per step: the FMU integrates it exactly."""
+    from fmus.components import equations as eq
+
+    y, u, Da, b, gamma = 4.0, 10.0, 0.07, 8.0, 20.0
+    l1, l2 = eq.observer_gains(epsilon, L1, L2, scaling)
+    reference = solve_ivp(lambda t, z: eq.observer_rhs(z[0], z[1], y, u, Da, b, gamma, l1, l2), (0.0, 1.0),
+                          [0.0, 0.0], method="Radau", rtol=1e-12, atol=1e-12, dense_output=True)
+    for step, tolerance in ((0.02, 1e-2), (0.001, 2e-4)):  # RK4 with 21-201 substeps: 2e-5 to 1.1e-2
+        result = simulate_fmu(str(fmu_dir / "HighGainObserver.fmu"), stop_time=1.0, step_size=step,
+                              output_interval=step, start_values={"y": y, "u": u, "epsilon": epsilon, "L1": L1,
+                                                                  "L2": L2, "scaling": scaling})
+        later = result["time"] >= 0.1
+        exact = reference.sol(result["time"][later])
+        error = max(np.max(np.abs(result["xhat1"][later] - exact[0])), np.max(np.abs(result["xhat2"][later] - exact[1])))
+        assert error < tolerance, (step, error)
+        assert abs(result["xhat2"][-1] - y) < 0.05  # the estimate reached the measurement

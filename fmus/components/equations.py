@@ -7,6 +7,7 @@ the tests all import these functions, so an equation is written exactly once.
 Dimensionless CSTR of the paper (eqs. 4-5), temperature y = x2 measured, disturbance d on the
 energy balance; high-gain observer (eqs. 29-30) and feedback-linearizing law (eqs. 26-28).
 """
+import functools
 import math
 
 # Nominal plant: the centres of the paper's uncertainty box (Section 5.1).
@@ -19,11 +20,22 @@ SCALINGS = ("paper", "khalil")
 # that mode still dies out within a communication step, while the slow dynamics stay accurate:
 # J moved by less than 1e-4 relative against a limit of 0.5 over random designs (step 0.01).
 RK4_STEP_LIMIT = 2.0
+# Longest ETDRK4 substep of a stiff observer (one per tuning step of 0.02): its slow dynamics and
+# the reaction term change little over it. Against solve_ivp, after a 0 -> 4 jump of the
+# estimate (the worst case: the reaction rate follows the fast pole), xhat is off by 4e-3, 2-3
+# times RK4's with ~20 substeps (0.005 would cut it 10x, at 4 substeps); over random designs J
+# moves by at most 0.25 %, against the zero-order hold's 20 % at this step, and ranks the same.
+ETD_STEP = 0.02
 
 
 def arrhenius(x2, gamma):
     """phi(x2) = exp(gamma*x2 / (gamma + x2)), the dimensionless Arrhenius factor."""
     return math.exp(gamma * x2 / (gamma + x2))
+
+
+def reaction(x1, x2, Da, gamma):
+    """The reaction rate Da*(1 - x1)*phi(x2) that couples the balances."""
+    return Da * (1.0 - x1) * math.exp(gamma * x2 / (gamma + x2))
 
 
 def plant_rhs(x1, x2, u, d, Da, b, gamma):
@@ -133,7 +145,7 @@ def rk4_observer(xh1, xh2, y, u, Da, b, gamma, l1, l2, h, n):
 
 
 def observer_substeps(h, l1, l2, nsub):
-    """Substeps per communication step: nsub if > 0, else enough for RK4 on the fast pole.
+    """RK4 substeps per communication step: nsub if > 0, else enough for RK4 on the fast pole.
 
     The observer's fast pole is about -(l2 + 1); see RK4_STEP_LIMIT.
     """
@@ -141,6 +153,88 @@ def observer_substeps(h, l1, l2, nsub):
         return nsub
     stiffness = abs(l2) + 1.0 + math.sqrt(abs(l1))
     return max(1, math.ceil(h * stiffness / RK4_STEP_LIMIT))
+
+
+def advance_observer(xh1, xh2, y, u, Da, b, gamma, l1, l2, h, nsub):
+    """Advance the observer over one communication step h with y and u held.
+
+    nsub > 0: RK4 with nsub substeps. Automatic (nsub = 0): RK4 when one substep is stable (the
+    fast pole -(1 + l2) within RK4_STEP_LIMIT); otherwise the injection is stiff and ETDRK4
+    integrates its linear part exactly, with substeps for what stays explicit (the coupling
+    through l1, as observer_substeps counts it, and at most ETD_STEP long for the slow dynamics).
+    At the tuning step 0.02 that is one ETDRK4 step where RK4 needs up to 200.
+    """
+    if nsub > 0:
+        return rk4_observer(xh1, xh2, y, u, Da, b, gamma, l1, l2, h, nsub)
+    n = observer_substeps(h, l1, l2, 0)
+    if n > 1:
+        m = max(1, math.ceil(h / ETD_STEP), math.ceil(h * (1.0 + math.sqrt(abs(l1))) / RK4_STEP_LIMIT))
+        if l2 * h / m >= 1.0:  # a pole well apart from -1: the divided differences are well conditioned
+            return etdrk4_observer(xh1, xh2, y, u, Da, b, gamma, l1, l2, etd_coefficients(l1, l2, h / m), m)
+    return rk4_observer(xh1, xh2, y, u, Da, b, gamma, l1, l2, h, n)
+
+
+def phi_functions(x):
+    """(e^x, phi1, phi2, phi3) at x, phi_k(x) = sum_j x^j / (j + k)!, accurate near 0 as well."""
+    if abs(x) < 0.5:
+        p1 = p2 = p3 = 0.0
+        term = 1.0  # x^j / j!
+        for j in range(20):
+            p1 += term / (j + 1)
+            p2 += term / ((j + 1) * (j + 2))
+            p3 += term / ((j + 1) * (j + 2) * (j + 3))
+            term *= x / (j + 1)
+        return math.exp(x), p1, p2, p3
+    p1 = math.expm1(x) / x
+    p2 = (p1 - 1.0) / x
+    return math.exp(x), p1, p2, (p2 - 0.5) / x
+
+
+def _triangular(values_p, values_s, p, q, s):
+    """f(M) for M = [[p, q], [0, s]] (p != s), given f(p) and f(s): (m11, m12, m22)."""
+    return values_p, q * (values_p - values_s) / (p - s), values_s
+
+
+@functools.lru_cache(maxsize=256)
+def etd_coefficients(l1, l2, dt):
+    """ETDRK4 (Cox and Matthews 2002) matrices for the observer's linear part
+    A = [[-1, -l1], [0, -(1 + l2)]] and substep dt, each upper triangular as (m11, m12, m22)."""
+    out = []
+    for tau in (0.5 * dt, dt):
+        p, q, s = -tau, -l1 * tau, -(1.0 + l2) * tau
+        fp, fs = phi_functions(p), phi_functions(s)
+        out.append(_triangular(fp[0], fs[0], p, q, s))  # e^(A tau)
+        if tau != dt:
+            out.append(_triangular(tau * fp[1], tau * fs[1], p, q, s))  # tau phi1(A tau)
+    for combination in ((1.0, -3.0, 4.0), (0.0, 1.0, -2.0), (0.0, -1.0, 4.0)):  # f1, f2, f3 of Cox-Matthews
+        fp_, fs_ = (dt * sum(c * v for c, v in zip(combination, f[1:])) for f in (fp, fs))
+        out.append(_triangular(fp_, fs_, p, q, s))
+    return tuple(out)  # E2, Q2, E, F1, F2, F3
+
+
+def etdrk4_observer(xh1, xh2, y, u, Da, b, gamma, l1, l2, coefficients, n):
+    """n ETDRK4 substeps: the linear part z' = A z (injection and the -x terms) exactly, the
+    rest N(z) = (r + l1*y, u + l2*y - b*r) with r the reaction rate, by the fourth-order stages."""
+    (e1, e2, e3), (q1, q2, q3), (E1, E2, E3), (a1, a2, a3), (b1, b2, b3), (c1, c2, c3) = coefficients
+    rate, c_1, c_2 = reaction, l1 * y, u + l2 * y
+    for _ in range(n):
+        r = rate(xh1, xh2, Da, gamma)
+        nu1, nu2 = r + c_1, c_2 - b * r
+        s1, s2 = e1 * xh1 + e2 * xh2, e3 * xh2  # e^(A dt/2) z
+        a_1, a_2 = s1 + q1 * nu1 + q2 * nu2, s2 + q3 * nu2
+        r = rate(a_1, a_2, Da, gamma)
+        na1, na2 = r + c_1, c_2 - b * r
+        b_1, b_2 = s1 + q1 * na1 + q2 * na2, s2 + q3 * na2
+        r = rate(b_1, b_2, Da, gamma)
+        nb1, nb2 = r + c_1, c_2 - b * r
+        d1, d2 = 2.0 * nb1 - nu1, 2.0 * nb2 - nu2
+        c_a1, c_a2 = e1 * a_1 + e2 * a_2 + q1 * d1 + q2 * d2, e3 * a_2 + q3 * d2
+        r = rate(c_a1, c_a2, Da, gamma)
+        nc1, nc2 = r + c_1, c_2 - b * r
+        m1, m2 = 2.0 * (na1 + nb1), 2.0 * (na2 + nb2)
+        xh1, xh2 = (E1 * xh1 + E2 * xh2 + a1 * nu1 + a2 * nu2 + b1 * m1 + b2 * m2 + c1 * nc1 + c2 * nc2,
+                    E3 * xh2 + a3 * nu2 + b3 * m2 + c3 * nc2)
+    return xh1, xh2
 
 
 def pid_output(e, integral, e_filtered, Kp, Ki, Kd, Tf, u_min, u_max):

@@ -263,7 +263,7 @@ class HighGainObserver(CstrComponent):
         Var("L2", PARAMETER, eq.TABLE2["L2"], "1", "observer gain coefficient for x2"),
         Var("xhat1_0", PARAMETER, 0.0, "1", "initial estimate of x1", fixed=True),
         Var("xhat2_0", PARAMETER, 0.0, "1", "initial estimate of x2", fixed=True),
-        Var("nsub", PARAMETER, 0, "", "RK4 substeps per communication step; 0 = enough for the fast pole"),
+        Var("nsub", PARAMETER, 0, "", "RK4 substeps per communication step; 0 = automatic (RK4, or ETDRK4 when stiff)"),
         Var("scaling", PARAMETER, "paper", "", "gain scaling: paper (l_i = L_i/eps) or khalil (l1 = L1/eps^2, l2 = L2/eps)"),
         Var("y", INPUT, 0.0, "1", "measured plant output"),
         Var("u", INPUT, 0.0, "1", "control input applied to the plant"),
@@ -288,9 +288,8 @@ class HighGainObserver(CstrComponent):
         self.xhat1, self.xhat2 = self.xhat1_0, self.xhat2_0
 
     def advance(self, t, h):
-        n = eq.observer_substeps(h, self.l1, self.l2, self.nsub)
-        xh1, xh2 = eq.rk4_observer(self.xhat1, self.xhat2, self.y, self.u, self.Da, self.b, self.gamma,
-                                   self.l1, self.l2, h, n)
+        xh1, xh2 = eq.advance_observer(self.xhat1, self.xhat2, self.y, self.u, self.Da, self.b, self.gamma,
+                                       self.l1, self.l2, h, self.nsub)
         message = _non_finite(xhat1=xh1, xhat2=xh2)
         if message:
             return message
