@@ -268,8 +268,10 @@ def tasks_for(settings: CampaignSettings, draws: list[dict], done: set) -> list[
 
 
 def run_campaign(settings: CampaignSettings, out_dir: Path, fmu_dir: Path | None = None, workers: int = 1,
-                 scheduler: str | None = None, resume: bool = False, stream=sys.stderr) -> dict:
-    """Run (or complete) a campaign in out_dir; return its summary."""
+                 scheduler: str | None = None, resume: bool = False, stream=sys.stderr,
+                 worker_wait: float = 60.0) -> dict:
+    """Run (or complete) a campaign in out_dir; return its summary. On Dask, a cluster without
+    workers for worker_wait seconds stops it (ConfigError; the stored runs stay for --resume)."""
     out_dir = Path(out_dir)
     draws = draw(settings)
     if not draws:
@@ -296,7 +298,7 @@ def run_campaign(settings: CampaignSettings, out_dir: Path, fmu_dir: Path | None
         if scheduler:
             from orchestrator.cluster import run_on_dask
 
-            results = run_on_dask(scheduler, fmu, batches)
+            results = run_on_dask(scheduler, fmu, batches, worker_wait=worker_wait)
         else:
             results = _run_local(fmu, batches, workers)
         for rows in results:

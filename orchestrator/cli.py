@@ -67,6 +67,8 @@ def _parser() -> argparse.ArgumentParser:
     engine = campaign.add_mutually_exclusive_group()
     engine.add_argument("--workers", type=int, help="local worker processes (default: all cores)")
     engine.add_argument("--scheduler", help="a Dask scheduler address, e.g. tcp://127.0.0.1:8786")
+    campaign.add_argument("--worker-wait", type=float, default=60.0, metavar="S",
+                          help="with --scheduler: stop (resumable) after S seconds without any worker (default 60)")
     campaign.add_argument("--resume", action="store_true", help="complete the interrupted campaign in --out")
     campaign.add_argument("--fmu-dir", type=Path, help="folder of the FMUs (default build/fmus; built when missing)")
     campaign.add_argument("--out", type=Path, required=True, help="folder for campaign.sqlite, runs.csv, report")
@@ -294,6 +296,8 @@ def _campaign(args: argparse.Namespace) -> int:
                                                   Path.cwd(), k))
         overrides["controllers"] = (*tuned, *DEFAULT_CONTROLLERS)
     settings = CampaignSettings.from_toml(args.config, **overrides) if args.config else CampaignSettings(**overrides)
+    if not 0.0 < args.worker_wait < float("inf"):
+        raise ConfigError(f"--worker-wait {args.worker_wait:g} must be a positive number of seconds")
     prepare_fmus(args.fmu_dir)
     workers = args.workers or len(os.sched_getaffinity(0))
     engine = f"Dask at {args.scheduler}" if args.scheduler else f"{workers} local worker(s)"
@@ -303,7 +307,7 @@ def _campaign(args: argparse.Namespace) -> int:
           f"on {engine}", file=sys.stderr)
     try:
         summary = run_campaign(settings, args.out, fmu_dir=args.fmu_dir, workers=workers, scheduler=args.scheduler,
-                               resume=args.resume)
+                               resume=args.resume, worker_wait=args.worker_wait)
     except KeyboardInterrupt:
         print(f"orchestrator campaign: interrupted; finished runs are stored in {args.out / 'campaign.sqlite'}, "
               f"complete them with --resume", file=sys.stderr)

@@ -2,13 +2,15 @@
 
 A WorkerPlugin loads the FMU set once per worker (and again on a restarted worker); batches go
 out with client.map and come back as they finish. When a worker dies, the scheduler reschedules
-its unfinished batches on the others; the store's INSERT OR IGNORE keeps every run once.
+its unfinished batches on the others; the store's INSERT OR IGNORE keeps every run once. When
+every worker is gone, the campaign stops after a grace period instead of waiting forever.
 """
 from __future__ import annotations
 
+import time
 from typing import Iterator
 
-from distributed import Client, KilledWorker, WorkerPlugin, as_completed
+from distributed import Client, KilledWorker, WorkerPlugin, wait
 
 from orchestrator.campaign import failed_row, run_batch, worker_state
 from orchestrator.system import ConfigError
@@ -26,11 +28,15 @@ class FMUPlugin(WorkerPlugin):
         worker_state(self.fmu_dir)
 
 
-def run_on_dask(address: str, fmu_dir: str, batches: list[list[dict]], timeout: float = 20.0) -> Iterator[list[dict]]:
+def run_on_dask(address: str, fmu_dir: str, batches: list[list[dict]], timeout: float = 20.0,
+                worker_wait: float = 60.0) -> Iterator[list[dict]]:
     """Yield the rows of each batch as it finishes on the cluster at `address`.
 
     A finished batch is released at once, so a worker that dies later costs no recomputation;
     a batch whose runs kill worker after worker (Dask's KilledWorker) comes back as failed rows.
+    A cluster left without any worker for `worker_wait` seconds ends the campaign with a
+    ConfigError (the batches yielded so far are stored; `--resume` completes the rest), where
+    Dask alone would wait for a worker forever.
     """
     try:
         client = Client(address, timeout=timeout)
@@ -40,15 +46,31 @@ def run_on_dask(address: str, fmu_dir: str, batches: list[list[dict]], timeout: 
         client.register_plugin(FMUPlugin(fmu_dir))
         futures = client.map(run_batch, [fmu_dir] * len(batches), batches, pure=False)
         batch_of = {future.key: batch for future, batch in zip(futures, batches)}
-        completed = as_completed(futures)
-        del futures  # as_completed holds them until each is done; then they are released
-        for future in completed:
+        pending, without_workers = set(futures), None
+        del futures
+        while pending:
             try:
-                rows = future.result()
-            except KilledWorker as error:
-                rows = [failed_row(task, f"the worker running this batch died repeatedly: {error}")
-                        for task in batch_of[future.key]]
-            future.release()
-            yield rows
+                done, pending = wait(pending, timeout=1.0, return_when="FIRST_COMPLETED")
+            except TimeoutError:
+                done = set()
+            if not done:
+                if client.nthreads():
+                    without_workers = None
+                    continue
+                without_workers = without_workers or time.monotonic()
+                if time.monotonic() - without_workers >= worker_wait:
+                    runs = sum(len(batch_of[f.key]) for f in pending)
+                    raise ConfigError(f"--scheduler {address}: no worker for {worker_wait:g} s with {runs} runs "
+                                      f"still to do; the runs done so far are stored: start workers and run the "
+                                      f"campaign again with --resume")
+                continue
+            for future in done:
+                try:
+                    rows = future.result()
+                except KilledWorker as error:
+                    rows = [failed_row(task, f"the worker running this batch died repeatedly: {error}")
+                            for task in batch_of[future.key]]
+                future.release()
+                yield rows
     finally:
         client.close()

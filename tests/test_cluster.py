@@ -302,3 +302,58 @@ def test_campaign_survives_a_worker_killed_for_good_mid_campaign(cluster, fmu_di
     _assert_same_rows(got, want, f"Dask with {victim} killed at {killed_at:.1f} s ({before_kill}/{total} stored; "
                                  f"campaign {elapsed:.1f} s) vs serial local engine")
     assert all(r[m] is not None for r in got for m in METRICS if m not in ("overshoot", "settling_time"))
+
+
+def test_a_cluster_left_without_workers_stops_the_campaign_and_resume_completes_it(fmu_dir, tmp_path):
+    """Every worker gone for good: instead of waiting forever the campaign stops after
+    --worker-wait with one line and status 2, the runs done so far stay stored, and --resume on
+    a new worker completes the campaign with the local engine's rows."""
+    runs = 6
+    config = tmp_path / "campaign.toml"
+    config.write_text(f"[campaign]\nruns = {runs}\nstop = 5.0\nbatch = 1\n")
+    out, log = tmp_path / "dask", tmp_path / "cli.log"
+    db = out / "campaign.sqlite"
+
+    def stored() -> int:
+        try:
+            with closing(sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=1)) as connection:
+                return connection.execute("SELECT count(*) FROM runs").fetchone()[0]
+        except sqlite3.OperationalError:
+            return 0
+
+    with _dask_cluster(tmp_path / "cluster", {"solo": 1}) as solo:
+        argv = [sys.executable, "-m", "orchestrator.cli", "campaign", "--config", str(config), "--scheduler",
+                solo.address, "--fmu-dir", str(fmu_dir), "--worker-wait", "3", "--out", str(out)]
+        with open(log, "wb") as handle:
+            cli = subprocess.Popen(argv, stdout=handle, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                   cwd=tmp_path, start_new_session=True)
+        try:
+            _wait_until(lambda: db.exists() and stored() >= 1, 60, "the first stored run", solo, interval=0.05)
+            os.killpg(solo.processes["solo"].pid, signal.SIGKILL)
+            killed = time.monotonic()
+            code = cli.wait(timeout=60)
+            stopped_after = time.monotonic() - killed
+        finally:
+            if cli.poll() is None:
+                _kill_group(cli)
+        lines = [line for line in log.read_text().splitlines() if "error" in line]
+        assert code == 2, log.read_text()
+        assert len(lines) == 1 and "no worker for 3 s" in lines[0] and "--resume" in lines[0], log.read_text()
+        assert "Traceback" not in log.read_text()
+        assert 3.0 <= stopped_after < 30.0, stopped_after
+        kept = stored()
+        assert 1 <= kept < 2 * runs
+
+        # A new worker joins the same scheduler; --resume completes what is missing.
+        with open(tmp_path / "fresh.log", "wb") as handle:
+            fresh = subprocess.Popen([str(DASK), "worker", solo.address, "--nthreads", "1", "--name", "fresh",
+                                      "--host", "127.0.0.1", "--no-dashboard"], stdout=handle,
+                                     stderr=subprocess.STDOUT, cwd=tmp_path, start_new_session=True)
+        try:
+            _wait_until(lambda: "fresh" in solo.workers(), 60, "the fresh worker", solo, interval=0.2)
+            resumed = subprocess.run([*argv, "--resume"], capture_output=True, text=True, timeout=120, cwd=tmp_path)
+        finally:
+            _kill_group(fresh)
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    want = _local_reference(CampaignSettings(runs=runs, stop=5.0, batch=1), tmp_path / "local", fmu_dir)
+    _assert_same_rows(_rows(db), want, f"stopped with {kept} runs stored, then resumed on a new worker")
