@@ -206,3 +206,22 @@ def test_a_file_that_is_no_zip_is_refused(fmu_dir, tmp_path):
                               fmu_dir=fmu_dir)
     with pytest.raises(ConfigError, match="not a zip archive"):
         CoSimulation(system)
+
+
+def test_an_unconnected_input_without_start_value_is_refused(fmu_dir, tmp_path):
+    """An FMU (not ours: ours give every input a start) whose input has no start value must be
+    connected; left open, the system is refused naming the input. Connected, it runs."""
+    def drop_start(xml):
+        head, _, rest = xml.partition(b'<ScalarVariable name="dyr"')
+        body, end, tail = rest.partition(b"</ScalarVariable>")
+        return head + b'<ScalarVariable name="dyr"' + body.replace(b'start="0.0" ', b"") + end + tail
+
+    altered = _altered_fmu(fmu_dir / "FLController.fmu", tmp_path / "FLController.fmu", replace_md=drop_start)
+    components = {"signals": "Signals", "controller": str(altered), "plant": "CSTRPlant", "observer": "HighGainObserver"}
+    loop = ["signals.yr -> controller.yr", "signals.d -> plant.d", "observer.xhat1 -> controller.xhat1",
+            "observer.xhat2 -> controller.xhat2", "controller.u -> plant.u", "controller.u -> observer.u",
+            "plant.y -> observer.y"]
+    with pytest.raises(ConfigError, match=r"input controller\.dyr is not connected and has no start value"):
+        CoSimulation(_system(fmu_dir, loop, components=components))
+    with CoSimulation(_system(fmu_dir, [*loop, "signals.dyr -> controller.dyr"], components=components)) as cosim:
+        assert cosim.run().ok
