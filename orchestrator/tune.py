@@ -13,6 +13,7 @@ import math
 import multiprocessing
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -139,11 +140,13 @@ class Evaluator:
         else:
             _start_worker(spec)
 
-    def map(self, population: np.ndarray, bounds: np.ndarray) -> list[Evaluation]:
+    def submit(self, population: np.ndarray, bounds: np.ndarray) -> Callable[[], list[Evaluation]]:
+        """Start scoring a population; the returned function waits for and returns its scores.
+        (The pool works while the caller writes its checkpoint; serially, it scores on the call.)"""
         tasks = list(zip(population.tolist(), bounds.tolist()))
         if self.pool is None:
-            return [_evaluate(task) for task in tasks]
-        return self.pool.map(_evaluate, tasks, chunksize=1)  # runs differ in length: balance by run
+            return lambda: [_evaluate(task) for task in tasks]
+        return self.pool.map_async(_evaluate, tasks, chunksize=1).get  # runs differ in length: balance by run
 
     def close(self) -> None:
         global _worker
@@ -218,16 +221,24 @@ def run_tune(settings: TuneSettings, out_dir: Path, fmu_dir: Path | None = None,
     started = time.perf_counter()
     evaluator = Evaluator(spec, settings.workers)
     new_evaluations = 0
+    def submit() -> Callable[[], list[Evaluation]] | None:
+        if optimizer.done:
+            return None
+        population = optimizer.ask()
+        prune = optimizer.prune_bounds() if settings.prune else np.full(len(population), math.inf)
+        return evaluator.submit(population, prune)
+
     try:
-        while not optimizer.done:
-            population = optimizer.ask()
-            prune = optimizer.prune_bounds() if settings.prune else np.full(len(population), math.inf)
-            evaluations = evaluator.map(population, prune)
+        scores = submit()
+        while scores is not None:
+            evaluations = scores()
             optimizer.tell(np.array([e.J for e in evaluations]))
             log.append([e.to_dict() for e in evaluations])
             new_evaluations += len(evaluations)
+            state = optimizer.get_state()  # before the next ask: a resume asks the same population again
+            scores = submit()  # the workers score the next iteration while this one is written
             wall = elapsed_before + time.perf_counter() - started
-            write_json(checkpoint_path, {"settings": settings.comparable(), "optimizer": optimizer.get_state(),
+            write_json(checkpoint_path, {"settings": settings.comparable(), "optimizer": state,
                                          "evaluations": log, "wall_time_s": wall})
             progress(optimizer.nit, optimizer.best_f, optimizer.nfev, new_evaluations,
                      sum(e["status"] == "pruned" for it in log for e in it))

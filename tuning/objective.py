@@ -108,10 +108,14 @@ class Objective:
         for scenario in self.scenarios:
             done = sum(scores)
 
-            def monitor(samples, done=done):
-                if np.max(np.abs(samples["plant.y"])) > DIVERGENCE_LIMIT:
+            seen = {"row": 0, "J": 0.0}  # the monitor adds the new rows' share: each call costs O(new rows)
+
+            def monitor(samples, done=done, seen=seen):
+                new = samples[max(seen["row"] - 1, 0):]  # from the last row already counted
+                if np.max(np.abs(new["plant.y"])) > DIVERGENCE_LIMIT:
                     return f"diverged: |y| > {DIVERGENCE_LIMIT:g}"
-                partial = self.weighted(cost_terms(samples))
+                seen["row"], seen["J"] = len(samples), seen["J"] + self.weighted(cost_terms(new))
+                partial = seen["J"]  # the trapezoid sums over consecutive pieces add up
                 lower = partial if self.spec.aggregate == "worst" else (done + partial) / n
                 if lower > bound:
                     return f"pruned: partial J {lower:.6g} > bound {bound:.6g}"

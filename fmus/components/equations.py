@@ -155,23 +155,33 @@ def observer_substeps(h, l1, l2, nsub):
     return max(1, math.ceil(h * stiffness / RK4_STEP_LIMIT))
 
 
-def advance_observer(xh1, xh2, y, u, Da, b, gamma, l1, l2, h, nsub):
-    """Advance the observer over one communication step h with y and u held.
+def observer_plan(h, l1, l2, nsub):
+    """How the observer crosses a communication step h: (substeps, ETDRK4 coefficients or None).
 
     nsub > 0: RK4 with nsub substeps. Automatic (nsub = 0): RK4 when one substep is stable (the
     fast pole -(1 + l2) within RK4_STEP_LIMIT); otherwise the injection is stiff and ETDRK4
     integrates its linear part exactly, with substeps for what stays explicit (the coupling
     through l1, as observer_substeps counts it, and at most ETD_STEP long for the slow dynamics).
-    At the tuning step 0.02 that is one ETDRK4 step where RK4 needs up to 200.
+    At the tuning step 0.02 that is one ETDRK4 step where RK4 needs up to 200. A plan depends on
+    h and the gains only, so a caller keeps it while they stay.
     """
     if nsub > 0:
-        return rk4_observer(xh1, xh2, y, u, Da, b, gamma, l1, l2, h, nsub)
+        return nsub, None
     n = observer_substeps(h, l1, l2, 0)
     if n > 1:
         m = max(1, math.ceil(h / ETD_STEP), math.ceil(h * (1.0 + math.sqrt(abs(l1))) / RK4_STEP_LIMIT))
         if l2 * h / m >= 1.0:  # a pole well apart from -1: the divided differences are well conditioned
-            return etdrk4_observer(xh1, xh2, y, u, Da, b, gamma, l1, l2, etd_coefficients(l1, l2, h / m), m)
-    return rk4_observer(xh1, xh2, y, u, Da, b, gamma, l1, l2, h, n)
+            return m, etd_coefficients(l1, l2, h / m)
+    return n, None
+
+
+def advance_observer(xh1, xh2, y, u, Da, b, gamma, l1, l2, h, nsub, plan=None):
+    """Advance the observer over one communication step h with y and u held, by `plan`
+    (default: observer_plan(h, l1, l2, nsub))."""
+    n, coefficients = plan or observer_plan(h, l1, l2, nsub)
+    if coefficients is None:
+        return rk4_observer(xh1, xh2, y, u, Da, b, gamma, l1, l2, h, n)
+    return etdrk4_observer(xh1, xh2, y, u, Da, b, gamma, l1, l2, coefficients, n)
 
 
 def phi_functions(x):

@@ -244,9 +244,8 @@ class CSTRPlant(CstrComponent):
 
     def advance(self, t, h):
         x1, x2 = eq.rk4_plant(self.x1, self.x2, self.u, self.d, self.Da, self.b, self.gamma, h, self.nsub)
-        message = _non_finite(x1=x1, x2=x2)
-        if message:
-            return message
+        if x1 - x1 != 0.0 or x2 - x2 != 0.0:  # NaN or infinite
+            return _non_finite(x1=x1, x2=x2)
         self.x1, self.x2 = x1, x2
         self.y = self.measure(x2)
         return None
@@ -282,17 +281,19 @@ class HighGainObserver(CstrComponent):
         if self.gamma <= 0.0:
             return f"parameter gamma = {self.gamma!r} must be > 0"
         self.l1, self.l2 = eq.observer_gains(self.epsilon, self.L1, self.L2, self.scaling)
+        self.plan_step, self.plan = None, None  # the gains changed: plan the next step anew
         return None
 
     def initialize(self, start_time):
         self.xhat1, self.xhat2 = self.xhat1_0, self.xhat2_0
 
     def advance(self, t, h):
+        if h != self.plan_step:
+            self.plan_step, self.plan = h, eq.observer_plan(h, self.l1, self.l2, self.nsub)
         xh1, xh2 = eq.advance_observer(self.xhat1, self.xhat2, self.y, self.u, self.Da, self.b, self.gamma,
-                                       self.l1, self.l2, h, self.nsub)
-        message = _non_finite(xhat1=xh1, xhat2=xh2)
-        if message:
-            return message
+                                       self.l1, self.l2, h, self.nsub, self.plan)
+        if xh1 - xh1 != 0.0 or xh2 - xh2 != 0.0:  # NaN or infinite
+            return _non_finite(xhat1=xh1, xhat2=xh2)
         self.xhat1, self.xhat2 = xh1, xh2
         return None
 
