@@ -196,8 +196,9 @@ def _load(path: Path) -> SystemDescription:
     try:
         with zipfile.ZipFile(path) as archive:
             names = archive.namelist()
-            if escaping_entry(names) is not None:
-                raise ConfigError(f"holds the path {escaping_entry(names)!r}, which escapes the archive; refused")
+            escaping = escaping_entry(names)
+            if escaping is not None:
+                raise ConfigError(f"holds the path {escaping!r}, which escapes the archive; refused")
             if SSD_NAME not in names:
                 raise ConfigError(f"no {SSD_NAME} in the archive")
             files = {name: archive.read(name) for name in names if not name.endswith("/")}
@@ -283,7 +284,7 @@ def _bindings(element: ElementTree.Element, files: dict[str, bytes], where: str)
 
 
 def _value(parameter: ElementTree.Element, where: str) -> object:
-    (typed,) = list(parameter)[:1] or [None]
+    typed = next(iter(parameter), None)  # the one typed child: ssv:Real, ssv:Integer, ...
     kind = typed.tag.rpartition("}")[2] if typed is not None else None
     text = typed.get("value") if typed is not None else None
     try:
