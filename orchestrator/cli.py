@@ -128,16 +128,16 @@ def _system_arguments(parser: argparse.ArgumentParser) -> None:
 
 def load_system_from_args(args: argparse.Namespace) -> SystemDescription:
     """The system the arguments describe, with --set and experiment overrides applied."""
-    fmu_dir, tuned = args.fmu_dir, {}
-    if getattr(args, "tune", None) is not None:
+    fmu_dir, controller, tuned = args.fmu_dir, args.controller, {}
+    if getattr(args, "tune", None) is not None:  # a tuned design: its controller kind and gains
         from orchestrator.campaign import ControllerSpec
 
         spec = ControllerSpec.from_dict({"tune": str(args.tune)}, base=Path.cwd(), index=0)
-        args.controller, tuned = spec.kind, spec.parameters()
+        controller, tuned = spec.kind, spec.parameters()
     if args.config is not None:
         system = load_system(args.config, fmu_dir=fmu_dir)
     else:
-        system = builtin_system(args.controller, fmu_dir=fmu_dir)
+        system = builtin_system(controller, fmu_dir=fmu_dir)
     if args.config is None or args.config.suffix.lower() != ".ssp":  # an archive carries its FMUs
         prepare_fmus(fmu_dir)
     system = system.with_parameters({**tuned, **dict(parse_assignment(text) for text in args.set)})

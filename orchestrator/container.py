@@ -48,6 +48,7 @@ import zipfile
 from pathlib import Path
 
 from fmus.archive import write_zip
+from orchestrator.master import distinct_units
 from orchestrator.system import ConfigError, Connection, SystemDescription, split_name
 
 # Container output name -> "component.variable" of the loop (the built-in fl and pid systems).
@@ -95,6 +96,8 @@ def export_closed_loop_fmu(system: SystemDescription, out: Path | str, parameter
     parameter or output, a parameter that is not one (the same checks as the master's, which
     loads the system once to make them). Returns `out`.
     """
+    from fmpy.validation import validate_fmu
+
     from orchestrator.master import CoSimulation
 
     out = Path(out)
@@ -130,7 +133,7 @@ def export_closed_loop_fmu(system: SystemDescription, out: Path | str, parameter
     with tempfile.TemporaryDirectory(prefix="cstr_container_") as tmp:
         entries = _container_entries(merged, descriptions, values, fed, outputs, connections, model_name, Path(tmp))
     target = write_zip(out, entries)
-    problems = validate_container(target)
+    problems = validate_fmu(str(target))  # fmpy's: schema, names, ModelStructure, start values, units
     if problems:
         target.unlink()
         raise ConfigError(f"the exported FMU fails fmpy's validation: {problems[0]}")
@@ -158,13 +161,6 @@ def order_connections(connections: list[Connection], feedthrough: dict[str, dict
         order.extend(ready)
         graph.done(*ready)
     return [connections[i] for i in order]
-
-
-def validate_container(path: Path | str) -> list[str]:
-    """fmpy's validation of an FMU (schema, names, ModelStructure, start values, units)."""
-    from fmpy.validation import validate_fmu
-
-    return validate_fmu(str(path))
 
 
 # --- writing -------------------------------------------------------------------------------
@@ -232,12 +228,7 @@ def _container_entries(system: SystemDescription, descriptions: dict, values: di
     for index, variable in enumerate(variables, start=1):
         variable.valueReference = index
 
-    units, seen = [], set()
-    for md in descriptions.values():
-        for unit in md.unitDefinitions:
-            if unit.name not in seen:
-                seen.add(unit.name)
-                units.append(unit)
+    units = distinct_units(descriptions.values())
     output_variables = variables[:len(outputs)]
     description = ModelDescription(
         fmiVersion="2.0", modelName=model_name,

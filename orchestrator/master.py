@@ -491,6 +491,15 @@ def _coerce(component: str, variable, value):
     return value
 
 
+def distinct_units(descriptions) -> list:
+    """The unit definitions of several model descriptions, each name once (the first wins)."""
+    units: dict[str, object] = {}
+    for md in descriptions:
+        for unit in md.unitDefinitions:
+            units.setdefault(unit.name, unit)
+    return list(units.values())
+
+
 def simulate(system: SystemDescription, parameters: dict[str, object] | None = None) -> SimulationResult:
     """Load, run once and close: the convenience path for a single run."""
     with CoSimulation(system) as cosim:

@@ -61,8 +61,8 @@ def export_ssp(system: SystemDescription, out: Path | str, parameters: dict[str,
     system = system.with_parameters(parameters or {})
     with CoSimulation(system) as cosim:  # refuses a system that cannot run, naming what is wrong
         models = {instance: component.md for instance, component in cosim.components.items()}
-    fed = {(c.dst, c.input) for c in system.connections}
-    entries, sources = {}, {}
+        fed = set(cosim.fed)  # (component, input) pairs a connection feeds
+    entries, sources, source_of = {}, {}, {}
     for instance, path in system.components.items():
         key = Path(path).resolve()
         if key not in sources:
@@ -71,27 +71,23 @@ def export_ssp(system: SystemDescription, out: Path | str, parameters: dict[str,
                 target = f"resources/{instance}_{Path(path).name}"
             entries[target] = Path(path).read_bytes()
             sources[key] = target
+        source_of[instance] = sources[key]
     root = ElementTree.Element(_tag(SSD, "SystemStructureDescription"), version="1.0", name=name,
                                generationTool="cstr-cosim")
     ssd_system = ElementTree.SubElement(root, _tag(SSD, "System"), name=name)
     elements = ElementTree.SubElement(ssd_system, _tag(SSD, "Elements"))
     for instance, md in models.items():
         component = ElementTree.SubElement(elements, _tag(SSD, "Component"), name=instance, type=FMU_TYPE,
-                                           source=sources[Path(system.components[instance]).resolve()],
-                                           implementation="CoSimulation")
+                                           source=source_of[instance], implementation="CoSimulation")
         connectors = ElementTree.SubElement(component, _tag(SSD, "Connectors"))
-        values = {}
+        given, values = system.parameters.get(instance, {}), {}
         for v in md.modelVariables:
-            kind = v.causality
-            if kind == "input" and (instance, v.name) not in fed:
-                values[v.name] = (v.type, system.parameters.get(instance, {}).get(v.name, v.start))
-                continue
-            if kind not in ("input", "output", "parameter"):
-                continue
-            connector = ElementTree.SubElement(connectors, _tag(SSD, "Connector"), name=v.name, kind=kind)
-            ElementTree.SubElement(connector, _tag(SSC, v.type), **({"unit": v.unit} if v.unit else {}))
-            if kind == "parameter":
-                values[v.name] = (v.type, system.parameters.get(instance, {}).get(v.name, v.start))
+            connected = v.causality == "input" and (instance, v.name) in fed
+            if v.causality == "parameter" or (v.causality == "input" and not connected):
+                values[v.name] = (v.type, given.get(v.name, v.start))  # an open input: its start value
+            if v.causality == "output" or v.causality == "parameter" or connected:
+                connector = ElementTree.SubElement(connectors, _tag(SSD, "Connector"), name=v.name, kind=v.causality)
+                ElementTree.SubElement(connector, _tag(SSC, v.type), **({"unit": v.unit} if v.unit else {}))
         ssv = f"resources/{instance}.ssv"
         entries[ssv] = _parameter_set(instance, values)
         bindings = ElementTree.SubElement(component, _tag(SSD, "ParameterBindings"))
@@ -119,15 +115,15 @@ def export_ssp(system: SystemDescription, out: Path | str, parameters: dict[str,
 
 def _units(root: ElementTree.Element, models: dict) -> None:
     """The FMUs' unit definitions, once each, as SSP units (SI exponents, factor, offset)."""
-    units = {}
-    for md in models.values():
-        for unit in md.unitDefinitions:
-            units.setdefault(unit.name, unit.baseUnit)
+    from orchestrator.master import distinct_units
+
+    units = distinct_units(models.values())
     if not units:
         return
     table = ElementTree.Element(_tag(SSD, "Units"))
-    for unit_name, base in units.items():
-        unit = ElementTree.SubElement(table, _tag(SSC, "Unit"), name=unit_name)
+    for definition in units:
+        base = definition.baseUnit
+        unit = ElementTree.SubElement(table, _tag(SSC, "Unit"), name=definition.name)
         attributes = {}
         if base is not None:
             for key in ("kg", "m", "s", "A", "K", "mol", "cd", "rad"):
