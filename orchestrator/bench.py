@@ -25,9 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
-from orchestrator.master import CoSimulation
+from orchestrator.cosim.master import CoSimulation
 from orchestrator.reference import rk4_monolithic
-from orchestrator.system import builtin_system
+from orchestrator.systems import builtin_system
 
 TARGETS = {"master_over_floor": 1.15, "cosim_over_monolithic": 7.0, "tune_paper_budget_s": 90.0,
            "tune_speedup_vs_naive": 6.0, "campaign_parallel_efficiency": 0.9, "campaign_dask_over_pool": 0.8}
@@ -109,7 +109,6 @@ def run_tune_bench(fmu_dir: Path, iterations: int = 50, naive_evaluations: int =
     import tempfile
 
     from orchestrator.tune import Progress, TuneSettings, objective_spec, run_tune
-    from tuning.objective import Objective
 
     workers = len(os.sched_getaffinity(0))
     settings = TuneSettings(workers=workers, iterations=iterations)
@@ -146,7 +145,7 @@ def naive_evaluate(spec, theta) -> float:
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
 
-    from tuning.objective import TERMS, cost_terms
+    from orchestrator.objective import TERMS, cost_terms
 
     system = spec.system.with_parameters({**spec.fixed, **{spec.gains[n]: v for n, v in zip(spec.gains, theta)}})
     experiment = spec.experiment
@@ -209,7 +208,8 @@ def run_campaign_bench(fmu_dir: Path, runs: int = 30) -> dict:
 
     from distributed import LocalCluster
 
-    from orchestrator.campaign import DEFAULT_CONTROLLERS, CampaignSettings, run_campaign
+    from orchestrator.campaign import CampaignSettings, run_campaign
+    from orchestrator.controllers import DEFAULT_CONTROLLERS
 
     settings = CampaignSettings(runs=runs, controllers=DEFAULT_CONTROLLERS[:1])
     rates = {}

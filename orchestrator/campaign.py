@@ -16,84 +16,23 @@ import math
 import multiprocessing
 import re
 import sys
-import threading
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from fmus.components.equations import TABLE2
-from orchestrator.store import GAIN_COLUMNS, METRICS, ResultStore
-from orchestrator.system import ConfigError, builtin_system, default_fmu_dir, read_settings_table
+from orchestrator.controllers import DEFAULT_CONTROLLERS, ControllerSpec
+from orchestrator.cosim.errors import ConfigError
+from orchestrator.cosim.system import default_fmu_dir, read_settings_table
+from orchestrator.runs import TRACE_COLUMNS, run_batch, run_one, worker_state
+from orchestrator.store import METRICS, ResultStore
+from orchestrator.systems import builtin_system
 from orchestrator.tune import PLANT_BOX
 
 SAMPLERS = ("random", "lhs", "sobol", "vertices", "cases")
-TRACE_COLUMNS = ("time", "signals.yr", "plant.y", "controller.u", "plant.x1", "plant.x2", "observer.xhat1",
-                 "observer.xhat2")
-TRACE_INTERVAL = 0.05
-PID_BASELINE = {"Kp": 8.0, "Ki": 20.0, "Kd": 0.0}
 _KEYS = {"runs", "sampler", "seed", "ranges", "cases", "controllers", "stop", "step", "output_interval", "batch",
          "noise_std"}
-
-
-@dataclass(frozen=True)
-class ControllerSpec:
-    """One controller of the comparison: an HGO-FL design (kind fl) or the PID baseline."""
-
-    name: str
-    kind: str = "fl"
-    gains: dict = field(default_factory=dict)
-    tune: str | None = None  # the tune.json the gains came from
-    scaling: str | None = None
-
-    @classmethod
-    def from_dict(cls, data: dict, base: Path, index: int) -> "ControllerSpec":
-        where = f"campaign.controllers[{index}]"
-        unknown = set(data) - {"name", "kind", "gains", "tune", "scaling"}
-        if unknown:
-            raise ConfigError(f"{where}: unknown key {sorted(unknown)[0]!r}")
-        kind = data.get("kind", "fl")
-        if kind not in ("fl", "pid"):
-            raise ConfigError(f"{where}.kind = {kind!r} must be fl or pid")
-        gains = dict(data.get("gains", {}))
-        tune = data.get("tune")
-        if tune is not None:
-            path = Path(tune) if Path(tune).is_absolute() else base / tune
-            try:
-                tuned = json.loads(path.read_text())
-            except FileNotFoundError:
-                raise ConfigError(f"{where}.tune: {path} not found") from None
-            except json.JSONDecodeError as error:
-                raise ConfigError(f"{where}.tune: {path} is not JSON: {error}") from None
-            gains = {**tuned["best"], **gains}
-            kind = tuned.get("settings", {}).get("controller", kind)
-            tune = str(path)
-        expected = ("epsilon", "L1", "L2", "k_e") if kind == "fl" else ("Kp", "Ki", "Kd")
-        defaults = TABLE2 if kind == "fl" else PID_BASELINE
-        for name, value in gains.items():
-            if name not in expected:
-                raise ConfigError(f"{where}.gains.{name}: not a gain of a {kind} controller ({', '.join(expected)})")
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise ConfigError(f"{where}.gains.{name} = {value!r} must be a finite number")
-        gains = {name: float(gains.get(name, defaults[name])) for name in expected}
-        name = data.get("name") or f"{kind}-{index}"
-        return cls(name=str(name), kind=kind, gains=gains, tune=tune,
-                   scaling=data.get("scaling", "paper") if kind == "fl" else None)
-
-    def parameters(self) -> dict[str, object]:
-        """The FMU parameter values of this controller ("component.parameter")."""
-        if self.kind == "fl":
-            return {"observer.epsilon": self.gains["epsilon"], "observer.L1": self.gains["L1"],
-                    "observer.L2": self.gains["L2"], "controller.k_e": self.gains["k_e"],
-                    "observer.scaling": self.scaling}
-        return {f"controller.{k}": v for k, v in self.gains.items()}
-
-
-DEFAULT_CONTROLLERS = (
-    ControllerSpec("HGO-FL (Table 2)", "fl", dict(TABLE2), scaling="paper"),
-    ControllerSpec("PID", "pid", dict(PID_BASELINE)),
-)
 
 
 @dataclass(frozen=True)
@@ -197,59 +136,6 @@ def draw(settings: CampaignSettings) -> list[dict[str, float]]:
     return draws
 
 
-# --- running in a worker ------------------------------------------------------------------
-
-_workers = threading.local()  # a Dask worker may run several threads: each needs its own instances
-
-
-def worker_state(fmu_dir: str | None) -> dict:
-    """This thread's CoSimulation per controller kind, loaded once (the Dask worker plugin
-    and the local pool's initializer call this up front)."""
-    from orchestrator.master import CoSimulation
-
-    loaded = getattr(_workers, "loaded", None)
-    if loaded is None:
-        loaded = _workers.loaded = {}
-    if fmu_dir not in loaded:
-        loaded[fmu_dir] = {kind: CoSimulation(builtin_system(kind, fmu_dir=fmu_dir)) for kind in ("fl", "pid")}
-    return loaded[fmu_dir]
-
-
-def run_batch(fmu_dir: str | None, tasks: list[dict]) -> list[dict]:
-    """Run a batch of (controller, run) tasks; return one row per run (and its trace)."""
-    return [run_one(worker_state(fmu_dir), task) for task in tasks]
-
-
-def run_one(sims: dict, task: dict) -> dict:
-    from analysis.metrics import tracking_metrics
-    from orchestrator.system import Experiment
-
-    controller = ControllerSpec(**task["controller"])
-    cosim = sims[controller.kind]
-    experiment = Experiment(**task["experiment"])
-    parameters = {**controller.parameters(), **task["draws"]}
-    result = cosim.run(parameters, experiment)
-    row = failed_row(task, result.describe())
-    row.update(status="ok" if result.ok else "failed", reason="" if result.ok else result.describe(),
-               wall_time_s=result.wall_time_s)
-    if result.ok:
-        row.update(tracking_metrics(result.samples).as_dict())
-    every = max(1, round(TRACE_INTERVAL / experiment.output_interval))
-    trace = result.samples[::every]
-    row["trace"] = np.column_stack([trace[c] for c in TRACE_COLUMNS]).tolist() if len(trace) else []
-    return row
-
-
-def failed_row(task: dict, reason: str) -> dict:
-    """The row of a run that could not be executed at all."""
-    controller = ControllerSpec(**task["controller"])
-    return {"campaign": task["campaign"], "controller": controller.name, "run": task["run"],
-            "Da": task["draws"].get("plant.Da", 0.07), "b": task["draws"].get("plant.b", 8.0),
-            "gamma": task["draws"].get("plant.gamma", 20.0), "draws": json.dumps(task["draws"], sort_keys=True),
-            "status": "failed", "reason": reason, "wall_time_s": 0.0,
-            **{g: controller.gains.get(g) for g in GAIN_COLUMNS}, "scaling": controller.scaling}
-
-
 def _init_pool_worker(fmu_dir: str | None) -> None:
     worker_state(fmu_dir)
 
@@ -278,7 +164,7 @@ def run_campaign(settings: CampaignSettings, out_dir: Path, fmu_dir: Path | None
         raise ConfigError("the campaign draws no runs")
     # Check every controller and drawn name against the FMUs before any run.
     sims = {kind: builtin_system(kind, fmu_dir=fmu_dir) for kind in ("fl", "pid")}
-    from orchestrator.master import CoSimulation
+    from orchestrator.cosim.master import CoSimulation
 
     for controller in settings.controllers:
         with CoSimulation(sims[controller.kind]) as cosim:

@@ -12,7 +12,10 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-from orchestrator.system import ALGORITHMS, ConfigError, SystemDescription, builtin_system, default_fmu_dir, load_system
+from orchestrator.cosim.errors import ConfigError
+from orchestrator.cosim.loader import load_system
+from orchestrator.cosim.system import ALGORITHMS, SystemDescription, default_fmu_dir
+from orchestrator.systems import builtin_system
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -130,7 +133,7 @@ def load_system_from_args(args: argparse.Namespace) -> SystemDescription:
     """The system the arguments describe, with --set and experiment overrides applied."""
     fmu_dir, controller, tuned = args.fmu_dir, args.controller, {}
     if getattr(args, "tune", None) is not None:  # a tuned design: its controller kind and gains
-        from orchestrator.campaign import ControllerSpec
+        from orchestrator.controllers import ControllerSpec
 
         spec = ControllerSpec.from_dict({"tune": str(args.tune)}, base=Path.cwd(), index=0)
         controller, tuned = spec.kind, spec.parameters()
@@ -193,7 +196,7 @@ def _build(args: argparse.Namespace) -> int:
 
 
 def _simulate(args: argparse.Namespace) -> int:
-    from orchestrator.master import CoSimulation
+    from orchestrator.cosim.master import CoSimulation
     from orchestrator.outputs import write_run
 
     system = load_system_from_args(args)
@@ -284,7 +287,7 @@ def _campaign(args: argparse.Namespace) -> int:
     overrides = {key: value for key, value in (("runs", args.runs), ("sampler", args.sampler), ("seed", args.seed))
                  if value is not None}
     if args.tune:
-        from orchestrator.campaign import DEFAULT_CONTROLLERS, ControllerSpec
+        from orchestrator.controllers import DEFAULT_CONTROLLERS, ControllerSpec
 
         tuned = []
         for k, path in enumerate(args.tune):
@@ -338,7 +341,7 @@ def _report(args: argparse.Namespace) -> int:
 
 
 def _export_ssp(args: argparse.Namespace) -> int:
-    from orchestrator.ssp import export_ssp
+    from orchestrator.interop.ssp_export import export_ssp
 
     system = load_system_from_args(args)
     path = export_ssp(system, args.out)
@@ -348,7 +351,7 @@ def _export_ssp(args: argparse.Namespace) -> int:
 
 
 def _export_fmu(args: argparse.Namespace) -> int:
-    from orchestrator.container import export_closed_loop_fmu
+    from orchestrator.interop.container import export_closed_loop_fmu
 
     if args.algorithm is not None or args.output_interval is not None:
         raise ConfigError("--algorithm and --output-interval do not apply to a closed-loop FMU (its coupling is "
@@ -361,7 +364,7 @@ def _export_fmu(args: argparse.Namespace) -> int:
 
 
 def _host_env(args: argparse.Namespace) -> int:
-    from orchestrator.host_env import host_environment, shell_exports
+    from orchestrator.interop.host_env import host_environment, shell_exports
 
     variables = host_environment()
     command = args.host_command[1:] if args.host_command[:1] == ["--"] else args.host_command

@@ -12,8 +12,8 @@ from typing import Iterator
 
 from distributed import Client, KilledWorker, WorkerPlugin, wait
 
-from orchestrator.campaign import failed_row, run_batch, worker_state
-from orchestrator.system import ConfigError
+from orchestrator.cosim.errors import ConfigError
+from orchestrator.runs import failed_row, run_batch, worker_state
 
 
 class FMUPlugin(WorkerPlugin):

@@ -7,8 +7,8 @@ from pathlib import Path
 
 from analysis.metrics import TrackingMetrics, tracking_metrics
 from analysis.plots import plot_run
-from orchestrator.result import SimulationResult
-from orchestrator.system import SystemDescription
+from orchestrator.cosim.result import SimulationResult
+from orchestrator.cosim.system import SystemDescription
 
 
 def write_json(path: Path, data: dict) -> Path:

@@ -12,7 +12,7 @@ import json
 import sqlite3
 from pathlib import Path
 
-from orchestrator.system import ConfigError
+from orchestrator.cosim.errors import ConfigError
 
 METRICS = ("rmse", "mae", "max_abs_e", "rmse_after_2s", "max_abs_e_after_2s", "iae", "ise", "itae", "overshoot",
            "settling_time", "control_energy", "peak_abs_u", "estimation_error")

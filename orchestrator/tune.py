@@ -19,9 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
+from orchestrator.cosim.errors import ConfigError
+from orchestrator.cosim.system import read_settings_table
+from orchestrator.objective import DEFAULT_WEIGHTS, GAINS, TERMS, Evaluation, Objective, ObjectiveSpec, box_vertices
 from orchestrator.outputs import write_json, write_run
-from orchestrator.system import ConfigError, builtin_system, read_settings_table
-from tuning.objective import DEFAULT_WEIGHTS, GAINS, TERMS, Evaluation, Objective, ObjectiveSpec, box_vertices
+from orchestrator.systems import builtin_system
 
 OPTIMIZERS = ("gwo", "pso", "ga")
 ROBUST = ("nominal", "worst", "mean")
@@ -294,8 +296,8 @@ def _pruning_figures(flat: list[dict], spec: ObjectiveSpec, enabled: bool) -> di
 
 def _fine_run(settings: TuneSettings, spec: ObjectiveSpec, best: dict, out_dir: Path) -> dict:
     """Re-simulate the best design at the fine step; write its result and figures."""
-    from orchestrator.master import CoSimulation
-    from tuning.objective import cost_terms
+    from orchestrator.cosim.master import CoSimulation
+    from orchestrator.objective import cost_terms
 
     system = spec.system.with_parameters({**spec.fixed, **{spec.gains[n]: v for n, v in best.items()}})
     system = replace(system, experiment=replace(system.experiment, step=settings.fine_step,

@@ -1,4 +1,4 @@
-"""The suite's FMUs run in a plain C host, given the environment from orchestrator.host_env.
+"""The suite's FMUs run in a plain C host, given the environment from orchestrator.interop.host_env.
 
 tests/c_host/fmi2_host.c is a minimal FMI 2.0 co-simulation importer (dlopen, fmi2Instantiate,
 start values in initialization mode, fixed steps, fmi2GetReal, a CSV line per step). It is
@@ -23,8 +23,8 @@ import numpy as np
 import pytest
 from fmpy import read_model_description, simulate_fmu
 
-from orchestrator.host_env import host_environment, shared_libpython, shell_exports
-from orchestrator.system import ConfigError
+from orchestrator.cosim.errors import ConfigError
+from orchestrator.interop.host_env import host_environment, shared_libpython, shell_exports
 
 HOST_SOURCE = Path(__file__).parent / "c_host" / "fmi2_host.c"
 STOP, STEP = 2.0, 0.001
@@ -215,7 +215,7 @@ def test_orchestrator_host_env_runs_the_host(host, extracted):
     assert missing.returncode == 2 and "cannot run 'no-such-host'" in missing.stderr
 
 
-# --- orchestrator.host_env -------------------------------------------------------------------
+# --- orchestrator.interop.host_env--------------------------------------------------------------
 
 def test_ld_preload_is_this_interpreters_libpython():
     library = Path(host_environment()["LD_PRELOAD"].split()[0])

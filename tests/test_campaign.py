@@ -10,10 +10,10 @@ import time
 import numpy as np
 import pytest
 
-from orchestrator.campaign import CampaignSettings, ControllerSpec, draw, run_campaign
+from orchestrator.campaign import CampaignSettings, draw, run_campaign
+from orchestrator.controllers import ControllerSpec
 from orchestrator.reference import solve_reference
 from orchestrator.store import COLUMNS
-from orchestrator.system import ConfigError
 
 SHORT = dict(runs=4, stop=3.0)
 REQUIRED = ["controller", "run", "Da", "b", "gamma", "status", "rmse", "mae", "max_abs_e", "rmse_after_2s",

@@ -22,7 +22,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
-from distributed import Client, get_task_stream  # declared dependency: missing means fail, not skip
+from distributed import (  # declared dependency: missing means fail, not skip
+    Client,
+    get_task_stream,
+)
 
 from orchestrator.campaign import CampaignSettings, run_campaign
 from orchestrator.store import COLUMNS, METRICS

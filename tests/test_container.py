@@ -1,4 +1,4 @@
-"""The whole loop as one FMU (orchestrator.container): its interface, its coupling, its
+"""The whole loop as one FMU (orchestrator.interop.container): its interface, its coupling, its
 agreement with the master, its parameters from the outside, and the same FMU in libcosim.
 
 What the container computes is established three ways:
@@ -59,8 +59,8 @@ def _container_run(path, start_values=None, stop=STOP, interval=INTERVAL, output
 
 
 def _master_run(system, parameters, step, algorithm, stop=STOP):
-    from orchestrator.master import CoSimulation
-    from orchestrator.system import Experiment
+    from orchestrator.cosim.master import CoSimulation
+    from orchestrator.cosim.system import Experiment
 
     with CoSimulation(system) as cosim:
         result = cosim.run(parameters, Experiment(0.0, stop, step, INTERVAL, algorithm))
@@ -142,7 +142,7 @@ def replay_container(path, start_values, stop, tmp_path):
 
 @pytest.fixture(scope="module")
 def fl_system(fmu_dir):
-    from orchestrator.system import builtin_system
+    from orchestrator.systems import builtin_system
 
     return builtin_system("fl", fmu_dir=fmu_dir)
 
@@ -150,7 +150,7 @@ def fl_system(fmu_dir):
 @pytest.fixture(scope="module")
 def exported(fl_system, tmp_path_factory):
     """step -> the FL loop with the TUNED values exported at that fixed step."""
-    from orchestrator.container import export_closed_loop_fmu
+    from orchestrator.interop.container import export_closed_loop_fmu
 
     out, cache = tmp_path_factory.mktemp("container"), {}
 
@@ -223,7 +223,7 @@ def test_model_description_promises_the_loop_interface(exported, fl_system):
 
 
 def test_export_is_deterministic_and_orders_feedthrough_connections(fl_system, tmp_path):
-    from orchestrator.container import export_closed_loop_fmu, order_connections
+    from orchestrator.interop.container import export_closed_loop_fmu, order_connections
 
     first = export_closed_loop_fmu(fl_system, tmp_path / "a.fmu", TUNED)
     second = export_closed_loop_fmu(fl_system, tmp_path / "b.fmu", TUNED)
@@ -329,8 +329,8 @@ def test_libcosim_runs_the_container_like_fmpy(exported, runs, tmp_path):
 def test_pid_loop_exports_with_its_gains(fmu_dir, tmp_path):
     from fmpy import read_model_description
 
-    from orchestrator.container import export_closed_loop_fmu
-    from orchestrator.system import builtin_system
+    from orchestrator.interop.container import export_closed_loop_fmu
+    from orchestrator.systems import builtin_system
 
     system = builtin_system("pid", fmu_dir=fmu_dir)
     gains = {"controller.Kp": 6.0, "controller.Ki": 15.0, "controller.anti_windup": False}
@@ -363,8 +363,8 @@ def test_pid_loop_exports_with_its_gains(fmu_dir, tmp_path):
     (lambda s: {"out": "ClosedLoop.zip"}, ["ClosedLoop.zip", ".fmu"]),
 ])
 def test_bad_input_is_a_config_error_naming_it(fl_system, tmp_path, change, words):
-    from orchestrator.container import export_closed_loop_fmu
-    from orchestrator.system import ConfigError
+    from orchestrator.cosim.errors import ConfigError
+    from orchestrator.interop.container import export_closed_loop_fmu
 
     arguments = {"system": fl_system, "out": tmp_path / "ClosedLoop.fmu", **change(fl_system)}
     arguments["out"] = tmp_path / arguments["out"]
@@ -380,8 +380,9 @@ def test_a_system_read_from_an_ssp_exports_the_same_interface(fl_system, exporte
     """`--config loop.ssp` systems (FMUs extracted from the archive) export like the built-in one."""
     from fmpy import read_model_description
 
-    from orchestrator.container import export_closed_loop_fmu
-    from orchestrator.ssp import export_ssp, load_ssp
+    from orchestrator.cosim.ssp import load_ssp
+    from orchestrator.interop.container import export_closed_loop_fmu
+    from orchestrator.interop.ssp_export import export_ssp
 
     system = load_ssp(export_ssp(fl_system, tmp_path / "loop.ssp", TUNED))
     path = export_closed_loop_fmu(system, tmp_path / "FromSSP.fmu")

@@ -10,7 +10,7 @@ from fmpy.validation import validate_fmu
 from scipy.integrate import solve_ivp
 
 from fmus.build import FMU_NAMES, build_all, fmu_guid
-from orchestrator.master import Component
+from orchestrator.cosim.master import Component
 
 
 @pytest.mark.parametrize("name", FMU_NAMES)
@@ -174,8 +174,8 @@ def test_two_versions_of_the_model_do_not_shadow_each_other(fmu_dir, tmp_path, m
     import shutil
 
     import fmus.build as build
-    from orchestrator.master import CoSimulation
-    from orchestrator.system import system_from_dict
+    from orchestrator.cosim.master import CoSimulation
+    from orchestrator.cosim.system import system_from_dict
 
     modified = tmp_path / "components"
     shutil.copytree(build.COMPONENTS_DIR, modified, ignore=shutil.ignore_patterns("__pycache__"))

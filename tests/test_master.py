@@ -6,9 +6,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from orchestrator.master import CoSimulation
+from orchestrator.cosim.errors import ConfigError
+from orchestrator.cosim.master import CoSimulation
+from orchestrator.cosim.system import system_from_dict
 from orchestrator.reference import solve_reference
-from orchestrator.system import ConfigError, builtin_system, system_from_dict
+from orchestrator.systems import builtin_system
 
 
 @pytest.fixture(scope="module")
@@ -68,8 +70,8 @@ def test_runs_with_other_parameters_in_between_are_identical(paper):
 FRESH = """
 import sys, numpy as np
 from dataclasses import replace
-from orchestrator.master import CoSimulation
-from orchestrator.system import builtin_system
+from orchestrator.cosim.master import CoSimulation
+from orchestrator.systems import builtin_system
 system = builtin_system("fl", fmu_dir=sys.argv[1])
 with CoSimulation(system) as cosim:
     r = cosim.run({"plant.Da": float(sys.argv[2])}, experiment=replace(system.experiment, stop=2.0))

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 import tuning
-from tuning import OptimizeResult, Optimizer, make_optimizer, minimize
+from tuning import Optimizer, OptimizeResult, make_optimizer, minimize
 from tuning.benchmarks import FUNCTIONS, INSTANCE_SALT, compare_gwo, shifted
 from tuning.gwo import GreyWolfOptimizer, best_three
 from tuning.pso import ParticleSwarmOptimizer

@@ -8,8 +8,17 @@ import numpy as np
 import pytest
 
 from fmus.components.equations import NOMINAL, TABLE2, arrhenius, fl_control, observer_gains, observer_rhs, plant_rhs
-from tuning.robust import (DEFAULT_BOX, LoopGains, certify, characteristic_polynomial, closed_loop_equilibrium,
-                           closed_loop_jacobian, error_gain_perturbation, kharitonov, routh_hurwitz)
+from tuning.robust import (
+    DEFAULT_BOX,
+    LoopGains,
+    certify,
+    characteristic_polynomial,
+    closed_loop_equilibrium,
+    closed_loop_jacobian,
+    error_gain_perturbation,
+    kharitonov,
+    routh_hurwitz,
+)
 
 NOM = (NOMINAL["Da"], NOMINAL["b"], NOMINAL["gamma"])
 

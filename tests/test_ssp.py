@@ -23,9 +23,13 @@ import numpy as np
 import pytest
 
 from orchestrator.cli import main
-from orchestrator.master import CoSimulation
-from orchestrator.ssp import export_ssp, schema_errors
-from orchestrator.system import ConfigError, Experiment, builtin_system, load_system
+from orchestrator.cosim.errors import ConfigError
+from orchestrator.cosim.loader import load_system
+from orchestrator.cosim.master import CoSimulation
+from orchestrator.cosim.ssp import schema_errors
+from orchestrator.cosim.system import Experiment
+from orchestrator.interop.ssp_export import export_ssp
+from orchestrator.systems import builtin_system
 
 NS = 1_000_000_000
 STOP = 5.0

@@ -11,10 +11,11 @@ import numpy as np
 import pytest
 from scipy.stats import spearmanr
 
+from orchestrator.cosim.errors import ConfigError
+from orchestrator.objective import GAINS, Objective, ObjectiveSpec, box_vertices, cost_terms
 from orchestrator.reference import solve_reference
-from orchestrator.system import ConfigError, builtin_system
+from orchestrator.systems import builtin_system
 from orchestrator.tune import TuneSettings, objective_spec, run_tune
-from tuning.objective import GAINS, Objective, ObjectiveSpec, box_vertices, cost_terms
 
 TABLE2 = [0.1, 10.0, 199.82, 10.0]
 

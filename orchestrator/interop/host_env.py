@@ -32,7 +32,7 @@ import sysconfig
 from collections.abc import Mapping
 from pathlib import Path
 
-from orchestrator.system import ConfigError
+from orchestrator.cosim.errors import ConfigError
 
 __all__ = ["host_environment", "shell_exports", "shared_libpython"]
 

@@ -16,8 +16,9 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from orchestrator.master import CoSimulation
-from orchestrator.system import ConfigError, Experiment, SystemDescription
+from orchestrator.cosim.errors import ConfigError
+from orchestrator.cosim.master import CoSimulation
+from orchestrator.cosim.system import Experiment, SystemDescription
 
 # Tuned vector -> FMU parameter, per controller (Algorithm 1: theta = [epsilon, L1, L2, k_e]).
 GAINS = {

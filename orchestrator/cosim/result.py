@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from orchestrator.system import Experiment
+from orchestrator.cosim.system import Experiment
 
 
 @dataclass

@@ -25,13 +25,19 @@ from typing import Callable
 import numpy as np
 from fmpy import extract, read_model_description
 from fmpy.fmi1 import calloc, free
-from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+from fmpy.fmi2 import (
+    FMU2Slave,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+)
 from fmpy.logging import addLoggerProxy
 
 from fmus.archive import escaping_entry
-from orchestrator.result import SimulationResult
-from orchestrator.system import ConfigError, Experiment, SystemDescription, split_name
+from orchestrator.cosim.errors import ConfigError
+from orchestrator.cosim.result import SimulationResult
+from orchestrator.cosim.system import Experiment, SystemDescription, split_name
 
 _STATUS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
 _SETTERS = {"Real": "setReal", "Integer": "setInteger", "Boolean": "setBoolean", "String": "setString"}

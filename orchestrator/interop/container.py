@@ -48,8 +48,9 @@ import zipfile
 from pathlib import Path
 
 from fmus.archive import write_zip
-from orchestrator.master import distinct_units
-from orchestrator.system import ConfigError, Connection, SystemDescription, split_name
+from orchestrator.cosim.errors import ConfigError
+from orchestrator.cosim.master import distinct_units
+from orchestrator.cosim.system import Connection, SystemDescription, split_name
 
 # Container output name -> "component.variable" of the loop (the built-in fl and pid systems).
 OUTPUTS = {
@@ -98,7 +99,7 @@ def export_closed_loop_fmu(system: SystemDescription, out: Path | str, parameter
     """
     from fmpy.validation import validate_fmu
 
-    from orchestrator.master import CoSimulation
+    from orchestrator.cosim.master import CoSimulation
 
     out = Path(out)
     if out.suffix != ".fmu":
@@ -179,9 +180,16 @@ def _container_entries(system: SystemDescription, descriptions: dict, values: di
     nested FMUs extracted under resources/<instance>/, the container binaries."""
     from fmpy import container_fmu
     from fmpy.container_fmu import Configuration, write_configuration
-    from fmpy.container_fmu.config import Component, Connection as ContainerConnection
-    from fmpy.model_description import (CoSimulation, DefaultExperiment, ModelDescription, ModelVariable, Unknown,
-                                        write_model_description)
+    from fmpy.container_fmu.config import Component
+    from fmpy.container_fmu.config import Connection as ContainerConnection
+    from fmpy.model_description import (
+        CoSimulation,
+        DefaultExperiment,
+        ModelDescription,
+        ModelVariable,
+        Unknown,
+        write_model_description,
+    )
 
     experiment = system.experiment
     # Each nested FMU under the name of its instance (fmpy names the folder after the file).

@@ -16,16 +16,13 @@ from __future__ import annotations
 import math
 import tomllib
 from dataclasses import dataclass, field, replace
-from importlib import resources
 from pathlib import Path
+
+from orchestrator.cosim.errors import ConfigError
 
 ALGORITHMS = ("gauss-seidel", "jacobi")
 _TOP_KEYS = {"components", "connections", "parameters", "experiment", "record", "fmu_dir"}
 _EXPERIMENT_KEYS = {"start", "stop", "step", "output_interval", "algorithm"}
-
-
-class ConfigError(ValueError):
-    """A system description or experiment setting that cannot be used; the message names it."""
 
 
 @dataclass(frozen=True)
@@ -141,21 +138,6 @@ def read_settings_table(path: Path | str, name: str, keys: set[str]) -> dict:
     return table
 
 
-def load_system(path: Path | str, fmu_dir: Path | str | None = None) -> SystemDescription:
-    """Read a system description: TOML, whose FMU names resolve in fmu_dir (or the file's fmu_dir
-    key), or an SSP archive (.ssp), which carries its FMUs."""
-    path = Path(path)
-    if path.suffix.lower() == ".ssp":
-        from orchestrator.ssp import load_ssp
-
-        return load_ssp(path)
-    data = read_toml(path)
-    try:
-        return system_from_dict(data, base=path.parent, fmu_dir=fmu_dir, source=str(path))
-    except ConfigError as error:
-        raise ConfigError(f"{path}: {error}") from None
-
-
 def system_from_dict(data: dict, base: Path, fmu_dir: Path | str | None = None,
                      source: str = "<dict>") -> SystemDescription:
     """Build a SystemDescription from parsed TOML, checking keys and shapes."""
@@ -207,12 +189,3 @@ def _resolve_fmu(fmu: str, base: Path, fmu_dir: Path) -> Path:
 def default_fmu_dir() -> Path:
     """Where `orchestrator build` puts the FMUs by default: ./build/fmus."""
     return Path("build") / "fmus"
-
-
-def builtin_system(controller: str = "fl", fmu_dir: Path | str | None = None) -> SystemDescription:
-    """The paper's closed loop: signals, FL controller (or PID on y), plant, observer."""
-    names = {"fl": "paper_loop.toml", "pid": "pid_loop.toml"}
-    if controller not in names:
-        raise ConfigError(f"unknown controller {controller!r}; choose fl or pid")
-    text = resources.files("orchestrator").joinpath("systems", names[controller]).read_text()
-    return system_from_dict(tomllib.loads(text), base=Path.cwd(), fmu_dir=fmu_dir, source=f"<built-in {controller}>")

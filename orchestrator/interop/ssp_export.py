@@ -1,0 +1,132 @@
+"""SSP 1.0 export of a system, for other FMI tools (libcosim, fmpy.simulate_ssp, ...).
+
+An exported .ssp holds
+- SystemStructure.ssd: one system with a component per instance (its connectors: the
+  connected inputs, every output and every parameter, typed and with units), the connections,
+  a DefaultExperiment with the Open Simulation Platform's fixed-step annotation (libcosim reads
+  its step from it) and ours (output interval, coupling algorithm);
+- resources/<FMU>.fmu: the FMUs themselves;
+- resources/<instance>.ssv: one parameter set per instance with every parameter's value (the
+  system's values over the FMU's start values), bound to it by a ParameterBinding.
+
+`orchestrator.cosim.ssp` reads such archives back.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from xml.etree import ElementTree
+
+from fmus.archive import write_zip
+from orchestrator.cosim.errors import ConfigError
+from orchestrator.cosim.master import CoSimulation, distinct_units
+from orchestrator.cosim.ssp import FMU_TYPE, OSP, OSP_TYPE, OUR_TYPE, OURS, SSC, SSD, SSD_NAME, SSV, tag
+from orchestrator.cosim.system import SystemDescription
+
+
+def export_ssp(system: SystemDescription, out: Path | str, parameters: dict[str, object] | None = None,
+               name: str = "CSTRClosedLoop") -> Path:
+    """Write `system` (with "component.parameter" overrides) as an SSP 1.0 archive at `out`.
+
+    The system is first built by the master, so an archive is only written for a system that
+    runs here: every name, type, connection and parameter value is checked against the FMUs.
+    """
+    out = Path(out)
+    if out.suffix != ".ssp":
+        raise ConfigError(f"{out}: an SSP archive's name must end in .ssp")
+    system = system.with_parameters(parameters or {})
+    with CoSimulation(system) as cosim:  # refuses a system that cannot run, naming what is wrong
+        models = {instance: component.md for instance, component in cosim.components.items()}
+        fed = set(cosim.fed)  # (component, input) pairs a connection feeds
+    entries, sources, source_of = {}, {}, {}
+    for instance, path in system.components.items():
+        key = Path(path).resolve()
+        if key not in sources:
+            target = f"resources/{Path(path).name}"
+            if target in entries:
+                target = f"resources/{instance}_{Path(path).name}"
+            entries[target] = Path(path).read_bytes()
+            sources[key] = target
+        source_of[instance] = sources[key]
+    root = ElementTree.Element(tag(SSD, "SystemStructureDescription"), version="1.0", name=name,
+                               generationTool="cstr-cosim")
+    ssd_system = ElementTree.SubElement(root, tag(SSD, "System"), name=name)
+    elements = ElementTree.SubElement(ssd_system, tag(SSD, "Elements"))
+    for instance, md in models.items():
+        component = ElementTree.SubElement(elements, tag(SSD, "Component"), name=instance, type=FMU_TYPE,
+                                           source=source_of[instance], implementation="CoSimulation")
+        connectors = ElementTree.SubElement(component, tag(SSD, "Connectors"))
+        given, values = system.parameters.get(instance, {}), {}
+        for v in md.modelVariables:
+            connected = v.causality == "input" and (instance, v.name) in fed
+            if v.causality == "parameter" or (v.causality == "input" and not connected):
+                values[v.name] = (v.type, given.get(v.name, v.start))  # an open input: its start value
+            if v.causality == "output" or v.causality == "parameter" or connected:
+                connector = ElementTree.SubElement(connectors, tag(SSD, "Connector"), name=v.name, kind=v.causality)
+                ElementTree.SubElement(connector, tag(SSC, v.type), **({"unit": v.unit} if v.unit else {}))
+        ssv = f"resources/{instance}.ssv"
+        entries[ssv] = _parameter_set(instance, values)
+        bindings = ElementTree.SubElement(component, tag(SSD, "ParameterBindings"))
+        ElementTree.SubElement(bindings, tag(SSD, "ParameterBinding"), type="application/x-ssp-parameter-set",
+                               source=ssv)
+    connections = ElementTree.SubElement(ssd_system, tag(SSD, "Connections"))
+    for c in system.connections:
+        ElementTree.SubElement(connections, tag(SSD, "Connection"), startElement=c.src, startConnector=c.output,
+                               endElement=c.dst, endConnector=c.input)
+    _units(root, models)
+    experiment = system.experiment
+    default = ElementTree.SubElement(root, tag(SSD, "DefaultExperiment"), startTime=repr(float(experiment.start)),
+                                     stopTime=repr(float(experiment.stop)))
+    annotations = ElementTree.SubElement(default, tag(SSD, "Annotations"))
+    osp = ElementTree.SubElement(annotations, tag(SSC, "Annotation"), type=OSP_TYPE)
+    algorithm = ElementTree.SubElement(osp, tag(OSP, "Algorithm"))
+    ElementTree.SubElement(algorithm, tag(OSP, "FixedStepAlgorithm"), baseStepSize=repr(float(experiment.step)))
+    ours = ElementTree.SubElement(annotations, tag(SSC, "Annotation"), type=OUR_TYPE)
+    ElementTree.SubElement(ours, tag(OURS, "Experiment"), step=repr(float(experiment.step)),
+                           outputInterval=repr(float(experiment.output_interval)), algorithm=experiment.algorithm)
+    entries[SSD_NAME] = _xml(root)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    return write_zip(out, entries)
+
+
+def _units(root: ElementTree.Element, models: dict) -> None:
+    """The FMUs' unit definitions, once each, as SSP units (SI exponents, factor, offset)."""
+    units = distinct_units(models.values())
+    if not units:
+        return
+    table = ElementTree.Element(tag(SSD, "Units"))
+    for definition in units:
+        base = definition.baseUnit
+        unit = ElementTree.SubElement(table, tag(SSC, "Unit"), name=definition.name)
+        attributes = {}
+        if base is not None:
+            for key in ("kg", "m", "s", "A", "K", "mol", "cd", "rad"):
+                if getattr(base, key):
+                    attributes[key] = str(getattr(base, key))
+            if base.factor != 1.0:
+                attributes["factor"] = repr(float(base.factor))
+            if base.offset != 0.0:
+                attributes["offset"] = repr(float(base.offset))
+        ElementTree.SubElement(unit, tag(SSC, "BaseUnit"), **attributes)
+    root.insert(1, table)  # after System, before DefaultExperiment, as the schema orders them
+
+
+def _parameter_set(name: str, values: dict[str, tuple[str, object]]) -> bytes:
+    root = ElementTree.Element(tag(SSV, "ParameterSet"), version="1.0", name=name)
+    parameters = ElementTree.SubElement(root, tag(SSV, "Parameters"))
+    for variable, (kind, value) in values.items():
+        parameter = ElementTree.SubElement(parameters, tag(SSV, "Parameter"), name=variable)
+        ElementTree.SubElement(parameter, tag(SSV, kind), value=_text(kind, value))
+    return _xml(root)
+
+
+def _text(kind: str, value: object) -> str:
+    if kind == "Real":
+        return repr(float(value))
+    if kind == "Boolean":
+        return "true" if value in (True, "true", "1", 1) else "false"
+    return str(value if value is not None else "")
+
+
+def _xml(root: ElementTree.Element) -> bytes:
+    ElementTree.indent(root)
+    return ElementTree.tostring(root, encoding="UTF-8", xml_declaration=True) + b"\n"

@@ -1,0 +1,67 @@
+"""Campaign runs inside a worker: the worker's loaded FMUs, a batch of runs, one row per run.
+
+Both engines (the local process pool in `orchestrator.campaign`, the Dask cluster in
+`orchestrator.cluster`) run batches through these functions, so a run gives the same row on either.
+"""
+from __future__ import annotations
+
+import json
+import threading
+
+import numpy as np
+
+from analysis.metrics import tracking_metrics
+from orchestrator.controllers import ControllerSpec
+from orchestrator.cosim.master import CoSimulation
+from orchestrator.cosim.system import Experiment
+from orchestrator.store import GAIN_COLUMNS
+from orchestrator.systems import builtin_system
+
+TRACE_COLUMNS = ("time", "signals.yr", "plant.y", "controller.u", "plant.x1", "plant.x2", "observer.xhat1",
+                 "observer.xhat2")
+TRACE_INTERVAL = 0.05
+
+_workers = threading.local()  # a Dask worker may run several threads: each needs its own instances
+
+
+def worker_state(fmu_dir: str | None) -> dict:
+    """This thread's CoSimulation per controller kind, loaded once (the Dask worker plugin
+    and the local pool's initializer call this up front)."""
+    loaded = getattr(_workers, "loaded", None)
+    if loaded is None:
+        loaded = _workers.loaded = {}
+    if fmu_dir not in loaded:
+        loaded[fmu_dir] = {kind: CoSimulation(builtin_system(kind, fmu_dir=fmu_dir)) for kind in ("fl", "pid")}
+    return loaded[fmu_dir]
+
+
+def run_batch(fmu_dir: str | None, tasks: list[dict]) -> list[dict]:
+    """Run a batch of (controller, run) tasks; return one row per run (and its trace)."""
+    return [run_one(worker_state(fmu_dir), task) for task in tasks]
+
+
+def run_one(sims: dict, task: dict) -> dict:
+    controller = ControllerSpec(**task["controller"])
+    cosim = sims[controller.kind]
+    experiment = Experiment(**task["experiment"])
+    parameters = {**controller.parameters(), **task["draws"]}
+    result = cosim.run(parameters, experiment)
+    row = failed_row(task, result.describe())
+    row.update(status="ok" if result.ok else "failed", reason="" if result.ok else result.describe(),
+               wall_time_s=result.wall_time_s)
+    if result.ok:
+        row.update(tracking_metrics(result.samples).as_dict())
+    every = max(1, round(TRACE_INTERVAL / experiment.output_interval))
+    trace = result.samples[::every]
+    row["trace"] = np.column_stack([trace[c] for c in TRACE_COLUMNS]).tolist() if len(trace) else []
+    return row
+
+
+def failed_row(task: dict, reason: str) -> dict:
+    """The row of a run that could not be executed at all."""
+    controller = ControllerSpec(**task["controller"])
+    return {"campaign": task["campaign"], "controller": controller.name, "run": task["run"],
+            "Da": task["draws"].get("plant.Da", 0.07), "b": task["draws"].get("plant.b", 8.0),
+            "gamma": task["draws"].get("plant.gamma", 20.0), "draws": json.dumps(task["draws"], sort_keys=True),
+            "status": "failed", "reason": reason, "wall_time_s": 0.0,
+            **{g: controller.gains.get(g) for g in GAIN_COLUMNS}, "scaling": controller.scaling}
