@@ -44,10 +44,9 @@ import json
 import shutil
 import tempfile
 import uuid
-import zipfile
 from pathlib import Path
 
-from fmus.archive import write_zip
+from fmus.archive import ArchiveError, read_entries, write_zip
 from orchestrator.master import distinct_units
 from orchestrator.system import ConfigError, Connection, SystemDescription, split_name
 
@@ -271,11 +270,12 @@ def _container_entries(system: SystemDescription, descriptions: dict, values: di
                "resources/container.json": json.dumps(config, indent=2).encode()}
     nested_platforms = None
     for name, component in components.items():
-        with zipfile.ZipFile(component.filename) as archive:
-            for info in archive.infolist():
-                if not info.is_dir():
-                    entries[f"resources/{name}/{info.filename}"] = archive.read(info)
-            platforms = {n.split("/")[1] for n in archive.namelist() if n.startswith("binaries/") and n.count("/") >= 2}
+        try:
+            files = read_entries(component.filename, label=str(system.components[name]))
+        except ArchiveError as error:
+            raise ConfigError(f"component {name}: {error}") from None
+        entries.update({f"resources/{name}/{filename}": data for filename, data in files.items()})
+        platforms = {n.split("/")[1] for n in files if n.startswith("binaries/") and n.count("/") >= 2}
         nested_platforms = platforms if nested_platforms is None else nested_platforms & platforms
     binaries = Path(container_fmu.__file__).parent / "binaries"
     for folder, (platform, library) in _BINARIES.items():

@@ -23,13 +23,13 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
-from fmpy import extract, read_model_description
+from fmpy import read_model_description
 from fmpy.fmi1 import calloc, free
 from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
 from fmpy.logging import addLoggerProxy
 
-from fmus.archive import escaping_entry
+from fmus.archive import ArchiveError, check_archive, extract
 from orchestrator.result import SimulationResult
 from orchestrator.system import ConfigError, Experiment, SystemDescription, split_name
 
@@ -59,7 +59,10 @@ class Component:
         self.name, self.path = name, path
         self.variables = {v.name: v for v in self.md.modelVariables}
         self.messages: list[tuple[int, str]] = []
-        self.unzip_dir = extract(str(path), unzipdir=str(unzip_root / name))
+        try:
+            self.unzip_dir = extract(path, unzip_root / name)
+        except ArchiveError as error:
+            raise ConfigError(f"component {name}: {error}") from None
         self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip_dir,
                              modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=name)
         self.callbacks = _callbacks(self.messages)
@@ -109,20 +112,19 @@ class Component:
 
 def _check_archive(name: str, path: Path) -> list[str]:
     """Refuse, before anything is extracted, an FMU that is no zip, whose entries escape its
-    folder, that lacks a modelDescription.xml or is not FMI 2.0; return its entry names."""
+    folder or exceed the archive limits (fmus.archive), that lacks a modelDescription.xml or is
+    not FMI 2.0; return its entry names."""
     import zipfile
     from xml.etree import ElementTree
 
     try:
         with zipfile.ZipFile(path) as archive:
-            entries = archive.namelist()
+            entries = [info.filename for info in check_archive(archive, str(path))]
             description = archive.read("modelDescription.xml") if "modelDescription.xml" in entries else None
     except zipfile.BadZipFile:
         raise ConfigError(f"component {name}: {path} is not a zip archive, so not an FMU") from None
-    entry = escaping_entry(entries)
-    if entry is not None:
-        raise ConfigError(f"component {name}: {path} holds the path {entry!r}, which escapes the FMU's "
-                          f"folder; refused")
+    except ArchiveError as error:
+        raise ConfigError(f"component {name}: {error}") from None
     if description is None:
         raise ConfigError(f"component {name}: {path} has no modelDescription.xml")
     try:

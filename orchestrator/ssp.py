@@ -13,19 +13,21 @@ Reading accepts what our export writes and the common subset other tools write: 
 system of FMU components, connections between them, parameter sets inline or in .ssv files
 (with an optional prefix), and refuses the rest (nested systems, signal dictionaries,
 transformations, parameter mappings) with a message naming it. The .ssd and .ssv files are
-checked against the SSP 1.0 schemas that fmpy ships. An archive's FMUs are extracted once into
-a folder named after the archive's content hash under the system's temporary directory.
+checked against the SSP 1.0 schemas that fmpy ships. An archive and the FMUs inside it are
+checked against the archive limits of fmus.archive before anything is unpacked; its FMUs are
+written once into a folder named after the archive's content hash under the temporary directory.
 """
 from __future__ import annotations
 
 import hashlib
+import io
 import math
 import tempfile
 import zipfile
 from pathlib import Path, PurePosixPath
 from xml.etree import ElementTree
 
-from fmus.archive import escaping_entry, write_zip
+from fmus.archive import ArchiveError, check_archive, read_entries, write_zip
 from orchestrator.system import ALGORITHMS, ConfigError, Connection, Experiment, SystemDescription
 
 SSD = "http://ssp-standard.org/SSP1/SystemStructureDescription"
@@ -182,6 +184,8 @@ def load_ssp(path: Path | str) -> SystemDescription:
     path = Path(path)
     try:
         return _load(path)
+    except ArchiveError as error:  # it names the archive already
+        raise ConfigError(str(error)) from None
     except ConfigError as error:
         raise ConfigError(f"{path}: {error}") from None
 
@@ -189,17 +193,18 @@ def load_ssp(path: Path | str) -> SystemDescription:
 def _load(path: Path) -> SystemDescription:
     if not path.is_file():
         raise ConfigError("no such file")
-    try:
-        with zipfile.ZipFile(path) as archive:
-            names = archive.namelist()
-            escaping = escaping_entry(names)
-            if escaping is not None:
-                raise ConfigError(f"holds the path {escaping!r}, which escapes the archive; refused")
-            if SSD_NAME not in names:
-                raise ConfigError(f"no {SSD_NAME} in the archive")
-            files = {name: archive.read(name) for name in names if not name.endswith("/")}
-    except zipfile.BadZipFile:
-        raise ConfigError("not a zip archive, so not an SSP") from None
+    files = read_entries(path)
+    if SSD_NAME not in files:
+        raise ConfigError(f"no {SSD_NAME} in the archive")
+    for member in files:  # the FMUs inside, before any is written out
+        if member.endswith(".fmu"):
+            try:
+                with zipfile.ZipFile(io.BytesIO(files[member])) as fmu:
+                    check_archive(fmu, member)
+            except zipfile.BadZipFile:
+                raise ConfigError(f"{member} is not a zip archive, so not an FMU") from None
+            except ArchiveError as error:
+                raise ConfigError(str(error)) from None
     root = _parse(files[SSD_NAME], SSD_NAME, "SystemStructureDescription.xsd")
     system = root.find(_tag(SSD, "System"))
     for unsupported in ("System", "SignalDictionaryReference"):
