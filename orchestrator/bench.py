@@ -143,10 +143,9 @@ def naive_evaluate(spec, theta) -> float:
     import shutil
     import tempfile
 
-    from fmpy import read_model_description
+    from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
 
-    from fmus.archive import extract
     from tuning.objective import TERMS, cost_terms
 
     system = spec.system.with_parameters({**spec.fixed, **{spec.gains[n]: v for n, v in zip(spec.gains, theta)}})
@@ -156,7 +155,7 @@ def naive_evaluate(spec, theta) -> float:
     try:
         for name, path in system.components.items():
             md = read_model_description(str(path))
-            fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(path, f"{tmp}/{name}"),
+            fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(path), unzipdir=f"{tmp}/{name}"),
                             modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
             fmu.instantiate()
             fmu.setupExperiment(startTime=experiment.start)
