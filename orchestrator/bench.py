@@ -3,7 +3,8 @@
 All figures are measured in one process, interleaved run by run, and reported as medians, so
 that a drift of the shared machine's speed hits every figure alike:
 
-- cosim: the four-FMU paper loop through the master (Gauss-Seidel, step 0.001);
+- cosim: the four-FMU paper loop through the master's Python loop (Gauss-Seidel, step 0.001);
+- compiled: the same runs through the master's compiled stepping core, on the same instances;
 - floor: the same FMI calls (one set, one step, one get per component per step) on the same
   instances and buffers, issued bare in a loop with no master logic;
 - monolithic: the same equations as one pure-Python RK4;
@@ -25,11 +26,11 @@ from pathlib import Path
 
 import numpy as np
 
-from orchestrator.cosim.master import CoSimulation
+from orchestrator.cosim.master import CoSimulation, compiled_stepper_available
 from orchestrator.reference import rk4_monolithic
 from orchestrator.systems import builtin_system
 
-TARGETS = {"master_over_floor": 1.15, "cosim_over_monolithic": 7.0, "tune_paper_budget_s": 90.0,
+TARGETS = {"master_over_floor": 1.15, "python_loop_over_compiled": 1.0, "cosim_over_monolithic": 7.0, "tune_paper_budget_s": 90.0,
            "tune_speedup_vs_naive": 6.0, "campaign_parallel_efficiency": 0.9, "campaign_dask_over_pool": 0.8}
 
 
@@ -58,8 +59,9 @@ def run_bench(fmu_dir: Path | None = None, repeats: int = 5, stop: float = 4.0) 
     system = builtin_system("fl", fmu_dir=fmu_dir)
     experiment = replace(system.experiment, stop=stop, step=0.001, output_interval=0.01)
     n_steps = experiment.n_steps
-    samples = {"cosim": [], "floor": [], "monolithic": [], "fresh_load": [], "reset": []}
-    with CoSimulation(system) as cosim:
+    samples = {"cosim": [], "floor": [], "monolithic": [], "fresh_load": [], "reset": [], "compiled": []}
+    compiled = compiled_stepper_available()
+    with CoSimulation(system, stepper="python") as cosim:
         settings = cosim.check_parameters(system.parameters)
         cosim.run(experiment=experiment)  # warm-up
         for _ in range(repeats):
@@ -67,6 +69,10 @@ def run_bench(fmu_dir: Path | None = None, repeats: int = 5, stop: float = 4.0) 
             if not result.ok:
                 raise RuntimeError(f"bench run failed: {result.describe()}")
             samples["cosim"].append(result.wall_time_s / n_steps)
+            if compiled:
+                cosim.stepper = "compiled"
+                samples["compiled"].append(cosim.run(experiment=experiment).wall_time_s / n_steps)
+                cosim.stepper = "python"
             cosim._initialize(settings, experiment)
             samples["floor"].append(_floor_loop(cosim, n_steps, experiment.step) / n_steps)
             started = time.perf_counter()
@@ -80,7 +86,7 @@ def run_bench(fmu_dir: Path | None = None, repeats: int = 5, stop: float = 4.0) 
             fresh._initialize(fresh.check_parameters(system.parameters), experiment)
             samples["fresh_load"].append(time.perf_counter() - started)
             fresh.close()
-    median = {name: statistics.median(values) for name, values in samples.items()}
+    median = {name: statistics.median(values) for name, values in samples.items() if values}
     report = {
         "cosim_us_per_step": median["cosim"] * 1e6,
         "floor_us_per_step": median["floor"] * 1e6,
@@ -90,6 +96,8 @@ def run_bench(fmu_dir: Path | None = None, repeats: int = 5, stop: float = 4.0) 
         "master_over_floor": median["cosim"] / median["floor"],
         "cosim_over_monolithic": median["cosim"] / median["monolithic"],
         "fresh_over_reset": median["fresh_load"] / median["reset"],
+        **({"compiled_pythonfmu_us_per_step": median["compiled"] * 1e6,
+            "python_loop_over_compiled": median["cosim"] / median["compiled"]} if compiled else {}),
         "repeats": repeats,
         "steps_per_run": n_steps,
         "machine": f"{platform.machine()}, {platform.python_implementation()} {platform.python_version()}, "
@@ -276,11 +284,14 @@ def extra_table(r: dict) -> str:
 
 def _table(r: dict) -> str:
     rows = [
-        ("co-simulation, 4 FMUs (master)", f"{r['cosim_us_per_step']:.1f} us/step"),
+        ("co-simulation, 4 FMUs (master, Python loop)", f"{r['cosim_us_per_step']:.1f} us/step"),
         ("FMI-call floor (bare calls)", f"{r['floor_us_per_step']:.1f} us/step"),
         ("monolithic pure-Python RK4", f"{r['monolithic_us_per_step']:.1f} us/step"),
         ("master / floor", f"{r['master_over_floor']:.3f} (target <= {TARGETS['master_over_floor']})"),
         ("co-simulation / monolithic", f"{r['cosim_over_monolithic']:.2f} (target <= {TARGETS['cosim_over_monolithic']})"),
+        *([("the same, compiled stepping core", f"{r['compiled_pythonfmu_us_per_step']:.1f} us/step"),
+           ("Python loop / compiled core", f"{r['python_loop_over_compiled']:.3f} (target > 1)")]
+          if "python_loop_over_compiled" in r else [("compiled stepping core", "not built")]),
         ("fresh load of 4 FMUs per run", f"{r['fresh_load_ms']:.2f} ms"),
         ("reset + parameters per run", f"{r['reset_ms']:.3f} ms"),
         ("fresh / reset", f"{r['fresh_over_reset']:.0f}x"),

@@ -14,6 +14,7 @@ from pathlib import Path
 
 from orchestrator.cosim.errors import ConfigError
 from orchestrator.cosim.loader import load_system
+from orchestrator.cosim.master import STEPPER_VARIABLE, STEPPERS, resolve_stepper
 from orchestrator.cosim.system import ALGORITHMS, SystemDescription, default_fmu_dir
 from orchestrator.systems import builtin_system
 
@@ -22,6 +23,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
     try:
+        if getattr(args, "stepper", None):  # for this process and the workers it starts
+            os.environ[STEPPER_VARIABLE] = resolve_stepper(args.stepper)
         return args.command(args)
     except ConfigError as error:
         print(f"orchestrator {args.name}: error: {error}", file=sys.stderr)
@@ -44,6 +47,7 @@ def _parser() -> argparse.ArgumentParser:
     simulate.add_argument("--verify", action="store_true",
                           help="compare with a monolithic solve_ivp integration (paper loop only)")
     simulate.add_argument("--out", type=Path, required=True, help="folder for result.csv, metrics.json, figures")
+    _stepper_argument(simulate)
     simulate.set_defaults(command=_simulate, name="simulate")
 
     tune = commands.add_parser("tune", help="tune the gains with GWO (or PSO, GA) through the FMUs")
@@ -58,6 +62,7 @@ def _parser() -> argparse.ArgumentParser:
     tune.add_argument("--resume", action="store_true", help="continue the interrupted tune in --out")
     tune.add_argument("--fmu-dir", type=Path, help="folder of the FMUs (default build/fmus; built when missing)")
     tune.add_argument("--out", type=Path, required=True, help="folder for tune.json, convergence.csv, figures")
+    _stepper_argument(tune)
     tune.set_defaults(command=_tune, name="tune")
 
     campaign = commands.add_parser("campaign", help="Monte Carlo co-simulation campaign comparing controllers")
@@ -75,6 +80,7 @@ def _parser() -> argparse.ArgumentParser:
     campaign.add_argument("--resume", action="store_true", help="complete the interrupted campaign in --out")
     campaign.add_argument("--fmu-dir", type=Path, help="folder of the FMUs (default build/fmus; built when missing)")
     campaign.add_argument("--out", type=Path, required=True, help="folder for campaign.sqlite, runs.csv, report")
+    _stepper_argument(campaign)
     campaign.set_defaults(command=_campaign, name="campaign")
 
     report = commands.add_parser("report", help="write DIR/report.html for a campaign folder")
@@ -111,8 +117,15 @@ def _parser() -> argparse.ArgumentParser:
                        help="designs timed the naive way (spread over the tune)")
     bench.add_argument("--skip", action="append", default=[], choices=("tune", "optimizers", "campaign"),
                        help="leave out the tuning, optimizer or campaign rows")
+    _stepper_argument(bench)
     bench.set_defaults(command=_bench, name="bench")
     return parser
+
+
+def _stepper_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--stepper", choices=STEPPERS,
+                        help="the master's stepping loop: compiled (default, where it was built) or python; both "
+                             "give the same samples")
 
 
 def _system_arguments(parser: argparse.ArgumentParser) -> None:

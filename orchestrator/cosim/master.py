@@ -9,13 +9,21 @@ instantiated once; every run resets the instances, sets the run's parameters and
 fmpy's raw FMI functions on preallocated ctypes buffers: one fmi2SetReal, one fmi2DoStep and
 one fmi2GetReal per component per step. A run that fails returns a failed SimulationResult with
 the samples up to then; it never raises.
+
+Two steppers run that loop and give bit-identical samples: the compiled core
+(`orchestrator.cosim._stepper`, C, calling the FMUs' functions through the pointers fmpy loaded,
+without the GIL) and the Python loop it replaces. The default is the compiled one where it was
+built, else the Python loop (said once); `CoSimulation(stepper=...)` or the environment variable
+CSTR_COSIM_STEPPER ("compiled" or "python", inherited by worker processes) choose.
 """
 from __future__ import annotations
 
 import ctypes
 import graphlib
 import math
+import os
 import shutil
+import sys
 import tempfile
 import time
 from dataclasses import dataclass, field
@@ -39,7 +47,41 @@ from orchestrator.cosim.errors import ConfigError
 from orchestrator.cosim.result import SimulationResult
 from orchestrator.cosim.system import Experiment, SystemDescription, split_name
 
+try:
+    from orchestrator.cosim import _stepper
+except ImportError as _missing:  # built by the install where a C compiler is there
+    _stepper, _STEPPER_MISSING = None, f"{type(_missing).__name__}: {_missing}"
+
+STEPPERS = ("compiled", "python")
+STEPPER_VARIABLE = "CSTR_COSIM_STEPPER"
 _STATUS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
+_said_python_loop = False
+
+
+def compiled_stepper_available() -> bool:
+    """Whether the compiled stepping core was built with this installation."""
+    return _stepper is not None
+
+
+def resolve_stepper(stepper: str | None = None) -> str:
+    """The stepper to use: the one asked for, else $CSTR_COSIM_STEPPER, else the compiled core
+    where it was built. Asking for the compiled core where it is missing is a ConfigError; falling
+    back to the Python loop by default is said once per process on stderr."""
+    global _said_python_loop
+    asked = stepper or os.environ.get(STEPPER_VARIABLE) or None
+    if asked is not None and asked not in STEPPERS:
+        where = "stepper" if stepper else f"${STEPPER_VARIABLE}"
+        raise ConfigError(f"{where} = {asked!r} must be one of {', '.join(STEPPERS)}")
+    if asked == "compiled" and _stepper is None:
+        raise ConfigError(f"the compiled stepping core is not built ({_STEPPER_MISSING}); reinstall with a C "
+                          f"compiler (pip install -e .) or use the Python loop (--stepper python)")
+    if asked is None and _stepper is None:
+        if not _said_python_loop:
+            print(f"note: the compiled stepping core is not built ({_STEPPER_MISSING}); stepping with the Python "
+                  f"loop", file=sys.stderr)
+            _said_python_loop = True
+        return "python"
+    return asked or "compiled"
 _SETTERS = {"Real": "setReal", "Integer": "setInteger", "Boolean": "setBoolean", "String": "setString"}
 
 
@@ -167,11 +209,25 @@ class _Plan:
     transfers: list = field(default_factory=list)  # (input position, source out_val, source position)
 
 
+@dataclass
+class _Packed:
+    """The stepping plan as flat arrays, for the compiled core (see _stepper.c)."""
+
+    functions: np.ndarray  # uint64 [component][set, get, doStep]
+    in_start: np.ndarray  # int64 [components + 1]: each component's first input
+    in_vr: np.ndarray  # uint32 [inputs]
+    in_source: np.ndarray  # int64 [inputs]: the index in `values` that feeds each input
+    out_start: np.ndarray  # int64 [components + 1]: each component's first output in `values`
+    out_vr: np.ndarray  # uint32 [outputs]
+    snapshot: np.ndarray  # float64 [outputs]: Jacobi's copy of the values at a communication point
+
+
 class CoSimulation:
     """A system loaded once and run many times with different parameters."""
 
-    def __init__(self, system: SystemDescription):
+    def __init__(self, system: SystemDescription, stepper: str | None = None):
         self.system = system
+        self.stepper = resolve_stepper(stepper)
         self._tmp = Path(tempfile.mkdtemp(prefix="cstr_cosim_"))
         self.components: dict[str, Component] = {}
         try:
@@ -268,28 +324,43 @@ class CoSimulation:
                                if v.causality == "output" and v.type == "Real"] for name in self.order}
         # Every component's output buffer is a ctypes view into one numpy array, so that a
         # recorded row is a single numpy take, not a Python loop.
+        real_inputs = {name: [v for v in self.components[name].md.modelVariables
+                              if v.causality == "input" and v.type == "Real" and (name, v.name) in self.fed]
+                       for name in self.order}
         self.values = np.zeros(sum(len(outs) for outs in real_outputs.values()))
-        offset = 0
+        self.input_values = np.zeros(sum(len(ins) for ins in real_inputs.values()))
+        offset, in_offset = 0, 0
         for name in self.order:
             component = self.components[name]
-            outs = real_outputs[name]
-            ins = [v for v in component.md.modelVariables
-                   if v.causality == "input" and v.type == "Real" and (name, v.name) in self.fed]
+            outs, ins = real_outputs[name], real_inputs[name]
             plan = _Plan(component,
                          (ctypes.c_uint * len(ins))(*[v.valueReference for v in ins]),
-                         (ctypes.c_double * len(ins))(),
+                         (ctypes.c_double * len(ins)).from_buffer(self.input_values, in_offset * 8),
                          (ctypes.c_uint * len(outs))(*[v.valueReference for v in outs]),
                          (ctypes.c_double * len(outs)).from_buffer(self.values, offset * 8),
                          inputs=[v.name for v in ins], outputs=[v.name for v in outs])
             for position, v in enumerate(outs):
                 outputs[(name, v.name)] = (plan, position, offset + position)
             offset += len(outs)
+            in_offset += len(ins)
             self.plans.append(plan)
         by_name = {plan.component.name: plan for plan in self.plans}
+        in_source = np.zeros(len(self.input_values), dtype=np.int64)
+        in_start = np.cumsum([0] + [len(p.inputs) for p in self.plans])
         for c in self.system.connections:
             plan = by_name[c.dst]
-            source, position, _ = outputs[(c.src, c.output)]
+            source, position, index = outputs[(c.src, c.output)]
             plan.transfers.append((plan.inputs.index(c.input), source.out_val, position))
+            in_source[in_start[self.plans.index(plan)] + plan.inputs.index(c.input)] = index
+        self._packed = _Packed(
+            functions=np.array([[ctypes.cast(f, ctypes.c_void_p).value for f in
+                                 (p.component.c_set_real, p.component.c_get_real, p.component.c_do_step)]
+                                for p in self.plans], dtype=np.uint64).reshape(len(self.plans), 3),
+            in_start=in_start.astype(np.int64), in_vr=np.array([vr for p in self.plans for vr in p.in_vr],
+                                                               dtype=np.uint32),
+            in_source=in_source, out_start=np.cumsum([0] + [len(p.outputs) for p in self.plans]).astype(np.int64),
+            out_vr=np.array([vr for p in self.plans for vr in p.out_vr], dtype=np.uint32),
+            snapshot=np.zeros_like(self.values))
         record = self.system.record or [f"{p.component.name}.{o}" for p in self.plans for o in p.outputs]
         self.recorded = []
         for text in record:
@@ -341,10 +412,13 @@ class CoSimulation:
         table = np.empty((experiment.n_steps // experiment.record_every + 1, len(self.columns)))
         rows: list[list[float]] = []  # time and every output, appended as recorded
         failure = self._initialize(settings, experiment)
-        if failure is None:
+        n = 0
+        if failure is None and self.stepper == "compiled":
+            n, failure = self._step_compiled(table, experiment, monitor, monitor_every)
+        elif failure is None:
             rows.append([experiment.start, *self.values.tolist()])
             failure = self._step_loop(rows, table, experiment, monitor, monitor_every)
-        n = self._fill(table, rows, 0)
+            n = self._fill(table, rows, 0)
         return SimulationResult.from_array(
             table[:n], self.columns,
             failure=failure, wall_time_s=time.perf_counter() - started,
@@ -452,6 +526,44 @@ class CoSimulation:
                     if reason:
                         return {"status": "stopped", "time": rows[-1][0], "component": None, "message": reason}
         return None
+
+    def _step_compiled(self, table: np.ndarray, experiment: Experiment, monitor=None,
+                       monitor_every: int = 100) -> tuple[int, dict | None]:
+        """The hot loop in C (_stepper.c): the same steps, rows and failures as _step_loop.
+        With a monitor it runs in chunks of monitor_every rows and calls the monitor between
+        them, where the Python loop calls it. Returns the rows filled and a failure or None."""
+        h, t0, n_steps = experiment.step, experiment.start, experiment.n_steps
+        p = self._packed
+        handles = np.array([plan.component.handle for plan in self.plans], dtype=np.uint64)
+        rows = np.empty((len(table), 1 + len(self.values)))
+        rows[0, 0], rows[0, 1:] = t0, self.values
+        k, row, filled = 0, 1, 0
+        while True:
+            stop = len(rows) if monitor is None else min(len(rows), (row // monitor_every + 1) * monitor_every)
+            k, row, code, failed, index = _stepper.run(
+                p.functions, handles, p.in_start, p.in_vr, p.in_source, self.input_values, p.out_start, p.out_vr,
+                self.values, p.snapshot, rows, t0, h, k, n_steps, experiment.record_every,
+                experiment.algorithm == "jacobi", row, stop)
+            table[filled:row] = rows[filled:row][:, self.column_index]
+            filled = row
+            if code:
+                t = t0 + k * h
+                component = self.plans[failed].component if failed >= 0 else None
+                if code == 1:
+                    return row, self._failure(component, t, "fmi2SetReal failed")
+                if code == 2:
+                    return row, self._failure(component, t, "fmi2DoStep failed")
+                if code == 3:
+                    return row, self._failure(component, t + h, "fmi2GetReal failed")
+                name, component = self.outputs[index]
+                return row, self._failure(component, t + h, f"{name} became non-finite ({float(self.values[index])!r})")
+            if monitor is not None and row == stop and row % monitor_every == 0:
+                reason = monitor(table[:row].view(self.dtype).reshape(row))
+                if reason:
+                    return row, {"status": "stopped", "time": float(rows[row - 1, 0]), "component": None,
+                                 "message": reason}
+            if k >= n_steps:
+                return row, None
 
     def _failure(self, component: Component, t: float, what: str) -> dict:
         message = component.last_message()

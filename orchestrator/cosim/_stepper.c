@@ -1,0 +1,157 @@
+/* The master's compiled stepping core: the hot loop of orchestrator.cosim.master in C.
+
+   The master (Python, fmpy) reads, extracts, instantiates and initializes every FMU and builds
+   the plan: the stepping order, each component's value references and buffers, the transfers
+   into its inputs. This core then runs steps k0 .. k1-1 of that plan by calling each FMU's
+   fmi2SetReal, fmi2DoStep and fmi2GetReal through the function pointers of the libraries fmpy
+   loaded, exactly as the Python loop does (same order, same arithmetic for time), recording a
+   row (time and every output) every `record_every` steps and checking it is finite.
+
+   It does not hold the GIL while stepping: a pythonfmu FMU takes it itself for each call, and a
+   logger callback from an FMU (a ctypes callback) takes it too.
+
+   The plan is a set of flat arrays the Python side packs once per system (see run() below);
+   every output value lives in one array `values`, every input buffer in one array `in_val`, and
+   each input names the index of its source in `values`. In Jacobi mode inputs read a copy of
+   `values` taken at the communication point. */
+
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <stdint.h>
+#include <string.h>
+
+typedef int (*set_real_t)(void *, const unsigned int *, size_t, const double *);
+typedef int (*get_real_t)(void *, const unsigned int *, size_t, double *);
+typedef int (*do_step_t)(void *, double, double, int);
+
+/* What stopped a run of steps; the Python side turns it into the same failure the Python
+   loop reports (component, time, message). */
+enum { DONE = 0, SET_FAILED = 1, STEP_FAILED = 2, GET_FAILED = 3, NON_FINITE = 4 };
+
+#define N_ARRAYS 11
+enum { FN, HANDLES, IN_START, IN_VR, IN_SOURCE, IN_VAL, OUT_START, OUT_VR, VALUES, SNAPSHOT, ROWS };
+static const Py_ssize_t ITEM_SIZE[N_ARRAYS] = {8, 8, 8, 4, 8, 8, 8, 4, 8, 8, 8};
+static const int WRITABLE[N_ARRAYS] = {0, 0, 0, 0, 0, 1, 0, 0, 1, 1, 1};
+static const char *ARRAY_NAME[N_ARRAYS] = {"functions", "handles", "in_start", "in_vr", "in_source", "in_val",
+                                           "out_start", "out_vr", "values", "snapshot", "rows"};
+
+static void release(Py_buffer *views, int n)
+{
+    for (int i = 0; i < n; i++)
+        PyBuffer_Release(&views[i]);
+}
+
+/* run(functions, handles, in_start, in_vr, in_source, in_val, out_start, out_vr, values, snapshot,
+       rows, t0, h, k0, k1, record_every, jacobi, row, row_stop) -> (k, row, code, component, index)
+
+   functions: uint64 [C][3] (fmi2SetReal, fmi2GetReal, fmi2DoStep), handles: uint64 [C];
+   in_start, out_start: int64 [C + 1], offsets into the inputs and into `values`;
+   in_vr: uint32 [I], in_source: int64 [I] (index into values), in_val: float64 [I];
+   out_vr: uint32 [V], values: float64 [V], snapshot: float64 [V] (Jacobi's copy);
+   rows: float64 [R][1 + V], row: the next row to write.
+   Runs steps k0 .. k1 - 1 and returns after a failure, or when row reaches row_stop. */
+static PyObject *run(PyObject *self, PyObject *args)
+{
+    (void)self;
+    PyObject *objects[N_ARRAYS];
+    double t0, h;
+    long long k0, k1, every, row, row_stop;
+    int jacobi;
+    if (!PyArg_ParseTuple(args, "OOOOOOOOOOOddLLLpLL", &objects[0], &objects[1], &objects[2], &objects[3],
+                          &objects[4], &objects[5], &objects[6], &objects[7], &objects[8], &objects[9],
+                          &objects[10], &t0, &h, &k0, &k1, &every, &jacobi, &row, &row_stop))
+        return NULL;
+    Py_buffer views[N_ARRAYS];
+    for (int i = 0; i < N_ARRAYS; i++) {
+        int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (WRITABLE[i] ? PyBUF_WRITABLE : 0);
+        if (PyObject_GetBuffer(objects[i], &views[i], flags) != 0) {
+            release(views, i);
+            return NULL;
+        }
+        if (views[i].itemsize != ITEM_SIZE[i]) {
+            PyErr_Format(PyExc_TypeError, "%s: items of %zd bytes expected, not %zd", ARRAY_NAME[i], ITEM_SIZE[i],
+                         views[i].itemsize);
+            release(views, i + 1);
+            return NULL;
+        }
+    }
+    const Py_ssize_t n_components = views[HANDLES].len / 8, n_values = views[VALUES].len / 8;
+    const Py_ssize_t width = 1 + n_values, n_rows = views[ROWS].len / 8 / width;
+    const unsigned long long *fn = views[FN].buf, *handles = views[HANDLES].buf;
+    const long long *in_start = views[IN_START].buf, *in_source = views[IN_SOURCE].buf;
+    const long long *out_start = views[OUT_START].buf;
+    const unsigned int *in_vr = views[IN_VR].buf, *out_vr = views[OUT_VR].buf;
+    double *in_val = views[IN_VAL].buf, *values = views[VALUES].buf, *snapshot = views[SNAPSHOT].buf;
+    double *rows = views[ROWS].buf;
+    if (views[FN].len != 24 * n_components || views[IN_START].len != 8 * (n_components + 1) ||
+        views[OUT_START].len != 8 * (n_components + 1) || views[SNAPSHOT].len != views[VALUES].len ||
+        views[OUT_VR].len / 4 != n_values || views[IN_VR].len / 4 != views[IN_VAL].len / 8 ||
+        views[IN_SOURCE].len / 8 != views[IN_VAL].len / 8 || row_stop > n_rows || every < 1) {
+        release(views, N_ARRAYS);
+        PyErr_SetString(PyExc_ValueError, "inconsistent stepping plan");
+        return NULL;
+    }
+    const double *source = jacobi ? snapshot : values;
+    long long k = k0, failed_component = -1, index = -1;
+    int code = DONE;
+    Py_BEGIN_ALLOW_THREADS
+    for (; k < k1 && row < row_stop; k++) {
+        const double t = t0 + (double)k * h;
+        if (jacobi)
+            memcpy(snapshot, values, (size_t)n_values * sizeof(double));
+        for (Py_ssize_t c = 0; c < n_components && code == DONE; c++) {
+            set_real_t set_real = (set_real_t)(uintptr_t)fn[3 * c];
+            get_real_t get_real = (get_real_t)(uintptr_t)fn[3 * c + 1];
+            do_step_t do_step = (do_step_t)(uintptr_t)fn[3 * c + 2];
+            void *handle = (void *)(uintptr_t)handles[c];
+            const long long i0 = in_start[c], n_in = in_start[c + 1] - i0;
+            const long long o0 = out_start[c], n_out = out_start[c + 1] - o0;
+            for (long long i = i0; i < i0 + n_in; i++)
+                in_val[i] = source[in_source[i]];
+            if (n_in && set_real(handle, in_vr + i0, (size_t)n_in, in_val + i0) > 1)
+                code = SET_FAILED;
+            else if (do_step(handle, t, h, 1) > 1)
+                code = STEP_FAILED;
+            else if (get_real(handle, out_vr + o0, (size_t)n_out, values + o0) > 1)
+                code = GET_FAILED;
+            if (code != DONE)
+                failed_component = c;
+        }
+        if (code != DONE)
+            break;
+        if ((k + 1) % every == 0) {
+            double total = 0.0;
+            for (Py_ssize_t v = 0; v < n_values; v++)
+                total += values[v];
+            if (total - total != 0.0) { /* NaN or inf somewhere, or an overflowing sum */
+                for (Py_ssize_t v = 0; v < n_values && index < 0; v++)
+                    if (values[v] - values[v] != 0.0)
+                        index = v;
+                if (index >= 0) {
+                    code = NON_FINITE;
+                    break;
+                }
+            }
+            double *out = rows + row * width;
+            out[0] = t0 + (double)(k + 1) * h;
+            memcpy(out + 1, values, (size_t)n_values * sizeof(double));
+            row++;
+        }
+    }
+    Py_END_ALLOW_THREADS
+    release(views, N_ARRAYS);
+    return Py_BuildValue("LLiLL", k, row, code, failed_component, index);
+}
+
+static PyMethodDef methods[] = {
+    {"run", run, METH_VARARGS, "Run steps k0..k1-1 of a co-simulation plan (see the module source)."},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_stepper", "The master's compiled stepping core.", -1,
+                                    methods, NULL, NULL, NULL, NULL};
+
+PyMODINIT_FUNC PyInit__stepper(void)
+{
+    return PyModule_Create(&module);
+}
