@@ -174,10 +174,10 @@ def compare_gwo(functions: Sequence[str] = ("sphere", "rosenbrock", "rastrigin")
                 seconds[who] += time.perf_counter() - tic
                 runs[who].append(best)
                 nfev[who].add(calls)
-        entry = {who: statistics.median(values) for who, values in runs.items()}
+        entry: dict[str, object] = {who: statistics.median(values) for who, values in runs.items()}
         entry["runs"] = runs
         entry["ours_at_least_as_good"] = {  # seeds (paired instances) where ours <= theirs
-            who: sum(o <= t for o, t in zip(runs["ours"], runs[who])) for who in RUNNERS if who != "ours"}
+            who: sum(o <= t for o, t in zip(runs["ours"], runs[who], strict=True)) for who in RUNNERS if who != "ours"}
         entry["nfev"] = {who: sorted(calls) for who, calls in nfev.items()}
         report["functions"][name] = entry
     report["seconds"] = time.perf_counter() - started

@@ -45,6 +45,7 @@ class GeneticAlgorithm(Optimizer):
 
     def _select(self, count: int) -> np.ndarray:
         """Indices of `count` tournament winners (the first drawn wins a tie)."""
+        assert self.parent_scores is not None, "selection follows the first scores"
         entrants = self.rng.integers(0, self.population, size=(count, self.tournament))
         return entrants[np.arange(count), np.argmin(self.parent_scores[entrants], axis=1)]
 
@@ -70,6 +71,7 @@ class GeneticAlgorithm(Optimizer):
         return x + np.where(hit, step, 0.0) * (self.high - self.low)
 
     def _propose(self) -> np.ndarray:
+        assert self.parents is not None, "moves follow the first scores"
         pairs = -(-self.population // 2)
         chosen = self._select(2 * pairs)
         c1, c2 = self._crossover(self.parents[chosen[:pairs]], self.parents[chosen[pairs:]])
@@ -79,6 +81,7 @@ class GeneticAlgorithm(Optimizer):
         if self.parents is None:  # the initial population
             self.parents, self.parent_scores = candidates.copy(), scores.copy()
             return
+        assert self.parent_scores is not None
         elite = np.argsort(self.parent_scores, kind="stable")[: self.elites]
         worst = np.argsort(scores, kind="stable")[::-1][: self.elites]
         parents, parent_scores = candidates.copy(), scores.copy()

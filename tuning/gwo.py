@@ -66,6 +66,7 @@ class GreyWolfOptimizer(Optimizer):
         return 2.0 - 2.0 * self.move / self.iterations
 
     def _propose(self) -> np.ndarray:
+        assert self.leaders_x is not None and self.wolves is not None, "moves follow the first scores"
         a = self.a
         r1 = self.rng.random((3, self.population, self.dim))
         r2 = self.rng.random((3, self.population, self.dim))
@@ -82,4 +83,5 @@ class GreyWolfOptimizer(Optimizer):
                                                         np.concatenate([self.leaders_f, scores]))
 
     def _prune_bounds(self) -> np.ndarray:
+        assert self.leaders_f is not None, "bounds follow the first scores"
         return np.full(self.population, self.leaders_f[2])

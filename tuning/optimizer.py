@@ -83,7 +83,7 @@ class OptimizeResult:
 def _validate_bounds(bounds: Any) -> tuple[np.ndarray, np.ndarray]:
     """(low, high) arrays from a sequence of (low, high) pairs or an object with lb/ub."""
     if hasattr(bounds, "lb") and hasattr(bounds, "ub"):  # scipy.optimize.Bounds
-        bounds = list(zip(np.atleast_1d(bounds.lb), np.atleast_1d(bounds.ub)))
+        bounds = list(zip(*np.broadcast_arrays(np.atleast_1d(bounds.lb), np.atleast_1d(bounds.ub)), strict=True))
     try:
         pairs = list(bounds)
     except TypeError:

@@ -50,6 +50,7 @@ class ParticleSwarmOptimizer(Optimizer):
         return self.w_start - (self.w_start - self.w_end) * min(self.move / span, 1.0)
 
     def _propose(self) -> np.ndarray:
+        assert self.positions is not None and self.best_positions is not None, "moves follow the first scores"
         r1 = self.rng.random((self.population, self.dim))
         r2 = self.rng.random((self.population, self.dim))
         g = self.best_positions[int(np.argmin(self.best_scores))]

@@ -25,16 +25,17 @@ from __future__ import annotations
 import itertools
 import math
 import time
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Callable, Mapping, Sequence
 
 import numpy as np
 from scipy import optimize
 
 from fmus.components.equations import NOMINAL, arrhenius, fl_control, observer_gains, observer_rhs, plant_rhs
 
+Vector = Sequence[float] | np.ndarray  # a coefficient or state vector: a list, a tuple or an array
 PARAMETERS = ("Da", "b", "gamma")  # the order of a plant parameter vector
-NOMINAL_PLANT = tuple(float(NOMINAL[p]) for p in PARAMETERS)
+NOMINAL_PLANT: tuple[float, float, float] = (float(NOMINAL["Da"]), float(NOMINAL["b"]), float(NOMINAL["gamma"]))
 DEFAULT_BOX = {"Da": (0.06, 0.08), "b": (7.5, 8.5), "gamma": (18.0, 22.0)}
 RTOL = 1e-9  # relative tolerance under which a Routh entry or coefficient counts as zero
 CAVEAT = (
@@ -76,7 +77,7 @@ class RouthResult:
     reason: str
 
 
-def _coefficients(coeffs: Sequence[float], what: str = "coefficients") -> np.ndarray:
+def _coefficients(coeffs: Vector, what: str = "coefficients") -> np.ndarray:
     """Ascending coefficients as a 1-D float array of degree >= 1, finite; ValueError otherwise."""
     a = np.asarray(coeffs, dtype=float)
     if a.ndim != 1 or a.size < 2:
@@ -87,7 +88,7 @@ def _coefficients(coeffs: Sequence[float], what: str = "coefficients") -> np.nda
     return a
 
 
-def routh_hurwitz(coeffs: Sequence[float], rtol: float = RTOL) -> RouthResult:
+def routh_hurwitz(coeffs: Vector, rtol: float = RTOL) -> RouthResult:
     """Routh-Hurwitz test of a0 + a1 s + ... + an s^n (ascending coefficients).
 
     An entry counts as zero when it is within rtol of the cancellation that produced it (or,
@@ -159,7 +160,7 @@ class PolynomialVerdict:
     routh: RouthResult
 
     @classmethod
-    def of(cls, name: str, coefficients: Sequence[float], rtol: float = RTOL) -> "PolynomialVerdict":
+    def of(cls, name: str, coefficients: Sequence[float], rtol: float = RTOL) -> PolynomialVerdict:
         c = _coefficients(coefficients)
         return cls(name, tuple(float(x) for x in c), tuple(np.roots(c[::-1])), routh_hurwitz(c, rtol))
 
@@ -202,7 +203,7 @@ class KharitonovResult:
                 "polynomials": [p.to_dict() for p in self.polynomials]}
 
 
-def kharitonov(lower: Sequence[float], upper: Sequence[float], rtol: float = RTOL) -> KharitonovResult:
+def kharitonov(lower: Vector, upper: Vector, rtol: float = RTOL) -> KharitonovResult:
     """Robust Hurwitz stability of {sum a_i s^i : lower_i <= a_i <= upper_i} by Kharitonov's theorem.
 
     Coefficients ascend (a0 ... an). The theorem needs an invariant degree: a leading interval
@@ -243,7 +244,7 @@ class LoopGains:
     nominal: tuple[float, float, float] = NOMINAL_PLANT
 
     @classmethod
-    def from_design(cls, epsilon: float, L1: float, L2: float, k_e: float, scaling: str = "paper") -> "LoopGains":
+    def from_design(cls, epsilon: float, L1: float, L2: float, k_e: float, scaling: str = "paper") -> LoopGains:
         """Gains of the tuned vector theta = (epsilon, L1, L2, k_e), via equations.observer_gains."""
         values = {"epsilon": epsilon, "L1": L1, "L2": L2, "k_e": k_e}
         for name, value in values.items():
@@ -257,7 +258,7 @@ class LoopGains:
         return cls(float(l1), float(l2), float(k_e))
 
 
-def closed_loop_rhs(z: Sequence[float], yr: float, plant: Sequence[float], gains: LoopGains) -> np.ndarray:
+def closed_loop_rhs(z: Vector, yr: float, plant: Vector, gains: LoopGains) -> np.ndarray:
     """d/dt of z = (x1, x2, xhat1, xhat2) at constant yr (dyr = d = 0, no saturation).
 
     plant = (Da, b, gamma) of the true plant; built from the equations module only.
@@ -265,7 +266,8 @@ def closed_loop_rhs(z: Sequence[float], yr: float, plant: Sequence[float], gains
     x1, x2, xh1, xh2 = z
     Da_n, b_n, g_n = gains.nominal
     u = fl_control(xh1, xh2, yr, 0.0, Da_n, b_n, g_n, gains.k_e, -math.inf, math.inf)
-    return np.array(plant_rhs(x1, x2, u, 0.0, *plant) + observer_rhs(xh1, xh2, x2, u, Da_n, b_n, g_n, gains.l1, gains.l2))
+    return np.array(plant_rhs(x1, x2, u, 0.0, *plant)
+                    + observer_rhs(xh1, xh2, x2, u, Da_n, b_n, g_n, gains.l1, gains.l2))
 
 
 def _rate_partials(c1: float, c2: float, Da: float, gamma: float) -> tuple[float, float]:
@@ -274,7 +276,7 @@ def _rate_partials(c1: float, c2: float, Da: float, gamma: float) -> tuple[float
     return -Da * phi, Da * (1.0 - c1) * phi * gamma * gamma / ((gamma + c2) * (gamma + c2))
 
 
-def closed_loop_jacobian(z: Sequence[float], yr: float, plant: Sequence[float], gains: LoopGains) -> np.ndarray:
+def closed_loop_jacobian(z: Vector, yr: float, plant: Vector, gains: LoopGains) -> np.ndarray:
     """Analytic Jacobian of `closed_loop_rhs` with respect to z (yr does not enter it)."""
     x1, x2, xh1, xh2 = z
     Da, b, gamma = plant
@@ -309,7 +311,8 @@ def closed_loop_equilibrium(yr: float, plant: Sequence[float], gains: LoopGains,
     z0 = nominal_equilibrium(yr, gains) if guess is None else np.asarray(guess, dtype=float)
     sol = optimize.root(closed_loop_rhs, z0, args=(yr, plant, gains), jac=closed_loop_jacobian,
                         method="hybr", tol=1e-13)
-    residual = float(np.max(np.abs(closed_loop_rhs(sol.x, yr, plant, gains)))) if np.all(np.isfinite(sol.x)) else math.inf
+    finite = np.all(np.isfinite(sol.x))
+    residual = float(np.max(np.abs(closed_loop_rhs(sol.x, yr, plant, gains)))) if finite else math.inf
     if not residual <= atol:
         raise EquilibriumError(f"no closed-loop equilibrium at Da, b, gamma = {tuple(plant)}, yr = {yr}: "
                                f"residual {residual:.3g} ({sol.message})")
@@ -333,8 +336,8 @@ def characteristic_polynomial(jacobians: np.ndarray) -> np.ndarray:
     return coeffs
 
 
-def error_gain_perturbation(z: Sequence[float], plant: Sequence[float],
-                            nominal: Sequence[float] = NOMINAL_PLANT) -> float:
+def error_gain_perturbation(z: Vector, plant: Vector,
+                            nominal: Vector = NOMINAL_PLANT) -> float:
     """dk of the first-order error dynamics e' = -(k_e + dk) e (paper Section 4.3), at state z.
 
     Derivation. With the FL law on the states and nominal parameters,
@@ -445,7 +448,7 @@ class _LoopFeatures:
         self.n_evaluations = 0
         self.max_residual = 0.0
 
-    def linearize(self, q: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
+    def linearize(self, q: Vector) -> tuple[np.ndarray, np.ndarray]:
         """(equilibrium, Jacobian) at q."""
         plant, yr = tuple(q[:3]), float(q[3])
         z = closed_loop_equilibrium(yr, plant, self.gains)
@@ -453,7 +456,7 @@ class _LoopFeatures:
         self.max_residual = max(self.max_residual, float(np.max(np.abs(closed_loop_rhs(z, yr, plant, self.gains)))))
         return z, closed_loop_jacobian(z, yr, plant, self.gains)
 
-    def __call__(self, q: Sequence[float]) -> np.ndarray:
+    def __call__(self, q: Vector) -> np.ndarray:
         z, J = self.linearize(q)
         return np.append(characteristic_polynomial(J)[:-1], error_gain_perturbation(z, q[:3], self.gains.nominal))
 
@@ -502,7 +505,7 @@ def _validated_bounds(box: Mapping[str, tuple[float, float]], yr_range: tuple[fl
     if unknown or missing:
         raise ValueError(f"box must give exactly {PARAMETERS}; unknown {sorted(unknown)}, missing {sorted(missing)}")
     rows = [tuple(map(float, box[p])) for p in PARAMETERS] + [tuple(map(float, yr_range))]
-    for name, (lo, hi) in zip(PARAMETERS + ("yr",), rows):
+    for name, (lo, hi) in zip(PARAMETERS + ("yr",), rows, strict=True):
         if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
             raise ValueError(f"{name} range ({lo}, {hi}) must be finite with lower <= upper")
     return np.array(rows)
@@ -552,7 +555,7 @@ def certify(epsilon: float, L1: float, L2: float, k_e: float, scaling: str = "pa
     settings = {"box": {p: list(map(float, bounds[i])) for i, p in enumerate(PARAMETERS)},
                 "yr_range": list(map(float, bounds[3])), "n_operating_points": int(n_operating_points),
                 "n_grid": int(n_grid), "margin": float(margin), "n_samples": int(n_samples), "seed": int(seed),
-                "rtol": float(rtol), "nominal": dict(zip(PARAMETERS, gains.nominal))}
+                "rtol": float(rtol), "nominal": dict(zip(PARAMETERS, gains.nominal, strict=True))}
     return Certificate(
         robust=bool(interval.robust and first.robust and outside == 0),
         design=design, settings=settings, operating_points=tuple(map(float, axes[3])),
