@@ -27,7 +27,6 @@ from fmpy import extract, read_model_description
 from fmpy.fmi1 import calloc, free
 from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
-from fmpy.logging import addLoggerProxy
 
 from fmus.archive import escaping_entry
 from orchestrator.result import SimulationResult
@@ -136,6 +135,14 @@ def _check_archive(name: str, path: Path) -> list[str]:
 
 
 def _callbacks(messages: list) -> fmi2CallbackFunctions:
+    """FMI callbacks whose logger appends (status, message) to this instance's list.
+
+    Not fmpy's addLoggerProxy: its native proxy forwards every instance's messages to one
+    process-wide logger, the last one registered, so a plant's messages landed in the
+    observer's list (the observer is loaded last). Each instance gets its own ctypes logger
+    instead. It reads the fixed arguments only; the message is the printf format, which for
+    pythonfmu FMUs is the message itself (pythonfmu passes its text with no arguments).
+    """
     def log(env, instance, status, category, message):
         messages.append((status, message.decode("utf-8", "replace") if message else ""))
 
@@ -143,7 +150,6 @@ def _callbacks(messages: list) -> fmi2CallbackFunctions:
     callbacks.logger = fmi2CallbackLoggerTYPE(log)
     callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
     callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-    addLoggerProxy(ctypes.byref(callbacks))  # formats the variadic FMI message for Python
     return callbacks
 
 

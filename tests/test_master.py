@@ -97,6 +97,23 @@ def test_a_failing_run_returns_its_samples_and_reason(paper):
     assert len(result.samples) >= 500
 
 
+@pytest.mark.parametrize("reverse", [False, True])
+def test_each_components_reason_is_its_own_in_any_load_order(paper, fmu_dir, reverse):
+    """The plant's own log message, naming the plant instance, is its failure reason, however
+    the components were loaded, and after fmpy registered a logger of its own in-process."""
+    from fmpy import simulate_fmu
+
+    simulate_fmu(str(fmu_dir / "Signals.fmu"), stop_time=0.01, output_interval=0.01)  # fmpy's logger proxy
+    system = paper.system
+    if reverse:
+        system = replace(system, components=dict(reversed(list(system.components.items()))))
+    with CoSimulation(system) as cosim:
+        result = cosim.run({"controller.u_min": 1e308, "controller.u_max": 1e308})  # u overflows the plant
+        assert result.failure_component == "plant", result.describe()
+        assert "CSTRPlant 'plant'" in result.message and "became non-finite" in result.message, result.message
+        assert not any("'plant'" in m for _, m in cosim.components["observer"].messages)
+
+
 def test_pid_loop_runs_and_tracks(fmu_dir):
     with CoSimulation(builtin_system("pid", fmu_dir=fmu_dir)) as cosim:
         result = cosim.run()
