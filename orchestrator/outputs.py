@@ -2,8 +2,11 @@
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import asdict
 from pathlib import Path
+
+import numpy as np
 
 from analysis.metrics import TrackingMetrics, tracking_metrics
 from analysis.plots import plot_run
@@ -11,12 +14,48 @@ from orchestrator.result import SimulationResult
 from orchestrator.system import SystemDescription
 
 
-def write_json(path: Path, data: dict) -> Path:
-    """Write JSON atomically (a reader never sees half a file)."""
+_TAG = "$float"  # how write_json(..., exact=True) spells a non-finite number: {"$float": "inf"}
+
+
+def strict_json(data, exact: bool = False):
+    """`data` with every non-finite float made valid JSON: null, or with `exact` a tagged
+    {"$float": "inf" | "-inf" | "nan"} that read_json turns back into the float."""
+    if isinstance(data, float):
+        return data if math.isfinite(data) else ({_TAG: repr(data)} if exact else None)
+    if isinstance(data, dict):
+        return {str(k): strict_json(v, exact) for k, v in data.items()}
+    if isinstance(data, (list, tuple)):
+        return [strict_json(v, exact) for v in data]
+    if isinstance(data, np.generic):
+        return strict_json(data.item(), exact)
+    if isinstance(data, np.ndarray):
+        return strict_json(data.tolist(), exact)
+    return data
+
+
+def dumps(data, exact: bool = False, **options) -> str:
+    """Strict JSON text (no NaN or Infinity tokens, which JSON does not have)."""
+    return json.dumps(strict_json(data, exact), allow_nan=False, default=str, **options)
+
+
+def write_json(path: Path, data: dict, exact: bool = False) -> Path:
+    """Write strict JSON atomically (a reader never sees half a file). Non-finite numbers are
+    null, or with `exact` tagged so that read_json restores them (checkpoints)."""
     tmp = path.with_name(path.name + ".part")
-    tmp.write_text(json.dumps(data, indent=2, default=str) + "\n")
-    tmp.replace(path)
+    try:
+        tmp.write_text(dumps(data, exact, indent=2) + "\n")
+        tmp.replace(path)
+    finally:
+        tmp.unlink(missing_ok=True)  # an interrupted write leaves no .part behind
     return path
+
+
+def read_json(path: Path):
+    """Read a JSON file written by write_json, restoring tagged non-finite numbers."""
+    def restore(obj: dict):
+        return float(obj[_TAG]) if len(obj) == 1 and _TAG in obj else obj
+
+    return json.loads(Path(path).read_text(), object_hook=restore)
 
 
 def write_run(out_dir: Path, result: SimulationResult, system: SystemDescription,

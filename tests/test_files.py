@@ -1,0 +1,78 @@
+"""Files a user opens are valid: strict JSON everywhere, checkpoints that restore exactly."""
+import json
+import math
+
+import pytest
+
+from orchestrator.outputs import read_json, write_json
+from orchestrator.tune import TuneSettings, run_tune
+
+
+def strict_load(text: str):
+    """json.loads that refuses NaN, Infinity and -Infinity, as JSON.parse in a browser does."""
+    def refuse(token):
+        raise ValueError(f"not JSON: {token}")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_non_finite_numbers_are_null_or_tagged_and_restored(tmp_path):
+    data = {"J": math.inf, "terms": [math.nan, -math.inf, 1.5], "nested": {"x": float("nan")}}
+    plain = strict_load(write_json(tmp_path / "a.json", data).read_text())
+    assert plain == {"J": None, "terms": [None, None, 1.5], "nested": {"x": None}}
+    exact = write_json(tmp_path / "b.json", data, exact=True)
+    strict_load(exact.read_text())
+    restored = read_json(exact)
+    assert restored["J"] == math.inf and restored["terms"][1] == -math.inf and math.isnan(restored["terms"][0])
+    assert not list(tmp_path.glob("*.part"))
+
+
+def test_a_tune_whose_runs_all_fail_writes_strict_json_and_a_restorable_checkpoint(fmu_dir, tmp_path):
+    # u = 1e308 overflows the plant in its first step: every candidate scores J = inf.
+    settings = TuneSettings(population=4, iterations=2, stop=1.0, step=0.02, output_interval=0.02, seed=1,
+                            workers=1, fixed={"controller.u_min": 1e308, "controller.u_max": 1e308})
+    result = run_tune(settings, tmp_path / "t", fmu_dir=fmu_dir)
+    assert result["J"] == math.inf and result["failed_runs"] == 8
+    for path in (tmp_path / "t").rglob("*.json"):
+        strict_load(path.read_text())
+    assert strict_load((tmp_path / "t" / "tune.json").read_text())["J"] is None
+    checkpoint = read_json(tmp_path / "t" / "checkpoint.json")
+    assert all(e["J"] == math.inf and "non-finite" in e["reason"] for it in checkpoint["evaluations"] for e in it)
+    assert not list((tmp_path / "t").glob("*.part"))
+
+
+def _cli(*args, cwd):
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, "-m", "orchestrator.cli", *args], cwd=cwd, capture_output=True, text=True)
+
+
+def test_report_on_a_campaign_without_runs_says_so_in_one_line(tmp_path):
+    from orchestrator.store import ResultStore
+
+    (tmp_path / "c").mkdir()
+    store = ResultStore(tmp_path / "c" / "campaign.sqlite")
+    store.begin("abc", {"runs": 2}, resume=False)
+    store.close()
+    run = _cli("report", "c", cwd=tmp_path)
+    assert run.returncode == 2 and "nothing to report" in run.stderr, run.stderr
+    assert len(run.stderr.strip().splitlines()) == 1 and not (tmp_path / "c" / "report.html").exists()
+
+
+def test_a_campaign_that_cannot_reach_its_scheduler_leaves_nothing_that_blocks_a_retry(fmu_dir, tmp_path):
+    args = ("campaign", "--fmu-dir", str(fmu_dir), "--runs", "2", "--scheduler", "tcp://127.0.0.1:1",
+            "--worker-wait", "2", "--out", "d")
+    run = _cli(*args, cwd=tmp_path)
+    assert run.returncode == 2 and "cannot connect within 2 s" in run.stderr, run.stderr
+    assert len(run.stderr.strip().splitlines()) == 1 and not (tmp_path / "d").exists()
+    # A store left by an attempt that never ran a run blocks no retry.
+    from orchestrator.store import ResultStore
+
+    (tmp_path / "e").mkdir()
+    store = ResultStore(tmp_path / "e" / "campaign.sqlite")
+    store.begin("other", {"runs": 9}, resume=False)
+    store.close()
+    store = ResultStore(tmp_path / "e" / "campaign.sqlite")
+    store.begin("abc", {"runs": 2}, resume=False)  # no "already holds a campaign"
+    store.close()
