@@ -134,6 +134,10 @@ def complete_model_description(xml: bytes, slave_class: type, guid: str) -> byte
         if var.unit and real is not None:
             real.set("unit", var.unit)
             used_units.add(var.unit)
+        typed = real if real is not None else sv.find("Integer")
+        for bound in ("min", "max"):  # FMI's inclusive range, so that every tool checks it
+            if getattr(var, bound) is not None and typed is not None:
+                typed.set(bound, repr(float(getattr(var, bound))) if real is not None else str(getattr(var, bound)))
 
     units = ElementTree.Element("UnitDefinitions")
     for unit in sorted(used_units):

@@ -420,3 +420,33 @@ def test_cli_exports_the_tuned_loop(fmu_dir, tmp_path, capsys):
     assert main(["export-fmu", "--fmu-dir", str(fmu_dir), "--algorithm", "jacobi", "--out",
                  str(tmp_path / "other.fmu")]) == 2
     assert "--algorithm" in capsys.readouterr().err and not (tmp_path / "other.fmu").exists()
+
+
+HOST = """
+import json, sys
+from fmpy import simulate_fmu
+messages = []
+def logger(env, name, status, category, message):
+    messages.append([status, message.decode()])
+try:
+    simulate_fmu(sys.argv[1], start_values={"observer.epsilon": 0.0}, stop_time=0.01, output_interval=0.001,
+                 debug_logging=sys.argv[2] == "debug", logger=logger)
+    outcome = "finished"
+except Exception as error:
+    outcome = str(error)
+print(json.dumps({"outcome": outcome, "messages": messages}))
+"""
+
+
+@pytest.mark.parametrize("logging", ["debug", "quiet"])
+def test_an_inner_fmus_refusal_reaches_the_hosts_logger_and_never_crashes_it(exported, tmp_path, logging):
+    """fmpy's container passes its nested FMUs a callbacks struct that lives on its stack; our
+    FMUs keep a copy, so a message after fmi2Instantiate no longer crashes the host (it did
+    with debug logging on, rc 139), and an Error reaches the host with debug logging off."""
+    run = subprocess.run([sys.executable, "-c", HOST, str(exported(0.001)), logging], capture_output=True, text=True,
+                         timeout=300)
+    assert run.returncode == 0, (run.returncode, run.stderr[-2000:])
+    result = json.loads(run.stdout.splitlines()[-1])
+    errors = [m for status, m in result["messages"] if status == 3]
+    assert any("HighGainObserver 'observer': parameter epsilon = 0.0 must be > 0" in m for m in errors), result
+    assert "fmi2DoStep" in result["outcome"]

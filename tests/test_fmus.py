@@ -98,8 +98,10 @@ def _step_status(c, t=0.0, h=0.001):
 
 
 @pytest.mark.parametrize("name, values, words", [
-    ("HighGainObserver", {"epsilon": -0.1}, ["epsilon", "must be > 0"]),
-    ("HighGainObserver", {"epsilon": 0.0}, ["epsilon"]),
+    ("HighGainObserver", {"epsilon": -0.1}, ["epsilon = -0.1", "outside its range [0, inf)"]),
+    ("HighGainObserver", {"epsilon": 0.0}, ["epsilon", "must be > 0"]),
+    ("CSTRPlant", {"Da": -1.0}, ["Da = -1.0", "outside its range [0, inf)"]),
+    ("PIDController", {"Tf": -1.0}, ["Tf = -1.0", "outside its range [0, inf)"]),
     ("HighGainObserver", {"scaling": "textbook"}, ["scaling", "textbook"]),
     ("FLController", {"u_min": 5.0, "u_max": 1.0}, ["u_min", "u_max"]),
     ("CSTRPlant", {"Da": float("nan")}, ["Da", "not finite"]),
@@ -300,3 +302,17 @@ def test_stiff_observer_alone_matches_solve_ivp(fmu_dir, epsilon, L1, L2, scalin
         error = max(np.max(np.abs(result["xhat1"][later] - exact[0])), np.max(np.abs(result["xhat2"][later] - exact[1])))
         assert error < tolerance, (step, error)
         assert abs(result["xhat2"][-1] - y) < 0.05  # the estimate reached the measurement
+
+
+@pytest.mark.parametrize("debug_logging", [False, True])
+def test_a_bad_value_reaches_the_hosts_logger_at_error_level_without_debug_logging(fmu_dir, debug_logging):
+    """pythonfmu 0.7.0 forwards messages only with debug logging on; an Error is not debug
+    output, so our FMUs hand it to the host's logger themselves (once, either way)."""
+    from fmpy import simulate_fmu
+
+    messages = []
+    simulate_fmu(str(fmu_dir / "HighGainObserver.fmu"), start_values={"epsilon": 0.0}, stop_time=0.002,
+                 output_interval=0.001, debug_logging=debug_logging,
+                 logger=lambda env, name, status, category, message: messages.append((status, message.decode())))
+    assert messages[0] == (3, "HighGainObserver 'HighGainObserver': parameter epsilon = 0.0 must be > 0")
+    assert [status for status, _ in messages] == [3, 3] and "refuses the step at t = 0" in messages[1][1]

@@ -9,8 +9,10 @@ exception becomes fmi2Fatal, so nothing here raises. A bad value is logged at Er
 it is set or checked, and the next fmi2DoStep refuses with fmi2Discard and a message naming the
 component, the variable and the time; so does a step whose state turns non-finite.
 """
+import ctypes
 import math
 import random
+import sys
 from typing import NamedTuple
 
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
@@ -23,7 +25,8 @@ PARAMETER, INPUT, OUTPUT = "parameter", "input", "output"
 
 
 class Var(NamedTuple):
-    """One FMU variable as declared: name, causality, start value, unit, description."""
+    """One FMU variable as declared: name, causality, start value, unit, description, and the
+    valid range where FMI's inclusive min/max can state it (modelDescription.xml carries it)."""
 
     name: str
     causality: str
@@ -31,6 +34,13 @@ class Var(NamedTuple):
     unit: str
     description: str
     fixed: bool = False  # a parameter that only takes effect at initialization
+    min: float | int | None = None
+    max: float | int | None = None
+
+
+def value_range(low, high) -> str:
+    """A declared min/max as a user reads it: [0, inf), [1, 10], (-inf, 5]."""
+    return f"{'(-inf' if low is None else f'[{low:g}'}, {'inf)' if high is None else f'{high:g}]'}"
 
 
 _TYPES = ((bool, Boolean), (int, Integer), (float, Real), (str, String))
@@ -43,6 +53,47 @@ def _fmi_type(start):
     raise TypeError(f"no FMI type for start value {start!r}")
 
 
+class _HostLogger:
+    """The host's FMI logger, reached past pythonfmu 0.7.0's C++ logger (Linux x86-64 only).
+
+    pythonfmu 0.7.0 forwards a message only while the host has debug logging on
+    (PyLogger::log), so an Error a host must see is dropped; and it keeps the host's
+    fmi2CallbackFunctions pointer, which fmpy's container FMU passes as the address of a local
+    struct: the first message after fmi2Instantiate then calls through freed stack memory
+    (the container's segfault under --debug-logging). The slave receives the address of that
+    C++ logger (`logger`), laid out as vptr, bool, std::string instanceName_ (at 16),
+    std::vector categories_, then the callbacks pointer (at 72). When the name found at 16 is
+    exactly the instance name (so the layout is the expected one), the callbacks are copied
+    while still valid (we are inside fmi2Instantiate) into memory that lives as long as the
+    process, the logger is pointed at the copy, and Warning and Error messages are handed to
+    the host's logger directly. Otherwise (another pythonfmu, platform or layout) nothing is
+    touched and messages go through pythonfmu's queue as before.
+    """
+
+    _copies: dict = {}  # C++ logger address -> (callbacks copy, logger function, environment)
+    _FUNCTION = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_char_p)
+
+    @classmethod
+    def attach(cls, address, instance_name):
+        if not isinstance(address, int) or not address or sys.platform != "linux" or ctypes.sizeof(ctypes.c_void_p) != 8:
+            return None
+        pointer = ctypes.c_void_p.from_address(address + 72)
+        known = cls._copies.get(address)
+        if known is None or pointer.value != ctypes.addressof(known[0]):  # a new instance (a reset keeps it)
+            name = instance_name.encode()
+            text, size = ctypes.c_void_p.from_address(address + 16).value, ctypes.c_size_t.from_address(address + 24).value
+            if size != len(name) or not text or (size < 16 and text != address + 32) or ctypes.string_at(text, size) != name:
+                return None
+            if not pointer.value:
+                return None
+            copy = (ctypes.c_void_p * 5).from_buffer_copy(ctypes.string_at(pointer.value, 5 * 8))
+            if not copy[0]:
+                return None
+            pointer.value = ctypes.addressof(copy)
+            cls._copies[address] = (copy, cls._FUNCTION(copy[0]), copy[4])
+        return cls._copies[address]
+
+
 class CstrComponent(Fmi2Slave):
     """Common machinery: declared variables, fast Real access, validation, failure reporting."""
 
@@ -53,6 +104,7 @@ class CstrComponent(Fmi2Slave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
+        self.host_logger = _HostLogger.attach(kwargs.get("logger"), self.instance_name)
         self.default_experiment = DefaultExperiment(start_time=0.0, stop_time=20.0, step_size=0.001)
         self.start_time = 0.0
         self.problem = None  # why this instance refuses to step, once it does
@@ -117,7 +169,18 @@ class CstrComponent(Fmi2Slave):
         """Record the first reason this instance cannot run, and log it at Error level."""
         if self.problem is None:
             self.problem = message
-        self.log(f"{type(self).__name__} '{self.instance_name}': {message}", Fmi2Status.error)
+        self.error(f"{type(self).__name__} '{self.instance_name}': {message}")
+
+    def error(self, message):
+        """Log at Error level: to the host's logger whether or not debug logging is on, where
+        it can be reached (see _HostLogger), else through pythonfmu (debug logging only)."""
+        if self.host_logger is None:
+            self.log(message, Fmi2Status.error)
+            return
+        _, function, environment = self.host_logger
+        # The host formats the message as printf does: a literal % must be doubled.
+        function(environment, self.instance_name.encode(), int(Fmi2Status.error), b"logStatusError",
+                 message.replace("%", "%%").encode())
 
     # --- life cycle ---------------------------------------------------------------------------
 
@@ -147,8 +210,12 @@ class CstrComponent(Fmi2Slave):
             self.params_changed = False
             for var in self.VARIABLES:
                 value = getattr(self, var.name)
-                if var.causality == PARAMETER and isinstance(value, float) and not math.isfinite(value):
+                if var.causality != PARAMETER or isinstance(value, (str, bool)):
+                    continue
+                if not math.isfinite(value):
                     self.reject(f"parameter {var.name} = {value!r} is not finite")
+                elif (var.min is not None and value < var.min) or (var.max is not None and value > var.max):
+                    self.reject(f"parameter {var.name} = {value!r} is outside its range {value_range(var.min, var.max)}")
             if self.problem is None:
                 message = self.validate()
                 if message:
@@ -158,8 +225,8 @@ class CstrComponent(Fmi2Slave):
         if self.params_changed:
             self.check_parameters()
         if self.problem is not None:
-            self.log(f"{type(self).__name__} '{self.instance_name}' refuses the step at "
-                     f"t = {current_time:.9g}: {self.problem}", Fmi2Status.error)
+            self.error(f"{type(self).__name__} '{self.instance_name}' refuses the step at "
+                       f"t = {current_time:.9g}: {self.problem}")
             return False
         try:
             message = self.advance(current_time, step_size)
@@ -197,9 +264,9 @@ def _non_finite(**values):
 
 # The observer's and the FL controller's copy of the plant model, on nominal parameters.
 NOMINAL_MODEL = (
-    Var("Da", PARAMETER, eq.NOMINAL["Da"], "1", "Damkoehler number of the nominal model"),
-    Var("b", PARAMETER, eq.NOMINAL["b"], "1", "heat of reaction coefficient of the nominal model"),
-    Var("gamma", PARAMETER, eq.NOMINAL["gamma"], "1", "activation energy of the nominal model"),
+    Var("Da", PARAMETER, eq.NOMINAL["Da"], "1", "Damkoehler number of the nominal model", min=0.0),
+    Var("b", PARAMETER, eq.NOMINAL["b"], "1", "heat of reaction coefficient of the nominal model", min=0.0),
+    Var("gamma", PARAMETER, eq.NOMINAL["gamma"], "1", "activation energy of the nominal model (> 0)", min=0.0),
 )
 
 
@@ -208,14 +275,15 @@ class CSTRPlant(CstrComponent):
 
     description = "Dimensionless nonlinear CSTR: concentration x1, temperature x2 = y; input u, disturbance d."
     VARIABLES = (
-        Var("Da", PARAMETER, 0.07, "1", "Damkoehler number"),
-        Var("b", PARAMETER, 8.0, "1", "heat of reaction coefficient"),
-        Var("gamma", PARAMETER, 20.0, "1", "dimensionless activation energy"),
-        Var("x1_0", PARAMETER, 0.0, "1", "initial dimensionless concentration", fixed=True),
+        Var("Da", PARAMETER, 0.07, "1", "Damkoehler number", min=0.0),
+        Var("b", PARAMETER, 8.0, "1", "heat of reaction coefficient", min=0.0),
+        Var("gamma", PARAMETER, 20.0, "1", "dimensionless activation energy (> 0)", min=0.0),
+        Var("x1_0", PARAMETER, 0.0, "1", "initial dimensionless concentration", fixed=True, min=0.0, max=1.0),
         Var("x2_0", PARAMETER, 0.0, "1", "initial dimensionless temperature", fixed=True),
-        Var("nsub", PARAMETER, 1, "", "RK4 substeps per communication step (>= 1)"),
-        Var("noise_std", PARAMETER, 0.0, "1", "standard deviation of the sensor noise on y (0: none)", fixed=True),
-        Var("noise_seed", PARAMETER, 0, "", "seed of the sensor noise (the same seed, the same noise)"),
+        Var("nsub", PARAMETER, 1, "", "RK4 substeps per communication step", min=1),
+        Var("noise_std", PARAMETER, 0.0, "1", "standard deviation of the sensor noise on y (0: none)", fixed=True,
+            min=0.0),
+        Var("noise_seed", PARAMETER, 0, "", "seed of the sensor noise (the same seed, the same noise)", min=0),
         Var("u", INPUT, 0.0, "1", "dimensionless heat input (control)"),
         Var("d", INPUT, 0.0, "1", "disturbance on the energy balance"),
         Var("y", OUTPUT, 0.0, "1", "measured output, y = x2 plus sensor noise"),
@@ -225,12 +293,8 @@ class CSTRPlant(CstrComponent):
     FEEDTHROUGH = {"y": (), "x1": (), "x2": ()}
 
     def validate(self):
-        if self.nsub < 1:
-            return f"parameter nsub = {self.nsub} must be >= 1"
         if self.gamma <= 0.0:
             return f"parameter gamma = {self.gamma!r} must be > 0"
-        if self.noise_std < 0.0:
-            return f"parameter noise_std = {self.noise_std!r} must be >= 0"
         return None
 
     def initialize(self, start_time):
@@ -257,12 +321,13 @@ class HighGainObserver(CstrComponent):
     description = "High-gain observer of the CSTR: nominal model copy plus injection (l1, l2)*(y - xhat2)."
     VARIABLES = (
         *NOMINAL_MODEL,
-        Var("epsilon", PARAMETER, eq.TABLE2["epsilon"], "1", "high-gain parameter (> 0)"),
-        Var("L1", PARAMETER, eq.TABLE2["L1"], "1", "observer gain coefficient for x1"),
-        Var("L2", PARAMETER, eq.TABLE2["L2"], "1", "observer gain coefficient for x2"),
+        Var("epsilon", PARAMETER, eq.TABLE2["epsilon"], "1", "high-gain parameter (> 0)", min=0.0),
+        Var("L1", PARAMETER, eq.TABLE2["L1"], "1", "observer gain coefficient for x1", min=0.0),
+        Var("L2", PARAMETER, eq.TABLE2["L2"], "1", "observer gain coefficient for x2", min=0.0),
         Var("xhat1_0", PARAMETER, 0.0, "1", "initial estimate of x1", fixed=True),
         Var("xhat2_0", PARAMETER, 0.0, "1", "initial estimate of x2", fixed=True),
-        Var("nsub", PARAMETER, 0, "", "RK4 substeps per communication step; 0 = automatic (RK4, or ETDRK4 when stiff)"),
+        Var("nsub", PARAMETER, 0, "", "RK4 substeps per communication step; 0 = automatic (RK4, or ETDRK4 when stiff)",
+            min=0),
         Var("scaling", PARAMETER, "paper", "", "gain scaling: paper (l_i = L_i/eps) or khalil (l1 = L1/eps^2, l2 = L2/eps)"),
         Var("y", INPUT, 0.0, "1", "measured plant output"),
         Var("u", INPUT, 0.0, "1", "control input applied to the plant"),
@@ -276,8 +341,6 @@ class HighGainObserver(CstrComponent):
             return f"parameter epsilon = {self.epsilon!r} must be > 0"
         if self.scaling not in eq.SCALINGS:
             return f"parameter scaling = {self.scaling!r} must be one of {', '.join(eq.SCALINGS)}"
-        if self.nsub < 0:
-            return f"parameter nsub = {self.nsub} must be >= 0 (0 = automatic)"
         if self.gamma <= 0.0:
             return f"parameter gamma = {self.gamma!r} must be > 0"
         self.l1, self.l2 = eq.observer_gains(self.epsilon, self.L1, self.L2, self.scaling)
@@ -304,7 +367,7 @@ class FLController(CstrComponent):
     description = "Feedback-linearization controller u = xhat2 + b*Da*(1-xhat1)*phi(xhat2) + dyr - k_e*(xhat2 - yr)."
     VARIABLES = (
         *NOMINAL_MODEL,
-        Var("k_e", PARAMETER, eq.TABLE2["k_e"], "1/s", "tracking error gain"),
+        Var("k_e", PARAMETER, eq.TABLE2["k_e"], "1/s", "tracking error gain", min=0.0),
         Var("u_min", PARAMETER, -1.0e6, "1", "lower actuator limit"),
         Var("u_max", PARAMETER, 1.0e6, "1", "upper actuator limit"),
         Var("xhat1", INPUT, 0.0, "1", "estimate of x1"),
@@ -317,7 +380,7 @@ class FLController(CstrComponent):
 
     def validate(self):
         if self.u_min > self.u_max:
-            return f"parameters u_min = {self.u_min!r} > u_max = {self.u_max!r}"
+            return f"parameters u_min = {self.u_min!r} > u_max = {self.u_max!r} (u_min <= u_max required)"
         if self.gamma <= 0.0:
             return f"parameter gamma = {self.gamma!r} must be > 0"
         return None
@@ -336,10 +399,10 @@ class PIDController(CstrComponent):
 
     description = "PID controller u = Kp*e + Ki*int(e) + Kd*de_f/dt on e = yr - y, filtered derivative, anti-windup."
     VARIABLES = (
-        Var("Kp", PARAMETER, 8.0, "1", "proportional gain"),
-        Var("Ki", PARAMETER, 20.0, "1/s", "integral gain"),
-        Var("Kd", PARAMETER, 0.0, "s", "derivative gain"),
-        Var("Tf", PARAMETER, 0.01, "s", "time constant of the derivative filter (>= 0; 0 disables D)"),
+        Var("Kp", PARAMETER, 8.0, "1", "proportional gain", min=0.0),
+        Var("Ki", PARAMETER, 20.0, "1/s", "integral gain", min=0.0),
+        Var("Kd", PARAMETER, 0.0, "s", "derivative gain", min=0.0),
+        Var("Tf", PARAMETER, 0.01, "s", "time constant of the derivative filter (0 disables D)", min=0.0),
         Var("u_min", PARAMETER, -1.0e6, "1", "lower actuator limit"),
         Var("u_max", PARAMETER, 1.0e6, "1", "upper actuator limit"),
         Var("anti_windup", PARAMETER, True, "", "stop integrating while saturated (conditional integration)"),
@@ -357,9 +420,7 @@ class PIDController(CstrComponent):
 
     def validate(self):
         if self.u_min > self.u_max:
-            return f"parameters u_min = {self.u_min!r} > u_max = {self.u_max!r}"
-        if self.Tf < 0.0:
-            return f"parameter Tf = {self.Tf!r} must be >= 0"
+            return f"parameters u_min = {self.u_min!r} > u_max = {self.u_max!r} (u_min <= u_max required)"
         return None
 
     def initialize(self, start_time):
