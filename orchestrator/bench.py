@@ -229,8 +229,24 @@ def run_campaign_bench(fmu_dir: Path, runs: int = 30) -> dict:
 
 
 def run_optimizer_bench(seeds: int = 11) -> dict:
-    """Median best of our GWO, mealpy's and niapy's on shifted functions, equal budgets."""
+    """Median best of our GWO, mealpy's and niapy's on shifted functions, equal budgets.
+
+    mealpy and niapy come with the test extras; without them the row is skipped with a note
+    naming the install command."""
+    import importlib
+
     from tuning.benchmarks import compare_gwo
+
+    missing = []
+    for name in ("mealpy", "niapy"):
+        try:
+            importlib.import_module(name)
+        except ImportError:
+            missing.append(name)
+    if missing:
+        note = (f"bench: GWO comparison skipped: {' and '.join(missing)} not installed "
+                f"(pip install -e '.[test]')")
+        return {"gwo_comparison_skipped": note}
 
     report = compare_gwo(seeds=seeds)
     rows = {name: {who: entry[who] for who in ("ours", "mealpy", "niapy")}
@@ -265,6 +281,8 @@ def extra_table(r: dict) -> str:
                   f"target >= {TARGETS['campaign_parallel_efficiency']}), {r['campaign_dask_runs_per_s']:.2f} on a "
                   f"local Dask cluster ({r['campaign_dask_over_pool']:.2f} of the pool, target >= "
                   f"{TARGETS['campaign_dask_over_pool']})"]
+    if "gwo_comparison_skipped" in r:
+        lines.append("  " + r["gwo_comparison_skipped"])
     if "gwo_comparison" in r:
         settings = r["gwo_comparison_settings"]
         lines.append(f"  GWO median best, dim {settings['dim']}, {settings['evaluations']} evaluations, "

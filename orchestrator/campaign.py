@@ -228,7 +228,10 @@ def run_one(sims: dict, task: dict) -> dict:
     cosim = sims[controller.kind]
     experiment = Experiment(**task["experiment"])
     parameters = {**controller.parameters(), **task["draws"]}
-    result = cosim.run(parameters, experiment)
+    try:
+        result = cosim.run(parameters, experiment)
+    except ConfigError as error:  # a drawn value the FMUs do not accept (a case outside a range)
+        return {**failed_row(task, f"refused before the first step: {error}"), "trace": []}
     row = failed_row(task, result.describe())
     row.update(status="ok" if result.ok else "failed", reason="" if result.ok else result.describe(),
                wall_time_s=result.wall_time_s)
@@ -269,9 +272,10 @@ def tasks_for(settings: CampaignSettings, draws: list[dict], done: set) -> list[
 
 def run_campaign(settings: CampaignSettings, out_dir: Path, fmu_dir: Path | None = None, workers: int = 1,
                  scheduler: str | None = None, resume: bool = False, stream=sys.stderr,
-                 worker_wait: float = 60.0) -> dict:
+                 worker_wait: float = 60.0, header: str | None = None) -> dict:
     """Run (or complete) a campaign in out_dir; return its summary. On Dask, a cluster without
-    workers for worker_wait seconds stops it (ConfigError; the stored runs stay for --resume)."""
+    workers for worker_wait seconds stops it (ConfigError; the stored runs stay for --resume).
+    `header` is printed to `stream` once the settings have been checked against the FMUs."""
     out_dir = Path(out_dir)
     draws = draw(settings)
     if not draws:
@@ -282,8 +286,21 @@ def run_campaign(settings: CampaignSettings, out_dir: Path, fmu_dir: Path | None
 
     for controller in settings.controllers:
         with CoSimulation(sims[controller.kind]) as cosim:
-            cosim.check_parameters(sims[controller.kind].with_parameters(
-                {**controller.parameters(), **draws[0]}).parameters)
+            cosim.check_initialization(controller.parameters())  # the design's gains: ranges, FMU checks
+            cosim.check_parameters(sims[controller.kind].with_parameters(draws[0]).parameters, ranges=False)
+            for name, (low, high) in settings.ranges.items():  # a range must stay inside the declared one
+                try:
+                    cosim.check_parameters(sims[controller.kind].with_parameters({name: low}).parameters)
+                    cosim.check_parameters(sims[controller.kind].with_parameters({name: high}).parameters)
+                except ConfigError as error:
+                    raise ConfigError(f"campaign.ranges.{name} = [{low:g}, {high:g}]: {error}") from None
+    client = None
+    if scheduler:  # before the folder exists: a campaign that cannot start leaves nothing behind
+        from orchestrator.cluster import connect
+
+        client = connect(scheduler, timeout=worker_wait)
+    if header:
+        print(header, file=stream, flush=True)
     out_dir.mkdir(parents=True, exist_ok=True)
     store = ResultStore(out_dir / "campaign.sqlite")
     try:
@@ -298,7 +315,7 @@ def run_campaign(settings: CampaignSettings, out_dir: Path, fmu_dir: Path | None
         if scheduler:
             from orchestrator.cluster import run_on_dask
 
-            results = run_on_dask(scheduler, fmu, batches, worker_wait=worker_wait)
+            results = run_on_dask(client, scheduler, fmu, batches, worker_wait=worker_wait)
         else:
             results = _run_local(fmu, batches, workers)
         for rows in results:
@@ -311,6 +328,8 @@ def run_campaign(settings: CampaignSettings, out_dir: Path, fmu_dir: Path | None
         summary = summarize(store.rows(settings.campaign_id), settings)
     finally:
         store.close()
+        if client is not None:
+            client.close()
     from orchestrator.outputs import write_json
 
     write_json(out_dir / "summary.json", summary)
@@ -359,6 +378,8 @@ class _Progress:
 
 def summarize(rows: list[dict], settings: CampaignSettings) -> dict:
     """Per controller: runs, failed share, and mean, std, min, max, percentiles of each metric."""
+    from analysis.metrics import sample_std
+
     controllers = {}
     for controller in settings.controllers:
         mine = [r for r in rows if r["controller"] == controller.name]
@@ -367,7 +388,7 @@ def summarize(rows: list[dict], settings: CampaignSettings) -> dict:
         for metric in (*METRICS, "wall_time_s"):
             values = np.array([r[metric] for r in ok if r[metric] is not None], dtype=float)
             if values.size:
-                metrics[metric] = {"mean": float(values.mean()), "std": float(values.std(ddof=1)) if values.size > 1
+                metrics[metric] = {"mean": float(values.mean()), "std": sample_std(values) if values.size > 1
                                    else 0.0, "min": float(values.min()), "max": float(values.max()),
                                    "p5": float(np.percentile(values, 5)), "p50": float(np.percentile(values, 50)),
                                    "p95": float(np.percentile(values, 95))}

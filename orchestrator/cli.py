@@ -6,6 +6,7 @@ written; a co-simulation that fails is data: its samples and reason are written,
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import sys
@@ -47,7 +48,7 @@ def _parser() -> argparse.ArgumentParser:
     tune.add_argument("--config", type=Path, help="TOML file with a [tune] table (bounds, weights, budget, ...)")
     tune.add_argument("--controller", choices=("fl", "pid"), help="design to tune (default fl: epsilon, L1, L2, k_e)")
     tune.add_argument("--optimizer", help="gwo (default), pso or ga")
-    tune.add_argument("--wolves", type=int, help="population size (default 30)")
+    tune.add_argument("--wolves", type=int, help="population size (default 30, at least 4)")
     tune.add_argument("--iterations", type=int, help="iterations (default 50)")
     tune.add_argument("--workers", type=int, help="worker processes (default: all cores)")
     tune.add_argument("--seed", type=int, help="random seed (default 0)")
@@ -75,7 +76,7 @@ def _parser() -> argparse.ArgumentParser:
     campaign.set_defaults(command=_campaign, name="campaign")
 
     report = commands.add_parser("report", help="write DIR/report.html for a campaign folder")
-    report.add_argument("dir", type=Path)
+    report.add_argument("dir", type=Path, metavar="DIR", help="the campaign folder (the --out of a campaign)")
     report.set_defaults(command=_report, name="report")
 
     export_ssp = commands.add_parser("export-ssp", help="write the loop as an SSP 1.0 archive for other FMI tools")
@@ -86,7 +87,7 @@ def _parser() -> argparse.ArgumentParser:
 
     export_fmu = commands.add_parser("export-fmu", help="write the whole loop as one co-simulation FMU "
                                                         "(fmpy's container FMU)")
-    _system_arguments(export_fmu)
+    _system_arguments(export_fmu, recording=False)
     export_fmu.add_argument("--tune", type=Path, help="a tune.json whose tuned gains become the FMU's start values")
     export_fmu.add_argument("--out", type=Path, required=True, help="the FMU to write, e.g. ClosedLoop.fmu")
     export_fmu.set_defaults(command=_export_fmu, name="export-fmu")
@@ -101,18 +102,22 @@ def _parser() -> argparse.ArgumentParser:
     bench.add_argument("--json", action="store_true", help="print one JSON object")
     bench.add_argument("--repeats", type=int, default=5, help="runs per figure; the median is reported")
     bench.add_argument("--stop", type=float, default=4.0, help="horizon of each timed run (step 0.001)")
-    bench.add_argument("--fmu-dir", type=Path, default=default_fmu_dir())
+    bench.add_argument("--fmu-dir", type=Path, default=default_fmu_dir(),
+                       help="folder of the FMUs to time (default build/fmus)")
     bench.add_argument("--tune-iterations", type=int, default=50,
                        help="iterations of the timed tune (the paper's 50; fewer are scaled)")
     bench.add_argument("--naive-evaluations", type=int, default=20,
                        help="designs timed the naive way (spread over the tune)")
     bench.add_argument("--skip", action="append", default=[], choices=("tune", "optimizers", "campaign"),
-                       help="leave out the tuning, optimizer or campaign rows")
+                       help="leave out the tuning, optimizer or campaign rows (repeatable: --skip tune "
+                            "--skip campaign)")
     bench.set_defaults(command=_bench, name="bench")
     return parser
 
 
-def _system_arguments(parser: argparse.ArgumentParser) -> None:
+def _system_arguments(parser: argparse.ArgumentParser, recording: bool = True) -> None:
+    """The options that describe a system; `recording=False` leaves out the coupling and the
+    recording interval (a closed-loop FMU fixes its coupling, its host chooses what it records)."""
     parser.add_argument("--config", type=Path,
                         help="system description: TOML or an SSP archive (.ssp) (default: the paper loop)")
     parser.add_argument("--controller", choices=("fl", "pid"), default="fl",
@@ -121,8 +126,11 @@ def _system_arguments(parser: argparse.ArgumentParser) -> None:
                         help="override a parameter (repeatable)")
     parser.add_argument("--step", type=float, help="communication step")
     parser.add_argument("--stop", type=float, help="stop time")
-    parser.add_argument("--output-interval", type=float, help="recording interval (a multiple of the step)")
-    parser.add_argument("--algorithm", choices=ALGORITHMS, help="coupling: gauss-seidel (default) or jacobi")
+    if recording:
+        parser.add_argument("--output-interval", type=float, help="recording interval (a multiple of the step)")
+        parser.add_argument("--algorithm", choices=ALGORITHMS, help="coupling: gauss-seidel (default) or jacobi")
+    else:
+        parser.set_defaults(output_interval=None, algorithm=None)
     parser.add_argument("--fmu-dir", type=Path, help="folder of the FMUs (default build/fmus; built when missing)")
 
 
@@ -155,6 +163,10 @@ def prepare_fmus(fmu_dir: Path | None) -> None:
     from fmus.build import ensure_built, stale_fmus
 
     if fmu_dir is None:
+        missing = stale_fmus(default_fmu_dir())
+        if missing:
+            print(f"orchestrator: building {', '.join(missing)} into {default_fmu_dir().resolve()} (missing or "
+                  f"built from other sources; --fmu-dir names another folder)", file=sys.stderr)
         ensure_built(default_fmu_dir())
         return
     stale = [name for name in stale_fmus(fmu_dir) if (Path(fmu_dir) / f"{name}.fmu").exists()]
@@ -243,25 +255,25 @@ def _verify(cosim, system: SystemDescription, result) -> dict:
 def _tune(args: argparse.Namespace) -> int:
     import os
 
-    from orchestrator.tune import TuneSettings, run_tune
+    from orchestrator.tune import Progress, TuneSettings, run_tune
 
     overrides = {key: value for key, value in (
         ("controller", args.controller), ("optimizer", args.optimizer), ("population", args.wolves),
         ("iterations", args.iterations), ("workers", args.workers), ("seed", args.seed), ("step", args.step))
         if value is not None}
+    flags = {"population": "--wolves", **{k: f"--{k}" for k in overrides if k != "population"}}
     overrides.setdefault("workers", len(os.sched_getaffinity(0)))
-    if args.config is not None:
-        settings = TuneSettings.from_toml(args.config, **overrides)
-    else:
-        settings = TuneSettings(**overrides)
+    with _flag_names("tune", flags):
+        settings = TuneSettings.from_toml(args.config, **overrides) if args.config else TuneSettings(**overrides)
     prepare_fmus(args.fmu_dir)
     reduced = "" if (settings.population, settings.iterations) == (30, 50) else \
         " (a reduced budget: the paper's is 30 x 50)"
-    print(f"tuning {', '.join(settings.bounds)} of the {settings.controller} design with {settings.optimizer}: "
-          f"{settings.population} x {settings.iterations} evaluations{reduced} at step {settings.step:g} over "
-          f"{settings.stop:g} s on {settings.workers} worker(s), seed {settings.seed}", file=sys.stderr)
+    header = (f"tuning {', '.join(settings.bounds)} of the {settings.controller} design with {settings.optimizer}: "
+              f"{settings.population} x {settings.iterations} evaluations{reduced} at step {settings.step:g} over "
+              f"{settings.stop:g} s on {settings.workers} worker(s), seed {settings.seed}")
     try:
-        result = run_tune(settings, args.out, fmu_dir=args.fmu_dir, resume=args.resume)
+        result = run_tune(settings, args.out, fmu_dir=args.fmu_dir, resume=args.resume,
+                          progress=Progress(settings, header=header))
     except KeyboardInterrupt:
         print(f"orchestrator tune: interrupted; the last finished iteration is checkpointed in {args.out}, "
               f"continue with --resume", file=sys.stderr)
@@ -276,6 +288,21 @@ def _tune(args: argparse.Namespace) -> int:
     print(f"wrote {args.out / 'tune.json'}, convergence.csv, evaluations.csv, convergence.png, gains.png and "
           f"{args.out / 'best'}/ (the best design at step {settings.fine_step:g})")
     return 0
+
+
+@contextlib.contextmanager
+def _flag_names(table: str, flags: dict[str, str]):
+    """Name the flag a refused value came from (`--wolves 0 ...`), not the settings key
+    (`tune.population = 0 ...`) nor the config file the flag overrode."""
+    try:
+        yield
+    except ConfigError as error:
+        text = str(error)
+        for key, flag in flags.items():
+            if f"{table}.{key} = " in text:
+                raise ConfigError(flag + " " + text[text.index(f"{table}.{key} = ") + len(f"{table}.{key} = "):]) \
+                    from None
+        raise
 
 
 def _campaign(args: argparse.Namespace) -> int:
@@ -295,27 +322,31 @@ def _campaign(args: argparse.Namespace) -> int:
             tuned.append(ControllerSpec.from_dict({"name": f"{optimizer.upper()}-HGO", "tune": str(path.resolve())},
                                                   Path.cwd(), k))
         overrides["controllers"] = (*tuned, *DEFAULT_CONTROLLERS)
-    settings = CampaignSettings.from_toml(args.config, **overrides) if args.config else CampaignSettings(**overrides)
+    with _flag_names("campaign", {k: f"--{k}" for k in overrides if k != "controllers"}):
+        settings = CampaignSettings.from_toml(args.config, **overrides) if args.config else \
+            CampaignSettings(**overrides)
     if not 0.0 < args.worker_wait < float("inf"):
         raise ConfigError(f"--worker-wait {args.worker_wait:g} must be a positive number of seconds")
     prepare_fmus(args.fmu_dir)
     workers = args.workers or len(os.sched_getaffinity(0))
     engine = f"Dask at {args.scheduler}" if args.scheduler else f"{workers} local worker(s)"
-    print(f"campaign {settings.campaign_id}: {settings.runs} {settings.sampler} draws of "
-          f"{', '.join(settings.ranges)} x {len(settings.controllers)} controllers "
-          f"({', '.join(c.name for c in settings.controllers)}), {settings.stop:g} s at step {settings.step:g}, "
-          f"on {engine}", file=sys.stderr)
+    header = (f"campaign {settings.campaign_id}: {settings.runs} {settings.sampler} draws of "
+              f"{', '.join(settings.ranges)} x {len(settings.controllers)} controllers "
+              f"({', '.join(c.name for c in settings.controllers)}), {settings.stop:g} s at step {settings.step:g}, "
+              f"on {engine}")
     try:
         summary = run_campaign(settings, args.out, fmu_dir=args.fmu_dir, workers=workers, scheduler=args.scheduler,
-                               resume=args.resume, worker_wait=args.worker_wait)
+                               resume=args.resume, worker_wait=args.worker_wait, header=header)
     except KeyboardInterrupt:
         print(f"orchestrator campaign: interrupted; finished runs are stored in {args.out / 'campaign.sqlite'}, "
               f"complete them with --resume", file=sys.stderr)
         return 130
     for name, entry in summary["controllers"].items():
         m = entry["metrics"]
+        # The figures that tell controllers apart (max |e| over the whole horizon is the start-up error).
         figures = ", ".join(f"{key} {m[key]['mean']:.4g} +- {m[key]['std']:.2g}"
-                            for key in ("rmse", "mae", "max_abs_e", "rmse_after_2s") if key in m)
+                            for key in ("rmse_after_2s", "max_abs_e_after_2s", "control_energy", "peak_abs_u")
+                            if key in m)
         print(f"{name}: {entry['runs']} runs, {entry['failed']} failed; mean {figures}")
     report = _write_report(args.out)
     print(f"wrote {args.out / 'campaign.sqlite'}, runs.csv, summary.json" + (f", {report}" if report else ""))
@@ -331,8 +362,12 @@ def _write_report(folder: Path):
 
 
 def _report(args: argparse.Namespace) -> int:
+    from analysis.report import load_campaign
+
     if not (args.dir / "campaign.sqlite").exists():
         raise ConfigError(f"{args.dir}: no campaign.sqlite (run `orchestrator campaign --out {args.dir}` first)")
+    if not load_campaign(args.dir).runs:
+        raise ConfigError(f"{args.dir}: the campaign holds no runs yet: nothing to report")
     print(f"wrote {_write_report(args.dir)}")
     return 0
 
@@ -350,9 +385,6 @@ def _export_ssp(args: argparse.Namespace) -> int:
 def _export_fmu(args: argparse.Namespace) -> int:
     from orchestrator.container import export_closed_loop_fmu
 
-    if args.algorithm is not None or args.output_interval is not None:
-        raise ConfigError("--algorithm and --output-interval do not apply to a closed-loop FMU (its coupling is "
-                          "fixed, and the importing tool chooses what it records)")
     system = load_system_from_args(args)
     path = export_closed_loop_fmu(system, args.out)
     print(f"wrote {path} ({', '.join(system.components)} inside; fixed internal step {system.experiment.step:g}: "
@@ -391,7 +423,11 @@ def _bench(args: argparse.Namespace) -> int:
     extra = extra_table(report)
     report["table"] += "\n" + extra if extra else ""
     if args.json:
-        print(json.dumps(report, indent=2))
+        from orchestrator.outputs import dumps
+
+        print(dumps(report, indent=2))
+        if "gwo_comparison_skipped" in report:
+            print(report["gwo_comparison_skipped"], file=sys.stderr)
     elif extra:
         print(extra)
     return 0

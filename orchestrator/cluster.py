@@ -28,9 +28,20 @@ class FMUPlugin(WorkerPlugin):
         worker_state(self.fmu_dir)
 
 
-def run_on_dask(address: str, fmu_dir: str, batches: list[list[dict]], timeout: float = 20.0,
+def connect(address: str, timeout: float) -> Client:
+    """A client of the scheduler at `address`, or ConfigError after `timeout` seconds. The
+    campaign connects before it creates its folder, so a failed connect leaves nothing behind."""
+    try:
+        return Client(address, timeout=timeout)
+    except (OSError, TimeoutError) as error:
+        raise ConfigError(f"--scheduler {address}: cannot connect within {timeout:g} s (--worker-wait): "
+                          f"{error}") from None
+
+
+def run_on_dask(client: Client, address: str, fmu_dir: str, batches: list[list[dict]],
                 worker_wait: float = 60.0) -> Iterator[list[dict]]:
-    """Yield the rows of each batch as it finishes on the cluster at `address`.
+    """Yield the rows of each batch as it finishes on the cluster of `client` (at `address`),
+    and close the client at the end.
 
     A finished batch is released at once, so a worker that dies later costs no recomputation;
     a batch whose runs kill worker after worker (Dask's KilledWorker) comes back as failed rows.
@@ -38,10 +49,6 @@ def run_on_dask(address: str, fmu_dir: str, batches: list[list[dict]], timeout: 
     ConfigError (the batches yielded so far are stored; `--resume` completes the rest), where
     Dask alone would wait for a worker forever.
     """
-    try:
-        client = Client(address, timeout=timeout)
-    except OSError as error:
-        raise ConfigError(f"--scheduler {address}: cannot connect: {error}") from None
     try:
         client.register_plugin(FMUPlugin(fmu_dir))
         futures = client.map(run_batch, [fmu_dir] * len(batches), batches, pure=False)

@@ -29,6 +29,7 @@ from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFr
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
 
 from fmus.archive import escaping_entry
+from fmus.components.slaves import value_range
 from orchestrator.result import SimulationResult
 from orchestrator.system import ConfigError, Experiment, SystemDescription, split_name
 
@@ -180,7 +181,7 @@ class CoSimulation:
             self._check_connections()
             self.order = self._stepping_order()
             self._build_plans()
-            self.check_parameters(system.parameters)
+            self.check_initialization()
         except BaseException:
             self.close()
             raise
@@ -305,8 +306,10 @@ class CoSimulation:
         self.columns = ["time"] + [r[0] for r in self.recorded]
         self.dtype = np.dtype([(name, np.float64) for name in self.columns])
 
-    def check_parameters(self, parameters: dict[str, dict[str, object]]) -> list:
-        """Resolve parameter values to (component, setter, value-reference, value) or raise."""
+    def check_parameters(self, parameters: dict[str, dict[str, object]], ranges: bool = True) -> list:
+        """Resolve parameter values to (component, setter, value-reference, value) or raise
+        ConfigError naming the first bad one: an unknown name, a value of the wrong type, a
+        non-finite number, or (with `ranges`) a value outside the FMU's declared min/max."""
         resolved = []
         for component_name, values in parameters.items():
             if component_name not in self.components:
@@ -320,8 +323,23 @@ class CoSimulation:
                 if v.causality not in ("parameter", "input"):
                     raise ConfigError(f"{component_name}.{name} is {'an' if v.causality == 'output' else 'a'} "
                                       f"{v.causality}, not a parameter")
-                resolved.append((component, _SETTERS[v.type], v.valueReference, _coerce(component_name, v, value)))
+                value = _coerce(component_name, v, value)
+                if ranges:
+                    _check_range(component, v, value)
+                resolved.append((component, _SETTERS[v.type], v.valueReference, value))
         return resolved
+
+    def check_initialization(self, parameters: dict[str, object] | None = None,
+                             experiment: Experiment | None = None) -> None:
+        """Run the FMUs' initialization with the system's and these "component.parameter"
+        values, and raise ConfigError with the reason when one refuses it: the checks an FMU
+        makes that FMI's min/max cannot state (epsilon > 0, u_min <= u_max, a step schedule's
+        syntax), before any step and before anything is written."""
+        experiment = experiment or self.system.experiment
+        failure = self._initialize(self.check_parameters(self.system.with_parameters(parameters or {}).parameters),
+                                   experiment)
+        if failure is not None:
+            raise ConfigError(f"{failure['component']}: {failure['message']}")
 
     # --- running ---------------------------------------------------------------------------
 
@@ -392,6 +410,9 @@ class CoSimulation:
                 component.fmu.exitInitializationMode()
         except Exception as error:
             return self._failure(component, experiment.start, f"fmi2ExitInitializationMode failed: {error}")
+        for component in self.components.values():  # pythonfmu returns OK; our FMUs log the refusal as Error
+            if any(status >= 3 for status, _ in component.messages):
+                return self._failure(component, experiment.start, "initialization refused")
         for plan in self.plans:  # the outputs as the FMUs start stepping
             c = plan.component
             if c.c_get_real(c.handle, plan.out_vr, len(plan.out_val), plan.out_val) > 1:
@@ -495,6 +516,19 @@ def _coerce(component: str, variable, value):
     if not isinstance(value, str):
         raise ConfigError(f"{where} = {value!r} must be a string")
     return value
+
+
+def _check_range(component: Component, variable, value) -> None:
+    """Refuse a non-finite number, or one outside the variable's declared min/max."""
+    if variable.type not in ("Real", "Integer"):
+        return
+    where = f"{component.name}.{variable.name} = {value!r}"
+    if not math.isfinite(value):
+        raise ConfigError(f"{where} must be a finite number")
+    low = None if variable.min is None else float(variable.min)
+    high = None if variable.max is None else float(variable.max)
+    if (low is not None and value < low) or (high is not None and value > high):
+        raise ConfigError(f"{where} is outside its range {value_range(low, high)} declared by {component.path.name}")
 
 
 def distinct_units(descriptions) -> list:

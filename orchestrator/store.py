@@ -37,8 +37,11 @@ class ResultStore:
     def begin(self, campaign_id: str, settings: dict, resume: bool) -> None:
         """Record the campaign, or check that a resume continues the same one."""
         stored = dict(self.db.execute("SELECT key, value FROM campaign"))
+        if stored and self.db.execute("SELECT COUNT(*) FROM runs").fetchone()[0] == 0:
+            stored = {}  # a campaign that stored no run (it never started) blocks nothing
         if not stored:
             with self.db:
+                self.db.execute("DELETE FROM campaign")
                 self.db.executemany("INSERT INTO campaign VALUES (?, ?)",
                                     [("campaign_id", campaign_id), ("settings", json.dumps(settings))])
             return

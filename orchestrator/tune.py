@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from orchestrator.outputs import write_json, write_run
+from orchestrator.outputs import read_json, write_json, write_run
 from orchestrator.system import ConfigError, builtin_system, read_settings_table
 from tuning.objective import DEFAULT_WEIGHTS, GAINS, TERMS, Evaluation, Objective, ObjectiveSpec, box_vertices
 
@@ -173,11 +173,18 @@ def objective_spec(settings: TuneSettings, fmu_dir: Path | None) -> ObjectiveSpe
 class Progress:
     """One line per iteration: a bar, iteration, best J, evaluations, rate, pruned runs, ETA."""
 
-    def __init__(self, settings: TuneSettings, stream=sys.stderr):
-        self.settings, self.stream = settings, stream
+    def __init__(self, settings: TuneSettings, stream=sys.stderr, header: str | None = None):
+        self.settings, self.stream, self.header = settings, stream, header
         self.first, self.started = 0, time.perf_counter()
 
     def begin(self, done_iterations: int) -> None:
+        """Called once the settings, the folder and the FMUs have been checked: the header (so
+        that a refusal is the only line a refused tune prints) and, on --resume, where it goes on."""
+        if self.header:
+            print(self.header, file=self.stream, flush=True)
+        if done_iterations:
+            print(f"resuming at iteration {done_iterations + 1} of {self.settings.iterations} "
+                  f"({done_iterations} done)", file=self.stream, flush=True)
         self.first, self.started = done_iterations, time.perf_counter()
 
     def __call__(self, iteration: int, best: float, evaluations: int, new_evaluations: int, pruned: int) -> None:
@@ -208,7 +215,7 @@ def run_tune(settings: TuneSettings, out_dir: Path, fmu_dir: Path | None = None,
     if resume:
         if not checkpoint_path.exists():
             raise ConfigError(f"--resume: {checkpoint_path} does not exist")
-        checkpoint = json.loads(checkpoint_path.read_text())
+        checkpoint = read_json(checkpoint_path)
         _check_compatible(checkpoint["settings"], settings.comparable(), checkpoint_path)
         optimizer = type(optimizer).from_state(checkpoint["optimizer"])
         log, elapsed_before = checkpoint["evaluations"], checkpoint["wall_time_s"]
@@ -239,7 +246,7 @@ def run_tune(settings: TuneSettings, out_dir: Path, fmu_dir: Path | None = None,
             scores = submit()  # the workers score the next iteration while this one is written
             wall = elapsed_before + time.perf_counter() - started
             write_json(checkpoint_path, {"settings": settings.comparable(), "optimizer": state,
-                                         "evaluations": log, "wall_time_s": wall})
+                                         "evaluations": log, "wall_time_s": wall}, exact=True)
             progress(optimizer.nit, optimizer.best_f, optimizer.nfev, new_evaluations,
                      sum(e["status"] == "pruned" for it in log for e in it))
     finally:

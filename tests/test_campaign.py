@@ -1,6 +1,7 @@
 """Monte Carlo campaigns on the local engine: draws, rows, resume, refusals."""
 import csv
 import json
+import re
 import signal
 import sqlite3
 import subprocess
@@ -85,14 +86,18 @@ def test_workers_do_not_change_the_table(fmu_dir, tmp_path):
 
 
 def test_a_failing_run_is_a_row_with_its_reason(fmu_dir, tmp_path):
-    bad = ControllerSpec("bad", "fl", {"epsilon": 0.1, "L1": 10.0, "L2": 199.82, "k_e": -2000.0}, scaling="paper")
-    summary = run_campaign(CampaignSettings(runs=2, stop=2.0, controllers=(bad,)), tmp_path / "f", fmu_dir=fmu_dir)
-    rows = _rows(tmp_path / "f")
-    assert [r[5] for r in rows] == ["failed", "failed"]
+    # Run 0 diverges (a plant starting at x2 = 1e300); run 1 draws Da outside its range.
+    cases = ({"plant.x2_0": 1e300}, {"plant.Da": -0.5})
+    fl = ControllerSpec("fl", "fl", {"epsilon": 0.1, "L1": 10.0, "L2": 199.82, "k_e": 10.0}, scaling="paper")
+    settings = CampaignSettings(sampler="cases", cases=cases, ranges={}, stop=2.0, controllers=(fl,))
+    summary = run_campaign(settings, tmp_path / "f", fmu_dir=fmu_dir)
+    assert [r[5] for r in _rows(tmp_path / "f")] == ["failed", "failed"]
     db = sqlite3.connect(tmp_path / "f" / "campaign.sqlite")
-    reasons = [r[0] for r in db.execute("SELECT reason FROM runs")]
-    assert all("failed at t =" in reason for reason in reasons)
-    assert summary["controllers"]["bad"]["failed_share"] == 1.0
+    diverged, refused = [r[0] for r in db.execute("SELECT reason FROM runs ORDER BY run")]
+    # The reason is the failing instance's own message (it names the instance it came from).
+    assert re.match(r"failed at t = 0 in (\w+): fmi2DoStep failed: \w+ '\1': .*became non-finite", diverged), diverged
+    assert "refused before the first step" in refused and "plant.Da = -0.5" in refused and "[0, inf)" in refused
+    assert summary["controllers"]["fl"]["failed_share"] == 1.0
 
 
 def test_a_killed_campaign_resumes_to_the_same_table(fmu_dir, tmp_path):

@@ -1,6 +1,7 @@
 """The `orchestrator` command as a user runs it: files written, errors one line, exit codes."""
 import csv
 import json
+import os
 import subprocess
 import sys
 
@@ -58,13 +59,59 @@ def test_unknown_config_key_is_named(fmu_dir, tmp_path):
 
 
 def test_a_failed_run_is_data_exit_1(fmu_dir, tmp_path):
-    run = orchestrator("simulate", "--fmu-dir", str(fmu_dir), "--set", "observer.epsilon=-1", "--out", "f",
-                       cwd=tmp_path)
+    # Valid values whose run diverges: u = 1e308 overflows the plant's state in its first step.
+    run = orchestrator("simulate", "--fmu-dir", str(fmu_dir), "--set", "controller.u_min=1e308",
+                       "--set", "controller.u_max=1e308", "--out", "f", cwd=tmp_path)
     assert run.returncode == 1, run.stderr
     summary = json.loads((tmp_path / "f" / "metrics.json").read_text())
-    assert summary["status"] == "failed" and summary["failure_component"] == "observer"
-    assert "epsilon" in summary["message"] and "epsilon" in run.stderr
+    assert summary["status"] == "failed" and summary["failure_component"] == "plant"
+    for text in (summary["message"], run.stderr):
+        assert "CSTRPlant 'plant'" in text and "became non-finite" in text, text
     assert (tmp_path / "f" / "result.csv").exists()
+
+
+BAD_VALUES = [
+    ({"observer.epsilon": "0"}, ["observer", "epsilon = 0.0", "must be > 0"]),
+    ({"observer.epsilon": "-1"}, ["observer.epsilon = -1.0", "outside its range [0, inf)"]),
+    ({"plant.Da": "nan"}, ["plant.Da = nan", "finite"]),
+    ({"plant.Da": "-1"}, ["plant.Da = -1.0", "outside its range [0, inf)"]),
+    ({"controller.u_min": "5", "controller.u_max": "1"}, ["controller", "u_min = 5.0 > u_max = 1.0", "u_min <= u_max"]),
+]
+
+
+def _refused_before_anything(run, tmp_path, out, words):
+    assert run.returncode == 2, (run.returncode, run.stderr)
+    assert len(run.stderr.strip().splitlines()) == 1 and "Traceback" not in run.stderr, run.stderr
+    assert all(w in run.stderr for w in words), run.stderr
+    assert not (tmp_path / out).exists()
+
+
+@pytest.mark.parametrize("command", ["simulate", "tune", "export-ssp", "export-fmu"])
+@pytest.mark.parametrize("values, words", BAD_VALUES)
+def test_bad_values_are_refused_before_anything_runs_or_is_written(fmu_dir, tmp_path, command, values, words):
+    if command == "tune":  # a tune takes fixed values from its config
+        if "observer.epsilon" in values:
+            pytest.skip("epsilon is a tuned gain: tune.bounds.epsilon is checked (tests/test_tune.py)")
+        (tmp_path / "t.toml").write_text("[tune]\nfixed = {%s}\n" % ", ".join(f'"{k}" = {v}' for k, v in values.items()))
+        args = ["--config", "t.toml"]
+    else:
+        args = [a for k, v in values.items() for a in ("--set", f"{k}={v}")]
+    out = {"export-ssp": "never.ssp", "export-fmu": "never.fmu"}.get(command, "never")
+    budget = ["--wolves", "4", "--iterations", "1", "--workers", "1"] if command == "tune" else []
+    run = orchestrator(command, "--fmu-dir", str(fmu_dir), *args, *budget, "--out", out, cwd=tmp_path)
+    _refused_before_anything(run, tmp_path, out, words)
+
+
+@pytest.mark.parametrize("table, words", [
+    ('[[campaign.controllers]]\nname = "x"\ngains = {epsilon = 0.0}\n', ["observer", "epsilon = 0.0", "must be > 0"]),
+    ('[[campaign.controllers]]\nname = "x"\ngains = {L2 = -5.0}\n', ["observer.L2 = -5.0", "outside its range"]),
+    ('ranges = {"plant.Da" = [-0.01, 0.08]}\n', ["campaign.ranges.plant.Da", "-0.01", "outside its range [0, inf)"]),
+])
+def test_a_campaign_with_bad_values_is_refused_when_read(fmu_dir, tmp_path, table, words):
+    (tmp_path / "c.toml").write_text("[campaign]\nruns = 2\n" + table)
+    run = orchestrator("campaign", "--fmu-dir", str(fmu_dir), "--config", "c.toml", "--workers", "1", "--out", "never",
+                       cwd=tmp_path)
+    _refused_before_anything(run, tmp_path, "never", words)
 
 
 def test_build_and_bench_json(tmp_path):
@@ -78,3 +125,34 @@ def test_build_and_bench_json(tmp_path):
     for key in ("cosim_us_per_step", "floor_us_per_step", "monolithic_us_per_step", "fresh_load_ms", "reset_ms",
                 "tune_paper_budget_s", "tune_speedup_vs_naive"):
         assert report[key] > 0, key
+
+
+def test_bench_without_the_test_extras_skips_the_gwo_rows_and_prints_json(fmu_dir, tmp_path):
+    # The main install has no mealpy or niapy: shadow both with packages that fail to import.
+    for name in ("mealpy", "niapy"):
+        (tmp_path / "shadow" / name).mkdir(parents=True)
+        (tmp_path / "shadow" / name / "__init__.py").write_text(
+            f"raise ModuleNotFoundError({'No module named ' + name!r}, name={name!r})\n")
+    run = subprocess.run([sys.executable, "-m", "orchestrator.cli", "bench", "--json", "--repeats", "1", "--stop", "0.2",
+                          "--fmu-dir", str(fmu_dir), "--skip", "tune", "--skip", "campaign"], cwd=tmp_path,
+                         capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(tmp_path / "shadow")})
+    assert run.returncode == 0, run.stderr
+    report = json.loads(run.stdout, parse_constant=lambda token: pytest.fail(f"not JSON: {token}"))
+    assert report["cosim_us_per_step"] > 0 and "gwo_comparison" not in report
+    assert "pip install -e '.[test]'" in report["gwo_comparison_skipped"]
+    assert "Traceback" not in run.stderr and "mealpy and niapy not installed" in run.stderr
+
+
+def test_smaller_things_a_user_noticed(fmu_dir, tmp_path):
+    help_text = orchestrator("export-fmu", "--help", cwd=tmp_path).stdout
+    assert "--algorithm" not in help_text and "--output-interval" not in help_text
+    assert "campaign folder" in orchestrator("report", "--help", cwd=tmp_path).stdout
+    bench_help = orchestrator("bench", "--help", cwd=tmp_path).stdout
+    assert "repeatable" in bench_help and "folder of the FMUs" in bench_help
+    assert "at least 4" in orchestrator("tune", "--help", cwd=tmp_path).stdout
+    run = orchestrator("tune", "--fmu-dir", str(fmu_dir), "--wolves", "0", "--out", "t", cwd=tmp_path)
+    assert run.returncode == 2 and run.stderr.strip() == "orchestrator tune: error: --wolves 0 must be a whole number >= 4"
+    # simulate in a folder without FMUs builds them there and says so in one line.
+    run = orchestrator("simulate", "--stop", "0.1", "--out", "s", cwd=tmp_path)
+    assert run.returncode == 0, run.stderr
+    assert "orchestrator: building CSTRPlant, HighGainObserver" in run.stderr and "build/fmus" in run.stderr

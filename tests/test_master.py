@@ -60,7 +60,7 @@ def test_runs_with_other_parameters_in_between_are_identical(paper):
     experiment = replace(paper.system.experiment, stop=2.0)
     first = paper.run({"observer.epsilon": 0.05}, experiment=experiment)
     paper.run({"plant.Da": 0.08, "controller.k_e": 3.0}, experiment=experiment)
-    paper.run({"observer.epsilon": -1.0}, experiment=experiment)  # a failed run in between
+    assert not paper.run({"observer.epsilon": 0.0}, experiment=experiment).ok  # a refused run in between
     again = paper.run({"observer.epsilon": 0.05}, experiment=experiment)
     assert np.array_equal(first.samples, again.samples)
 

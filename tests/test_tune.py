@@ -1,6 +1,7 @@
 """The tuning objective and `orchestrator tune` on the real FMUs."""
 import json
 import math
+import re
 import signal
 import subprocess
 import sys
@@ -155,6 +156,8 @@ def test_a_killed_tune_resumes_to_the_same_end(fmu_dir, tmp_path):
     assert not (tmp_path / "cut" / "tune.json").exists()
     resumed = subprocess.run(command + ["--out", "cut", "--resume"], cwd=tmp_path, capture_output=True, text=True)
     assert resumed.returncode == 0, resumed.stderr
+    assert re.search(r"^resuming at iteration [2-6] of 6 \([1-5] done\)$", resumed.stderr, re.M), resumed.stderr
+    assert not list((tmp_path / "cut").glob("*.part"))
     a, b = (json.loads((tmp_path / d / "tune.json").read_text()) for d in ("whole", "cut"))
     assert a["best"] == b["best"] and a["J"] == b["J"] and a["evaluations"] == b["evaluations"]
     assert (tmp_path / "whole" / "convergence.csv").read_text() == (tmp_path / "cut" / "convergence.csv").read_text()
@@ -166,6 +169,11 @@ def test_resume_with_other_settings_is_refused(fmu_dir, tmp_path):
         run_tune(TuneSettings(**{**SMALL, "iterations": 1, "seed": 4}), tmp_path / "r", fmu_dir=fmu_dir, resume=True)
     with pytest.raises(ConfigError, match="already holds a tune"):
         run_tune(TuneSettings(**{**SMALL, "iterations": 1}), tmp_path / "r", fmu_dir=fmu_dir)
+    # On the command line the refusal is the only line: no header before it.
+    run = subprocess.run([sys.executable, "-m", "orchestrator.cli", "tune", "--fmu-dir", str(fmu_dir), "--out", "r"],
+                         cwd=tmp_path, capture_output=True, text=True)
+    assert run.returncode == 2 and run.stderr.strip().splitlines() == [
+        f"orchestrator tune: error: r already holds a tune; pass --resume to continue it or choose another --out"]
 
 
 @pytest.mark.parametrize("changes, words", [

@@ -91,8 +91,9 @@ class Objective:
         self.weights = {term: float(spec.weights.get(term, 0.0)) for term in TERMS}
         self.scenarios = [{f"plant.{k}": v for k, v in s.items()} for s in spec.scenarios] or [{}]
         self.cosim = CoSimulation(spec.system)
-        # One check of every name and value before any run (raises ConfigError).
-        self.cosim.check_parameters(spec.system.with_parameters({**spec.fixed, **self.scenarios[0]}).parameters)
+        # One check of every name and value, and of the FMUs' initialization, before any run
+        # (raises ConfigError).
+        self.cosim.check_initialization({**spec.fixed, **self.scenarios[0]}, self.experiment)
         self.monitor_every = max(1, round(1.0 / self.experiment.output_interval))  # every simulated second
 
     def weighted(self, terms: dict[str, float]) -> float:
