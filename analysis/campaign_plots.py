@@ -233,10 +233,20 @@ def plot_sensitivity(metric: str, parameters: Sequence[str], draws: Mapping[str,
     return _save(fig, path)
 
 
+def unique_lowest(values: np.ndarray, rtol: float = 1e-9) -> int | None:
+    """Index of the value lower than every other (beyond rtol), or None for a tie or no values."""
+    finite = np.flatnonzero(np.isfinite(values))
+    if not finite.size:
+        return None
+    best = finite[np.argmin(values[finite])]
+    ties = np.isclose(values[finite], values[best], rtol=rtol, atol=0.0)
+    return int(best) if ties.sum() == 1 else None
+
+
 def plot_dashboard(stats: Mapping[str, Mapping[str, Mapping[str, float]]], failed_share: Mapping[str, float],
                    metrics: Sequence[str], palette: Mapping[str, tuple], path: Path) -> Path:
     """Fig. 14: one horizontal bar chart per key metric (mean over the ok runs) plus the failed
-    share; lower is better everywhere, the best controller's bar is outlined."""
+    share; lower is better everywhere; a bar lower than every other is outlined, a tie is not."""
     panels = [(m, {n: stats[n].get(m, {}).get("mean", np.nan) for n in stats}) for m in metrics]
     panels.append(("failed_share", dict(failed_share)))
     ncols = 4
@@ -246,8 +256,11 @@ def plot_dashboard(stats: Mapping[str, Mapping[str, Mapping[str, float]]], faile
     for ax, (metric, by_name) in zip(axes.ravel(), panels):
         v = np.array([by_name[n] for n in names], dtype=float)
         bars = ax.barh(names, np.nan_to_num(v), color=[palette[n] for n in names])
-        if np.isfinite(v).any():
-            bars[int(np.nanargmin(v))].set(edgecolor="k", linewidth=2)
+        best = unique_lowest(v)
+        if best is not None:
+            bars[best].set(edgecolor="k", linewidth=2)
+        if not np.nan_to_num(v).any():  # all zero (nothing failed): a fixed axis, not a degenerate one
+            ax.set_xlim(0.0, 1.0)
         for bar, value in zip(bars, v):
             text = f"{value:.3g}" if np.isfinite(value) else "n/a"
             ax.annotate(text, (bar.get_width(), bar.get_y() + bar.get_height() / 2), xytext=(3, 0),
@@ -259,7 +272,7 @@ def plot_dashboard(stats: Mapping[str, Mapping[str, Mapping[str, float]]], faile
     for ax in axes.ravel()[len(panels):]:
         ax.set_visible(False)
     _finish_axes(axes)
-    fig.suptitle("Summary dashboard: mean over the ok runs (outlined: lowest)")
+    fig.suptitle("Summary dashboard: mean over the ok runs (outlined: lower than every other)")
     return _save(fig, path)
 
 

@@ -88,3 +88,13 @@ def settling_time(t: np.ndarray, yr: np.ndarray, y: np.ndarray, band: float = SE
         return float(t[0])
     last = outside[-1]
     return float(t[min(last + 1, len(t) - 1)])
+
+
+def sample_std(values: np.ndarray) -> float:
+    """The sample standard deviation (ddof=1), 0 where the values differ only by rounding
+    (a spread below 1e-12 of their size: e.g. peak |u| set by the same actuator limit in every
+    run, whose std would otherwise print as 1.557e-14). NaN for fewer than two values."""
+    if values.size < 2:
+        return float("nan")
+    std = float(values.std(ddof=1))
+    return 0.0 if std <= 1e-12 * float(np.max(np.abs(values))) else std

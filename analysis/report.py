@@ -24,11 +24,15 @@ from typing import Callable, Iterable, Mapping, Sequence
 import numpy as np
 
 from analysis import campaign_plots as cp
+from analysis.metrics import sample_std
 
 METRICS = ("rmse", "mae", "max_abs_e", "rmse_after_2s", "max_abs_e_after_2s", "iae", "ise", "itae", "overshoot",
            "settling_time", "control_energy", "peak_abs_u", "estimation_error", "wall_time_s")
 STATISTICS = ("mean", "std", "min", "max", "p5", "p50", "p95")
-DASHBOARD = ("rmse", "mae", "max_abs_e", "rmse_after_2s", "control_energy", "estimation_error", "wall_time_s")
+# Led by the figures that tell controllers apart: over the whole horizon max |e| is the start-up
+# error yr(0) - y(0), the same for every controller, so the dashboard shows it after 2 s.
+DASHBOARD = ("rmse_after_2s", "max_abs_e_after_2s", "control_energy", "peak_abs_u", "estimation_error", "rmse",
+             "wall_time_s")
 TEXT_COLUMNS = {"campaign", "controller", "draws", "status", "reason", "scaling"}
 RANKING = ("rmse_after_2s", "max_abs_e", "rmse")  # the worst run: first of these the run has
 # Section 5.2 (Figs. 12, 14): the reported error figures of the paper's best and worst strategy.
@@ -169,7 +173,7 @@ def metric_statistics(values: Iterable[float]) -> dict[str, float]:
     if not v.size:
         return dict.fromkeys(STATISTICS, math.nan) | {"n": 0}
     p5, p50, p95 = np.percentile(v, [5, 50, 95])
-    return {"mean": float(v.mean()), "std": float(v.std(ddof=1)) if v.size > 1 else math.nan, "min": float(v.min()),
+    return {"mean": float(v.mean()), "std": sample_std(v), "min": float(v.min()),
             "max": float(v.max()), "p5": float(p5), "p50": float(p50), "p95": float(p95), "n": int(v.size)}
 
 
@@ -433,7 +437,7 @@ class _Report:
         share = {n: self.failures(n)[2] for n in self.names}
         return [self.figure(lambda p: cp.plot_dashboard(self.stats, share, DASHBOARD, self.palette, p), "dashboard.png",
                             "Mean of the key metrics over the ok runs and the failed share per controller; lower is "
-                            "better in every panel, the lowest bar is outlined.")]
+                            "better in every panel; a bar lower than every other is outlined (a tie is not).")]
 
     def paper(self) -> list[Html]:
         rows = []

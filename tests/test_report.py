@@ -250,3 +250,23 @@ def test_missing_inputs_are_named(tmp_path):
     assert "summary.json is missing" in page
     for src in re.findall(r'<img src="([^"]+)"', page):
         assert (tmp_path / src).exists()
+
+
+def test_the_dashboard_leads_with_figures_that_differ_and_never_outlines_a_tie():
+    from analysis.campaign_plots import unique_lowest
+    from analysis.metrics import sample_std
+    from analysis.report import DASHBOARD
+
+    # max |e| over the whole horizon is yr(0) - y(0) = 4 for every controller: not a headline.
+    assert "max_abs_e" not in DASHBOARD and DASHBOARD[:2] == ("rmse_after_2s", "max_abs_e_after_2s")
+    assert {"control_energy", "peak_abs_u"} <= set(DASHBOARD)
+    assert unique_lowest(np.array([4.0, 4.0, 4.0])) is None
+    assert unique_lowest(np.array([0.0, 0.0])) is None  # nothing failed anywhere
+    assert unique_lowest(np.array([0.2, 0.1, np.nan])) == 1
+    assert unique_lowest(np.array([np.nan, np.nan])) is None
+    # A spread of rounding noise is no spread; a real one is numpy's.
+    peak = np.full(30, 31.999999999999996)
+    peak[::3] = 32.0
+    assert np.std(peak, ddof=1) > 0 and sample_std(peak) == 0.0
+    values = np.array([0.1, 0.2, 0.4])
+    assert sample_std(values) == np.std(values, ddof=1)
