@@ -12,6 +12,7 @@ import numpy as np
 
 from analysis.metrics import tracking_metrics
 from orchestrator.controllers import ControllerSpec
+from orchestrator.cosim.errors import ConfigError
 from orchestrator.cosim.master import CoSimulation
 from orchestrator.cosim.system import Experiment
 from orchestrator.store import GAIN_COLUMNS
@@ -45,7 +46,10 @@ def run_one(sims: dict, task: dict) -> dict:
     cosim = sims[controller.kind]
     experiment = Experiment(**task["experiment"])
     parameters = {**controller.parameters(), **task["draws"]}
-    result = cosim.run(parameters, experiment)
+    try:
+        result = cosim.run(parameters, experiment)
+    except ConfigError as error:  # a drawn value the FMUs do not accept (a case outside a range)
+        return {**failed_row(task, f"refused before the first step: {error}"), "trace": []}
     row = failed_row(task, result.describe())
     row.update(status="ok" if result.ok else "failed", reason="" if result.ok else result.describe(),
                wall_time_s=result.wall_time_s)

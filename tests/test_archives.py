@@ -223,9 +223,9 @@ def test_the_dask_worker_plugin_refuses_a_hostile_fmu(fmu_dir, tmp_path, monkeyp
     """A real LocalCluster worker process loads the FMU set through the plugin: refused there,
     and the error reaches the client as the one-line ConfigError."""
     from distributed import LocalCluster
-    from orchestrator.cosim.errors import ConfigError
 
     from orchestrator.cluster import run_on_dask
+    from orchestrator.cosim.errors import ConfigError
 
     hostile = tmp_path / "fmus"
     shutil.copytree(fmu_dir, hostile)

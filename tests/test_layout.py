@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import ast
 import graphlib
+import re
 from pathlib import Path
 
 import pytest
@@ -52,9 +53,17 @@ def modules(root: Path, packages=PACKAGES) -> dict[str, Path]:
     return found
 
 
+def extensions(root: Path) -> set[str]:
+    """The compiled extension modules setup.py builds (they have no .py file to walk)."""
+    setup = root / "setup.py"
+    return set(re.findall(r'Extension\("([\w.]+)"', setup.read_text())) if setup.exists() else set()
+
+
 def imports(root: Path, packages=PACKAGES) -> dict[str, set[str]]:
-    """Module -> the project modules it imports (anywhere in its body)."""
+    """Module -> the project modules it imports (anywhere in its body); a compiled extension counts
+    as a module of its package that imports nothing."""
     known = modules(root, packages)
+    compiled = extensions(root)
     graph = {}
     for name, path in known.items():
         package = name if path.name == "__init__.py" else name.rpartition(".")[0]
@@ -71,6 +80,8 @@ def imports(root: Path, packages=PACKAGES) -> dict[str, set[str]]:
             else:
                 continue
             for candidate in candidates:
+                if candidate in compiled:
+                    break
                 while candidate and candidate not in known:  # `from pkg import name`: pkg.name or pkg
                     candidate = candidate.rpartition(".")[0]
                 if candidate and candidate != name:
