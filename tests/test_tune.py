@@ -61,7 +61,11 @@ def test_a_diverging_candidate_scores_inf_with_its_reason(objective):
 
 
 def test_tuning_step_ranks_designs_like_the_fine_step(fmu_dir, objective):
-    """The default tuning step (0.02) orders random designs exactly as step 0.001 does."""
+    """The README's figures for the default tuning step (0.02) against step 0.001 on the first 6
+    designs of this generator: the same order, J up to 19 % higher (measured 18.3 %), never lower by
+    more than 1 % (measured -0.5 % over 40). A step-0.001 run costs 1-5 s, so the wider figures
+    the README gives were measured once: 20 designs Spearman 0.9985 (one adjacent pair swapped),
+    40 designs 0.9987, up to 28.7 % higher; step 0.005 orders all 40 exactly, within 1.8 %."""
     rng = np.random.default_rng(7)
     bounds = TuneSettings().bounds
     low, high = np.array([bounds[n] for n in GAINS["fl"]]).T
@@ -69,12 +73,11 @@ def test_tuning_step_ranks_designs_like_the_fine_step(fmu_dir, objective):
     system = builtin_system("fl", fmu_dir=fmu_dir)
     coarse_experiment = replace(system.experiment, step=TuneSettings().step, output_interval=TuneSettings().step)
     with Objective(ObjectiveSpec(system, GAINS["fl"], experiment=coarse_experiment)) as coarse:
-        coarse_J = [coarse.evaluate(d).J for d in designs]
-    fine_J = [objective.evaluate(d).J for d in designs]
+        coarse_J = np.array([coarse.evaluate(d).J for d in designs])
+    fine_J = np.array([objective.evaluate(d).J for d in designs])
     assert spearmanr(coarse_J, fine_J).statistic == pytest.approx(1.0)
-    # The zero-order hold at 0.02 costs the high-gain designs up to ~20 % of J, never the order.
-    np.testing.assert_allclose(coarse_J, fine_J, rtol=0.25)
-    assert np.all(np.array(coarse_J) >= np.array(fine_J) * 0.99)
+    # The zero-order hold at 0.02 costs the high-gain designs up to ~20 % of J.
+    assert np.all(coarse_J <= fine_J * 1.19) and np.all(coarse_J >= fine_J * 0.99)
 
 
 def test_robust_worst_case_is_the_worst_vertex(fmu_dir):
