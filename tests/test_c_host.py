@@ -53,7 +53,9 @@ def host(tmp_path_factory):
 
     gcc = shutil.which("gcc")
     if gcc is None:
-        pytest.skip("no gcc on PATH: cannot compile the C host")
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail("CI=true but no gcc on PATH: CI must compile and run the C host")
+        pytest.skip("no gcc on PATH: cannot compile the C host (CI=true turns this into a failure)")
     headers = Path(fmpy.__file__).parent / "c-code"
     assert (headers / "fmi2FunctionTypes.h").is_file(), f"no FMI 2.0 headers in {headers}"
     exe = tmp_path_factory.mktemp("c_host") / "fmi2_host"

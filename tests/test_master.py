@@ -27,10 +27,11 @@ def _max_y_error(cosim, step, algorithm="gauss-seidel", overrides=None):
     return float(np.max(np.abs(result["plant.y"] - reference["plant.y"])[late])), result, reference
 
 
-def test_paper_loop_tracks_solve_ivp_within_1e3_and_converges_first_order(paper):
+def test_paper_loop_tracks_solve_ivp_within_2e4_and_converges_first_order(paper):
+    """README: within 2e-4 of the reference for t >= 1 s at step 0.001 (measured 1.95e-4)."""
     error, result, reference = _max_y_error(paper, 0.001)
     half, _, _ = _max_y_error(paper, 0.0005)
-    assert error < 1e-3
+    assert error < 2e-4, error
     assert 1.6 < error / half < 2.6  # zero-order hold: first order in the step
     # The estimates follow the monolithic observer too, and the loop really tracks.
     late = result["time"] >= 1.0
@@ -42,7 +43,7 @@ def test_uncertain_plant_and_khalil_scaling_against_solve_ivp(paper):
     overrides = {"plant.Da": 0.062, "plant.b": 8.4, "plant.gamma": 18.5, "observer.scaling": "khalil",
                  "observer.epsilon": 0.2, "observer.xhat1_0": 0.3, "controller.k_e": 5.7}
     error, _, _ = _max_y_error(paper, 0.001, overrides=overrides)
-    assert error < 1e-3
+    assert error < 3e-4, error  # README: within 3e-4 for this drawn plant (measured 2.57e-4)
 
 
 def test_jacobi_is_an_option_and_stays_close(paper):

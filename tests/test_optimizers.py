@@ -414,7 +414,7 @@ SHORT = {
     ("sphere", "niapy"): "seeds 0-10: ours 40.6 vs niapy 22.1; 200 seeds: a tie (p 0.58)",
     ("rosenbrock", "niapy"): "seeds 0-10: ours 549 vs niapy 440; 200 seeds: a tie (p 0.77)",
 }
-CELLS = [pytest.param(name, other, marks=[pytest.mark.xfail(strict=True, reason=SHORT[name, other])]
+CELLS = [pytest.param(name, other, marks=[pytest.mark.xfail(strict=True, raises=AssertionError, reason=SHORT[name, other])]
                       if (name, other) in SHORT else [], id=f"{name}-{other}")
          for name in FUNCTIONS for other in ("mealpy", "niapy")]
 

@@ -311,7 +311,20 @@ def test_certificate_record_is_plain_json(certified):
     assert record["sampling"]["n_samples"] == 516 and record["sampling"]["all_stable"] is True
     assert record["settings"]["box"] == {k: list(v) for k, v in DEFAULT_BOX.items()}
     assert record["operating_points"] == [3.5, 3.75, 4.0, 4.25, 4.5]
-    assert record["elapsed_s"] < 15.0  # "a couple of seconds", with room for a loaded machine
+    assert record["elapsed_s"] > 0.0  # recorded; how long it takes belongs in the bench
+
+
+def test_table2_certificate_figures_are_the_readmes():
+    """README, "Certificate": for Table 2 the worst Kharitonov root is -0.53 and dk lies in
+    [-1.44, 1.25]: the searched hull [-1.32, 1.13] widened by 5 % of its width on each side."""
+    record = certify(**DESIGNS["table2"]).to_dict()
+    assert record["robust"] is True
+    worst = max(p["worst_real_part"] for p in record["kharitonov"]["polynomials"])
+    assert round(worst, 2) == -0.53
+    dk_min, dk_max = record["first_order"]["dk"]
+    assert (round(dk_min, 2), round(dk_max, 2)) == (-1.44, 1.25)
+    width = (dk_max - dk_min) / 1.1
+    assert (round(dk_min + 0.05 * width, 2), round(dk_max - 0.05 * width, 2)) == (-1.32, 1.13)
 
 
 @pytest.mark.parametrize("design, first_order_robust", [

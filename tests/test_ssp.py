@@ -211,7 +211,7 @@ def test_fmpy_simulate_ssp_matches_after_its_zero_input_first_step(archive, jaco
     # 0.065 on y at step 0.001. The loop is stable, so the perturbation decays (below 1e-6 from
     # 3 s on), and it halves with the step.
     assert 1e-3 < early["plant.y"] < 0.1, early
-    assert late["plant.y"] < 1e-5 and late["plant.y"] < early["plant.y"] / 1000, (early, late)
+    assert late["plant.y"] < 1e-6 and late["plant.y"] < early["plant.y"] / 1000, (early, late)  # measured 1.7e-7
     assert 1.6 < late["plant.y"] / half_step["plant.y"] < 2.5, (late, half_step)
     assert np.ptp(runs[0.001]["plant.y"]) > 1.0
 
