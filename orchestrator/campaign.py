@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from fmus.components.equations import TABLE2
+from orchestrator.interrupt import deferred_interrupts, ignore_interrupts
 from orchestrator.store import GAIN_COLUMNS, METRICS, ResultStore
 from orchestrator.system import ConfigError, builtin_system, default_fmu_dir, read_settings_table
 from orchestrator.tune import PLANT_BOX
@@ -251,6 +252,7 @@ def failed_row(task: dict, reason: str) -> dict:
 
 
 def _init_pool_worker(fmu_dir: str | None) -> None:
+    ignore_interrupts()
     worker_state(fmu_dir)
 
 
@@ -301,12 +303,14 @@ def run_campaign(settings: CampaignSettings, out_dir: Path, fmu_dir: Path | None
             results = run_on_dask(scheduler, fmu, batches, worker_wait=worker_wait)
         else:
             results = _run_local(fmu, batches, workers)
-        for rows in results:
-            _write_traces(out_dir, rows)
-            for row in rows:
-                row.pop("trace", None)
-            store.add(rows)
-            progress(len(rows), sum(r["status"] != "ok" for r in rows))
+        with deferred_interrupts(enabled=not scheduler) as interrupt:  # Ctrl-C between runs (see interrupt.py)
+            for rows in results:
+                _write_traces(out_dir, rows)
+                for row in rows:
+                    row.pop("trace", None)
+                store.add(rows)
+                progress(len(rows), sum(r["status"] != "ok" for r in rows))
+                interrupt.check()
         store.export_csv(settings.campaign_id, out_dir / "runs.csv")
         summary = summarize(store.rows(settings.campaign_id), settings)
     finally:

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from orchestrator.interrupt import deferred_interrupts, ignore_interrupts
 from orchestrator.outputs import write_json, write_run
 from orchestrator.system import ConfigError, builtin_system, read_settings_table
 from tuning.objective import DEFAULT_WEIGHTS, GAINS, TERMS, Evaluation, Objective, ObjectiveSpec, box_vertices
@@ -124,6 +125,11 @@ def _start_worker(spec: ObjectiveSpec) -> None:
     _worker = Objective(spec)
 
 
+def _start_pool_worker(spec: ObjectiveSpec) -> None:
+    ignore_interrupts()
+    _start_worker(spec)
+
+
 def _evaluate(task: tuple[list[float], float]) -> Evaluation:
     theta, bound = task
     return _worker.evaluate(theta, bound)
@@ -136,7 +142,7 @@ class Evaluator:
         self.pool = None
         if workers > 1:
             context = multiprocessing.get_context("spawn")  # a fresh interpreter per worker, no forked FMU state
-            self.pool = context.Pool(workers, initializer=_start_worker, initargs=(spec,))
+            self.pool = context.Pool(workers, initializer=_start_pool_worker, initargs=(spec,))
         else:
             _start_worker(spec)
 
@@ -229,19 +235,21 @@ def run_tune(settings: TuneSettings, out_dir: Path, fmu_dir: Path | None = None,
         return evaluator.submit(population, prune)
 
     try:
-        scores = submit()
-        while scores is not None:
-            evaluations = scores()
-            optimizer.tell(np.array([e.J for e in evaluations]))
-            log.append([e.to_dict() for e in evaluations])
-            new_evaluations += len(evaluations)
-            state = optimizer.get_state()  # before the next ask: a resume asks the same population again
-            scores = submit()  # the workers score the next iteration while this one is written
-            wall = elapsed_before + time.perf_counter() - started
-            write_json(checkpoint_path, {"settings": settings.comparable(), "optimizer": state,
-                                         "evaluations": log, "wall_time_s": wall})
-            progress(optimizer.nit, optimizer.best_f, optimizer.nfev, new_evaluations,
-                     sum(e["status"] == "pruned" for it in log for e in it))
+        with deferred_interrupts() as interrupt:  # Ctrl-C after a checkpoint, never inside a run (interrupt.py)
+            scores = submit()
+            while scores is not None:
+                evaluations = scores()
+                optimizer.tell(np.array([e.J for e in evaluations]))
+                log.append([e.to_dict() for e in evaluations])
+                new_evaluations += len(evaluations)
+                state = optimizer.get_state()  # before the next ask: a resume asks the same population again
+                scores = submit()  # the workers score the next iteration while this one is written
+                wall = elapsed_before + time.perf_counter() - started
+                write_json(checkpoint_path, {"settings": settings.comparable(), "optimizer": state,
+                                             "evaluations": log, "wall_time_s": wall})
+                progress(optimizer.nit, optimizer.best_f, optimizer.nfev, new_evaluations,
+                         sum(e["status"] == "pruned" for it in log for e in it))
+                interrupt.check()
     finally:
         evaluator.close()
     wall_time = elapsed_before + time.perf_counter() - started

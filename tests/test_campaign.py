@@ -1,11 +1,12 @@
 """Monte Carlo campaigns on the local engine: draws, rows, resume, refusals."""
 import csv
 import json
+import re
 import signal
 import sqlite3
 import subprocess
 import sys
-import time
+from contextlib import closing
 
 import numpy as np
 import pytest
@@ -14,6 +15,7 @@ from orchestrator.campaign import CampaignSettings, ControllerSpec, draw, run_ca
 from orchestrator.reference import solve_reference
 from orchestrator.store import COLUMNS
 from orchestrator.system import ConfigError
+from waiting import DEADLINE_S, signal_when
 
 SHORT = dict(runs=4, stop=3.0)
 REQUIRED = ["controller", "run", "Da", "b", "gamma", "status", "rmse", "mae", "max_abs_e", "rmse_after_2s",
@@ -95,34 +97,78 @@ def test_a_failing_run_is_a_row_with_its_reason(fmu_dir, tmp_path):
     assert summary["controllers"]["bad"]["failed_share"] == 1.0
 
 
-def test_a_killed_campaign_resumes_to_the_same_table(fmu_dir, tmp_path):
-    (tmp_path / "c.toml").write_text("[campaign]\nruns = 6\nstop = 4.0\nsampler = \"sobol\"\nseed = 1\n")
-    command = [sys.executable, "-m", "orchestrator.cli", "campaign", "--config", "c.toml", "--fmu-dir", str(fmu_dir),
-               "--workers", "1"]
-    whole = subprocess.run(command + ["--out", "whole"], cwd=tmp_path, capture_output=True, text=True)
-    assert whole.returncode == 0, whole.stderr
-    process = subprocess.Popen(command + ["--out", "cut"], cwd=tmp_path, stdout=subprocess.DEVNULL,
-                               stderr=subprocess.DEVNULL)
-    database = tmp_path / "cut" / "campaign.sqlite"
-    deadline = time.time() + 120
-    while time.time() < deadline:
-        try:
-            if database.exists() and sqlite3.connect(database).execute("SELECT count(*) FROM runs").fetchone()[0] >= 3:
-                break
-        except sqlite3.OperationalError:
-            pass
-        time.sleep(0.05)
-    process.send_signal(signal.SIGKILL)
-    process.wait()
-    partial = len(_rows(tmp_path / "cut"))
-    assert 3 <= partial < 12
-    resumed = subprocess.run(command + ["--out", "cut", "--resume"], cwd=tmp_path, capture_output=True, text=True)
-    assert resumed.returncode == 0, resumed.stderr
-    assert _rows(tmp_path / "cut") == _rows(tmp_path / "whole")
-    other = subprocess.run(command + ["--out", "cut", "--resume", "--seed", "2"], cwd=tmp_path, capture_output=True,
+STOPPED_CAMPAIGN = "[campaign]\nruns = 6\nstop = 4.0\nsampler = \"sobol\"\nseed = 1\n"
+
+
+def _campaign_command(fmu_dir):
+    return [sys.executable, "-m", "orchestrator.cli", "campaign", "--config", "c.toml", "--fmu-dir", str(fmu_dir),
+            "--workers", "1"]
+
+
+def _table(folder):
+    """Every column of every stored run, in order."""
+    with closing(sqlite3.connect(folder / "campaign.sqlite")) as db:
+        return [dict(zip(COLUMNS, row)) for row in
+                db.execute(f"SELECT {', '.join(COLUMNS)} FROM runs ORDER BY controller, run").fetchall()]
+
+
+def _results(table):
+    """The rows without wall_time_s, a measurement (every other column is a result)."""
+    return [{k: v for k, v in row.items() if k != "wall_time_s"} for row in table]
+
+
+@pytest.fixture(scope="module")
+def whole_campaign(fmu_dir, tmp_path_factory):
+    folder = tmp_path_factory.mktemp("whole_campaign")
+    (folder / "c.toml").write_text(STOPPED_CAMPAIGN)
+    whole = subprocess.run(_campaign_command(fmu_dir) + ["--out", "whole"], cwd=folder, capture_output=True,
                            text=True)
+    assert whole.returncode == 0, whole.stderr
+    return folder / "whole"
+
+
+@pytest.mark.parametrize("signum", [signal.SIGKILL, signal.SIGINT], ids=["SIGKILL", "SIGINT"])
+def test_a_stopped_campaign_resumes_to_the_same_table_without_redoing_runs(fmu_dir, tmp_path, whole_campaign,
+                                                                           signum):
+    """Killed, or Ctrl-C: the finished runs stay stored as they were (wall times included),
+    --resume runs only the missing ones (counted from its progress lines) and the table equals
+    the uninterrupted campaign's in every column."""
+    (tmp_path / "c.toml").write_text(STOPPED_CAMPAIGN)
+    database = tmp_path / "cut" / "campaign.sqlite"
+
+    def stored():
+        try:
+            with closing(sqlite3.connect(f"file:{database}?mode=ro", uri=True, timeout=1)) as db:
+                return db.execute("SELECT count(*) FROM runs").fetchone()[0]
+        except sqlite3.OperationalError:  # not created yet, or locked for a moment
+            return 0
+
+    process = subprocess.Popen(_campaign_command(fmu_dir) + ["--out", "cut"], cwd=tmp_path,
+                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    at_signal = signal_when(process, lambda: stored() >= 2 and stored(), signum, "two stored runs")
+    _, stderr = process.communicate(timeout=DEADLINE_S)
+    if signum == signal.SIGINT:  # stops after the run in flight, stored, with one line
+        assert process.returncode == 130 and "interrupted" in stderr and "Traceback" not in stderr, stderr
+    else:
+        assert process.returncode == -signal.SIGKILL
+    partial = _table(tmp_path / "cut")
+    assert at_signal <= len(partial) <= at_signal + 1 < 12
+    resumed = subprocess.run(_campaign_command(fmu_dir) + ["--out", "cut", "--resume"], cwd=tmp_path,
+                             capture_output=True, text=True)
+    assert resumed.returncode == 0, resumed.stderr
+    done = [int(m) for m in re.findall(r"campaign: (\d+)/12 runs", resumed.stderr)]
+    assert done == list(range(len(partial) + 1, 13)), resumed.stderr  # only the missing runs ran
+    table = _table(tmp_path / "cut")
+    assert [row for row in table if row in partial] == partial  # the stored runs, untouched
+    assert _results(table) == _results(_table(whole_campaign))
+
+
+def test_resume_refuses_other_settings_and_a_fresh_start_refuses_a_used_folder(fmu_dir, whole_campaign):
+    command = _campaign_command(fmu_dir)
+    other = subprocess.run(command + ["--out", "whole", "--resume", "--seed", "2"], cwd=whole_campaign.parent,
+                           capture_output=True, text=True)
     assert other.returncode == 2 and "seed was 1, now 2" in other.stderr
-    again = subprocess.run(command + ["--out", "cut"], cwd=tmp_path, capture_output=True, text=True)
+    again = subprocess.run(command + ["--out", "whole"], cwd=whole_campaign.parent, capture_output=True, text=True)
     assert again.returncode == 2 and "already holds a campaign" in again.stderr
 
 

@@ -1,10 +1,11 @@
 """The tuning objective and `orchestrator tune` on the real FMUs."""
+import csv
 import json
 import math
+import re
 import signal
 import subprocess
 import sys
-import time
 from dataclasses import replace
 
 import numpy as np
@@ -15,6 +16,7 @@ from orchestrator.reference import solve_reference
 from orchestrator.system import ConfigError, builtin_system
 from orchestrator.tune import TuneSettings, objective_spec, run_tune
 from tuning.objective import GAINS, Objective, ObjectiveSpec, box_vertices, cost_terms
+from waiting import DEADLINE_S, signal_when
 
 TABLE2 = [0.1, 10.0, 199.82, 10.0]
 
@@ -138,29 +140,70 @@ def test_workers_do_not_change_the_result(fmu_dir, tmp_path):
     assert serial["best"] == parallel["best"] and serial["J"] == parallel["J"]
 
 
-def test_a_killed_tune_resumes_to_the_same_end(fmu_dir, tmp_path):
-    command = [sys.executable, "-m", "orchestrator.cli", "tune", "--fmu-dir", str(fmu_dir), "--config", "t.toml",
-               "--workers", "1"]
-    (tmp_path / "t.toml").write_text("[tune]\npopulation = 6\niterations = 6\nstop = 5.0\nstep = 0.02\n"
-                                     "output_interval = 0.02\nseed = 5\n")
-    whole = subprocess.run(command + ["--out", "whole"], cwd=tmp_path, capture_output=True, text=True)
+STOPPED_TUNE = "[tune]\npopulation = 6\niterations = 20\nstop = 5.0\nstep = 0.02\noutput_interval = 0.02\nseed = 5\n"
+
+
+def _tune_command(fmu_dir):
+    return [sys.executable, "-m", "orchestrator.cli", "tune", "--fmu-dir", str(fmu_dir), "--config", "t.toml",
+            "--workers", "1"]
+
+
+@pytest.fixture(scope="module")
+def whole_tune(fmu_dir, tmp_path_factory):
+    """The uninterrupted tune the stopped ones must end like."""
+    folder = tmp_path_factory.mktemp("whole_tune")
+    (folder / "t.toml").write_text(STOPPED_TUNE)
+    whole = subprocess.run(_tune_command(fmu_dir) + ["--out", "whole"], cwd=folder, capture_output=True, text=True)
     assert whole.returncode == 0, whole.stderr
-    process = subprocess.Popen(command + ["--out", "cut"], cwd=tmp_path, stdout=subprocess.DEVNULL,
-                               stderr=subprocess.DEVNULL)
+    return folder / "whole"
+
+
+def _csv_rows(path):
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.mark.parametrize("signum", [signal.SIGKILL, signal.SIGINT], ids=["SIGKILL", "SIGINT"])
+def test_a_stopped_tune_resumes_without_redoing_finished_iterations(fmu_dir, tmp_path, whole_tune, signum):
+    """Killed, or Ctrl-C: --resume scores only the iterations the checkpoint lacks (counted from
+    its progress lines; the stored evaluations keep their own wall times) and ends exactly where
+    the uninterrupted tune ends."""
+    (tmp_path / "t.toml").write_text(STOPPED_TUNE)
     checkpoint = tmp_path / "cut" / "checkpoint.json"
-    deadline = time.time() + 120
-    while time.time() < deadline:
-        if checkpoint.exists() and len(json.loads(checkpoint.read_text())["evaluations"]) >= 2:
-            break
-        time.sleep(0.05)
-    process.send_signal(signal.SIGKILL)
-    process.wait()
+
+    def iterations_stored():
+        try:
+            return len(json.loads(checkpoint.read_text())["evaluations"])
+        except (OSError, ValueError):  # not written yet, or being replaced
+            return 0
+
+    process = subprocess.Popen(_tune_command(fmu_dir) + ["--out", "cut"], cwd=tmp_path, stdout=subprocess.DEVNULL,
+                               stderr=subprocess.PIPE, text=True)
+    at_signal = signal_when(process, lambda: iterations_stored() >= 2 and iterations_stored(), signum,
+                            "two checkpointed iterations")
+    _, stderr = process.communicate(timeout=DEADLINE_S)
+    if signum == signal.SIGINT:  # stops after the iteration in flight, checkpointed, with one line
+        assert process.returncode == 130 and "interrupted" in stderr and "Traceback" not in stderr, stderr
+    else:
+        assert process.returncode == -signal.SIGKILL
     assert not (tmp_path / "cut" / "tune.json").exists()
-    resumed = subprocess.run(command + ["--out", "cut", "--resume"], cwd=tmp_path, capture_output=True, text=True)
+    stored = json.loads(checkpoint.read_text())["evaluations"]
+    assert at_signal <= len(stored) <= at_signal + 1 < 20
+    resumed = subprocess.run(_tune_command(fmu_dir) + ["--out", "cut", "--resume"], cwd=tmp_path,
+                             capture_output=True, text=True)
     assert resumed.returncode == 0, resumed.stderr
-    a, b = (json.loads((tmp_path / d / "tune.json").read_text()) for d in ("whole", "cut"))
-    assert a["best"] == b["best"] and a["J"] == b["J"] and a["evaluations"] == b["evaluations"]
-    assert (tmp_path / "whole" / "convergence.csv").read_text() == (tmp_path / "cut" / "convergence.csv").read_text()
+    done = [int(m) for m in re.findall(r"iteration (\d+)/20", resumed.stderr)]
+    assert done == list(range(len(stored) + 1, 21)), resumed.stderr  # nothing scored twice
+    evaluations = _csv_rows(tmp_path / "cut" / "evaluations.csv")
+    assert [float(r["wall_time_s"]) for r in evaluations[:6 * len(stored)]] == \
+        [e["wall_time_s"] for iteration in stored for e in iteration]  # the stored runs, not recomputed
+    a, b = (json.loads((d / "tune.json").read_text()) for d in (whole_tune, tmp_path / "cut"))
+    assert a["best"] == b["best"] and a["J"] == b["J"] and a["evaluations"] == b["evaluations"] == 120
+    assert (whole_tune / "convergence.csv").read_text() == (tmp_path / "cut" / "convergence.csv").read_text()
+    whole_evaluations = _csv_rows(whole_tune / "evaluations.csv")
+    for row in (*evaluations, *whole_evaluations):
+        row.pop("wall_time_s")  # a measurement; every other column is a result
+    assert evaluations == whole_evaluations
 
 
 def test_resume_with_other_settings_is_refused(fmu_dir, tmp_path):
