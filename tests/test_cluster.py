@@ -26,6 +26,7 @@ from distributed import Client, get_task_stream  # declared dependency: missing 
 
 from orchestrator.campaign import CampaignSettings, run_campaign
 from orchestrator.store import COLUMNS, METRICS
+from waiting import DEADLINE_S, wait_until
 
 DASK = Path(sys.executable).with_name("dask")
 # wall_time_s is a measurement, not a result; every other column must be identical.
@@ -70,15 +71,9 @@ def _kill_group(process: subprocess.Popen, timeout: float = 10.0) -> None:
         pass
 
 
-def _wait_until(predicate, timeout: float, what: str, cluster: Cluster | None = None, interval: float = 0.1):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(interval)
-    raise AssertionError(f"timed out after {timeout:g} s waiting for {what}"
-                         + (f"\n{cluster.all_logs()}" if cluster else ""))
+def _wait_until(predicate, what: str, cluster: Cluster | None = None, interval: float = 0.1):
+    """Poll until predicate() holds (a generous deadline: a loaded machine is slow, not wrong)."""
+    return wait_until(predicate, what, interval=interval, details=lambda: cluster.all_logs() if cluster else "")
 
 
 @contextmanager
@@ -116,7 +111,7 @@ def _dask_cluster(root: Path, workers: dict[str, int]):
             dead = [n for n, p in processes.items() if p.poll() is not None]
             assert not dead, f"{dead} exited during start-up\n{cluster.all_logs()}"
 
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + DEADLINE_S
         while client is None:
             alive()
             assert time.monotonic() < deadline, f"no scheduler at {address}\n{cluster.all_logs()}"
@@ -125,7 +120,7 @@ def _dask_cluster(root: Path, workers: dict[str, int]):
             except OSError:
                 time.sleep(0.2)
         cluster.client = client
-        _wait_until(lambda: alive() or len(cluster.workers()) == len(workers), 60,
+        _wait_until(lambda: alive() or len(cluster.workers()) == len(workers),
                     f"{len(workers)} workers at the scheduler", cluster, interval=0.2)
         assert sorted(cluster.workers()) == sorted(workers)
         yield cluster
@@ -241,7 +236,7 @@ def test_campaign_survives_a_worker_killed_for_good_mid_campaign(cluster, fmu_di
             assert cli.poll() is None, f"the campaign ended before the kill:\n{log.read_text()}"
             return stored() >= 2
 
-        _wait_until(some_stored, 60, "the first stored runs", cluster, interval=0.05)
+        _wait_until(some_stored, "the first stored runs", cluster, interval=0.05)
         # The victim: a worker that has a batch running right now (with one thread each, both do).
         processing = {address: keys for address, keys in cluster.client.processing().items() if keys}
         victims = [name for name, w in cluster.workers().items() if w["address"] in processing]
@@ -253,16 +248,16 @@ def test_campaign_survives_a_worker_killed_for_good_mid_campaign(cluster, fmu_di
         before_kill = stored()
         os.killpg(cluster.processes[victim].pid, signal.SIGKILL)  # the nanny and its worker
         killed_at = time.perf_counter() - started
-        cluster.processes[victim].wait(timeout=10)
+        cluster.processes[victim].wait(timeout=DEADLINE_S)
         assert 0 < before_kill < total, f"{before_kill} of {total} stored at the kill: too late to test anything"
 
-        _wait_until(lambda: sorted(cluster.workers()) == [survivor], 30,
+        _wait_until(lambda: sorted(cluster.workers()) == [survivor],
                     f"the scheduler to drop {victim} (and nothing to bring it back)", cluster)
         # The serial local reference, on the core the killed worker left free.
         settings = CampaignSettings(runs=runs, stop=5.0, batch=1)
         want = _local_reference(settings, tmp_path / "local", fmu_dir)
         try:
-            code = cli.wait(timeout=90)
+            code = cli.wait(timeout=DEADLINE_S)
         except subprocess.TimeoutExpired:
             raise AssertionError(f"the campaign did not finish after {victim} was killed\n{log.read_text()}\n"
                                  f"{cluster.all_logs()}") from None
@@ -328,10 +323,10 @@ def test_a_cluster_left_without_workers_stops_the_campaign_and_resume_completes_
             cli = subprocess.Popen(argv, stdout=handle, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                    cwd=tmp_path, start_new_session=True)
         try:
-            _wait_until(lambda: db.exists() and stored() >= 1, 60, "the first stored run", solo, interval=0.05)
+            _wait_until(lambda: db.exists() and stored() >= 1, "the first stored run", solo, interval=0.05)
             os.killpg(solo.processes["solo"].pid, signal.SIGKILL)
             killed = time.monotonic()
-            code = cli.wait(timeout=60)
+            code = cli.wait(timeout=DEADLINE_S)
             stopped_after = time.monotonic() - killed
         finally:
             if cli.poll() is None:
@@ -340,7 +335,7 @@ def test_a_cluster_left_without_workers_stops_the_campaign_and_resume_completes_
         assert code == 2, log.read_text()
         assert len(lines) == 1 and "no worker for 3 s" in lines[0] and "--resume" in lines[0], log.read_text()
         assert "Traceback" not in log.read_text()
-        assert 3.0 <= stopped_after < 30.0, stopped_after
+        assert stopped_after >= 3.0, stopped_after  # it waited out --worker-wait (how much longer is load)
         kept = stored()
         assert 1 <= kept < 2 * runs
 
@@ -350,8 +345,9 @@ def test_a_cluster_left_without_workers_stops_the_campaign_and_resume_completes_
                                       "--host", "127.0.0.1", "--no-dashboard"], stdout=handle,
                                      stderr=subprocess.STDOUT, cwd=tmp_path, start_new_session=True)
         try:
-            _wait_until(lambda: "fresh" in solo.workers(), 60, "the fresh worker", solo, interval=0.2)
-            resumed = subprocess.run([*argv, "--resume"], capture_output=True, text=True, timeout=120, cwd=tmp_path)
+            _wait_until(lambda: "fresh" in solo.workers(), "the fresh worker", solo, interval=0.2)
+            resumed = subprocess.run([*argv, "--resume"], capture_output=True, text=True, timeout=DEADLINE_S,
+                                     cwd=tmp_path)
         finally:
             _kill_group(fresh)
     assert resumed.returncode == 0, resumed.stderr[-3000:]

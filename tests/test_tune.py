@@ -53,7 +53,13 @@ def test_a_run_past_the_bound_is_pruned_with_a_lower_bound(objective):
     pruned = objective.evaluate(TABLE2, bound=0.5 * full.J)
     assert pruned.status == "pruned"
     assert 0.5 * full.J <= pruned.J <= full.J
-    assert pruned.simulated_s < 20.0 and pruned.wall_time_s < full.wall_time_s
+    # Work, not seconds: it stopped at the first check (every 100 recorded rows) at which the
+    # full run's partial J exceeds the bound, and simulated only that far.
+    run = objective.cosim.run({objective.spec.gains[n]: v for n, v in zip(GAINS["fl"], TABLE2)}, objective.experiment)
+    checks = range(objective.monitor_every, len(run.samples) + 1, objective.monitor_every)
+    first = next(n for n in checks if objective.weighted(cost_terms(run.samples[:n])) > 0.5 * full.J)
+    assert full.simulated_s == 20.0 and first < len(run.samples)
+    assert pruned.simulated_s == pytest.approx(run["time"][first - 1])
 
 
 def test_a_diverging_candidate_scores_inf_with_its_reason(objective):
@@ -260,3 +266,4 @@ def test_J_matches_an_independent_naive_master(fmu_dir):
     with Objective(spec) as objective:
         suite = objective.evaluate(TABLE2).J
     assert naive_evaluate(spec, TABLE2) == pytest.approx(suite, rel=1e-12)
+
