@@ -25,6 +25,7 @@ import numpy as np
 from orchestrator.controllers import DEFAULT_CONTROLLERS, ControllerSpec
 from orchestrator.cosim.errors import ConfigError
 from orchestrator.cosim.system import default_fmu_dir, read_settings_table
+from orchestrator.interrupt import deferred_interrupts, ignore_interrupts
 from orchestrator.runs import TRACE_COLUMNS, run_batch, run_one, worker_state
 from orchestrator.store import METRICS, ResultStore
 from orchestrator.systems import builtin_system
@@ -137,6 +138,7 @@ def draw(settings: CampaignSettings) -> list[dict[str, float]]:
 
 
 def _init_pool_worker(fmu_dir: str | None) -> None:
+    ignore_interrupts()
     worker_state(fmu_dir)
 
 
@@ -201,12 +203,14 @@ def run_campaign(settings: CampaignSettings, out_dir: Path, fmu_dir: Path | None
             results = run_on_dask(client, scheduler, fmu, batches, worker_wait=worker_wait)
         else:
             results = _run_local(fmu, batches, workers)
-        for rows in results:
-            _write_traces(out_dir, rows)
-            for row in rows:
-                row.pop("trace", None)
-            store.add(rows)
-            progress(len(rows), sum(r["status"] != "ok" for r in rows))
+        with deferred_interrupts(enabled=not scheduler) as interrupt:  # Ctrl-C between runs (see interrupt.py)
+            for rows in results:
+                _write_traces(out_dir, rows)
+                for row in rows:
+                    row.pop("trace", None)
+                store.add(rows)
+                progress(len(rows), sum(r["status"] != "ok" for r in rows))
+                interrupt.check()
         store.export_csv(settings.campaign_id, out_dir / "runs.csv")
         summary = summarize(store.rows(settings.campaign_id), settings)
     finally:

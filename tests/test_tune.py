@@ -1,16 +1,17 @@
 """The tuning objective and `orchestrator tune` on the real FMUs."""
+import csv
 import json
 import math
 import re
 import signal
 import subprocess
 import sys
-import time
 from dataclasses import replace
 
 import numpy as np
 import pytest
 from scipy.stats import spearmanr
+from waiting import DEADLINE_S, signal_when
 
 from orchestrator.cosim.errors import ConfigError
 from orchestrator.objective import GAINS, Objective, ObjectiveSpec, box_vertices, cost_terms
@@ -53,7 +54,13 @@ def test_a_run_past_the_bound_is_pruned_with_a_lower_bound(objective):
     pruned = objective.evaluate(TABLE2, bound=0.5 * full.J)
     assert pruned.status == "pruned"
     assert 0.5 * full.J <= pruned.J <= full.J
-    assert pruned.simulated_s < 20.0 and pruned.wall_time_s < full.wall_time_s
+    # Work, not seconds: it stopped at the first check (every 100 recorded rows) at which the
+    # full run's partial J exceeds the bound, and simulated only that far.
+    run = objective.cosim.run({objective.spec.gains[n]: v for n, v in zip(GAINS["fl"], TABLE2)}, objective.experiment)
+    checks = range(objective.monitor_every, len(run.samples) + 1, objective.monitor_every)
+    first = next(n for n in checks if objective.weighted(cost_terms(run.samples[:n])) > 0.5 * full.J)
+    assert full.simulated_s == 20.0 and first < len(run.samples)
+    assert pruned.simulated_s == pytest.approx(run["time"][first - 1])
 
 
 def test_a_diverging_candidate_scores_inf_with_its_reason(objective):
@@ -63,7 +70,11 @@ def test_a_diverging_candidate_scores_inf_with_its_reason(objective):
 
 
 def test_tuning_step_ranks_designs_like_the_fine_step(fmu_dir, objective):
-    """The default tuning step (0.02) orders random designs exactly as step 0.001 does."""
+    """The README's figures for the default tuning step (0.02) against step 0.001 on the first 6
+    designs of this generator: the same order, J up to 19 % higher (measured 18.3 %), never lower by
+    more than 1 % (measured -0.5 % over 40). A step-0.001 run costs 1-5 s, so the wider figures
+    the README gives were measured once: 20 designs Spearman 0.9985 (one adjacent pair swapped),
+    40 designs 0.9987, up to 28.7 % higher; step 0.005 orders all 40 exactly, within 1.8 %."""
     rng = np.random.default_rng(7)
     bounds = TuneSettings().bounds
     low, high = np.array([bounds[n] for n in GAINS["fl"]]).T
@@ -71,12 +82,11 @@ def test_tuning_step_ranks_designs_like_the_fine_step(fmu_dir, objective):
     system = builtin_system("fl", fmu_dir=fmu_dir)
     coarse_experiment = replace(system.experiment, step=TuneSettings().step, output_interval=TuneSettings().step)
     with Objective(ObjectiveSpec(system, GAINS["fl"], experiment=coarse_experiment)) as coarse:
-        coarse_J = [coarse.evaluate(d).J for d in designs]
-    fine_J = [objective.evaluate(d).J for d in designs]
+        coarse_J = np.array([coarse.evaluate(d).J for d in designs])
+    fine_J = np.array([objective.evaluate(d).J for d in designs])
     assert spearmanr(coarse_J, fine_J).statistic == pytest.approx(1.0)
-    # The zero-order hold at 0.02 costs the high-gain designs up to ~20 % of J, never the order.
-    np.testing.assert_allclose(coarse_J, fine_J, rtol=0.25)
-    assert np.all(np.array(coarse_J) >= np.array(fine_J) * 0.99)
+    # The zero-order hold at 0.02 costs the high-gain designs up to ~20 % of J.
+    assert np.all(coarse_J <= fine_J * 1.19) and np.all(coarse_J >= fine_J * 0.99)
 
 
 def test_robust_worst_case_is_the_worst_vertex(fmu_dir):
@@ -137,31 +147,72 @@ def test_workers_do_not_change_the_result(fmu_dir, tmp_path):
     assert serial["best"] == parallel["best"] and serial["J"] == parallel["J"]
 
 
-def test_a_killed_tune_resumes_to_the_same_end(fmu_dir, tmp_path):
-    command = [sys.executable, "-m", "orchestrator.cli", "tune", "--fmu-dir", str(fmu_dir), "--config", "t.toml",
-               "--workers", "1"]
-    (tmp_path / "t.toml").write_text("[tune]\npopulation = 6\niterations = 6\nstop = 5.0\nstep = 0.02\n"
-                                     "output_interval = 0.02\nseed = 5\n")
-    whole = subprocess.run(command + ["--out", "whole"], cwd=tmp_path, capture_output=True, text=True)
+STOPPED_TUNE = "[tune]\npopulation = 6\niterations = 20\nstop = 5.0\nstep = 0.02\noutput_interval = 0.02\nseed = 5\n"
+
+
+def _tune_command(fmu_dir):
+    return [sys.executable, "-m", "orchestrator.cli", "tune", "--fmu-dir", str(fmu_dir), "--config", "t.toml",
+            "--workers", "1"]
+
+
+@pytest.fixture(scope="module")
+def whole_tune(fmu_dir, tmp_path_factory):
+    """The uninterrupted tune the stopped ones must end like."""
+    folder = tmp_path_factory.mktemp("whole_tune")
+    (folder / "t.toml").write_text(STOPPED_TUNE)
+    whole = subprocess.run(_tune_command(fmu_dir) + ["--out", "whole"], cwd=folder, capture_output=True, text=True)
     assert whole.returncode == 0, whole.stderr
-    process = subprocess.Popen(command + ["--out", "cut"], cwd=tmp_path, stdout=subprocess.DEVNULL,
-                               stderr=subprocess.DEVNULL)
+    return folder / "whole"
+
+
+def _csv_rows(path):
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.mark.parametrize("signum", [signal.SIGKILL, signal.SIGINT], ids=["SIGKILL", "SIGINT"])
+def test_a_stopped_tune_resumes_without_redoing_finished_iterations(fmu_dir, tmp_path, whole_tune, signum):
+    """Killed, or Ctrl-C: --resume scores only the iterations the checkpoint lacks (counted from
+    its progress lines; the stored evaluations keep their own wall times) and ends exactly where
+    the uninterrupted tune ends."""
+    (tmp_path / "t.toml").write_text(STOPPED_TUNE)
     checkpoint = tmp_path / "cut" / "checkpoint.json"
-    deadline = time.time() + 120
-    while time.time() < deadline:
-        if checkpoint.exists() and len(json.loads(checkpoint.read_text())["evaluations"]) >= 2:
-            break
-        time.sleep(0.05)
-    process.send_signal(signal.SIGKILL)
-    process.wait()
+
+    def iterations_stored():
+        try:
+            return len(json.loads(checkpoint.read_text())["evaluations"])
+        except (OSError, ValueError):  # not written yet, or being replaced
+            return 0
+
+    process = subprocess.Popen(_tune_command(fmu_dir) + ["--out", "cut"], cwd=tmp_path, stdout=subprocess.DEVNULL,
+                               stderr=subprocess.PIPE, text=True)
+    at_signal = signal_when(process, lambda: iterations_stored() >= 2 and iterations_stored(), signum,
+                            "two checkpointed iterations")
+    _, stderr = process.communicate(timeout=DEADLINE_S)
+    if signum == signal.SIGINT:  # stops after the iteration in flight, checkpointed, with one line
+        assert process.returncode == 130 and "interrupted" in stderr and "Traceback" not in stderr, stderr
+    else:
+        assert process.returncode == -signal.SIGKILL
     assert not (tmp_path / "cut" / "tune.json").exists()
-    resumed = subprocess.run(command + ["--out", "cut", "--resume"], cwd=tmp_path, capture_output=True, text=True)
+    stored = json.loads(checkpoint.read_text())["evaluations"]
+    assert at_signal <= len(stored) <= at_signal + 1 < 20
+    resumed = subprocess.run(_tune_command(fmu_dir) + ["--out", "cut", "--resume"], cwd=tmp_path,
+                             capture_output=True, text=True)
     assert resumed.returncode == 0, resumed.stderr
-    assert re.search(r"^resuming at iteration [2-6] of 6 \([1-5] done\)$", resumed.stderr, re.M), resumed.stderr
+    assert re.search(r"^resuming at iteration \d+ of 20 \(\d+ done\)$", resumed.stderr, re.M), resumed.stderr
     assert not list((tmp_path / "cut").glob("*.part"))
-    a, b = (json.loads((tmp_path / d / "tune.json").read_text()) for d in ("whole", "cut"))
-    assert a["best"] == b["best"] and a["J"] == b["J"] and a["evaluations"] == b["evaluations"]
-    assert (tmp_path / "whole" / "convergence.csv").read_text() == (tmp_path / "cut" / "convergence.csv").read_text()
+    done = [int(m) for m in re.findall(r"iteration (\d+)/20", resumed.stderr)]
+    assert done == list(range(len(stored) + 1, 21)), resumed.stderr  # nothing scored twice
+    evaluations = _csv_rows(tmp_path / "cut" / "evaluations.csv")
+    assert [float(r["wall_time_s"]) for r in evaluations[:6 * len(stored)]] == \
+        [e["wall_time_s"] for iteration in stored for e in iteration]  # the stored runs, not recomputed
+    a, b = (json.loads((d / "tune.json").read_text()) for d in (whole_tune, tmp_path / "cut"))
+    assert a["best"] == b["best"] and a["J"] == b["J"] and a["evaluations"] == b["evaluations"] == 120
+    assert (whole_tune / "convergence.csv").read_text() == (tmp_path / "cut" / "convergence.csv").read_text()
+    whole_evaluations = _csv_rows(whole_tune / "evaluations.csv")
+    for row in (*evaluations, *whole_evaluations):
+        row.pop("wall_time_s")  # a measurement; every other column is a result
+    assert evaluations == whole_evaluations
 
 
 def test_resume_with_other_settings_is_refused(fmu_dir, tmp_path):
@@ -223,3 +274,4 @@ def test_J_matches_an_independent_naive_master(fmu_dir):
     with Objective(spec) as objective:
         suite = objective.evaluate(TABLE2).J
     assert naive_evaluate(spec, TABLE2) == pytest.approx(suite, rel=1e-12)
+
