@@ -1,0 +1,70 @@
+/* FLController: the feedback-linearizing tracking law on the estimates (paper eqs. 26-28),
+ * u feeds through; mirrors FLController in fmus/components/slaves.py. */
+#include <stdio.h>
+
+#include "config.h"
+#include "cosim.h"
+#include "cstr_model.h"
+
+typedef struct {
+    int unused;
+} Model;
+
+const char MODEL_NAME[] = MODEL_IDENTIFIER;
+const Variable MODEL_VARIABLES[] = MODEL_VARIABLE_TABLE;
+const size_t MODEL_N_VARIABLES = sizeof MODEL_VARIABLES / sizeof MODEL_VARIABLES[0];
+const size_t MODEL_STATE_SIZE = sizeof(Model);
+
+#define R(name) inst->real[vr_##name]
+
+int model_validate(Instance *inst, char *message, size_t size)
+{
+    char a[64], b[64];
+    if (R(u_min) > R(u_max)) {
+        cstr_repr_double(R(u_min), a, sizeof a);
+        cstr_repr_double(R(u_max), b, sizeof b);
+        snprintf(message, size, "parameters u_min = %s > u_max = %s", a, b);
+        return 1;
+    }
+    if (R(gamma) <= 0.0) {
+        cstr_repr_double(R(gamma), a, sizeof a);
+        snprintf(message, size, "parameter gamma = %s must be > 0", a);
+        return 1;
+    }
+    return 0;
+}
+
+int model_initialize(Instance *inst, double start_time, char *message, size_t size)
+{
+    (void)inst, (void)start_time, (void)message, (void)size;
+    return 0;
+}
+
+void model_update_outputs(Instance *inst)
+{
+    if (inst->problem)
+        return;
+    int err = CSTR_OK;
+    double u = cstr_fl_control(R(xhat1), R(xhat2), R(yr), R(dyr), R(Da), R(b), R(gamma), R(k_e), R(u_min),
+                               R(u_max), &err);
+    if (err) {
+        char message[MESSAGE_SIZE], a[64], b[64];
+        cstr_repr_double(R(xhat1), a, sizeof a);
+        cstr_repr_double(R(xhat2), b, sizeof b);
+        snprintf(message, sizeof message, "control law failed at xhat = (%s, %s): %s", a, b, cstr_error_text(err));
+        cosim_reject(inst, message);
+        return;
+    }
+    R(u) = u;
+}
+
+int model_advance(Instance *inst, double t, double h, char *message, size_t size)
+{
+    (void)inst, (void)t, (void)h, (void)message, (void)size;
+    return 0;
+}
+
+void model_release(Instance *inst)
+{
+    (void)inst;
+}

@@ -1,0 +1,113 @@
+/* HighGainObserver: the high-gain observer (paper eqs. 29-30) on the nominal model, RK4 or, when
+ * stiff, ETDRK4 by the step plan; mirrors HighGainObserver in fmus/components/slaves.py. */
+#include <stdio.h>
+#include <string.h>
+
+#include "config.h"
+#include "cosim.h"
+#include "cstr_model.h"
+
+typedef struct {
+    double l1, l2;
+    int planned;          /* a plan for step plan_step is held (the gains have not changed since) */
+    double plan_step;
+    int substeps, etd;
+    double coefficients[18];
+} Model;
+
+const char MODEL_NAME[] = MODEL_IDENTIFIER;
+const Variable MODEL_VARIABLES[] = MODEL_VARIABLE_TABLE;
+const size_t MODEL_N_VARIABLES = sizeof MODEL_VARIABLES / sizeof MODEL_VARIABLES[0];
+const size_t MODEL_STATE_SIZE = sizeof(Model);
+
+#define R(name) inst->real[vr_##name]
+#define I(name) inst->integer[vr_##name]
+#define S(name) inst->string[vr_##name]
+
+int model_validate(Instance *inst, char *message, size_t size)
+{
+    Model *model = inst->model;
+    char text[256];
+    if (!(R(epsilon) > 0.0)) {
+        cstr_repr_double(R(epsilon), text, sizeof text);
+        snprintf(message, size, "parameter epsilon = %s must be > 0", text);
+        return 1;
+    }
+    int scaling = strcmp(S(scaling), "paper") == 0 ? 0 : strcmp(S(scaling), "khalil") == 0 ? 1 : -1;
+    if (scaling < 0) {
+        cstr_repr_string(S(scaling), text, sizeof text);
+        snprintf(message, size, "parameter scaling = %s must be one of paper, khalil", text);
+        return 1;
+    }
+    if (I(nsub) < 0) {
+        snprintf(message, size, "parameter nsub = %d must be >= 0 (0 = automatic)", I(nsub));
+        return 1;
+    }
+    if (R(gamma) <= 0.0) {
+        cstr_repr_double(R(gamma), text, sizeof text);
+        snprintf(message, size, "parameter gamma = %s must be > 0", text);
+        return 1;
+    }
+    double gains[2];
+    int err = CSTR_OK;
+    cstr_observer_gains(R(epsilon), R(L1), R(L2), scaling, gains, &err);
+    if (err) {
+        snprintf(message, size, "%s: %s", cstr_error_type(err), cstr_error_text(err));
+        return 1;
+    }
+    model->l1 = gains[0];
+    model->l2 = gains[1];
+    model->planned = 0; /* the gains changed: plan the next step anew */
+    return 0;
+}
+
+int model_initialize(Instance *inst, double start_time, char *message, size_t size)
+{
+    (void)start_time, (void)message, (void)size;
+    R(xhat1) = R(xhat1_0);
+    R(xhat2) = R(xhat2_0);
+    return 0;
+}
+
+void model_update_outputs(Instance *inst)
+{
+    (void)inst;
+}
+
+int model_advance(Instance *inst, double t, double h, char *message, size_t size)
+{
+    static const char *const names[] = {"xhat1", "xhat2"};
+    Model *model = inst->model;
+    int err = CSTR_OK;
+    (void)t;
+    if (!model->planned || h != model->plan_step) {
+        int etd;
+        double coefficients[18];
+        int substeps = cstr_observer_plan(h, model->l1, model->l2, I(nsub), &etd, coefficients, &err);
+        if (!err) {
+            model->planned = 1;
+            model->plan_step = h;
+            model->substeps = substeps;
+            model->etd = etd;
+            memcpy(model->coefficients, coefficients, sizeof coefficients);
+        }
+    }
+    double x[2] = {0.0, 0.0};
+    if (!err)
+        cstr_advance_observer(R(xhat1), R(xhat2), R(y), R(u), R(Da), R(b), R(gamma), model->l1, model->l2, h,
+                              model->substeps, model->etd, model->coefficients, x, &err);
+    if (err) {
+        snprintf(message, size, "%s: %s", cstr_error_type(err), cstr_error_text(err));
+        return 1;
+    }
+    if (cosim_non_finite(names, x, 2, message, size))
+        return 1;
+    R(xhat1) = x[0];
+    R(xhat2) = x[1];
+    return 0;
+}
+
+void model_release(Instance *inst)
+{
+    (void)inst;
+}

@@ -1,0 +1,82 @@
+/* PIDController: the PID baseline on the measured output, derivative filter Tf, conditional
+ * integration; mirrors PIDController in fmus/components/slaves.py. */
+#include <stdio.h>
+
+#include "config.h"
+#include "cosim.h"
+#include "cstr_model.h"
+
+typedef struct {
+    double integral, e_filtered;
+    int saturation;
+} Model;
+
+const char MODEL_NAME[] = MODEL_IDENTIFIER;
+const Variable MODEL_VARIABLES[] = MODEL_VARIABLE_TABLE;
+const size_t MODEL_N_VARIABLES = sizeof MODEL_VARIABLES / sizeof MODEL_VARIABLES[0];
+const size_t MODEL_STATE_SIZE = sizeof(Model);
+
+#define R(name) inst->real[vr_##name]
+#define I(name) inst->integer[vr_##name]
+
+int model_validate(Instance *inst, char *message, size_t size)
+{
+    char a[64], b[64];
+    if (R(u_min) > R(u_max)) {
+        cstr_repr_double(R(u_min), a, sizeof a);
+        cstr_repr_double(R(u_max), b, sizeof b);
+        snprintf(message, size, "parameters u_min = %s > u_max = %s", a, b);
+        return 1;
+    }
+    if (R(Tf) < 0.0) {
+        cstr_repr_double(R(Tf), a, sizeof a);
+        snprintf(message, size, "parameter Tf = %s must be >= 0", a);
+        return 1;
+    }
+    return 0;
+}
+
+int model_initialize(Instance *inst, double start_time, char *message, size_t size)
+{
+    Model *model = inst->model;
+    (void)start_time, (void)message, (void)size;
+    model->integral = 0.0;
+    model->e_filtered = R(yr) - R(y); /* no derivative kick at the start */
+    return 0;
+}
+
+void model_update_outputs(Instance *inst)
+{
+    Model *model = inst->model;
+    if (inst->problem)
+        return;
+    int err = CSTR_OK;
+    model->saturation = cstr_pid_output(R(yr) - R(y), model->integral, model->e_filtered, R(Kp), R(Ki), R(Kd),
+                                        R(Tf), R(u_min), R(u_max), &R(u), &err);
+}
+
+int model_advance(Instance *inst, double t, double h, char *message, size_t size)
+{
+    static const char *const names[] = {"integral"};
+    Model *model = inst->model;
+    double next[2];
+    int err = CSTR_OK;
+    (void)t;
+    cstr_pid_advance(R(yr) - R(y), model->integral, model->e_filtered, model->saturation, R(Ki), R(Tf), h,
+                     I(anti_windup), next, &err);
+    if (err) {
+        snprintf(message, size, "%s: %s", cstr_error_type(err), cstr_error_text(err));
+        return 1;
+    }
+    model->integral = next[0];
+    model->e_filtered = next[1];
+    if (cosim_non_finite(names, next, 1, message, size))
+        return 1;
+    model_update_outputs(inst);
+    return 0;
+}
+
+void model_release(Instance *inst)
+{
+    (void)inst;
+}

@@ -1,0 +1,66 @@
+/* The FMI 2.0 co-simulation layer shared by the five native FMUs, and what each model file
+ * provides to it. The layer mirrors fmus/components/slaves.py's CstrComponent: the same life
+ * cycle, the same checks and the same messages; each model file mirrors its slave class.
+ * No global state: everything lives in the Instance that fmi2Instantiate allocates. */
+#ifndef CSTR_COSIM_H
+#define CSTR_COSIM_H
+
+#include <stddef.h>
+
+#include "fmi2Functions.h"
+
+typedef enum { TYPE_REAL, TYPE_INTEGER, TYPE_BOOLEAN, TYPE_STRING } VariableType;
+typedef enum { CAUSALITY_PARAMETER, CAUSALITY_INPUT, CAUSALITY_OUTPUT } Causality;
+
+/* One declared variable; its value reference is its position in MODEL_VARIABLES. Integer and
+ * Boolean start values are held in `start` too. */
+typedef struct {
+    const char *name;
+    VariableType type;
+    Causality causality;
+    double start;
+    const char *string_start;
+} Variable;
+
+typedef enum { STATE_INSTANTIATED, STATE_INITIALIZATION_MODE, STATE_STEP_COMPLETE, STATE_TERMINATED } State;
+
+#define MESSAGE_SIZE 1024
+
+typedef struct {
+    fmi2CallbackFunctions callbacks;
+    char *name;
+    State state;
+    double start_time;
+    double *real;    /* by value reference; unused for other types */
+    int *integer;    /* Integer and Boolean values */
+    char **string;
+    char *problem;   /* why this instance refuses to step, once it does */
+    int params_changed, running, initializing;
+    void *model;     /* the model file's own state, MODEL_STATE_SIZE bytes */
+} Instance;
+
+/* --- provided by each model file (generated config.h declares the variables) ---------------- */
+extern const char MODEL_NAME[];
+extern const Variable MODEL_VARIABLES[];
+extern const size_t MODEL_N_VARIABLES;
+extern const size_t MODEL_STATE_SIZE;
+/* A message naming the first invalid parameter (return 1), or 0. */
+int model_validate(Instance *inst, char *message, size_t size);
+/* States and outputs at the start time; 1 and a message if that raised in Python. */
+int model_initialize(Instance *inst, double start_time, char *message, size_t size);
+/* Outputs that feed straight through from the inputs. */
+void model_update_outputs(Instance *inst);
+/* Advance from t to t + h; 1 and a failure message, or 0. */
+int model_advance(Instance *inst, double t, double h, char *message, size_t size);
+/* Release what the model allocated (called before a reset and by fmi2FreeInstance). */
+void model_release(Instance *inst);
+
+/* --- provided by the layer to the model files ------------------------------------------------ */
+/* Record the first reason this instance cannot run, and log it at Error level. */
+void cosim_reject(Instance *inst, const char *message);
+void *cosim_allocate(Instance *inst, size_t count, size_t size);
+void cosim_free(Instance *inst, void *memory);
+/* "state x1 became non-finite (inf)" for the first non-finite of values, or 0. */
+int cosim_non_finite(const char *const *names, const double *values, int n, char *message, size_t size);
+
+#endif

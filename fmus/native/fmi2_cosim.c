@@ -1,0 +1,553 @@
+/* The FMI 2.0 co-simulation functions of the native FMUs: see cosim.h.
+ *
+ * Life cycle and checks as fmus/components/slaves.py's CstrComponent under pythonfmu: a bad value
+ * is logged at Error level when it is set or checked, the next fmi2DoStep returns fmi2Discard with
+ * a message naming component, variable and time; outputs are computed when read in
+ * Initialization Mode; fmi2Reset brings back the start values. On top of that every call checks
+ * the instance's state and answers fmi2Error, logged, when FMI 2.0 does not allow it there
+ * (getters are allowed right after instantiation and reset too, as pythonfmu allows them). */
+#include <math.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "cosim.h"
+#include "cstr_model.h"
+
+#define MASK(state) (1u << (state))
+#define ANY_SETTABLE (MASK(STATE_INSTANTIATED) | MASK(STATE_INITIALIZATION_MODE) | MASK(STATE_STEP_COMPLETE))
+#define ANY_READABLE (ANY_SETTABLE | MASK(STATE_TERMINATED))
+
+static const char *const STATE_NAMES[] = {"Instantiated", "Initialization Mode", "Step Complete", "Terminated"};
+static const char *const KIND_NAMES[] = {"parameter", "input", "output"};
+
+static void log_error(Instance *inst, const char *format, ...)
+{
+    char message[2 * MESSAGE_SIZE];
+    va_list args;
+    va_start(args, format);
+    vsnprintf(message, sizeof message, format, args);
+    va_end(args);
+    if (inst->callbacks.logger)
+        inst->callbacks.logger(inst->callbacks.componentEnvironment, inst->name, fmi2Error, "logStatusError",
+                               "%s", message);
+}
+
+/* The C library's calloc and free, not the host's callbacks: modelDescription.xml says
+ * canNotUseMemoryManagementFunctions="true", as the pythonfmu FMUs do. */
+void *cosim_allocate(Instance *inst, size_t count, size_t size)
+{
+    (void)inst;
+    return calloc(count ? count : 1, size ? size : 1);
+}
+
+void cosim_free(Instance *inst, void *memory)
+{
+    (void)inst;
+    free(memory);
+}
+
+static char *copy_string(Instance *inst, const char *text)
+{
+    size_t n = strlen(text) + 1;
+    char *copy = cosim_allocate(inst, n, 1);
+    if (copy)
+        memcpy(copy, text, n);
+    return copy;
+}
+
+void cosim_reject(Instance *inst, const char *message)
+{
+    if (!inst->problem)
+        inst->problem = copy_string(inst, message);
+    log_error(inst, "%s '%s': %s", MODEL_NAME, inst->name, message);
+}
+
+int cosim_non_finite(const char *const *names, const double *values, int n, char *message, size_t size)
+{
+    for (int i = 0; i < n; i++) {
+        if (!isfinite(values[i])) {
+            char text[64];
+            cstr_repr_double(values[i], text, sizeof text);
+            snprintf(message, size, "state %s became non-finite (%s)", names[i], text);
+            return 1;
+        }
+    }
+    return 0;
+}
+
+/* fmi2Error, logged, unless the call is allowed in the current state. */
+static int not_allowed(Instance *inst, const char *call, unsigned allowed)
+{
+    if (allowed & MASK(inst->state))
+        return 0;
+    log_error(inst, "%s '%s': %s is not allowed in %s", MODEL_NAME, inst->name, call, STATE_NAMES[inst->state]);
+    return 1;
+}
+
+static void release_values(Instance *inst)
+{
+    model_release(inst);
+    if (inst->string)
+        for (size_t vr = 0; vr < MODEL_N_VARIABLES; vr++)
+            cosim_free(inst, inst->string[vr]);
+    cosim_free(inst, inst->string);
+    cosim_free(inst, inst->integer);
+    cosim_free(inst, inst->real);
+    cosim_free(inst, inst->problem);
+    cosim_free(inst, inst->model);
+    inst->string = NULL;
+    inst->integer = NULL;
+    inst->real = NULL;
+    inst->problem = NULL;
+    inst->model = NULL;
+}
+
+/* The instance as pythonfmu creates the slave: start values, no problem, not yet running. */
+static int start_values(Instance *inst)
+{
+    inst->state = STATE_INSTANTIATED;
+    inst->start_time = 0.0;
+    inst->params_changed = 1;
+    inst->running = inst->initializing = 0;
+    inst->real = cosim_allocate(inst, MODEL_N_VARIABLES, sizeof(double));
+    inst->integer = cosim_allocate(inst, MODEL_N_VARIABLES, sizeof(int));
+    inst->string = cosim_allocate(inst, MODEL_N_VARIABLES, sizeof(char *));
+    inst->model = cosim_allocate(inst, 1, MODEL_STATE_SIZE);
+    if (!inst->real || !inst->integer || !inst->string || !inst->model)
+        return 0;
+    for (size_t vr = 0; vr < MODEL_N_VARIABLES; vr++) {
+        const Variable *v = &MODEL_VARIABLES[vr];
+        if (v->type == TYPE_REAL)
+            inst->real[vr] = v->start;
+        else if (v->type == TYPE_STRING && !(inst->string[vr] = copy_string(inst, v->string_start)))
+            return 0;
+        else
+            inst->integer[vr] = (int)v->start;
+    }
+    return 1;
+}
+
+static void check_parameters(Instance *inst)
+{
+    if (!inst->params_changed)
+        return;
+    inst->params_changed = 0;
+    char message[MESSAGE_SIZE], value[64];
+    for (size_t vr = 0; vr < MODEL_N_VARIABLES; vr++) {
+        const Variable *v = &MODEL_VARIABLES[vr];
+        if (v->causality == CAUSALITY_PARAMETER && v->type == TYPE_REAL && !isfinite(inst->real[vr])) {
+            cstr_repr_double(inst->real[vr], value, sizeof value);
+            snprintf(message, sizeof message, "parameter %s = %s is not finite", v->name, value);
+            cosim_reject(inst, message);
+        }
+    }
+    if (!inst->problem && model_validate(inst, message, sizeof message))
+        cosim_reject(inst, message);
+}
+
+/* compute_initial_outputs: states and outputs at the start time from the current values. */
+static fmi2Status initial_outputs(Instance *inst)
+{
+    check_parameters(inst);
+    if (inst->problem)
+        return fmi2OK;
+    char message[MESSAGE_SIZE];
+    if (model_initialize(inst, inst->start_time, message, sizeof message)) {
+        cosim_reject(inst, message);
+        return fmi2Error;
+    }
+    model_update_outputs(inst);
+    return fmi2OK;
+}
+
+/* --- life cycle -------------------------------------------------------------------------- */
+
+const char *fmi2GetTypesPlatform(void)
+{
+    return fmi2TypesPlatform;
+}
+
+const char *fmi2GetVersion(void)
+{
+    return fmi2Version;
+}
+
+fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
+                              fmi2String fmuResourceLocation, const fmi2CallbackFunctions *functions,
+                              fmi2Boolean visible, fmi2Boolean loggingOn)
+{
+    (void)fmuGUID, (void)fmuResourceLocation, (void)visible, (void)loggingOn;
+    if (!functions)
+        return NULL;
+    const char *name = instanceName ? instanceName : "";
+    Instance probe = {*functions, (char *)name, STATE_INSTANTIATED, 0.0, NULL, NULL, NULL, NULL, 0, 0, 0, NULL};
+    if (fmuType != fmi2CoSimulation) {
+        log_error(&probe, "%s '%s': this FMU supports co-simulation only", MODEL_NAME, name);
+        return NULL;
+    }
+    Instance *inst = calloc(1, sizeof(Instance));
+    if (!inst)
+        return NULL;
+    *inst = probe;
+    inst->name = copy_string(inst, name);
+    if (!inst->name || !start_values(inst)) {
+        log_error(&probe, "%s '%s': out of memory", MODEL_NAME, name);
+        release_values(inst);
+        cosim_free(inst, inst->name);
+        free(inst);
+        return NULL;
+    }
+    return inst;
+}
+
+void fmi2FreeInstance(fmi2Component c)
+{
+    Instance *inst = c;
+    if (!inst)
+        return;
+    release_values(inst);
+    cosim_free(inst, inst->name);
+    free(inst);
+}
+
+fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nCategories,
+                               const fmi2String categories[])
+{
+    (void)c, (void)loggingOn, (void)nCategories, (void)categories;
+    return fmi2OK; /* only Error-level messages are logged, always */
+}
+
+fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fmi2Real tolerance,
+                               fmi2Real startTime, fmi2Boolean stopTimeDefined, fmi2Real stopTime)
+{
+    Instance *inst = c;
+    (void)toleranceDefined, (void)tolerance, (void)stopTimeDefined, (void)stopTime;
+    if (not_allowed(inst, "fmi2SetupExperiment", MASK(STATE_INSTANTIATED)))
+        return fmi2Error;
+    inst->start_time = startTime;
+    return fmi2OK;
+}
+
+fmi2Status fmi2EnterInitializationMode(fmi2Component c)
+{
+    Instance *inst = c;
+    if (not_allowed(inst, "fmi2EnterInitializationMode", MASK(STATE_INSTANTIATED)))
+        return fmi2Error;
+    inst->initializing = 1;
+    inst->state = STATE_INITIALIZATION_MODE;
+    return fmi2OK;
+}
+
+fmi2Status fmi2ExitInitializationMode(fmi2Component c)
+{
+    Instance *inst = c;
+    if (not_allowed(inst, "fmi2ExitInitializationMode", MASK(STATE_INITIALIZATION_MODE)))
+        return fmi2Error;
+    inst->initializing = 0;
+    fmi2Status status = initial_outputs(inst);
+    if (!inst->problem)
+        inst->running = 1;
+    inst->state = STATE_STEP_COMPLETE;
+    return status;
+}
+
+fmi2Status fmi2Terminate(fmi2Component c)
+{
+    Instance *inst = c;
+    if (not_allowed(inst, "fmi2Terminate", MASK(STATE_STEP_COMPLETE)))
+        return fmi2Error;
+    inst->state = STATE_TERMINATED;
+    return fmi2OK;
+}
+
+fmi2Status fmi2Reset(fmi2Component c)
+{
+    Instance *inst = c;
+    release_values(inst);
+    if (!start_values(inst)) {
+        log_error(inst, "%s '%s': out of memory", MODEL_NAME, inst->name);
+        return fmi2Fatal;
+    }
+    return fmi2OK;
+}
+
+/* --- values ------------------------------------------------------------------------------ */
+
+static const Variable *variable(Instance *inst, fmi2ValueReference vr, VariableType type, const char *call)
+{
+    static const char *const TYPE_NAMES[] = {"Real", "Integer", "Boolean", "String"};
+    if (vr >= MODEL_N_VARIABLES) {
+        log_error(inst, "%s '%s': %s: no variable has valueReference %u", MODEL_NAME, inst->name, call, vr);
+        return NULL;
+    }
+    const Variable *v = &MODEL_VARIABLES[vr];
+    if (v->type != type) {
+        log_error(inst, "%s '%s': %s: variable %s (valueReference %u) is not of type %s", MODEL_NAME, inst->name,
+                  call, v->name, vr, TYPE_NAMES[type]);
+        return NULL;
+    }
+    return v;
+}
+
+fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[])
+{
+    Instance *inst = c;
+    if (not_allowed(inst, "fmi2GetReal", ANY_READABLE))
+        return fmi2Error;
+    fmi2Status status = inst->initializing ? initial_outputs(inst) : fmi2OK;
+    for (size_t i = 0; i < nvr; i++) {
+        if (!variable(inst, vr[i], TYPE_REAL, "fmi2GetReal"))
+            return fmi2Error;
+        value[i] = inst->real[vr[i]];
+    }
+    return status;
+}
+
+fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Integer value[])
+{
+    Instance *inst = c;
+    if (not_allowed(inst, "fmi2GetInteger", ANY_READABLE))
+        return fmi2Error;
+    for (size_t i = 0; i < nvr; i++) {
+        if (!variable(inst, vr[i], TYPE_INTEGER, "fmi2GetInteger"))
+            return fmi2Error;
+        value[i] = inst->integer[vr[i]];
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Boolean value[])
+{
+    Instance *inst = c;
+    if (not_allowed(inst, "fmi2GetBoolean", ANY_READABLE))
+        return fmi2Error;
+    for (size_t i = 0; i < nvr; i++) {
+        if (!variable(inst, vr[i], TYPE_BOOLEAN, "fmi2GetBoolean"))
+            return fmi2Error;
+        value[i] = inst->integer[vr[i]] ? fmi2True : fmi2False;
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2String value[])
+{
+    Instance *inst = c;
+    if (not_allowed(inst, "fmi2GetString", ANY_READABLE))
+        return fmi2Error;
+    for (size_t i = 0; i < nvr; i++) {
+        if (!variable(inst, vr[i], TYPE_STRING, "fmi2GetString"))
+            return fmi2Error;
+        value[i] = inst->string[vr[i]];
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[])
+{
+    Instance *inst = c;
+    if (not_allowed(inst, "fmi2SetReal", ANY_SETTABLE))
+        return fmi2Error;
+    char message[MESSAGE_SIZE], text[64];
+    for (size_t i = 0; i < nvr; i++) {
+        const Variable *v = vr[i] < MODEL_N_VARIABLES ? &MODEL_VARIABLES[vr[i]] : NULL;
+        if (!v || v->causality == CAUSALITY_OUTPUT) {
+            if (v)
+                snprintf(message, sizeof message, "variable %s (valueReference %u) cannot be set", v->name, vr[i]);
+            else
+                snprintf(message, sizeof message, "variable %u (valueReference %u) cannot be set", vr[i], vr[i]);
+            cosim_reject(inst, message);
+        } else if (v->type != TYPE_REAL) {
+            variable(inst, vr[i], TYPE_REAL, "fmi2SetReal");
+            return fmi2Error;
+        } else if (!isfinite(value[i])) {
+            cstr_repr_double(value[i], text, sizeof text);
+            snprintf(message, sizeof message, "%s %s = %s is not finite", KIND_NAMES[v->causality], v->name, text);
+            cosim_reject(inst, message);
+        } else {
+            inst->real[vr[i]] = value[i];
+            if (v->causality == CAUSALITY_PARAMETER)
+                inst->params_changed = 1;
+        }
+    }
+    if (inst->running)
+        model_update_outputs(inst);
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Integer value[])
+{
+    Instance *inst = c;
+    if (not_allowed(inst, "fmi2SetInteger", ANY_SETTABLE))
+        return fmi2Error;
+    for (size_t i = 0; i < nvr; i++) {
+        if (!variable(inst, vr[i], TYPE_INTEGER, "fmi2SetInteger"))
+            return fmi2Error;
+        inst->integer[vr[i]] = value[i];
+    }
+    inst->params_changed = 1;
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Boolean value[])
+{
+    Instance *inst = c;
+    if (not_allowed(inst, "fmi2SetBoolean", ANY_SETTABLE))
+        return fmi2Error;
+    for (size_t i = 0; i < nvr; i++) {
+        if (!variable(inst, vr[i], TYPE_BOOLEAN, "fmi2SetBoolean"))
+            return fmi2Error;
+        inst->integer[vr[i]] = value[i] ? 1 : 0;
+    }
+    inst->params_changed = 1;
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2String value[])
+{
+    Instance *inst = c;
+    if (not_allowed(inst, "fmi2SetString", ANY_SETTABLE))
+        return fmi2Error;
+    for (size_t i = 0; i < nvr; i++) {
+        if (!variable(inst, vr[i], TYPE_STRING, "fmi2SetString"))
+            return fmi2Error;
+        char *copy = copy_string(inst, value[i] ? value[i] : "");
+        if (!copy) {
+            log_error(inst, "%s '%s': out of memory", MODEL_NAME, inst->name);
+            return fmi2Fatal;
+        }
+        cosim_free(inst, inst->string[vr[i]]);
+        inst->string[vr[i]] = copy;
+    }
+    inst->params_changed = 1;
+    return fmi2OK;
+}
+
+/* --- stepping ---------------------------------------------------------------------------- */
+
+fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2Real communicationStepSize,
+                      fmi2Boolean noSetFMUStatePriorToCurrentPoint)
+{
+    Instance *inst = c;
+    (void)noSetFMUStatePriorToCurrentPoint;
+    if (not_allowed(inst, "fmi2DoStep", MASK(STATE_STEP_COMPLETE)))
+        return fmi2Error;
+    double t = currentCommunicationPoint, h = communicationStepSize;
+    check_parameters(inst);
+    if (inst->problem) {
+        log_error(inst, "%s '%s' refuses the step at t = %.9g: %s", MODEL_NAME, inst->name, t, inst->problem);
+        return fmi2Discard;
+    }
+    char message[MESSAGE_SIZE], failure[MESSAGE_SIZE + 128];
+    if (model_advance(inst, t, h, message, sizeof message)) {
+        snprintf(failure, sizeof failure, "step from t = %.9g to %.9g failed: %s", t, t + h, message);
+        cosim_reject(inst, failure);
+        return fmi2Discard;
+    }
+    return fmi2OK;
+}
+
+/* --- what these FMUs do not support (canGetAndSetFMUstate and the rest are false) ---------- */
+
+static fmi2Status unsupported(fmi2Component c, const char *call)
+{
+    Instance *inst = c;
+    log_error(inst, "%s '%s': %s is not supported", MODEL_NAME, inst->name, call);
+    return fmi2Error;
+}
+
+fmi2Status fmi2CancelStep(fmi2Component c)
+{
+    return unsupported(c, "fmi2CancelStep");
+}
+
+fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
+{
+    (void)FMUstate;
+    return unsupported(c, "fmi2GetFMUstate");
+}
+
+fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate)
+{
+    (void)FMUstate;
+    return unsupported(c, "fmi2SetFMUstate");
+}
+
+fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
+{
+    (void)FMUstate;
+    return unsupported(c, "fmi2FreeFMUstate");
+}
+
+fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, size_t *size)
+{
+    (void)FMUstate, (void)size;
+    return unsupported(c, "fmi2SerializedFMUstateSize");
+}
+
+fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byte serializedState[], size_t size)
+{
+    (void)FMUstate, (void)serializedState, (void)size;
+    return unsupported(c, "fmi2SerializeFMUstate");
+}
+
+fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedState[], size_t size,
+                                   fmi2FMUstate *FMUstate)
+{
+    (void)serializedState, (void)size, (void)FMUstate;
+    return unsupported(c, "fmi2DeSerializeFMUstate");
+}
+
+fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference vUnknown_ref[], size_t nUnknown,
+                                        const fmi2ValueReference vKnown_ref[], size_t nKnown,
+                                        const fmi2Real dvKnown[], fmi2Real dvUnknown[])
+{
+    (void)vUnknown_ref, (void)nUnknown, (void)vKnown_ref, (void)nKnown, (void)dvKnown, (void)dvUnknown;
+    return unsupported(c, "fmi2GetDirectionalDerivative");
+}
+
+fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                                       const fmi2Integer order[], const fmi2Real value[])
+{
+    (void)vr, (void)nvr, (void)order, (void)value;
+    return unsupported(c, "fmi2SetRealInputDerivatives");
+}
+
+fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                                        const fmi2Integer order[], fmi2Real value[])
+{
+    (void)vr, (void)nvr, (void)order, (void)value;
+    return unsupported(c, "fmi2GetRealOutputDerivatives");
+}
+
+/* No asynchronous steps: no status to report (fmi2Discard, as FMI 2.0 says for that). */
+fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *value)
+{
+    (void)c, (void)s, (void)value;
+    return fmi2Discard;
+}
+
+fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *value)
+{
+    (void)c, (void)s, (void)value;
+    return fmi2Discard;
+}
+
+fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Integer *value)
+{
+    (void)c, (void)s, (void)value;
+    return fmi2Discard;
+}
+
+fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *value)
+{
+    (void)c, (void)s, (void)value;
+    return fmi2Discard;
+}
+
+fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *value)
+{
+    (void)c, (void)s, (void)value;
+    return fmi2Discard;
+}
