@@ -33,7 +33,9 @@ def _parser() -> argparse.ArgumentParser:
     commands = parser.add_subparsers(required=True, metavar="COMMAND")
 
     build = commands.add_parser("build", help="build the FMUs")
-    build.add_argument("--out", type=Path, default=default_fmu_dir(), help="folder for the FMUs (default build/fmus)")
+    build.add_argument("--out", type=Path, help="folder for the FMUs (default build/fmus; build/native with --native)")
+    build.add_argument("--native", action="store_true",
+                       help="build the FMUs from C sources (linux64, win64, darwin64 binaries and sources/)")
     build.set_defaults(command=_build, name="build")
 
     simulate = commands.add_parser("simulate", help="co-simulate a system and write results and figures")
@@ -185,9 +187,20 @@ def parse_assignment(text: str) -> tuple[str, object]:
 
 
 def _build(args: argparse.Namespace) -> int:
+    if args.native:
+        from fmus.native_build import DEFAULT_OUT, BuildError, build_all as build_native
+
+        try:
+            build = build_native(args.out or DEFAULT_OUT)
+        except BuildError as error:
+            raise ConfigError(str(error)) from None
+        for path in build.fmus.values():
+            print(f"built {path}")
+        print(build.summary())
+        return 0
     from fmus.build import build_all
 
-    for name, path in build_all(args.out).items():
+    for name, path in build_all(args.out or default_fmu_dir()).items():
         print(f"built {path}")
     return 0
 
