@@ -1,0 +1,270 @@
+"""The native (C) FMUs: the C equations against the Python ones, the native loop against the
+pythonfmu loop, the FMI behaviour (refusals, messages, reset, many instances), conformance and
+the archive, a binary compiled by fmpy from the shipped sources, and the C host on Linux, under
+Wine and under AddressSanitizer/UBSan.
+
+The C equations (fmus/native/cstr_model.c) are compiled here into a test library and called
+through ctypes on random inputs; Python's exceptions there (math range errors, divisions by
+zero) must come back as the same error. Tests that need a tool missing here (cmake, wine)
+skip with the reason, and fail instead when CI=true.
+"""
+import ctypes
+import io
+import math
+import os
+import random
+import shutil
+import struct
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fmpy import read_model_description, simulate_fmu
+from fmpy.validation import validate_fmu
+
+from fmus import native_build
+from fmus.build import FMU_NAMES
+from fmus.components import equations as eq
+from orchestrator.master import Component, CoSimulation
+from orchestrator.system import Experiment, builtin_system
+
+N = 10_000
+RTOL = 1e-13
+IN_CI = os.environ.get("CI", "").lower() == "true"
+HOST_SOURCE = Path(__file__).parent / "c_host" / "fmi2_host.c"
+
+
+def need(tool_ok: bool, reason: str) -> None:
+    """Skip with the reason outside CI; fail in CI, where every tool must be there."""
+    if not tool_ok:
+        if IN_CI:
+            pytest.fail(f"CI=true but {reason}")
+        pytest.skip(reason)
+
+
+@pytest.fixture(scope="session")
+def native_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("native")
+    build = native_build.build_all(out)
+    assert set(build.platforms) >= {"linux64", "win64"}, build.summary()
+    return out
+
+
+# --- the C equations against the Python ones -----------------------------------------------
+
+@pytest.fixture(scope="module")
+def model_lib(tmp_path_factory):
+    """fmus/native/cstr_model.c as a shared library of its own, with the FMUs' flags."""
+    cc = shutil.which("cc") or shutil.which("gcc")
+    need(cc is not None, "no C compiler on PATH")
+    out = tmp_path_factory.mktemp("model_lib") / "libcstr_model.so"
+    flags = [flag for flag in native_build.CFLAGS if flag != "-fvisibility=hidden"]  # ctypes needs the symbols
+    proc = subprocess.run([cc, *flags, "-shared", "-fPIC", str(native_build.NATIVE_DIR / "cstr_model.c"),
+                           "-o", str(out), "-lm"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    lib = ctypes.CDLL(str(out))
+    lib.cstr_error_type.restype = lib.cstr_error_text.restype = ctypes.c_char_p
+    for name in ("cstr_arrhenius", "cstr_reaction", "cstr_fl_control", "cstr_disturbance", "cstr_random_gauss",
+                 "cstr_random_random"):
+        getattr(lib, name).restype = ctypes.c_double
+    return lib
+
+
+D = ctypes.c_double
+
+
+class C:
+    """Calls into the test library: doubles in, (outputs, error) back."""
+
+    def __init__(self, lib):
+        self.lib = lib
+
+    def error(self, err):
+        return None if err == 0 else (self.lib.cstr_error_type(err).decode(), self.lib.cstr_error_text(err).decode())
+
+    def call(self, name, *args, out=0, restype=None):
+        err = ctypes.c_int(0)
+        converted = [D(a) if isinstance(a, float) else a for a in args]
+        if out:
+            buffer = (D * out)()
+            value = getattr(self.lib, name)(*converted, buffer, ctypes.byref(err))
+            result = tuple(buffer) if restype is None else (value, tuple(buffer))
+        else:
+            result = getattr(self.lib, name)(*converted, ctypes.byref(err))
+        return result, self.error(err.value)
+
+
+def python(function, *args):
+    """(result, None), or (None, (exception type, message)) as the C code reports it."""
+    try:
+        return function(*args), None
+    except (ArithmeticError, ValueError) as error:
+        return None, (type(error).__name__, str(error))
+
+
+def same(c_result, py_result, what):
+    (c_value, c_error), (py_value, py_error) = c_result, py_result
+    assert c_error == py_error, f"{what}: C error {c_error}, Python {py_error}"
+    if py_error is None:
+        c_values, py_values = np.ravel(c_value).tolist(), np.ravel(py_value).tolist()
+        assert len(c_values) == len(py_values) and all(close(a, b) for a, b in zip(c_values, py_values)), \
+            f"{what}: C {c_values}, Python {py_values}"
+
+
+def close(a: float, b: float) -> bool:
+    """Within RTOL of each other (relative; so far every case is bit-identical), or both NaN
+    (an unstable RK4 step on a stiff random design diverges in both)."""
+    return a == b or (a != a and b != b) or abs(a - b) <= RTOL * abs(b)
+
+
+def plant_args(rng):
+    """x1, x2, u, d, Da, b, gamma; one draw in 50 hits a Python exception (x2 = -gamma: a
+    division by zero; a huge gamma and x2: exp overflows)."""
+    args = [rng.uniform(-0.5, 1.5), rng.uniform(-5.0, 10.0), rng.uniform(-50, 50), rng.uniform(-1, 1),
+            rng.uniform(0.01, 0.2), rng.uniform(1.0, 15.0), rng.uniform(5.0, 40.0)]
+    pick = rng.random()
+    if pick < 0.01:
+        args[1] = -args[6]
+    elif pick < 0.02:
+        args[1], args[6] = 5000.0, 5000.0
+    return args
+
+
+def test_rates_and_right_hand_sides_match_python(model_lib):
+    c, rng = C(model_lib), random.Random(1)
+    for _ in range(N):
+        x1, x2, u, d, Da, b, gamma = plant_args(rng)
+        same(c.call("cstr_arrhenius", x2, gamma), python(eq.arrhenius, x2, gamma), "arrhenius")
+        same(c.call("cstr_reaction", x1, x2, Da, gamma), python(eq.reaction, x1, x2, Da, gamma), "reaction")
+        same(c.call("cstr_plant_rhs", x1, x2, u, d, Da, b, gamma, out=2),
+             python(eq.plant_rhs, x1, x2, u, d, Da, b, gamma), "plant_rhs")
+        l1, l2 = rng.uniform(0, 1000), rng.uniform(0, 1e4)
+        same(c.call("cstr_observer_rhs", x1, x2, u / 10, u, Da, b, gamma, l1, l2, out=2),
+             python(eq.observer_rhs, x1, x2, u / 10, u, Da, b, gamma, l1, l2), "observer_rhs")
+        k_e, low = rng.uniform(0, 30), rng.uniform(-100, 10)
+        high = low + rng.uniform(0, 100)
+        same(c.call("cstr_fl_control", x1, x2, d + 4, d, Da, b, gamma, k_e, low, high),
+             python(eq.fl_control, x1, x2, d + 4, d, Da, b, gamma, k_e, low, high), "fl_control")
+
+
+def test_observer_gains_substeps_plan_and_phi_functions_match_python(model_lib):
+    c, rng = C(model_lib), random.Random(2)
+    for k in range(N):
+        epsilon = rng.choice([rng.uniform(0.01, 1.0), 1e-200, 0.0]) if k % 100 == 0 else rng.uniform(0.01, 1.0)
+        L1, L2, scaling = rng.uniform(0.1, 100), rng.uniform(1, 1000), rng.randrange(2)
+        same(c.call("cstr_observer_gains", epsilon, L1, L2, scaling, out=2),
+             python(eq.observer_gains, epsilon, L1, L2, eq.SCALINGS[scaling]), "observer_gains")
+        l1, l2 = rng.uniform(0, 1e4), rng.uniform(0, 1e5)
+        h, nsub = rng.choice([0.001, 0.02, rng.uniform(1e-4, 0.1)]), rng.choice([0, 0, 1, 3])
+        same(c.call("cstr_observer_substeps", h, l1, l2, nsub), python(eq.observer_substeps, h, l1, l2, nsub),
+             "observer_substeps")
+        etd, coefficients, err = ctypes.c_int(0), (D * 18)(), ctypes.c_int(0)
+        n = model_lib.cstr_observer_plan(D(h), D(l1), D(l2), nsub, ctypes.byref(etd), coefficients, ctypes.byref(err))
+        py_n, py_coefficients = eq.observer_plan(h, l1, l2, nsub)
+        assert (n, bool(etd), err.value) == (py_n, py_coefficients is not None, 0)
+        if py_coefficients:
+            assert all(close(a, b) for a, b in zip(coefficients, np.ravel(py_coefficients).tolist()))
+        x = rng.uniform(-0.5, 0.5) if k % 2 else rng.uniform(-60, 60)
+        same(c.call("cstr_phi_functions", x, out=4), python(eq.phi_functions, x), "phi_functions")
+        dt = rng.uniform(1e-4, 0.05)
+        l2 = max(l2, 1.0 / dt)
+        same(c.call("cstr_etd_coefficients", l1, l2, dt, out=18),
+             python(lambda *a: np.ravel(eq.etd_coefficients(*a)), l1, l2, dt), "etd_coefficients")
+
+
+def test_integrators_match_python(model_lib):
+    c, rng = C(model_lib), random.Random(3)
+    for _ in range(N):
+        x1, x2, u, d, Da, b, gamma = plant_args(rng)
+        h, n = rng.uniform(1e-4, 0.05), rng.randrange(1, 5)
+        same(c.call("cstr_rk4_plant", x1, x2, u, d, Da, b, gamma, h, n, out=2),
+             python(eq.rk4_plant, x1, x2, u, d, Da, b, gamma, h, n), "rk4_plant")
+        epsilon, L1, L2 = rng.uniform(0.02, 0.5), rng.uniform(1, 50), rng.uniform(10, 400)
+        l1, l2 = eq.observer_gains(epsilon, L1, L2, rng.choice(eq.SCALINGS))
+        nsub = rng.choice([0, 0, 0, 1, 2])
+        etd, coefficients, err = ctypes.c_int(0), (D * 18)(), ctypes.c_int(0)
+        m = model_lib.cstr_observer_plan(D(h), D(l1), D(l2), nsub, ctypes.byref(etd), coefficients, ctypes.byref(err))
+        y = rng.uniform(0, 6)
+        same(c.call("cstr_advance_observer", x1, x2, y, u, Da, b, gamma, l1, l2, h, m, etd, coefficients, out=2),
+             python(eq.advance_observer, x1, x2, y, u, Da, b, gamma, l1, l2, h, nsub), "advance_observer")
+        same(c.call("cstr_rk4_observer", x1, x2, y, u, Da, b, gamma, l1, l2, h, n, out=2),
+             python(eq.rk4_observer, x1, x2, y, u, Da, b, gamma, l1, l2, h, n), "rk4_observer")
+
+
+def test_pid_and_signals_match_python(model_lib):
+    c, rng = C(model_lib), random.Random(4)
+    for _ in range(N):
+        e, integral, e_f = rng.uniform(-10, 10), rng.uniform(-10, 10), rng.uniform(-10, 10)
+        Kp, Ki, Kd = rng.uniform(0, 20), rng.uniform(0, 50), rng.uniform(0, 1)
+        Tf = rng.choice([0.0, rng.uniform(1e-3, 0.1)])
+        low = rng.uniform(-200, 0)
+        high = low + rng.uniform(0, 300)
+        u = D(0.0)
+        err = ctypes.c_int(0)
+        saturation = model_lib.cstr_pid_output(D(e), D(integral), D(e_f), D(Kp), D(Ki), D(Kd), D(Tf), D(low), D(high),
+                                               ctypes.byref(u), ctypes.byref(err))
+        assert ((u.value, saturation), err.value) == (eq.pid_output(e, integral, e_f, Kp, Ki, Kd, Tf, low, high), 0)
+        h, anti_windup = rng.uniform(1e-4, 0.05), rng.randrange(2)
+        sat = rng.choice([-1, 0, 1])
+        same(c.call("cstr_pid_advance", e, integral, e_f, sat, Ki, Tf, h, anti_windup, out=2),
+             python(eq.pid_advance, e, integral, e_f, sat, Ki, Tf, h, bool(anti_windup)), "pid_advance")
+        t, offset, amplitude, omega = rng.uniform(0, 30), rng.uniform(0, 5), rng.uniform(0, 1), rng.uniform(0, 3)
+        steps = sorted((rng.uniform(0, 30), rng.uniform(0, 5)) for _ in range(rng.randrange(4)))
+        flat = (D * max(1, 2 * len(steps)))(*[v for step in steps for v in step])
+        same(c.call("cstr_reference", t, offset, amplitude, omega, flat, ctypes.c_size_t(len(steps)), out=2),
+             python(eq.reference, t, offset, amplitude, omega, steps), "reference")
+        same(c.call("cstr_disturbance", t, amplitude, omega), python(eq.disturbance, t, amplitude, omega), "disturbance")
+    assert c.call("cstr_disturbance", math.inf, 1.0, 1.0)[1] == ("ValueError", "math domain error")
+
+
+NUMBERS = ["1", "2.5", " 3e1 ", "1_0", "+4", "-2", ".5", "7.", "1e-3", "inf", "-Infinity", "nan", "1__0", "_1",
+           "0x10", "abc", "", "1e", "1.5.2", "\t6\n", "1e400", "2:3", "1_000.2_5", "e5", "+", "-.5e+2"]
+
+
+def test_step_schedule_parser_matches_python(model_lib):
+    rng = random.Random(5)
+    message = ctypes.create_string_buffer(1024)
+    for _ in range(N):
+        items = []
+        for _ in range(rng.randrange(5)):
+            items.append(rng.choice([f"{rng.choice(NUMBERS)}:{rng.choice(NUMBERS)}",
+                                     f"{rng.uniform(0, 20):.6g} : {rng.uniform(0, 6):.4g}", rng.choice(NUMBERS), " "]))
+        text = "".join(f"{item}{rng.choice([',', ';', ' ,'])}" for item in items)[:-1] if items else rng.choice(["", " "])
+        encoded = text.encode()
+        steps = (D * (2 * model_lib.cstr_count_steps(encoded)))()
+        model_lib.cstr_parse_steps.restype = ctypes.c_long
+        n = model_lib.cstr_parse_steps(encoded, steps, message, ctypes.c_size_t(1024))
+        try:
+            expected = eq.parse_steps(text)
+        except ValueError as error:
+            assert n == -1 and message.value.decode() == str(error), text
+        else:
+            assert n == len(expected), (text, n, expected)
+            assert [(steps[2 * k], steps[2 * k + 1]) for k in range(n)] == expected, text
+
+
+def test_repr_and_random_match_python(model_lib):
+    """Messages quote values as Python's repr() does; the sensor noise is random.Random's."""
+    rng = random.Random(6)
+    out = ctypes.create_string_buffer(128)
+    specials = [0.0, -0.0, 1e16, 1e15, 123456789012345678.0, 1e-4, 1e-5, 0.1, -1.5, 5e-324, 1.7976931348623157e308,
+                math.inf, -math.inf, math.nan, 1e6, 0.07, 199.82, 2.0 ** 60]
+    values = specials + [struct.unpack("d", rng.randbytes(8))[0] for _ in range(N)] + \
+        [round(rng.uniform(-1e3, 1e3), rng.randrange(8)) for _ in range(N)]
+    for value in values:
+        model_lib.cstr_repr_double(D(value), out, ctypes.c_size_t(128))
+        assert out.value.decode() == repr(value)
+    alphabet = "ab '\"\\\n\t\x01\x7f:,;"
+    for _ in range(N // 10):
+        text = "".join(rng.choice(alphabet) for _ in range(rng.randrange(8)))
+        model_lib.cstr_repr_string(text.encode(), out, ctypes.c_size_t(128))
+        assert out.value.decode() == repr(text)
+    state = ctypes.create_string_buffer(8192)
+    for seed in (0, 1, 7, -5, 2 ** 31 - 1, -2 ** 31, 123456789):
+        model_lib.cstr_random_seed(state, ctypes.c_longlong(seed))
+        reference = random.Random(seed)
+        draws = [model_lib.cstr_random_gauss(state) for _ in range(1500)]
+        assert draws == [reference.gauss(0.0, 1.0) for _ in range(1500)], seed
