@@ -268,3 +268,198 @@ def test_repr_and_random_match_python(model_lib):
         reference = random.Random(seed)
         draws = [model_lib.cstr_random_gauss(state) for _ in range(1500)]
         assert draws == [reference.gauss(0.0, 1.0) for _ in range(1500)], seed
+
+
+# --- the native FMUs against the pythonfmu FMUs ----------------------------------------------
+
+LOOP_COLUMNS = ("plant.y", "plant.x1", "observer.xhat1", "observer.xhat2", "controller.u")
+
+
+@pytest.mark.parametrize("kind", ["fl", "pid"])
+@pytest.mark.parametrize("step", [0.001, 0.02])
+def test_native_loop_matches_the_pythonfmu_loop(fmu_dir, native_dir, kind, step):
+    """The paper's 20 s loop through our master, once on each kind of FMU."""
+    experiment = Experiment(stop=20.0, step=step, output_interval=0.02)
+    results = {}
+    for folder in (fmu_dir, native_dir):
+        with CoSimulation(builtin_system(kind, fmu_dir=folder)) as cosim:
+            results[folder] = cosim.run(experiment=experiment)
+        assert results[folder].ok, results[folder].message
+    python_result, native_result = results[fmu_dir], results[native_dir]
+    assert len(native_result.samples) == len(python_result.samples) == 1001
+    for column in LOOP_COLUMNS:
+        assert np.ptp(python_result[column]) > 1e-2, column  # it moves: the comparison is not of constants
+        difference = np.max(np.abs(native_result[column] - python_result[column]))
+        assert difference <= 1e-10, f"{kind} at step {step}: {column} differs by {difference}"
+
+
+def test_model_description_equals_the_pythonfmu_one(fmu_dir, native_dir):
+    """Every variable, unit, structure and experiment as the pythonfmu FMU says; only the GUID,
+    generationTool, needsExecutionTool and SourceFiles differ."""
+    from xml.etree import ElementTree
+
+    for name in FMU_NAMES:
+        python_md = ElementTree.fromstring(zipfile.ZipFile(fmu_dir / f"{name}.fmu").read("modelDescription.xml"))
+        native_md = ElementTree.fromstring(zipfile.ZipFile(native_dir / f"{name}.fmu").read("modelDescription.xml"))
+        assert native_md.get("guid") == native_build.native_guid(name) != python_md.get("guid")
+        assert native_md.get("generationTool") == native_build.GENERATION_TOOL
+        cosim = native_md.find("CoSimulation")
+        assert cosim.get("needsExecutionTool") == "false" and python_md.find("CoSimulation").get("needsExecutionTool") == "true"
+        listed = [f.get("name") for f in cosim.find("SourceFiles")]
+        assert listed == [f"{name}.c", "fmi2_cosim.c", "cstr_model.c"]
+        cosim.remove(cosim.find("SourceFiles"))
+        for attribute in ("guid", "generationTool"):
+            native_md.set(attribute, python_md.get(attribute))
+        cosim.set("needsExecutionTool", "true")
+        for root in (native_md, python_md):  # compare content, not indentation
+            for element in root.iter():
+                element.text = element.tail = None
+        assert ElementTree.tostring(native_md) == ElementTree.tostring(python_md), name
+
+
+def _set(c, values):
+    for key, value in values.items():
+        v = c.variables[key]
+        setter = {"Real": c.fmu.setReal, "Integer": c.fmu.setInteger, "String": c.fmu.setString,
+                  "Boolean": c.fmu.setBoolean}[v.type]
+        setter([v.valueReference], [value])
+
+
+def _scenario(c, parameters, later=None, t=0.0, h=0.001):
+    """Initialize with `parameters`, step twice (setting `later` before the first step); the
+    statuses, the outputs and every message logged."""
+    c.fmu.setupExperiment(startTime=0.0)
+    _set(c, parameters)
+    c.fmu.enterInitializationMode()
+    c.fmu.exitInitializationMode()
+    _set(c, later or {})
+    statuses = [c.c_do_step(c.handle, t, h, 1), c.c_do_step(c.handle, t + h, h, 1)]
+    outputs = [v.valueReference for v in c.md.modelVariables if v.causality == "output"]
+    return statuses, c.fmu.getReal(outputs), list(c.messages)
+
+
+@pytest.mark.parametrize("name, parameters, later, t, h", [
+    ("HighGainObserver", {"epsilon": -0.1}, None, 0.0, 0.001),
+    ("HighGainObserver", {"epsilon": 0.0}, None, 0.0, 0.001),
+    ("HighGainObserver", {"scaling": "textbook"}, None, 0.0, 0.001),
+    ("HighGainObserver", {"scaling": "it's"}, None, 0.0, 0.001),
+    ("HighGainObserver", {"nsub": -1}, None, 0.0, 0.001),
+    ("HighGainObserver", {"gamma": -2.5}, None, 0.0, 0.001),
+    ("FLController", {"u_min": 5.0, "u_max": 1.0}, None, 0.0, 0.001),
+    ("FLController", {"gamma": 0.0}, None, 0.0, 0.001),
+    ("FLController", {}, {"xhat2": -20.0}, 0.0, 0.001),  # the law divides by gamma + xhat2 = 0
+    ("CSTRPlant", {"Da": float("nan")}, None, 0.0, 0.001),
+    ("CSTRPlant", {"nsub": 0}, None, 0.0, 0.001),
+    ("CSTRPlant", {"gamma": -1.0}, None, 0.0, 0.001),
+    ("CSTRPlant", {"noise_std": -0.1}, None, 0.0, 0.001),
+    ("CSTRPlant", {}, {"u": float("inf")}, 0.0, 0.001),
+    ("CSTRPlant", {}, {"y": 1.0}, 0.0, 0.001),  # an output cannot be set
+    ("CSTRPlant", {}, {"u": 1e308}, 1.5, 10.0),  # the state turns non-finite
+    ("CSTRPlant", {"noise_std": 0.1, "noise_seed": -3}, {"u": 9.0}, 0.0, 0.01),  # no problem: the same noise
+    ("Signals", {"yr_steps": "2:five"}, None, 0.0, 0.001),
+    ("Signals", {"yr_steps": "1:2:3"}, None, 0.0, 0.001),
+    ("Signals", {"yr_steps": "inf:2; 1:3"}, None, 0.0, 0.001),
+    ("Signals", {"yr_steps": " 0.0005 : 4.5 ; 1_0:3"}, None, 0.0, 0.001),  # valid, the step at once
+    ("PIDController", {"Tf": -1.0}, None, 0.0, 0.001),
+    ("PIDController", {"u_min": 2.0, "u_max": -2.0}, None, 0.0, 0.001),
+    ("PIDController", {"Kd": 0.5, "anti_windup": False}, {"y": 3.0, "yr": 4.0}, 0.0, 0.001),
+])
+def test_refusals_and_messages_are_the_pythonfmu_ones(fmu_dir, native_dir, tmp_path, name, parameters, later, t, h):
+    """The same calls on both kinds: the same statuses (fmi2Discard on a refused step), the same
+    outputs and the same messages, word for word, logged at Error level."""
+    runs = []
+    for folder in (fmu_dir, native_dir):  # one after the other: fmpy's logger proxy serves the latest instance
+        c = Component("c", folder / f"{name}.fmu", tmp_path / folder.name)
+        try:
+            runs.append(_scenario(c, parameters, later, t, h))
+        finally:
+            c.free()
+    python_run, native_run = runs
+    assert native_run == python_run
+    statuses, _, messages = native_run
+    refused = statuses != [0, 0]
+    assert refused == bool(messages), messages
+    if refused:
+        assert 2 in statuses and all(status == 3 for status, _ in messages), native_run  # fmi2Discard, fmi2Error
+        assert any(f"{name} 'c' refuses the step at t = " in message for _, message in messages), messages
+
+
+def test_wrong_state_calls_are_errors(native_dir, tmp_path):
+    """The FMI 2.0 state machine: stepping before initialization, initializing twice."""
+    c = Component("c", native_dir / "CSTRPlant.fmu", tmp_path)
+    try:
+        assert c.c_do_step(c.handle, 0.0, 0.001, 1) == 3
+        assert c.messages[-1] == (3, "CSTRPlant 'c': fmi2DoStep is not allowed in Instantiated")
+        c.fmu.setupExperiment(startTime=0.0)
+        c.fmu.enterInitializationMode()
+        with pytest.raises(Exception):
+            c.fmu.enterInitializationMode()
+        assert "fmi2EnterInitializationMode is not allowed in Initialization Mode" in c.messages[-1][1]
+        c.fmu.exitInitializationMode()
+        assert c.c_do_step(c.handle, 0.0, 0.001, 1) == 0
+    finally:
+        c.free()
+
+
+def test_forty_instances_interleaved_are_independent_and_reset_to_start(native_dir, tmp_path):
+    """40 observers of one FMU in one process, each with its own gains and input, stepped in
+    turn: each follows its own Python trajectory exactly; a reset brings back the start values
+    and the same run again."""
+    instances = []
+    try:
+        for k in range(40):
+            c = Component(f"o{k}", native_dir / "HighGainObserver.fmu", tmp_path / str(k))
+            values = {"epsilon": 0.05 + 0.01 * k, "xhat2_0": 0.1 * k, "scaling": eq.SCALINGS[k % 2], "nsub": 30 if k % 3 == 0 else 0}
+            c.fmu.setupExperiment(startTime=0.0)
+            _set(c, values)
+            c.fmu.enterInitializationMode()
+            c.fmu.exitInitializationMode()
+            _set(c, {"y": 4.0 + 0.01 * k, "u": 9.0})
+            instances.append((c, values))
+        vrs = [instances[0][0].variables[n].valueReference for n in ("xhat1", "xhat2")]
+        h = 0.01
+        for step in range(100):
+            for c, _ in instances:
+                assert c.c_do_step(c.handle, step * h, h, 1) == 0
+        for k, (c, values) in enumerate(instances):
+            l1, l2 = eq.observer_gains(values["epsilon"], 10.0, 199.82, values["scaling"])
+            x = (0.0, values["xhat2_0"])
+            for _ in range(100):
+                x = eq.advance_observer(*x, 4.0 + 0.01 * k, 9.0, 0.07, 8.0, 20.0, l1, l2, h, values["nsub"])
+            assert tuple(c.fmu.getReal(vrs)) == x, k
+        c, values = instances[7]
+        c.fmu.reset()
+        start = [c.variables[n].valueReference for n in ("epsilon", "xhat1", "xhat2", "nsub")]
+        assert c.fmu.getReal(start[:3]) == [0.1, 0.0, 0.0] and c.fmu.getInteger(start[3:]) == [0]
+        assert c.fmu.getString([c.variables["scaling"].valueReference]) == [b"paper"]
+    finally:
+        for c, _ in instances:
+            c.free()
+
+
+# --- conformance and the archive -------------------------------------------------------------
+
+@pytest.mark.parametrize("name", FMU_NAMES)
+def test_native_fmu_conformance(native_dir, name):
+    """fmpy validate, the FMI 2.0 XSD, no escaping paths, no Python, the binaries and sources."""
+    import fmpy
+    from lxml import etree
+
+    path = native_dir / f"{name}.fmu"
+    assert validate_fmu(str(path)) == []
+    schema = etree.XMLSchema(file=str(Path(fmpy.__file__).parent / "schema" / "fmi2" / "fmi2ModelDescription.xsd"))
+    archive = zipfile.ZipFile(path)
+    assert schema.validate(etree.fromstring(archive.read("modelDescription.xml"))), [str(e) for e in schema.error_log]
+    entries = archive.namelist()
+    assert all(not e.startswith("/") and ".." not in e.split("/") for e in entries)
+    assert not [e for e in entries if e.endswith((".py", ".pyc")) or "python" in e.lower()]
+    assert {f"binaries/linux64/{name}.so", f"binaries/win64/{name}.dll"} <= set(entries)
+    assert {f"sources/{f}" for f in native_build.source_files(name)} <= set(entries)
+    assert set(archive.read(f"binaries/linux64/{name}.so")[:4]) and archive.read(f"binaries/win64/{name}.dll")[:2] == b"MZ"
+
+
+def test_same_sources_give_a_byte_identical_fmu(native_dir, tmp_path):
+    found, _ = native_build.toolchains()
+    again = native_build.build_fmu("Signals", tmp_path, found)
+    assert again.read_bytes() == (native_dir / "Signals.fmu").read_bytes()
+    assert len({native_build.native_guid(name) for name in FMU_NAMES}) == len(FMU_NAMES)
