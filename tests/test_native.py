@@ -463,3 +463,156 @@ def test_same_sources_give_a_byte_identical_fmu(native_dir, tmp_path):
     again = native_build.build_fmu("Signals", tmp_path, found)
     assert again.read_bytes() == (native_dir / "Signals.fmu").read_bytes()
     assert len({native_build.native_guid(name) for name in FMU_NAMES}) == len(FMU_NAMES)
+
+
+# --- other hosts: the C host on Linux, under Wine, and under the sanitizers -------------------
+
+def _fmi_headers() -> Path:
+    import fmpy
+
+    return Path(fmpy.__file__).parent / "c-code"
+
+
+def _compile_host(compiler: list[str], out: Path, extra=()) -> Path:
+    proc = subprocess.run([*compiler, "-std=c99", "-D_DEFAULT_SOURCE", "-O2", "-Wall", "-Wextra", "-Werror", *extra,
+                           f"-I{_fmi_headers()}", str(HOST_SOURCE), "-o", str(out),
+                           *(["-ldl"] if not out.suffix == ".exe" else [])], capture_output=True, text=True)
+    assert proc.returncode == 0, f"compiling the C host failed:\n{proc.stderr}"
+    return out
+
+
+def _clean_environment() -> dict:
+    """No LD_PRELOAD, no PYTHONHOME, no PYTHONPATH: nothing but a PATH."""
+    return {"PATH": os.environ.get("PATH", "/usr/bin:/bin")}
+
+
+@pytest.fixture(scope="module")
+def extracted_native(native_dir, tmp_path_factory):
+    """model -> the native FMU extracted to a folder with a space in its name."""
+    root = tmp_path_factory.mktemp("native_extracted")
+    folders = {}
+    for model in FMU_NAMES:
+        folders[model] = root / f"{model} fmu"
+        with zipfile.ZipFile(native_dir / f"{model}.fmu") as fmu:
+            fmu.extractall(folders[model])
+    return folders
+
+
+@pytest.fixture(scope="module")
+def linux_host(tmp_path_factory):
+    gcc = shutil.which("gcc")
+    need(gcc is not None, "no gcc on PATH: cannot compile the C host")
+    return _compile_host([gcc], tmp_path_factory.mktemp("host") / "fmi2_host")
+
+
+def _host_rows(proc) -> np.ndarray:
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "[fmi2Error]" not in proc.stderr, proc.stderr[-3000:]
+    return np.loadtxt(io.StringIO(proc.stdout), delimiter=",", ndmin=2)
+
+
+@pytest.mark.parametrize("model", FMU_NAMES)
+def test_c_host_runs_native_fmus_without_any_environment(linux_host, extracted_native, native_dir, model):
+    """The C host with a bare environment (pythonfmu FMUs need LD_PRELOAD and PYTHONHOME there):
+    the same numbers as fmpy on the same FMU."""
+    from test_c_host import CASES, N_STEPS, STEP, STOP, host_command
+
+    start_values, outputs = CASES[model]
+    proc = subprocess.run(host_command(linux_host, extracted_native[model], start_values, outputs),
+                          env=_clean_environment(), capture_output=True, text=True, timeout=60)
+    rows = _host_rows(proc)
+    assert rows.shape == (N_STEPS + 1, 1 + len(outputs))
+    reference = simulate_fmu(str(native_dir / f"{model}.fmu"), start_time=0.0, stop_time=STOP, step_size=STEP,
+                             output_interval=STEP, start_values=start_values, output=list(outputs))
+    for column, name in enumerate(outputs, start=1):
+        np.testing.assert_array_equal(rows[:, column], reference[name], err_msg=f"{model}.{name}")
+
+
+@pytest.fixture(scope="module")
+def wine(tmp_path_factory):
+    """(wine command, the C host cross-compiled for win64 by zig, environment with a fresh prefix)."""
+    wine = shutil.which("wine64") or shutil.which("wine")
+    need(wine is not None, "no wine on PATH (Debian: apt-get install wine64)")
+    zig = native_build.zig_command()
+    need(zig is not None, "the ziglang package is not installed")
+    root = tmp_path_factory.mktemp("wine")
+    exe = _compile_host([*zig, "cc", "-target", "x86_64-windows-gnu"], root / "fmi2_host.exe")
+    env = {**_clean_environment(), "HOME": str(root), "WINEPREFIX": str(root / "prefix"), "WINEDEBUG": "-all"}
+    return wine, exe, env
+
+
+def _windows_path(path: Path) -> str:
+    return "Z:" + str(path).replace("/", "\\")
+
+
+def test_c_host_under_wine_runs_the_win64_binaries_as_linux_does(linux_host, wine, extracted_native):
+    """The win64 DLLs in the same host compiled for Windows, under Wine: the Linux numbers to 1e-12."""
+    from test_c_host import CASES, host_command
+
+    wine_command, exe, env = wine
+    for model in FMU_NAMES:
+        start_values, outputs = CASES[model]
+        command = host_command(linux_host, extracted_native[model], start_values, outputs, n_steps=500)
+        linux = _host_rows(subprocess.run(command, env=_clean_environment(), capture_output=True, text=True, timeout=60))
+        windows_command = [wine_command, str(exe), _windows_path(extracted_native[model]), *command[2:]]
+        windows = _host_rows(subprocess.run(windows_command, env=env, capture_output=True, text=True, timeout=300))
+        assert windows.shape == linux.shape == (501, 1 + len(outputs)), model
+        np.testing.assert_allclose(windows, linux, rtol=0, atol=1e-12, err_msg=model)
+
+
+@pytest.fixture(scope="module")
+def sanitized(extracted_native, tmp_path_factory):
+    """The C host and every native FMU's shipped sources compiled with ASan and UBSan."""
+    gcc = shutil.which("gcc")
+    need(gcc is not None, "no gcc on PATH")
+    flags = ["-fsanitize=address,undefined", "-fno-omit-frame-pointer", "-fno-sanitize-recover=undefined", "-g"]
+    root = tmp_path_factory.mktemp("sanitized")
+    host = _compile_host([gcc], root / "fmi2_host", extra=flags)
+    folders = {}
+    for model, folder in extracted_native.items():
+        copy = root / model
+        shutil.copytree(folder, copy)
+        sources = copy / "sources"
+        proc = subprocess.run([gcc, *native_build.CFLAGS, *flags, "-shared", "-fPIC", f"-I{sources}",
+                               *[str(sources / f) for f in native_build.source_files(model)],
+                               "-o", str(copy / "binaries" / "linux64" / f"{model}.so"), "-lm"],
+                              capture_output=True, text=True)
+        assert proc.returncode == 0, proc.stderr
+        folders[model] = copy
+    env = {**_clean_environment(), "ASAN_OPTIONS": "detect_leaks=1:abort_on_error=0",
+           "UBSAN_OPTIONS": "print_stacktrace=1:halt_on_error=1"}
+    return host, folders, env
+
+
+def _assert_clean(proc):
+    report = proc.stderr
+    assert "AddressSanitizer" not in report and "runtime error" not in report and "LeakSanitizer" not in report, \
+        report[-4000:]
+
+
+@pytest.mark.parametrize("model", FMU_NAMES)
+def test_sanitizers_find_nothing_in_2000_resets(sanitized, model):
+    from test_c_host import CASES, host_command
+
+    host, folders, env = sanitized
+    start_values, outputs = CASES[model]
+    command = host_command(host, folders[model], start_values, outputs, n_steps=20)
+    proc = subprocess.run([command[0], "-r", "2000", *command[1:]], env=env, capture_output=True, text=True,
+                          timeout=300)
+    _assert_clean(proc)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert len(proc.stdout.splitlines()) == 21  # the last run only
+
+
+@pytest.mark.parametrize("model, bad", [("CSTRPlant", {"gamma": -1.0}), ("Signals", {"yr_steps": "1:2, x:'3'"}),
+                                        ("HighGainObserver", {"scaling": "z" * 3000}), ("PIDController", {"Tf": -1.0})])
+def test_sanitizers_find_nothing_on_bad_input(sanitized, model, bad):
+    from test_c_host import CASES, host_command
+
+    host, folders, env = sanitized
+    start_values, outputs = CASES[model]
+    proc = subprocess.run(host_command(host, folders[model], {**start_values, **bad}, outputs, n_steps=5), env=env,
+                          capture_output=True, text=True, timeout=300)
+    _assert_clean(proc)
+    assert proc.returncode == 1 and "fmi2DoStep failed at t = 0 with fmi2Discard" in proc.stderr, proc.stderr[-3000:]
+    assert f"{model} '{model}' refuses the step at t = 0: " in proc.stderr, proc.stderr[-3000:]
