@@ -616,3 +616,27 @@ def test_sanitizers_find_nothing_on_bad_input(sanitized, model, bad):
     _assert_clean(proc)
     assert proc.returncode == 1 and "fmi2DoStep failed at t = 0 with fmi2Discard" in proc.stderr, proc.stderr[-3000:]
     assert f"{model} '{model}' refuses the step at t = 0: " in proc.stderr, proc.stderr[-3000:]
+
+
+def test_a_binary_fmpy_compiles_from_the_shipped_sources_gives_the_same_results(native_dir, tmp_path):
+    """A user's way to a binary: fmpy's build_platform_binary (CMake) on the FMU's sources/."""
+    from fmpy.build import build_platform_binary
+
+    need(shutil.which("cmake") is not None, "no cmake on PATH (fmpy's build_platform_binary needs it)")
+    from test_c_host import CASES
+
+    for model in ("CSTRPlant", "HighGainObserver"):
+        folder = tmp_path / model
+        with zipfile.ZipFile(native_dir / f"{model}.fmu") as fmu:
+            fmu.extractall(folder)
+        shipped = folder / "binaries" / "linux64" / f"{model}.so"
+        shipped.unlink()
+        (tmp_path / f"{model}-build").mkdir()
+        build_platform_binary(folder, build_dir=tmp_path / f"{model}-build")
+        assert shipped.is_file()
+        start_values, outputs = CASES[model]
+        runs = [simulate_fmu(str(path), stop_time=2.0, step_size=0.001, output_interval=0.001,
+                             start_values=start_values, output=list(outputs))
+                for path in (native_dir / f"{model}.fmu", folder)]
+        for name in outputs:
+            np.testing.assert_allclose(runs[1][name], runs[0][name], rtol=1e-13, atol=0, err_msg=f"{model}.{name}")
