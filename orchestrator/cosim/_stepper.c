@@ -1,4 +1,5 @@
-/* The master's compiled stepping core: the hot loop of orchestrator.cosim.master in C.
+/* The master's compiled core: the hot loop of orchestrator.cosim.master in C, and a per-instance
+   logger proxy that formats an FMU's printf-style message.
 
    The master (Python, fmpy) reads, extracts, instantiates and initializes every FMU and builds
    the plan: the stepping order, each component's value references and buffers, the transfers
@@ -17,7 +18,9 @@
 
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
+#include <stdarg.h>
 #include <stdint.h>
+#include <stdio.h>
 #include <string.h>
 
 typedef int (*set_real_t)(void *, const unsigned int *, size_t, const double *);
@@ -143,12 +146,46 @@ static PyObject *run(PyObject *self, PyObject *args)
     return Py_BuildValue("LLiLL", k, row, code, failed_component, index);
 }
 
+/* The FMI logger is variadic (a printf format and its arguments), which ctypes cannot receive.
+   fmpy's proxy formats the message but hands it to one process-wide Python logger, so with several
+   FMUs loaded the messages of all of them reached the last one registered. This proxy keeps the
+   target per instance: the instance's componentEnvironment points at a logger_target, which names
+   the Python logger (a ctypes callback taking the formatted message) and its own environment. */
+typedef void (*formatted_logger_t)(void *, const char *, int, const char *, const char *);
+
+typedef struct {
+    formatted_logger_t target;
+    void *environment;
+} logger_target;
+
+static void logger_proxy(void *environment, const char *instance, int status, const char *category,
+                         const char *format, ...)
+{
+    const logger_target *target = environment;
+    char message[4096];
+    va_list args;
+    va_start(args, format);
+    vsnprintf(message, sizeof message, format ? format : "", args);
+    va_end(args);
+    if (target && target->target)
+        target->target(target->environment, instance, status, category, message);
+}
+
+static PyObject *logger_proxy_address(PyObject *self, PyObject *unused)
+{
+    (void)self;
+    (void)unused;
+    return PyLong_FromVoidPtr((void *)(uintptr_t)&logger_proxy);
+}
+
 static PyMethodDef methods[] = {
     {"run", run, METH_VARARGS, "Run steps k0..k1-1 of a co-simulation plan (see the module source)."},
+    {"logger_proxy_address", logger_proxy_address, METH_NOARGS,
+     "The address of the variadic FMI logger that formats a message for a per-instance target."},
     {NULL, NULL, 0, NULL},
 };
 
-static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_stepper", "The master's compiled stepping core.", -1,
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_stepper", "The master's compiled core: stepping and logging.", -1,
                                     methods, NULL, NULL, NULL, NULL};
 
 PyMODINIT_FUNC PyInit__stepper(void)

@@ -185,22 +185,40 @@ def _check_archive(name: str, path: Path) -> list[str]:
     return entries
 
 
+class _LoggerTarget(ctypes.Structure):
+    """Where the compiled logger proxy sends an instance's formatted messages (see _stepper.c)."""
+
+    _fields_ = [("target", ctypes.c_void_p), ("environment", ctypes.c_void_p)]
+
+
+_FormattedLogger = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p,
+                                    ctypes.c_char_p)
+
+
 def _callbacks(messages: list) -> fmi2CallbackFunctions:
     """FMI callbacks whose logger appends (status, message) to this instance's list.
 
     Not fmpy's addLoggerProxy: its native proxy forwards every instance's messages to one
     process-wide logger, the last one registered, so a plant's messages landed in the
-    observer's list (the observer is loaded last). Each instance gets its own ctypes logger
-    instead. It reads the fixed arguments only; the message is the printf format, which for
-    pythonfmu FMUs is the message itself (pythonfmu passes its text with no arguments).
+    observer's list (the observer is loaded last). With the compiled core, the logger is its
+    proxy, which formats the printf-style message with its arguments and calls this instance's
+    own ctypes logger through the instance's componentEnvironment. Without it, the logger reads
+    the fixed arguments only: the format, which for pythonfmu FMUs is the message itself.
     """
     def log(env, instance, status, category, message):
         messages.append((status, message.decode("utf-8", "replace") if message else ""))
 
     callbacks = fmi2CallbackFunctions()
-    callbacks.logger = fmi2CallbackLoggerTYPE(log)
     callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
     callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    if _stepper is None:
+        callbacks.logger = fmi2CallbackLoggerTYPE(log)
+        return callbacks
+    formatted = _FormattedLogger(log)
+    target = _LoggerTarget(ctypes.cast(formatted, ctypes.c_void_p), None)
+    callbacks.logger = ctypes.cast(ctypes.c_void_p(_stepper.logger_proxy_address()), fmi2CallbackLoggerTYPE)
+    callbacks.componentEnvironment = ctypes.addressof(target)
+    callbacks._keep = (formatted, target)  # alive as long as the instance that holds the callbacks
     return callbacks
 
 
