@@ -1,4 +1,8 @@
-"""Figures of a closed-loop run, after the paper's Figs. 7-9."""
+"""Figures of a closed-loop run, after the paper's Figs. 7-9, and of a tune (Figs. 5-6).
+
+The model is dimensionless (states, u, y and d carry unit "1"); time is in seconds, as the
+FMUs declare it. The tracking figure adds the error after the start-up transient on a scale of
+its own: the transient (e(0) = yr(0) - y(0) = 4) would hide the steady error of a few 0.01."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -7,6 +11,10 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
+
+TIME = "time t [s]"
+AFTER = 2.0  # s: the start-up transient is over (the metrics' "after 2 s")
 
 
 def plot_run(samples, out_dir: Path | str, title: str = "") -> list[Path]:
@@ -18,37 +26,42 @@ def plot_run(samples, out_dir: Path | str, title: str = "") -> list[Path]:
     written = []
 
     fig, axes = plt.subplots(2, 1, sharex=True, figsize=(8, 6))
-    for ax, state, estimate, label in ((axes[0], "plant.x1", "observer.xhat1", "x1 (concentration)"),
-                                       (axes[1], "plant.x2", "observer.xhat2", "x2 (temperature)")):
+    for ax, state, estimate, label in ((axes[0], "plant.x1", "observer.xhat1", "x1, concentration [1]"),
+                                       (axes[1], "plant.x2", "observer.xhat2", "x2, temperature [1]")):
         ax.plot(t, samples[state], label=f"{label}")
         if estimate in names:
             ax.plot(t, samples[estimate], "--", label=f"estimate {estimate.split('.')[1]}")
         ax.set_ylabel(label)
         ax.grid(True, alpha=0.3)
         ax.legend(loc="best")
-    axes[-1].set_xlabel("time")
-    fig.suptitle(f"States and their estimates {title}".strip())
+    axes[-1].set_xlabel(TIME)
+    fig.suptitle(f"Fig. 7: states and their high-gain observer estimates {title}".strip())
     written.append(_save(fig, out_dir / "states.png"))
 
     fig, ax = plt.subplots(figsize=(8, 4))
     ax.plot(t, samples["controller.u"], color="tab:red")
-    ax.set_xlabel("time")
-    ax.set_ylabel("u")
+    ax.set_xlabel(TIME)
+    ax.set_ylabel("u, heat input [1]")
     ax.grid(True, alpha=0.3)
-    ax.set_title(f"Control effort {title}".strip())
+    ax.set_title(f"Fig. 8: control input {title}".strip())
     written.append(_save(fig, out_dir / "control.png"))
 
-    fig, axes = plt.subplots(2, 1, sharex=True, figsize=(8, 6), gridspec_kw={"height_ratios": [2, 1]})
+    fig, axes = plt.subplots(3, 1, figsize=(8, 8), gridspec_kw={"height_ratios": [2, 1, 1]})
+    e = samples["signals.yr"] - samples["plant.y"]
     axes[0].plot(t, samples["signals.yr"], "k--", label="reference yr")
     axes[0].plot(t, samples["plant.y"], label="output y")
-    axes[0].set_ylabel("y")
+    axes[0].set_ylabel("y, temperature [1]")
     axes[0].legend(loc="best")
-    axes[1].plot(t, samples["signals.yr"] - samples["plant.y"], color="tab:purple")
-    axes[1].set_ylabel("e = yr - y")
-    axes[1].set_xlabel("time")
+    axes[1].plot(t, e, color="tab:purple")
+    axes[1].set_ylabel("e = yr - y [1]")
+    late = t >= AFTER
+    axes[2].plot(t[late], e[late], color="tab:purple")
+    axes[2].set_ylabel(f"e for t >= {AFTER:g} s [1]")
+    axes[1].sharex(axes[0])
     for ax in axes:
         ax.grid(True, alpha=0.3)
-    fig.suptitle(f"Reference tracking {title}".strip())
+        ax.set_xlabel(TIME)
+    fig.suptitle(f"Fig. 9: reference tracking, and the error after the start-up transient {title}".strip())
     written.append(_save(fig, out_dir / "tracking.png"))
     return written
 
@@ -60,8 +73,10 @@ def _save(fig, path: Path) -> Path:
     return path
 
 
-def plot_convergence(convergence_csv: Path | str, out_dir: Path | str, names: list[str]) -> list[Path]:
-    """convergence.png (best J per iteration, Fig. 5) and gains.png (each gain, Fig. 6)."""
+def plot_convergence(convergence_csv: Path | str, out_dir: Path | str, names: list[str],
+                     bounds: dict | None = None) -> list[Path]:
+    """convergence.png (best J per iteration, Fig. 5) and gains.png (each gain, Fig. 6, with its
+    search bounds when given: name -> (low, high)); iterations on integer ticks."""
     import numpy as np
 
     out_dir = Path(convergence_csv).parent if out_dir is None else Path(out_dir)
@@ -70,16 +85,22 @@ def plot_convergence(convergence_csv: Path | str, out_dir: Path | str, names: li
     fig, ax = plt.subplots(figsize=(8, 4))
     ax.semilogy(data["iteration"], data["best_J"], marker=".")
     ax.set_xlabel("iteration")
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.set_ylabel("best J")
     ax.grid(True, which="both", alpha=0.3)
-    ax.set_title("Convergence of the objective")
+    ax.set_title("Fig. 5: convergence of the objective")
     written = [_save(fig, out_dir / "convergence.png")]
     fig, axes = plt.subplots(len(names), 1, sharex=True, figsize=(8, 1.8 * len(names) + 1))
     for ax, name in zip(np.atleast_1d(axes), names):
         ax.plot(data["iteration"], data[name], marker=".")
+        if bounds and name in bounds:
+            for bound in bounds[name]:
+                ax.axhline(bound, color="0.4", ls=":", lw=1)
+            ax.set_title(f"search bounds [{bounds[name][0]:g}, {bounds[name][1]:g}] (dotted)", fontsize=8, loc="right")
         ax.set_ylabel(name)
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.grid(True, alpha=0.3)
     np.atleast_1d(axes)[-1].set_xlabel("iteration")
-    fig.suptitle("Convergence of the gains (best design per iteration)")
+    fig.suptitle("Fig. 6: the gains of the best design per iteration")
     written.append(_save(fig, out_dir / "gains.png"))
     return written

@@ -621,7 +621,8 @@ class _Report:
             folder.mkdir(exist_ok=True)
             try:  # genfromtxt's own column names, so that plot_convergence finds them
                 names = list(np.genfromtxt(conv, delimiter=",", names=True, max_rows=1).dtype.names[2:])
-                j_png, gains_png = plot_convergence(conv, folder, names)
+                bounds = (data.get("settings") or {}).get("bounds") or {}
+                j_png, gains_png = plot_convergence(conv, folder, names, bounds=bounds)
             except Exception as exc:  # noqa: BLE001 - a malformed convergence.csv must not cost the report
                 out.append(warn(f"{conv} could not be plotted: {type(exc).__name__}: {exc}"))
                 continue

@@ -284,7 +284,7 @@ def _finish(settings, spec, optimizer, log, wall_time, out_dir: Path, names: lis
     _write_evaluations(out_dir / "evaluations.csv", log, names)
     from analysis.plots import plot_convergence
 
-    plot_convergence(out_dir / "convergence.csv", out_dir, names)
+    plot_convergence(out_dir / "convergence.csv", out_dir, names, bounds=settings.bounds)
     return result
 
 
