@@ -7,7 +7,9 @@ An exported .ssp holds
   its step from it) and ours (output interval, coupling algorithm);
 - resources/<FMU>.fmu: the FMUs themselves;
 - resources/<instance>.ssv: one parameter set per instance with every parameter's value (the
-  system's values over the FMU's start values), bound to it by a ParameterBinding.
+  system's values over the FMU's start values), bound to it by a ParameterBinding. Every set
+  carries the same name (PARAMETER_SET), since importers that apply parameter sets by name
+  (ECOS-style) then apply one set to the whole system.
 
 Reading accepts what our export writes and the common subset other tools write: one flat
 system of FMU components, connections between them, parameter sets inline or in .ssv files
@@ -89,7 +91,7 @@ def export_ssp(system: SystemDescription, out: Path | str, parameters: dict[str,
                 connector = ElementTree.SubElement(connectors, _tag(SSD, "Connector"), name=v.name, kind=v.causality)
                 ElementTree.SubElement(connector, _tag(SSC, v.type), **({"unit": v.unit} if v.unit else {}))
         ssv = f"resources/{instance}.ssv"
-        entries[ssv] = _parameter_set(instance, values)
+        entries[ssv] = _parameter_set(PARAMETER_SET, values)
         bindings = ElementTree.SubElement(component, _tag(SSD, "ParameterBindings"))
         ElementTree.SubElement(bindings, _tag(SSD, "ParameterBinding"), type="application/x-ssp-parameter-set",
                                source=ssv)
@@ -135,6 +137,9 @@ def _units(root: ElementTree.Element, models: dict) -> None:
                 attributes["offset"] = repr(float(base.offset))
         ElementTree.SubElement(unit, _tag(SSC, "BaseUnit"), **attributes)
     root.insert(1, table)  # after System, before DefaultExperiment, as the schema orders them
+
+
+PARAMETER_SET = "parameters"  # the name of every exported parameter set: one set for the system
 
 
 def _parameter_set(name: str, values: dict[str, tuple[str, object]]) -> bytes:

@@ -146,12 +146,14 @@ def test_archive_is_schema_valid_and_carries_fmus_parameters_and_experiment(arch
         assert files.read(component.source) == (fmu_dir / Path(component.source).name).read_bytes()
     connections = {(c.startElement, c.startConnector, c.endElement, c.endConnector) for c in ssd.system.connections}
     assert ("controller", "u", "plant", "u") in connections and len(connections) == 8
-    values = {}
+    values, set_names = {}, set()
     for component in ssd.system.elements:
         (binding,) = component.parameterBindings
         assert schema_errors(files.read(binding.source), "SystemStructureParameterValues.xsd") == []
+        set_names.add(read_ssv(str(archive), resource=binding.source).name)
         for p in read_ssv(str(archive), resource=binding.source).parameters:
             values[f"{component.name}.{p.name}"] = p.value
+    assert set_names == {"parameters"}  # one set, by name, for the whole system (ECOS-style importers)
     assert {key: float(values[key]) for key in DESIGN} == DESIGN
     assert values["observer.L1"] == "10.0" and values["observer.scaling"] == "paper"  # FMU start values
     ssd_xml = files.read("SystemStructure.ssd").decode()
