@@ -631,13 +631,31 @@ class _Report:
         return out
 
     def certificate(self) -> list[Html]:
+        """Every FL design of the campaign certified from the gains it ran with (tune.json's
+        certificate when it is of those gains); the Kharitonov test does not apply to a PID."""
         out = []
-        for n, path, data in self._tunes_with_data(out):
-            cert = data.get("certificate")
-            if not cert:
-                out.append(warn(f"{path} holds no certificate."))
+        for n in self.names:
+            out.append(Html(f"<h3>{esc(n)}</h3>"))
+            spec = self.c.controller_settings(n)
+            gains = spec.get("gains") or {}
+            if spec.get("kind", "fl") != "fl":
+                out.append(para("Not applicable: the Kharitonov certificate is of the HGO-FL loop, not of a PID."))
+                continue
+            if not all(math.isfinite(_number(gains.get(k))) for k in ("epsilon", "L1", "L2", "k_e")):
+                out.append(warn(f"{n}: the campaign settings hold no complete FL gains: no certificate."))
+                continue
+            path, data, _ = self.tunes.get(n, (None, None, None))
+            cert = (data or {}).get("certificate")
+            if cert and all(math.isclose(_number((data.get("best") or {}).get(k)), _number(gains[k]), rel_tol=1e-9)
+                            for k in ("epsilon", "L1", "L2", "k_e")):
+                out.append(para(f"From {path} (the gains this campaign ran)."))
             else:
-                out += _certificate(cert)
+                from tuning.robust import certify
+
+                cert = certify(*(float(gains[k]) for k in ("epsilon", "L1", "L2", "k_e")),
+                               scaling=spec.get("scaling") or "paper").to_dict()
+                out.append(para("Computed for this report from the gains the campaign ran (tuning.robust.certify)."))
+            out += _certificate(cert)
         return out
 
 

@@ -221,6 +221,16 @@ def test_paper_comparison_worst_run_tuning_and_certificate(campaign, certificate
     dk = certificate["first_order"]["dk"]
     assert f"[{dk[0]:.4g}, {dk[1]:.4g}]" in cert
     assert f"{certificate['hull']['upper'][0]:.4g}" in cert
+    assert "Not applicable" in cert.split(html.escape(PID["name"]))[1]  # the PID: no Kharitonov test
+
+
+def test_every_fl_design_is_certified_from_its_gains_without_a_tune_json(tmp_path):
+    table2 = {**FL, "name": "Table 2", "tune": None}
+    make_campaign(tmp_path / "c", [table2], runs=2)
+    cert = _section(write_report(tmp_path / "c").read_text(encoding="utf-8"), "Robust-stability certificate")
+    assert "no tune.json given" not in cert and "Computed for this report" in cert
+    assert '<span class="ok">robust</span>' in cert  # the README's worst Kharitonov root -0.53
+    assert "-0.53" in cert
 
 
 def test_runs_csv_stands_in_for_a_missing_sqlite(campaign, tmp_path):
