@@ -1,6 +1,6 @@
 """Tracking metrics a control engineer checks, from recorded samples.
 
-e = yr - y on the measured output (DESIGN.md); integrals by the trapezoidal rule over the
+e = yr - y on the measured output (docs/model.md); integrals by the trapezoidal rule over the
 recorded samples, so they are as accurate as the output interval allows.
 """
 from __future__ import annotations

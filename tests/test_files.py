@@ -76,3 +76,21 @@ def test_a_campaign_that_cannot_reach_its_scheduler_leaves_nothing_that_blocks_a
     store = ResultStore(tmp_path / "e" / "campaign.sqlite")
     store.begin("abc", {"runs": 2}, resume=False)  # no "already holds a campaign"
     store.close()
+
+
+def test_the_repository_stands_on_its_own():
+    """No pointer to files outside a clone; the model and the paper's errata are inside it."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    for path in [root / "README.md", *root.glob("docs/*.md"), *root.glob("*/*.py"), *root.glob("*/*/*.py")]:
+        if ".venv" in path.parts or path.name == "test_files.py":
+            continue
+        text = path.read_text()
+        assert "../shared" not in text and "DESIGN.md" not in text, path
+    model = (root / "docs" / "model.md").read_text()
+    readme = (root / "README.md").read_text()
+    assert "Robust Output Feedback Linearization Control of Nonlinear CSTR" in readme and "docs/model.md" in readme
+    for fact in ("dx2/dt   = -x2 - b*Da*(1 - x1)*phi(x2) + u + d(t)", "Table 2", "Kharitonov", "Section 5.2"):
+        assert fact in model, fact
+    assert ".ssp" in (root / ".gitignore").read_text().split()

@@ -2,7 +2,7 @@
 
     J = w_itae * int t|e| dt + w_estimation * int ||x - xhat|| dt + w_effort * int u^2 dt
 
-with e = yr - y on the measured output (DESIGN.md). The gains go to the FMUs as parameters; the
+with e = yr - y on the measured output (docs/model.md). The gains go to the FMUs as parameters; the
 instances are reset between runs; nothing in the scoring path bypasses the FMUs. Every term
 integrates a non-negative quantity, so the J of the samples recorded so far only grows during a
 run: a run whose partial J already exceeds the bound the optimizer gives (`prune_bounds`)
@@ -122,8 +122,12 @@ class Objective:
                     return f"pruned: partial J {lower:.6g} > bound {bound:.6g}"
                 return None
 
-            result = self.cosim.run({**parameters, **scenario}, self.experiment,
-                                    monitor=monitor, monitor_every=self.monitor_every)
+            try:
+                result = self.cosim.run({**parameters, **scenario}, self.experiment,
+                                        monitor=monitor, monitor_every=self.monitor_every)
+            except ConfigError as error:  # a candidate outside a declared range: refused, scored inf
+                return Evaluation(theta, math.inf, dict.fromkeys(TERMS, math.inf), "failed", str(error), simulated,
+                                  time.perf_counter() - started)
             simulated += result["time"][-1] - self.experiment.start if len(result.samples) else 0.0
             terms = cost_terms(result.samples)
             wall = time.perf_counter() - started
