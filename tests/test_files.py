@@ -93,4 +93,4 @@ def test_the_repository_stands_on_its_own():
     assert "Robust Output Feedback Linearization Control of Nonlinear CSTR" in readme and "docs/model.md" in readme
     for fact in ("dx2/dt   = -x2 - b*Da*(1 - x1)*phi(x2) + u + d(t)", "Table 2", "Kharitonov", "Section 5.2"):
         assert fact in model, fact
-    assert ".ssp" in (root / ".gitignore").read_text().split()
+    assert "*.ssp" in (root / ".gitignore").read_text().split()
