@@ -163,7 +163,7 @@ def test_c_host_reports_a_discarded_step(host, extracted):
     proc = run_host(host_command(host, extracted["CSTRPlant"], {"gamma": -1.0}, ("y",), n_steps=10),
                     with_host_environment())
     assert proc.returncode == 1
-    assert "gamma = -1.0 must be > 0" in proc.stderr
+    assert "gamma = -1.0 is outside its range [0, inf)" in proc.stderr
     assert "fmi2_host: fmi2DoStep failed at t = 0 with fmi2Discard" in proc.stderr
     assert proc.stdout.splitlines() == ["0,0"]  # the sample after initialization, then nothing
 

@@ -402,7 +402,7 @@ if __name__ == "__main__":  # one libcosim run: test_container.py CONTAINER_FMU 
 
 def test_cli_exports_the_tuned_loop(fmu_dir, tmp_path, capsys):
     """`orchestrator export-fmu --tune tune.json --set ...`: the tuned gains and the override are
-    the FMU's start values; --algorithm, which cannot apply, is refused with status 2."""
+    the FMU's start values; --algorithm, which cannot apply, is not an option (status 2)."""
     from fmpy import read_model_description
 
     from orchestrator.cli import main
@@ -417,9 +417,11 @@ def test_cli_exports_the_tuned_loop(fmu_dir, tmp_path, capsys):
     start = {v.name: v.start for v in read_model_description(str(out)).modelVariables}
     assert (start["observer.epsilon"], start["observer.L1"], start["observer.L2"], start["controller.k_e"],
             start["plant.Da"]) == ("0.25", "12.0", "90.0", "7.5", "0.075")
-    assert main(["export-fmu", "--fmu-dir", str(fmu_dir), "--algorithm", "jacobi", "--out",
-                 str(tmp_path / "other.fmu")]) == 2
-    assert "--algorithm" in capsys.readouterr().err and not (tmp_path / "other.fmu").exists()
+    # export-fmu has no --algorithm (its coupling is fixed): argparse refuses it, status 2.
+    with pytest.raises(SystemExit) as refused:
+        main(["export-fmu", "--fmu-dir", str(fmu_dir), "--algorithm", "jacobi", "--out", str(tmp_path / "other.fmu")])
+    assert refused.value.code == 2
+    assert "unrecognized arguments: --algorithm" in capsys.readouterr().err and not (tmp_path / "other.fmu").exists()
 
 
 HOST = """
