@@ -289,11 +289,7 @@ def run_campaign(settings: CampaignSettings, out_dir: Path, fmu_dir: Path | None
             cosim.check_initialization(controller.parameters())  # the design's gains: ranges, FMU checks
             cosim.check_parameters(sims[controller.kind].with_parameters(draws[0]).parameters, ranges=False)
             for name, (low, high) in settings.ranges.items():  # a range must stay inside the declared one
-                try:
-                    cosim.check_parameters(sims[controller.kind].with_parameters({name: low}).parameters)
-                    cosim.check_parameters(sims[controller.kind].with_parameters({name: high}).parameters)
-                except ConfigError as error:
-                    raise ConfigError(f"campaign.ranges.{name} = [{low:g}, {high:g}]: {error}") from None
+                cosim.check_interval(name, low, high, f"campaign.ranges.{name}")
     client = None
     if scheduler:  # before the folder exists: a campaign that cannot start leaves nothing behind
         from orchestrator.cluster import connect

@@ -329,6 +329,15 @@ class CoSimulation:
                 resolved.append((component, _SETTERS[v.type], v.valueReference, value))
         return resolved
 
+    def check_interval(self, name: str, low: float, high: float, where: str) -> None:
+        """Refuse an interval of "component.parameter" values (a campaign range, tune bounds)
+        that leaves the parameter's declared range; `where` names it in the message."""
+        try:
+            for value in (low, high):
+                self.check_parameters(self.system.with_parameters({name: value}).parameters)
+        except ConfigError as error:
+            raise ConfigError(f"{where} = [{low:g}, {high:g}]: {error}") from None
+
     def check_initialization(self, parameters: dict[str, object] | None = None,
                              experiment: Experiment | None = None) -> None:
         """Run the FMUs' initialization with the system's and these "component.parameter"

@@ -221,7 +221,9 @@ def run_tune(settings: TuneSettings, out_dir: Path, fmu_dir: Path | None = None,
         log, elapsed_before = checkpoint["evaluations"], checkpoint["wall_time_s"]
     elif checkpoint_path.exists() or (out_dir / "tune.json").exists():
         raise ConfigError(f"{out_dir} already holds a tune; pass --resume to continue it or choose another --out")
-    Objective(spec).close()  # refuse bad names or values before any worker starts
+    with Objective(spec) as objective:  # refuse bad names or values before any worker starts
+        for name, (low, high) in settings.bounds.items():
+            objective.cosim.check_interval(spec.gains[name], low, high, f"tune.bounds.{name}")
     out_dir.mkdir(parents=True, exist_ok=True)
     progress = progress or Progress(settings)
     progress.begin(optimizer.nit)

@@ -55,10 +55,12 @@ def test_a_run_past_the_bound_is_pruned_with_a_lower_bound(objective):
     assert pruned.simulated_s < 20.0 and pruned.wall_time_s < full.wall_time_s
 
 
-def test_a_diverging_candidate_scores_inf_with_its_reason(objective):
-    evaluation = objective.evaluate([0.1, 10.0, 199.82, -5.0])  # a negative tracking gain
-    assert evaluation.status == "failed" and evaluation.J == math.inf
-    assert evaluation.reason
+def test_a_diverging_or_refused_candidate_scores_inf_with_its_reason(objective):
+    refused = objective.evaluate([0.1, 10.0, 199.82, -5.0])  # a negative tracking gain: outside [0, inf)
+    assert refused.status == "failed" and refused.J == math.inf
+    assert "controller.k_e = -5.0 is outside its range [0, inf)" in refused.reason
+    diverged = objective.evaluate([0.1, 10.0, 199.82, 1e6])  # a tracking gain far too high for the step
+    assert diverged.status == "failed" and diverged.J == math.inf and "became non-finite" in diverged.reason
 
 
 def test_tuning_step_ranks_designs_like_the_fine_step(fmu_dir, objective):
@@ -222,3 +224,10 @@ def test_J_matches_an_independent_naive_master(fmu_dir):
     with Objective(spec) as objective:
         suite = objective.evaluate(TABLE2).J
     assert naive_evaluate(spec, TABLE2) == pytest.approx(suite, rel=1e-12)
+
+
+def test_bounds_that_leave_a_declared_range_are_refused_before_any_run(fmu_dir, tmp_path):
+    with pytest.raises(ConfigError) as error:
+        run_tune(TuneSettings(**{**SMALL, "bounds": {"k_e": (-1.0, 30.0)}}), tmp_path / "b", fmu_dir=fmu_dir)
+    assert "tune.bounds.k_e = [-1, 30]: controller.k_e = -1.0 is outside its range [0, inf)" in str(error.value)
+    assert not (tmp_path / "b").exists()
