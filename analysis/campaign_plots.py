@@ -7,8 +7,8 @@ from __future__ import annotations
 
 import csv
 import warnings
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Mapping, Sequence
 
 import matplotlib
 
@@ -146,7 +146,7 @@ def plot_error_statistics(stats: Mapping[str, Mapping[str, Mapping[str, float]]]
     fig, axes = plt.subplots(1, len(metrics), figsize=(2.2 * len(metrics) + 0.45 * len(metrics) * len(names), 4.2),
                              squeeze=False)
     x = np.arange(len(names))
-    for ax, metric in zip(axes[0], metrics):
+    for ax, metric in zip(axes[0], metrics, strict=True):
         s = [stats[n].get(metric, {}) for n in names]
         mean = np.array([v.get("mean", np.nan) for v in s])
         low = np.clip(mean - np.array([v.get("p5", np.nan) for v in s]), 0, None)
@@ -172,7 +172,7 @@ def _boxes(ax, values: Mapping[str, np.ndarray], palette: Mapping[str, tuple]) -
     if names:
         ax.boxplot([values[n] for n in names], positions=positions, widths=0.6, showfliers=False,
                    medianprops={"color": "k"})
-        for p, n in zip(positions, names):
+        for p, n in zip(positions, names, strict=True):
             ax.plot(p + rng.uniform(-0.18, 0.18, np.size(values[n])), values[n], "o", ms=3.5,
                     color=palette[n], alpha=0.75)
     ax.set_xticks(positions, names, rotation=20 if len(names) > 3 else 0, ha="right" if len(names) > 3 else "center")
@@ -204,7 +204,7 @@ def plot_metric_boxes(values: Mapping[str, Mapping[str, np.ndarray]], palette: M
     nrows = max(1, -(-len(metrics) // ncols))
     n_ctrl = max((len(v) for v in values.values()), default=1)
     fig, axes = plt.subplots(nrows, ncols, figsize=(3.4 * ncols + 0.3 * n_ctrl, 2.9 * nrows), squeeze=False)
-    for ax, metric in zip(axes.ravel(), metrics):
+    for ax, metric in zip(axes.ravel(), metrics, strict=False):
         _boxes(ax, values[metric], palette)
         ax.set_title(label(metric), fontsize=10)
         ax.tick_params(labelsize=8)
@@ -222,7 +222,7 @@ def plot_sensitivity(metric: str, parameters: Sequence[str], draws: Mapping[str,
     draws: controller -> parameter -> drawn values (aligned with values[controller])."""
     fig, axes = plt.subplots(1, len(parameters), figsize=(3.6 * len(parameters) + 1, 3.6), squeeze=False,
                              sharey=True)
-    for ax, p in zip(axes[0], parameters):
+    for ax, p in zip(axes[0], parameters, strict=True):
         for name, v in values.items():
             ax.plot(draws[name][p], v, "o", ms=4, alpha=0.75, color=palette[name], label=name)
         ax.set_xlabel(p)
@@ -253,7 +253,7 @@ def plot_dashboard(stats: Mapping[str, Mapping[str, Mapping[str, float]]], faile
     nrows = -(-len(panels) // ncols)
     names = list(stats)
     fig, axes = plt.subplots(nrows, ncols, figsize=(15, (0.35 * len(names) + 1.6) * nrows + 0.6), squeeze=False)
-    for ax, (metric, by_name) in zip(axes.ravel(), panels):
+    for ax, (metric, by_name) in zip(axes.ravel(), panels, strict=False):
         v = np.array([by_name[n] for n in names], dtype=float)
         bars = ax.barh(names, np.nan_to_num(v), color=[palette[n] for n in names])
         best = unique_lowest(v)
@@ -261,7 +261,7 @@ def plot_dashboard(stats: Mapping[str, Mapping[str, Mapping[str, float]]], faile
             bars[best].set(edgecolor="k", linewidth=2)
         if not np.nan_to_num(v).any():  # all zero (nothing failed): a fixed axis, not a degenerate one
             ax.set_xlim(0.0, 1.0)
-        for bar, value in zip(bars, v):
+        for bar, value in zip(bars, v, strict=True):
             text = f"{value:.3g}" if np.isfinite(value) else "n/a"
             ax.annotate(text, (bar.get_width(), bar.get_y() + bar.get_height() / 2), xytext=(3, 0),
                         textcoords="offset points", va="center", fontsize=8)

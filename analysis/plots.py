@@ -91,7 +91,7 @@ def plot_convergence(convergence_csv: Path | str, out_dir: Path | str, names: li
     ax.set_title("Fig. 5: convergence of the objective")
     written = [_save(fig, out_dir / "convergence.png")]
     fig, axes = plt.subplots(len(names), 1, sharex=True, figsize=(8, 1.8 * len(names) + 1))
-    for ax, name in zip(np.atleast_1d(axes), names):
+    for ax, name in zip(np.atleast_1d(axes), names, strict=True):
         ax.plot(data["iteration"], data[name], marker=".")
         if bounds and name in bounds:
             for bound in bounds[name]:

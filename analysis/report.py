@@ -16,10 +16,10 @@ import json
 import math
 import re
 import sqlite3
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
-from functools import cached_property
+from functools import cached_property, partial
 from pathlib import Path
-from typing import Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
@@ -102,7 +102,8 @@ def _number(value) -> float:
 def _normalize(row: Mapping) -> dict:
     """A row with numeric columns as float (NaN for NULL) and '' text (CSV's NULL) as None."""
     out = {k: ((v if v != "" else None) if k in TEXT_COLUMNS else _number(v)) for k, v in row.items()}
-    out["run"] = int(out["run"]) if math.isfinite(out.get("run", math.nan)) else -1
+    run = out.get("run")
+    out["run"] = int(run) if isinstance(run, float) and math.isfinite(run) else -1
     out["status"] = out.get("status") or "missing"
     out["reason"] = out.get("reason") or ""
     return out
@@ -128,7 +129,9 @@ def load_campaign(campaign_dir: Path | str) -> Campaign:
     if not folder.is_dir():
         raise FileNotFoundError(f"campaign folder {folder} does not exist")
     notes: list[str] = []
-    settings, campaign_id, rows, source = {}, None, [], None
+    settings: dict = {}
+    rows: list[dict] = []
+    campaign_id, source = None, None
     db, runs_csv = folder / "campaign.sqlite", folder / "runs.csv"
     if db.exists():
         try:
@@ -246,7 +249,7 @@ class _Report:
         self.stats = {n: {m: metric_statistics(r[m] for r in campaign.ok_runs(n) if m in r) for m in METRICS}
                       for n in self.names}
         self.trace_files = {n: self._find_traces(n) for n in self.names}
-        self._traces: dict[Path, cp.Trace] = {}
+        self._traces: dict[Path, cp.Trace | None] = {}
         self.tunes = {n: self._load_tune(n) for n in self.names}
         self._check_summary()
 
@@ -385,8 +388,8 @@ class _Report:
         f = self.c.folder
         found = [("campaign.sqlite", (f / "campaign.sqlite").exists()), ("runs.csv", (f / "runs.csv").exists()),
                  ("summary.json", self.c.summary is not None), ("traces/", (f / "traces").is_dir())]
-        rows = [(k, Html('<span class="ok">found</span>' if v else '<span class="bad">missing</span>'))
-                for k, v in found]
+        rows: list[tuple[str, str]] = [
+            (k, Html('<span class="ok">found</span>' if v else '<span class="bad">missing</span>')) for k, v in found]
         rows += [(f"traces of {n}", f"{len(self.trace_files[n])} files") for n in self.names]
         rows += [(f"tune.json of {n}", msg) for n, (_, _, msg) in self.tunes.items()]
         out = [para(f"Runs read from {self.c.source or 'nowhere'}; statistics over the runs with status ok, "
@@ -482,9 +485,9 @@ class _Report:
             traces = [t for r in self.c.ok_runs(n) if r["run"] in self.trace_files[n]
                       and (t := self.trace(self.trace_files[n][r["run"]])) is not None]
             metric = self.ranking_metric(n)
-            caption = (f"{n}: median run (run {row['run']}, by {cp.label(metric)}) with the min/max envelope over "
+            caption = (f"{n}: median run (run {row['run']}, by {cp.label(metric or 'rank')}) with the min/max envelope over "
                        f"{len(traces)} ok runs with traces; right, zoomed on t ≥ {cp.LATE:g} s.")
-            out.append(self.figure(lambda p: cp.plot_tracking(n, median, traces, self.palette[n], p),
+            out.append(self.figure(partial(cp.plot_tracking, n, median, traces, self.palette[n]),
                                    self.fig_name("tracking", n), caption))
         return out
 
@@ -584,7 +587,7 @@ class _Report:
                 out.append(warn(f"No trace of run {row['run']}: its trajectory cannot be drawn."))
                 continue
             title = f"{n}, worst run {row['run']} ({cp.label(metric)} = {fmt(row[metric])})"
-            out.append(self.figure(lambda p: cp.plot_run_detail(tr, title, self.palette[n], p),
+            out.append(self.figure(partial(cp.plot_run_detail, tr, title, self.palette[n]),
                                    self.fig_name("worst", n),
                                    f"{title}: output, error, control and the observer's estimates."))
         return out
@@ -602,7 +605,7 @@ class _Report:
     def convergence(self) -> list[Html]:
         from analysis.plots import plot_convergence
 
-        out = []
+        out: list = []
         for n, path, data in self._tunes_with_data(out):
             out.append(table(["quantity", "value"], [
                 ("tune.json", str(path)), ("best gains", _gains(data.get("best"))), ("J", _number(data.get("J"))),
@@ -620,7 +623,7 @@ class _Report:
             folder = self.figures / f"tune_{self.names.index(n)}_{slug(n)}"
             folder.mkdir(exist_ok=True)
             try:  # genfromtxt's own column names, so that plot_convergence finds them
-                names = list(np.genfromtxt(conv, delimiter=",", names=True, max_rows=1).dtype.names[2:])
+                names = list((np.genfromtxt(conv, delimiter=",", names=True, max_rows=1).dtype.names or ())[2:])
                 bounds = (data.get("settings") or {}).get("bounds") or {}
                 j_png, gains_png = plot_convergence(conv, folder, names, bounds=bounds)
             except Exception as exc:  # noqa: BLE001 - a malformed convergence.csv must not cost the report
@@ -646,14 +649,14 @@ class _Report:
                 continue
             path, data, _ = self.tunes.get(n, (None, None, None))
             cert = (data or {}).get("certificate")
-            if cert and all(math.isclose(_number((data.get("best") or {}).get(k)), _number(gains[k]), rel_tol=1e-9)
+            if cert and all(math.isclose(_number(((data or {}).get("best") or {}).get(k)), _number(gains[k]), rel_tol=1e-9)
                             for k in ("epsilon", "L1", "L2", "k_e")):
                 out.append(para(f"From {path} (the gains this campaign ran)."))
             else:
                 from tuning.robust import certify
 
-                cert = certify(*(float(gains[k]) for k in ("epsilon", "L1", "L2", "k_e")),
-                               scaling=spec.get("scaling") or "paper").to_dict()
+                epsilon, L1, L2, k_e = (float(gains[k]) for k in ("epsilon", "L1", "L2", "k_e"))
+                cert = certify(epsilon, L1, L2, k_e, scaling=spec.get("scaling") or "paper").to_dict()
                 out.append(para("Computed for this report from the gains the campaign ran (tuning.robust.certify)."))
             out += _certificate(cert)
         return out
@@ -705,7 +708,7 @@ def _certificate(cert: Mapping) -> list[Html]:
     lower, upper = hull.get("lower") or [], hull.get("upper") or []
     out.append(Html("<h4>Coefficient hull of the closed-loop characteristic polynomial (ascending powers)</h4>"))
     out.append(table(["coefficient", "lower", "upper"],
-                     [(f"a{i}", lo, hi) for i, (lo, hi) in enumerate(zip(lower, upper))]))
+                     [(f"a{i}", lo, hi) for i, (lo, hi) in enumerate(zip(lower, upper, strict=True))]))
     out.append(para(f"Hull method: {hull.get('method', '—')}; rigorous: {fmt(hull.get('rigorous'))}."))
     out.append(table(["Kharitonov polynomial", "Hurwitz", "worst real part", "roots", "Routh-Hurwitz"],
                      [(p.get("name"), p.get("stable"), _number(p.get("worst_real_part")), _roots(p.get("roots") or []),

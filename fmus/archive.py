@@ -144,7 +144,7 @@ def _open(source: Path | str | bytes, label: str | None = None) -> zipfile.ZipFi
     try:
         return zipfile.ZipFile(io.BytesIO(source) if isinstance(source, bytes) else source)
     except zipfile.BadZipFile:
-        raise ArchiveError(f"{label or source}: not a zip archive") from None
+        raise ArchiveError(f"{label or '<bytes>'}: not a zip archive") from None
 
 
 def write_zip(target: Path, entries: dict[str, bytes]) -> Path:

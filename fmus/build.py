@@ -106,7 +106,7 @@ def _entry_script(name: str, tag: str) -> str:
             "_PYTHONFMU_DICT_REFS = [globals()] * 100_000\n")
 
 
-def _rewrite(raw: Path, target: Path, slave_class: type, guid: str) -> None:
+def _rewrite(raw: Path, target: Path, slave_class: type[slaves.CstrComponent], guid: str) -> None:
     """Copy the pythonfmu zip to target with a completed model description, deterministically."""
     with zipfile.ZipFile(raw) as source:
         entries = {info.filename: source.read(info) for info in source.infolist() if not info.is_dir()}
@@ -114,7 +114,15 @@ def _rewrite(raw: Path, target: Path, slave_class: type, guid: str) -> None:
     write_zip(target, entries)
 
 
-def complete_model_description(xml: bytes, slave_class: type, guid: str) -> bytes:
+def _child(element: ElementTree.Element, name: str) -> ElementTree.Element:
+    """A child pythonfmu always writes; a ValueError if a pythonfmu version stopped writing it."""
+    child = element.find(name)
+    if child is None:
+        raise ValueError(f"pythonfmu wrote a modelDescription.xml without {name}")
+    return child
+
+
+def complete_model_description(xml: bytes, slave_class: type[slaves.CstrComponent], guid: str) -> bytes:
     """Add GUID, units and the ModelStructure that pythonfmu omits to a modelDescription.xml."""
     root = ElementTree.fromstring(xml)
     for element in root.iter():  # drop pythonfmu's indentation; it is pretty-printed again below
@@ -123,14 +131,14 @@ def complete_model_description(xml: bytes, slave_class: type, guid: str) -> byte
     root.set("guid", guid)
     root.attrib.pop("generationDateAndTime", None)
     declared = {var.name: var for var in slave_class.VARIABLES}
-    variables = root.find("ModelVariables").findall("ScalarVariable")
+    variables = _child(root, "ModelVariables").findall("ScalarVariable")
     index = {sv.get("name"): position + 1 for position, sv in enumerate(variables)}
     used_units = set()
     for sv in variables:
         var = declared[sv.get("name")]
         real = sv.find("Real")
         if real is not None and real.get("start") is not None:
-            real.set("start", repr(float(real.get("start"))))  # shortest exact form: 0.07, not 0.07000000000000001
+            real.set("start", repr(float(real.get("start", ""))))  # shortest exact form: 0.07, not 0.07000000000000001
         if var.unit and real is not None:
             real.set("unit", var.unit)
             used_units.add(var.unit)
@@ -144,10 +152,10 @@ def complete_model_description(xml: bytes, slave_class: type, guid: str) -> byte
         element = ElementTree.SubElement(units, "Unit", name=unit)
         ElementTree.SubElement(element, "BaseUnit", _UNITS[unit])
     children = list(root)
-    position = children.index(root.find("CoSimulation")) + 1
+    position = children.index(_child(root, "CoSimulation")) + 1
     root.insert(position, units)
 
-    root.remove(root.find("ModelStructure"))
+    root.remove(_child(root, "ModelStructure"))
     structure = ElementTree.SubElement(root, "ModelStructure")
     outputs = ElementTree.SubElement(structure, "Outputs")
     initial = ElementTree.SubElement(structure, "InitialUnknowns")

@@ -155,7 +155,7 @@ def naive_evaluate(spec, theta) -> float:
 
     from orchestrator.objective import TERMS, cost_terms
 
-    system = spec.system.with_parameters({**spec.fixed, **{spec.gains[n]: v for n, v in zip(spec.gains, theta)}})
+    system = spec.system.with_parameters({**spec.fixed, **{spec.gains[n]: v for n, v in zip(spec.gains, theta, strict=True)}})
     experiment = spec.experiment
     tmp = tempfile.mkdtemp(prefix="cstr_naive_")
     fmus, names = {}, {}
@@ -184,7 +184,7 @@ def naive_evaluate(spec, theta) -> float:
                     fmus[c].setReal([names[c][connection.input][0]], [values[f"{connection.src}.{connection.output}"]])
 
         def read(c):
-            for o, value in zip(outputs[c], fmus[c].getReal([names[c][o][0] for o in outputs[c]])):
+            for o, value in zip(outputs[c], fmus[c].getReal([names[c][o][0] for o in outputs[c]]), strict=True):
                 values[f"{c}.{o}"] = value
 
         for c in order:  # consistent initial outputs, as the master does

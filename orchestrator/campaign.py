@@ -82,7 +82,7 @@ class CampaignSettings:
             raise ConfigError("campaign.controllers: at least one controller")
 
     @classmethod
-    def from_toml(cls, path: Path, **overrides) -> "CampaignSettings":
+    def from_toml(cls, path: Path, **overrides) -> CampaignSettings:
         """Read the [campaign] table of a TOML file; command-line values override it."""
         table = read_settings_table(path, "campaign", _KEYS)
         try:
@@ -117,8 +117,8 @@ def draw(settings: CampaignSettings) -> list[dict[str, float]]:
         draws = [{str(k): float(v) for k, v in case.items()} for case in settings.cases][:settings.runs]
     else:
         if settings.sampler == "vertices":
-            corners = [[]]
-            for lo, hi in zip(low, high):
+            corners: list[list[float]] = [[]]
+            for lo, hi in zip(low, high, strict=True):
                 corners = [c + [v] for c in corners for v in (lo, hi)]
             points = np.array(corners)
         else:
@@ -129,7 +129,7 @@ def draw(settings: CampaignSettings) -> list[dict[str, float]]:
             else:
                 unit = qmc.Sobol(d=len(names), scramble=True, seed=settings.seed).random(settings.runs)
             points = qmc.scale(unit, low, high) if len(names) else np.zeros((settings.runs, 0))
-        draws = [dict(zip(names, map(float, row))) for row in points]
+        draws = [dict(zip(names, map(float, row), strict=True)) for row in points]
     if settings.noise_std > 0:
         for k, d in enumerate(draws):  # a noise sequence of its own per run, the same for every controller
             d.update({"plant.noise_std": float(settings.noise_std),
@@ -172,7 +172,7 @@ def run_campaign(settings: CampaignSettings, out_dir: Path, fmu_dir: Path | None
     for controller in settings.controllers:
         with CoSimulation(sims[controller.kind]) as cosim:
             cosim.check_initialization(controller.parameters())  # the design's gains: ranges, FMU checks
-            cosim.check_parameters(sims[controller.kind].with_parameters(draws[0]).parameters, ranges=False)
+            cosim.check_parameters(sims[controller.kind].with_parameters(dict(draws[0])).parameters, ranges=False)
             for name, (low, high) in settings.ranges.items():  # a range must stay inside the declared one
                 cosim.check_interval(name, low, high, f"campaign.ranges.{name}")
     client = None
@@ -196,6 +196,7 @@ def run_campaign(settings: CampaignSettings, out_dir: Path, fmu_dir: Path | None
         if scheduler:
             from orchestrator.cluster import run_on_dask
 
+            assert client is not None  # connected above, before the folder was made
             results = run_on_dask(client, scheduler, fmu, batches, worker_wait=worker_wait)
         else:
             results = _run_local(fmu, batches, workers)

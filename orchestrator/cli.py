@@ -229,7 +229,7 @@ def _build(args: argparse.Namespace) -> int:
         return 0
     from fmus.build import build_all
 
-    for name, path in build_all(args.out or default_fmu_dir()).items():
+    for path in build_all(args.out or default_fmu_dir()).values():
         print(f"built {path}")
     return 0
 

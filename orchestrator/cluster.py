@@ -8,7 +8,7 @@ every worker is gone, the campaign stops after a grace period instead of waiting
 from __future__ import annotations
 
 import time
-from typing import Iterator
+from collections.abc import Iterator
 
 from distributed import Client, KilledWorker, WorkerPlugin, wait
 
@@ -52,7 +52,7 @@ def run_on_dask(client: Client, address: str, fmu_dir: str, batches: list[list[d
     try:
         client.register_plugin(FMUPlugin(fmu_dir))
         futures = client.map(run_batch, [fmu_dir] * len(batches), batches, pure=False)
-        batch_of = {future.key: batch for future, batch in zip(futures, batches)}
+        batch_of = {future.key: batch for future, batch in zip(futures, batches, strict=True)}
         pending, without_workers = set(futures), None
         del futures
         while pending:

@@ -23,7 +23,7 @@ class ControllerSpec:
     scaling: str | None = None
 
     @classmethod
-    def from_dict(cls, data: dict, base: Path, index: int) -> "ControllerSpec":
+    def from_dict(cls, data: dict, base: Path, index: int) -> ControllerSpec:
         where = f"campaign.controllers[{index}]"
         unknown = set(data) - {"name", "kind", "gains", "tune", "scaling"}
         if unknown:

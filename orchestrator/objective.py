@@ -37,7 +37,7 @@ def cost_terms(samples: np.ndarray) -> dict[str, float]:
     if len(t) < 2:
         return dict.fromkeys(TERMS, 0.0)
     e = samples["signals.yr"] - samples["plant.y"]
-    names = samples.dtype.names
+    names = samples.dtype.names or ()
     if "observer.xhat1" in names:
         distance = np.hypot(samples["plant.x1"] - samples["observer.xhat1"],
                             samples["plant.x2"] - samples["observer.xhat2"])
@@ -104,9 +104,10 @@ class Objective:
         """Score theta; stop early once J provably exceeds `bound` (status "pruned")."""
         started = time.perf_counter()
         theta = [float(v) for v in theta]
-        parameters = {**self.spec.fixed, **{self.spec.gains[n]: v for n, v in zip(self.names, theta)}}
+        parameters = {**self.spec.fixed, **{self.spec.gains[n]: v for n, v in zip(self.names, theta, strict=True)}}
         n = len(self.scenarios)
-        scores, totals, simulated = [], dict.fromkeys(TERMS, 0.0), 0.0
+        scores: list[float] = []
+        totals, simulated = dict.fromkeys(TERMS, 0.0), 0.0
         for scenario in self.scenarios:
             done = sum(scores)
 
@@ -150,7 +151,7 @@ class Objective:
     def close(self) -> None:
         self.cosim.close()
 
-    def __enter__(self) -> "Objective":
+    def __enter__(self) -> Objective:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -159,7 +160,7 @@ class Objective:
 
 def box_vertices(box: dict[str, tuple[float, float]]) -> list[dict[str, float]]:
     """The 2^k corners of a parameter box, e.g. of Da, b, gamma."""
-    corners = [{}]
+    corners: list[dict[str, float]] = [{}]
     for name, (low, high) in box.items():
         corners = [{**c, name: v} for c in corners for v in (low, high)]
     return corners

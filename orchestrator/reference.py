@@ -27,7 +27,7 @@ class LoopParameters:
     values: dict
 
     @classmethod
-    def resolve(cls, overrides: dict | None = None) -> "LoopParameters":
+    def resolve(cls, overrides: dict | None = None) -> LoopParameters:
         values = {f"{instance}.{var.name}": var.start
                   for instance, model in _LOOP.items() for var in SLAVES[model].VARIABLES if var.causality == "parameter"}
         for key, value in (overrides or {}).items():
@@ -82,7 +82,7 @@ def solve_reference(times: np.ndarray, overrides: dict | None = None, method: st
     if not solution.success:
         raise RuntimeError(f"reference integration failed: {solution.message}")
     x1, x2, xh1, xh2 = solution.y
-    u = np.array([control(t, a, c) for t, a, c in zip(times, xh1, xh2)])
+    u = np.array([control(t, a, c) for t, a, c in zip(times, xh1, xh2, strict=True)])
     return {"time": times, "plant.x1": x1, "plant.x2": x2, "plant.y": x2,
             "observer.xhat1": xh1, "observer.xhat2": xh2, "controller.u": u}
 
@@ -97,12 +97,12 @@ def rk4_monolithic(step: float, n_steps: int, overrides: dict | None = None) -> 
     for k in range(n_steps):
         t = t0 + k * step
         a = rhs(t, state)
-        s2 = tuple(x + half * d for x, d in zip(state, a))
+        s2 = tuple(x + half * d for x, d in zip(state, a, strict=True))
         b = rhs(t + half, s2)
-        s3 = tuple(x + half * d for x, d in zip(state, b))
+        s3 = tuple(x + half * d for x, d in zip(state, b, strict=True))
         c = rhs(t + half, s3)
-        s4 = tuple(x + step * d for x, d in zip(state, c))
+        s4 = tuple(x + step * d for x, d in zip(state, c, strict=True))
         d4 = rhs(t + step, s4)
         state = tuple(x + step / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-                      for x, k1, k2, k3, k4 in zip(state, a, b, c, d4))
+                      for x, k1, k2, k3, k4 in zip(state, a, b, c, d4, strict=True))
     return state

@@ -73,7 +73,7 @@ class ResultStore:
     def rows(self, campaign_id: str) -> list[dict]:
         cursor = self.db.execute(f"SELECT {', '.join(COLUMNS)} FROM runs WHERE campaign = ? "
                                  f"ORDER BY controller, run", (campaign_id,))
-        return [dict(zip(COLUMNS, values)) for values in cursor]
+        return [dict(zip(COLUMNS, values, strict=True)) for values in cursor]
 
     def export_csv(self, campaign_id: str, path: Path) -> Path:
         tmp = path.with_name(path.name + ".part")

@@ -90,7 +90,7 @@ class TuneSettings:
         object.__setattr__(self, "weights", {t: float(self.weights.get(t, 0.0)) for t in TERMS})
 
     @classmethod
-    def from_toml(cls, path: Path, **overrides) -> "TuneSettings":
+    def from_toml(cls, path: Path, **overrides) -> TuneSettings:
         """Read the [tune] table of a TOML file; command-line values override it."""
         table = read_settings_table(path, "tune", _KEYS)
         if "scenarios" in table:
@@ -134,6 +134,7 @@ def _start_pool_worker(spec: ObjectiveSpec) -> None:
 
 def _evaluate(task: tuple[list[float], float]) -> Evaluation:
     theta, bound = task
+    assert _worker is not None, "the pool's initializer loads the objective"
     return _worker.evaluate(theta, bound)
 
 
@@ -151,7 +152,7 @@ class Evaluator:
     def submit(self, population: np.ndarray, bounds: np.ndarray) -> Callable[[], list[Evaluation]]:
         """Start scoring a population; the returned function waits for and returns its scores.
         (The pool works while the caller writes its checkpoint; serially, it scores on the call.)"""
-        tasks = list(zip(population.tolist(), bounds.tolist()))
+        tasks = list(zip(population.tolist(), bounds.tolist(), strict=True))
         if self.pool is None:
             return lambda: [_evaluate(task) for task in tasks]
         return self.pool.map_async(_evaluate, tasks, chunksize=1).get  # runs differ in length: balance by run
@@ -276,7 +277,7 @@ def _check_compatible(stored: dict, current: dict, path: Path) -> None:
 
 def _finish(settings, spec, optimizer, log, wall_time, out_dir: Path, names: list[str]) -> dict:
     """Write the results of a finished tune."""
-    best = {n: float(v) for n, v in zip(names, optimizer.best_x)}
+    best = {n: float(v) for n, v in zip(names, optimizer.best_x, strict=True)}
     flat = [e for iteration in log for e in iteration]
     best_eval = min((e for e in flat if e["status"] == "ok"), key=lambda e: e["J"], default=None)
     pruning = _pruning_figures(flat, spec, settings.prune)
@@ -301,7 +302,8 @@ def _finish(settings, spec, optimizer, log, wall_time, out_dir: Path, names: lis
 
 
 def _pruning_figures(flat: list[dict], spec: ObjectiveSpec, enabled: bool) -> dict:
-    horizon = (spec.experiment.stop - spec.experiment.start) * max(1, len(spec.scenarios))
+    experiment = spec.experiment or spec.system.experiment
+    horizon = (experiment.stop - experiment.start) * max(1, len(spec.scenarios))
     full = [e for e in flat if e["status"] == "ok" and e["simulated_s"] > 0]
     wall_per_simulated_s = sum(e["wall_time_s"] for e in full) / sum(e["simulated_s"] for e in full) if full else 0.0
     pruned = [e for e in flat if e["status"] == "pruned"]

@@ -112,7 +112,7 @@ def _campaign_command(fmu_dir):
 def _table(folder):
     """Every column of every stored run, in order."""
     with closing(sqlite3.connect(folder / "campaign.sqlite")) as db:
-        return [dict(zip(COLUMNS, row)) for row in
+        return [dict(zip(COLUMNS, row, strict=True)) for row in
                 db.execute(f"SELECT {', '.join(COLUMNS)} FROM runs ORDER BY controller, run").fetchall()]
 
 
@@ -212,8 +212,8 @@ def test_sensor_noise_has_a_seed_per_run_and_reaches_the_loop(fmu_dir, tmp_path)
     quiet = run_campaign(CampaignSettings(runs=2, stop=2.0, controllers=settings.controllers), tmp_path / "q",
                          fmu_dir=fmu_dir)
     noisy_rows, quiet_rows = _rows(tmp_path / "n"), _rows(tmp_path / "q")
-    assert all(n[2:5] == q[2:5] for n, q in zip(noisy_rows, quiet_rows))  # the same plants
-    assert all(n[6] != q[6] for n, q in zip(noisy_rows, quiet_rows))  # the noise reaches the loop
+    assert all(n[2:5] == q[2:5] for n, q in zip(noisy_rows, quiet_rows, strict=True))  # the same plants
+    assert all(n[6] != q[6] for n, q in zip(noisy_rows, quiet_rows, strict=True))  # the noise reaches the loop
     trace = np.genfromtxt(tmp_path / "n" / "traces" / "HGO_FL__Table_2_" / "run0.csv", delimiter=",", names=True,
                           deletechars="")
     residual = trace["plant.y"] - trace["plant.x2"]

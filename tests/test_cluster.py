@@ -149,13 +149,13 @@ def cluster(tmp_path_factory, fmu_dir):
 def _rows(db: Path) -> list[dict]:
     with closing(sqlite3.connect(f"file:{db}?mode=ro", uri=True)) as connection:
         cursor = connection.execute(f"SELECT {', '.join(COLUMNS)} FROM runs ORDER BY controller, run")
-        return [dict(zip(COLUMNS, values)) for values in cursor]
+        return [dict(zip(COLUMNS, values, strict=True)) for values in cursor]
 
 
 def _assert_same_rows(got: list[dict], want: list[dict], what: str) -> None:
     assert [(r["controller"], r["run"]) for r in got] == [(r["controller"], r["run"]) for r in want], what
     differences = []
-    for mine, theirs in zip(got, want):
+    for mine, theirs in zip(got, want, strict=True):
         for column in COMPARED:
             a, b = mine[column], theirs[column]
             same = a == b or (isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b))

@@ -87,8 +87,8 @@ def sampled_fl_loop(h, n, epsilon, L1, L2, k_e, scaling, plant_parameters=(DA, B
     for k in range(n):
         yr, dyr, d = signals((k + 1) * h)
         u = fl_law(*xh, yr, dyr, k_e)
-        x = hold(lambda z: plant(z, u, d, *plant_parameters), x, h)
-        xh = hold(lambda z: observer(z, x[1], u, l1, l2), xh, h)
+        x = hold(lambda z, u=u, d=d: plant(z, u, d, *plant_parameters), x, h)
+        xh = hold(lambda z, x=x, u=u: observer(z, x[1], u, l1, l2), xh, h)
         rows.append(((k + 1) * h, *x, *xh, u))
     return np.array(rows)
 
@@ -122,7 +122,7 @@ def sampled_pid_loop(h, n, Kp, Ki, Kd, Tf, u_min, u_max, anti_windup):
             integral += e * h
         e_filtered = e + (e_filtered - e) * math.exp(-h / Tf)
         u, _ = pid_law(e, integral, e_filtered, Kp, Ki, Kd, Tf, u_min, u_max)
-        x = hold(lambda z: plant(z, u, d, DA, B, GAMMA), x, h)
+        x = hold(lambda z, u=u, d=d: plant(z, u, d, DA, B, GAMMA), x, h)
         rows.append(((k + 1) * h, *x, u, integral, side * e))
     return np.array(rows)
 
@@ -171,8 +171,8 @@ def test_fl_loop_with_an_uncertain_plant_and_actuator_limits(fmu_dir):
     for k in range(round(stop / h)):
         yr, dyr, d = signals((k + 1) * h)
         u = fl_law(*xh, yr, dyr, 10.0, u_min=-5.0, u_max=20.0)
-        x = hold(lambda z: plant(z, u, d, *plant_parameters), x, h)
-        xh = hold(lambda z: observer(z, x[1], u, l1, l2), xh, h)
+        x = hold(lambda z, u=u, d=d: plant(z, u, d, *plant_parameters), x, h)
+        xh = hold(lambda z, x=x, u=u: observer(z, x[1], u, l1, l2), xh, h)
         rows.append((u, *x, *xh))
     reference = np.array(rows)
     result = run_fmus(fmu_dir, "fl", h, stop, {"plant.Da": 0.062, "plant.b": 8.4, "plant.gamma": 18.5,

@@ -110,7 +110,7 @@ def same(c_result, py_result, what):
     assert c_error == py_error, f"{what}: C error {c_error}, Python {py_error}"
     if py_error is None:
         c_values, py_values = np.ravel(c_value).tolist(), np.ravel(py_value).tolist()
-        assert len(c_values) == len(py_values) and all(close(a, b) for a, b in zip(c_values, py_values)), \
+        assert len(c_values) == len(py_values) and all(close(a, b) for a, b in zip(c_values, py_values, strict=True)), \
             f"{what}: C {c_values}, Python {py_values}"
 
 
@@ -166,7 +166,7 @@ def test_observer_gains_substeps_plan_and_phi_functions_match_python(model_lib):
         py_n, py_coefficients = eq.observer_plan(h, l1, l2, nsub)
         assert (n, bool(etd), err.value) == (py_n, py_coefficients is not None, 0)
         if py_coefficients:
-            assert all(close(a, b) for a, b in zip(coefficients, np.ravel(py_coefficients).tolist()))
+            assert all(close(a, b) for a, b in zip(coefficients, np.ravel(py_coefficients).tolist(), strict=True))
         x = rng.uniform(-0.5, 0.5) if k % 2 else rng.uniform(-60, 60)
         same(c.call("cstr_phi_functions", x, out=4), python(eq.phi_functions, x), "phi_functions")
         dt = rng.uniform(1e-4, 0.05)

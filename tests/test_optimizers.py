@@ -33,7 +33,7 @@ def assert_same_run(a: Optimizer, b: Optimizer) -> None:
     """Bit-identical trajectories: every population, told score, best, and the final state."""
     assert a.nit == b.nit and a.nfev == b.nfev
     assert len(a.history) == len(b.history)
-    for ra, rb in zip(a.history, b.history):
+    for ra, rb in zip(a.history, b.history, strict=True):
         np.testing.assert_array_equal(ra.population, rb.population)
         np.testing.assert_array_equal(ra.scores, rb.scores)
         np.testing.assert_array_equal(ra.best_x, rb.best_x)
@@ -225,7 +225,7 @@ def test_same_seed_same_result_other_seed_other_result(method):
     a = minimize(fun, fun.bounds, method=method, population=10, iterations=8, seed=5)
     b = minimize(fun, fun.bounds, method=method, population=10, iterations=8, seed=np.random.default_rng(5))
     c = minimize(fun, fun.bounds, method=method, population=10, iterations=8, seed=6)
-    for ra, rb in zip(a.history, b.history):
+    for ra, rb in zip(a.history, b.history, strict=True):
         np.testing.assert_array_equal(ra.population, rb.population)
     assert a.fun == b.fun and np.array_equal(a.x, b.x)
     assert not np.array_equal(a.history[0].population, c.history[0].population)
@@ -242,7 +242,7 @@ def test_workers_never_change_the_result(method):
     for other in (pooled, mapped):
         assert other.fun == serial.fun and np.array_equal(other.x, serial.x)
         assert other.nfev == serial.nfev == 54 and other.nit == 6
-        for ra, rb in zip(serial.history, other.history):
+        for ra, rb in zip(serial.history, other.history, strict=True):
             np.testing.assert_array_equal(ra.population, rb.population)
             np.testing.assert_array_equal(ra.scores, rb.scores)
 
@@ -311,7 +311,7 @@ def _drive(method: str, fun, told, bound_of=None) -> tuple[Optimizer, int]:
         candidates = opt.ask()
         bounds = opt.prune_bounds() if bound_of is None else bound_of(opt)
         scores = []
-        for x, bound in zip(candidates, bounds):
+        for x, bound in zip(candidates, bounds, strict=True):
             true = fun(x)
             if true >= bound:
                 pruned += 1
@@ -324,7 +324,7 @@ def _drive(method: str, fun, told, bound_of=None) -> tuple[Optimizer, int]:
 def _same_decisions(a: Optimizer, b: Optimizer) -> bool:
     """Identical trajectories: every population, best, and the method's own state."""
     return (all(np.array_equal(ra.population, rb.population) and ra.best_f == rb.best_f
-                and np.array_equal(ra.best_x, rb.best_x) for ra, rb in zip(a.history, b.history))
+                and np.array_equal(ra.best_x, rb.best_x) for ra, rb in zip(a.history, b.history, strict=True))
             and a.get_state()["fields"] == b.get_state()["fields"])
 
 

@@ -125,7 +125,7 @@ def _sample_family(lower, upper, n_random=3000, seed=0):
     """Every vertex of the coefficient box plus uniform random members: (stable flags, max real part)."""
     lower, upper = np.asarray(lower, float), np.asarray(upper, float)
     rng = np.random.default_rng(seed)
-    members = np.vstack([np.array(list(itertools.product(*zip(lower, upper)))),
+    members = np.vstack([np.array(list(itertools.product(*zip(lower, upper, strict=True)))),
                          lower + rng.random((n_random, lower.size)) * (upper - lower)])
     worst = np.array([_numpy_rhp(c)[1] for c in members])
     return worst < 0, worst
@@ -272,7 +272,7 @@ def test_linearization_matches_finite_differences_and_numpy_poly(certified):
         # dk against a finite difference of the mismatch term Delta in e = yr - x2, x1 frozen.
         x1 = z[0]
 
-        def delta(e):
+        def delta(e, z=z, q=q, x1=x1):
             x2 = z[1] - e
             return (q[1] * q[0] * (1 - x1) * arrhenius(x2, q[2])
                     - NOM[1] * NOM[0] * (1 - x1) * arrhenius(x2, NOM[2]))

@@ -46,7 +46,7 @@ def test_J_through_the_fmus_matches_the_monolithic_loop(objective):
     for term, value in expected.items():
         assert evaluation.terms[term] == pytest.approx(value, rel=tolerance[term]), term
     weights = objective.weights
-    assert evaluation.J == pytest.approx(sum(weights[t] * evaluation.terms[t] for t in weights))
+    assert pytest.approx(sum(weights[t] * evaluation.terms[t] for t in weights)) == evaluation.J
 
 
 def test_a_run_past_the_bound_is_pruned_with_a_lower_bound(objective):
@@ -56,7 +56,7 @@ def test_a_run_past_the_bound_is_pruned_with_a_lower_bound(objective):
     assert 0.5 * full.J <= pruned.J <= full.J
     # Work, not seconds: it stopped at the first check (every 100 recorded rows) at which the
     # full run's partial J exceeds the bound, and simulated only that far.
-    run = objective.cosim.run({objective.spec.gains[n]: v for n, v in zip(GAINS["fl"], TABLE2)}, objective.experiment)
+    run = objective.cosim.run({objective.spec.gains[n]: v for n, v in zip(GAINS["fl"], TABLE2, strict=True)}, objective.experiment)
     checks = range(objective.monitor_every, len(run.samples) + 1, objective.monitor_every)
     first = next(n for n in checks if objective.weighted(cost_terms(run.samples[:n])) > 0.5 * full.J)
     assert full.simulated_s == 20.0 and first < len(run.samples)
@@ -65,10 +65,10 @@ def test_a_run_past_the_bound_is_pruned_with_a_lower_bound(objective):
 
 def test_a_diverging_or_refused_candidate_scores_inf_with_its_reason(objective):
     refused = objective.evaluate([0.1, 10.0, 199.82, -5.0])  # a negative tracking gain: outside [0, inf)
-    assert refused.status == "failed" and refused.J == math.inf
+    assert refused.status == "failed" and math.inf == refused.J
     assert "controller.k_e = -5.0 is outside its range [0, inf)" in refused.reason
     diverged = objective.evaluate([0.1, 10.0, 199.82, 1e6])  # a tracking gain far too high for the step
-    assert diverged.status == "failed" and diverged.J == math.inf and "became non-finite" in diverged.reason
+    assert diverged.status == "failed" and math.inf == diverged.J and "became non-finite" in diverged.reason
 
 
 def test_tuning_step_ranks_designs_like_the_fine_step(fmu_dir, objective):
@@ -102,7 +102,7 @@ def test_robust_worst_case_is_the_worst_vertex(fmu_dir):
         with Objective(ObjectiveSpec(system, GAINS["fl"], experiment=experiment, scenarios=[vertex])) as single:
             singles.append(single.evaluate(TABLE2).J)
     assert len(set(singles)) == 4
-    assert robust.J == pytest.approx(max(singles))
+    assert pytest.approx(max(singles)) == robust.J
 
 
 SMALL = dict(population=6, iterations=3, stop=5.0, step=0.02, output_interval=0.02, seed=3)
@@ -131,7 +131,7 @@ def test_tune_writes_its_results(fmu_dir, tmp_path):
     # The reported best J is the score of the reported best gains, recomputed independently.
     spec = objective_spec(TuneSettings(**SMALL), fmu_dir)
     with Objective(spec) as o:
-        assert o.evaluate(list(stored["best"].values())).J == pytest.approx(stored["J"], rel=1e-12)
+        assert pytest.approx(stored["J"], rel=1e-12) == o.evaluate(list(stored["best"].values())).J
 
 
 def test_pruning_never_changes_the_leaders(fmu_dir, tmp_path):

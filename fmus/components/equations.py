@@ -217,7 +217,7 @@ def etd_coefficients(l1, l2, dt):
         if tau != dt:
             out.append(_triangular(tau * fp[1], tau * fs[1], p, q, s))  # tau phi1(A tau)
     for combination in ((1.0, -3.0, 4.0), (0.0, 1.0, -2.0), (0.0, -1.0, 4.0)):  # f1, f2, f3 of Cox-Matthews
-        fp_, fs_ = (dt * sum(c * v for c, v in zip(combination, f[1:])) for f in (fp, fs))
+        fp_, fs_ = (dt * sum(c * v for c, v in zip(combination, f[1:], strict=True)) for f in (fp, fs))
         out.append(_triangular(fp_, fs_, p, q, s))
     return tuple(out)  # E2, Q2, E, F1, F2, F3
 

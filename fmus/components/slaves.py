@@ -140,7 +140,7 @@ class CstrComponent(Fmi2Slave):
 
     def set_real(self, vrs, values):
         state, names, settable = self.__dict__, self._names, self._settable
-        for vr, value in zip(vrs, values):
+        for vr, value in zip(vrs, values, strict=True):
             kind = settable.get(vr)
             if kind is None:
                 self.reject(f"variable {names.get(vr, vr)!s} (valueReference {vr}) cannot be set")

@@ -18,6 +18,7 @@ CSTR_COSIM_STEPPER ("compiled" or "python", inherited by worker processes) choos
 """
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import graphlib
 import math
@@ -26,9 +27,9 @@ import shutil
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 from fmpy import read_model_description
@@ -48,7 +49,7 @@ from orchestrator.cosim.result import SimulationResult
 from orchestrator.cosim.system import Experiment, SystemDescription, split_name
 
 try:
-    from orchestrator.cosim import _stepper
+    from orchestrator.cosim import _stepper  # type: ignore[attr-defined]  # the C extension, no stub
 except ImportError as _missing:  # built by the install where a C compiler is there
     _stepper, _STEPPER_MISSING = None, f"{type(_missing).__name__}: {_missing}"
 
@@ -151,10 +152,8 @@ class Component:
         Python objects and state in the host interpreter; unloading it under a live interpreter
         once aborted a process at exit with heap corruption, so it stays mapped until exit.
         """
-        try:
+        with contextlib.suppress(Exception):  # an instance that failed may refuse to terminate
             self.fmu.terminate()
-        except Exception:
-            pass
         self.fmu.fmi2FreeInstance(self.fmu.component)
 
 
@@ -300,7 +299,7 @@ class CoSimulation:
     def _stepping_order(self) -> list[str]:
         """Gauss-Seidel order: direct-feedthrough edges first (a cycle among them is an
         algebraic loop), then other connections where they add no cycle, ties by declaration."""
-        variable_graph = graphlib.TopologicalSorter()
+        variable_graph: graphlib.TopologicalSorter[str] = graphlib.TopologicalSorter()
         for c in self.system.connections:
             variable_graph.add(f"{c.dst}.{c.input}", f"{c.src}.{c.output}")
         for component in self.components.values():
@@ -362,9 +361,9 @@ class CoSimulation:
             outs, ins = real_outputs[name], real_inputs[name]
             plan = _Plan(component,
                          (ctypes.c_uint * len(ins))(*[v.valueReference for v in ins]),
-                         (ctypes.c_double * len(ins)).from_buffer(self.input_values, in_offset * 8),
+                         (ctypes.c_double * len(ins)).from_buffer(self.input_values, in_offset * 8),  # type: ignore[arg-type]  # numpy arrays are buffers
                          (ctypes.c_uint * len(outs))(*[v.valueReference for v in outs]),
-                         (ctypes.c_double * len(outs)).from_buffer(self.values, offset * 8),
+                         (ctypes.c_double * len(outs)).from_buffer(self.values, offset * 8),  # type: ignore[arg-type]
                          inputs=[v.name for v in ins], outputs=[v.name for v in outs])
             for position, v in enumerate(outs):
                 outputs[(name, v.name)] = (plan, position, offset + position)
@@ -391,13 +390,13 @@ class CoSimulation:
         record = self.system.record or [f"{p.component.name}.{o}" for p in self.plans for o in p.outputs]
         self.recorded = []
         for text in record:
-            component, variable = split_name(text, "recorded variable")
-            if component not in self.components:
-                raise ConfigError(f"recorded variable {text}: no component named {component!r}")
-            self.components[component].variable(variable, "recorded")
-            if (component, variable) not in outputs:
+            owner, variable = split_name(text, "recorded variable")
+            if owner not in self.components:
+                raise ConfigError(f"recorded variable {text}: no component named {owner!r}")
+            self.components[owner].variable(variable, "recorded")
+            if (owner, variable) not in outputs:
                 raise ConfigError(f"recorded variable {text} is not a Real output")
-            self.recorded.append((text, *outputs[(component, variable)]))
+            self.recorded.append((text, *outputs[(owner, variable)]))
         self.column_index = np.array([0] + [1 + r[3] for r in self.recorded], dtype=np.intp)
         self.outputs = [(f"{p.component.name}.{o}", p.component) for p in self.plans for o in p.outputs]
         self.columns = ["time"] + [r[0] for r in self.recorded]
@@ -604,7 +603,7 @@ class CoSimulation:
             filled = row
             if code:
                 t = t0 + k * h
-                component = self.plans[failed].component if failed >= 0 else None
+                component = self.plans[failed].component  # a failed call names its component (failed >= 0)
                 if code == 1:
                     return row, self._failure(component, t, "fmi2SetReal failed")
                 if code == 2:
@@ -631,14 +630,12 @@ class CoSimulation:
     def close(self) -> None:
         """Free the instances and remove the extracted FMUs."""
         for component in self.components.values():
-            try:
+            with contextlib.suppress(Exception):  # free the others whatever one of them does
                 component.free()
-            except Exception:
-                pass
         self.components = {}
         shutil.rmtree(self._tmp, ignore_errors=True)
 
-    def __enter__(self) -> "CoSimulation":
+    def __enter__(self) -> CoSimulation:
         return self
 
     def __exit__(self, *exc) -> None:

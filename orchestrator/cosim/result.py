@@ -25,7 +25,7 @@ class SimulationResult:
     guids: dict[str, str] = field(default_factory=dict)
 
     @classmethod
-    def from_array(cls, data: np.ndarray, names: list[str], failure: dict | None, **kwargs) -> "SimulationResult":
+    def from_array(cls, data: np.ndarray, names: list[str], failure: dict | None, **kwargs) -> SimulationResult:
         dtype = np.dtype([(name, np.float64) for name in names])
         samples = np.ascontiguousarray(data).view(dtype).reshape(len(data))
         if failure is None:
@@ -42,7 +42,7 @@ class SimulationResult:
 
     @property
     def names(self) -> tuple[str, ...]:
-        return self.samples.dtype.names
+        return self.samples.dtype.names or ()
 
     def describe(self) -> str:
         """One line: ok, or failed with time, component and message."""

@@ -83,6 +83,8 @@ def _load(path: Path) -> SystemDescription:
                 raise ConfigError(str(error)) from None
     root = _parse(files[SSD_NAME], SSD_NAME, "SystemStructureDescription.xsd")
     system = root.find(tag(SSD, "System"))
+    if system is None:
+        raise ConfigError(f"{SSD_NAME} holds no System")
     for unsupported in ("System", "SignalDictionaryReference"):
         found = system.find(f"{tag(SSD, 'Elements')}/{tag(SSD, unsupported)}")
         if found is not None:
@@ -91,12 +93,14 @@ def _load(path: Path) -> SystemDescription:
     if system.find(tag(SSD, "SignalDictionaries")) is not None:
         raise ConfigError("signal dictionaries are not supported")
     folder = _extraction_folder(path)
-    components, parameters = {}, {}
+    components: dict[str, Path] = {}
+    parameters: dict[str, dict[str, object]] = {}
     for element in system.iterfind(f"{tag(SSD, 'Elements')}/{tag(SSD, 'Component')}"):
-        instance = element.get("name")
+        instance = _required(element, "name", "a component")
         if element.get("type", FMU_TYPE) != FMU_TYPE:
             raise ConfigError(f"component {instance}: type {element.get('type')!r} is not an FMU")
-        components[instance] = _extract(files, element.get("source"), instance, folder)
+        components[instance] = _extract(files, _required(element, "source", f"component {instance}"), instance,
+                                        folder)
         for name, value in _bindings(element, files, f"component {instance}"):
             parameters.setdefault(instance, {})[name] = value
     for name, value in _bindings(system, files, "the system"):
@@ -109,6 +113,14 @@ def _load(path: Path) -> SystemDescription:
         raise ConfigError("the system has no components")
     return SystemDescription(components=components, connections=_connections(system), parameters=parameters,
                              experiment=_experiment(root), source=str(path))
+
+
+def _required(element: ElementTree.Element, attribute: str, where: str) -> str:
+    """An attribute the document must have (the schema requires most; annotations are not checked)."""
+    value = element.get(attribute)
+    if value is None:
+        raise ConfigError(f"{where}: {element.tag.rpartition('}')[2]} has no {attribute!r} attribute")
+    return value
 
 
 def _parse(xml: bytes, name: str, schema: str) -> ElementTree.Element:
@@ -154,7 +166,7 @@ def _bindings(element: ElementTree.Element, files: dict[str, bytes], where: str)
             sets = list(binding.iterfind(f"{tag(SSD, 'ParameterValues')}/{tag(SSV, 'ParameterSet')}"))
         for parameter_set in sets:
             for parameter in parameter_set.iterfind(f"{tag(SSV, 'Parameters')}/{tag(SSV, 'Parameter')}"):
-                name = parameter.get("name")
+                name = _required(parameter, "name", where)
                 if not name.startswith(prefix):
                     raise ConfigError(f"{where}: parameter {name!r} lacks its binding's prefix {prefix!r}")
                 yield name[len(prefix):], _value(parameter, f"{where}: parameter {name!r}")
@@ -164,6 +176,8 @@ def _value(parameter: ElementTree.Element, where: str) -> object:
     typed = next(iter(parameter), None)  # the one typed child: ssv:Real, ssv:Integer, ...
     kind = typed.tag.rpartition("}")[2] if typed is not None else None
     text = typed.get("value") if typed is not None else None
+    if text is None:
+        raise ConfigError(f"{where}: no value")
     try:
         if kind == "Real":
             value = float(text)
@@ -190,8 +204,8 @@ def _connections(system: ElementTree.Element) -> list[Connection]:
             raise ConfigError(f"connection {text}: connections to the system's own connectors are not supported")
         if len(element):
             raise ConfigError(f"connection {text}: transformations on connections are not supported")
-        connections.append(Connection(element.get("startElement"), element.get("startConnector"),
-                                      element.get("endElement"), element.get("endConnector")))
+        connections.append(Connection(*(_required(element, key, f"connection {text}") for key in
+                                        ("startElement", "startConnector", "endElement", "endConnector"))))
     return connections
 
 
@@ -200,18 +214,17 @@ def _experiment(root: ElementTree.Element) -> Experiment:
     default = root.find(tag(SSD, "DefaultExperiment"))
     if default is None:
         return Experiment()
-    settings = {"start": float(default.get("startTime", 0.0)), "stop": float(default.get("stopTime", 20.0))}
+    start, stop = float(default.get("startTime", 0.0)), float(default.get("stopTime", 20.0))
     osp_step = default.find(f".//{tag(OSP, 'FixedStepAlgorithm')}")
     ours = default.find(f".//{tag(OURS, 'Experiment')}")
-    if osp_step is not None:
-        settings["step"] = float(osp_step.get("baseStepSize"))
-    if ours is not None:
-        settings["step"] = float(ours.get("step", settings.get("step", 0.001)))
-        settings["output_interval"] = float(ours.get("outputInterval", settings["step"]))
-        if ours.get("algorithm") not in ALGORITHMS:
-            raise ConfigError(f"experiment annotation: algorithm {ours.get('algorithm')!r} must be one of "
-                              f"{', '.join(ALGORITHMS)}")
-        settings["algorithm"] = ours.get("algorithm")
-    elif "step" in settings:
-        settings["output_interval"] = settings["step"] * max(1, round(0.01 / settings["step"]))
-    return Experiment(**settings)
+    step = None if osp_step is None else float(_required(osp_step, "baseStepSize", "the OSP experiment annotation"))
+    if ours is None:
+        if step is None:
+            return Experiment(start=start, stop=stop)
+        return Experiment(start=start, stop=stop, step=step, output_interval=step * max(1, round(0.01 / step)))
+    step = float(ours.get("step", step if step is not None else 0.001))
+    algorithm = ours.get("algorithm")
+    if algorithm not in ALGORITHMS:
+        raise ConfigError(f"experiment annotation: algorithm {algorithm!r} must be one of {', '.join(ALGORITHMS)}")
+    return Experiment(start=start, stop=stop, step=step, output_interval=float(ours.get("outputInterval", step)),
+                      algorithm=algorithm)

@@ -88,7 +88,7 @@ class SystemDescription:
     record: list[str] | None = None  # "component.variable"; None records every output
     source: str = "<built-in>"
 
-    def with_parameters(self, values: dict[str, object]) -> "SystemDescription":
+    def with_parameters(self, values: dict[str, object]) -> SystemDescription:
         """A copy with "component.parameter" values merged over the stored ones."""
         merged = {name: dict(params) for name, params in self.parameters.items()}
         for key, value in values.items():

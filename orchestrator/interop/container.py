@@ -114,7 +114,7 @@ def export_closed_loop_fmu(system: SystemDescription, out: Path | str, parameter
         # The master's checked and coerced values, in the order of merged.parameters.
         resolved = cosim.check_parameters(merged.parameters)
         keys = [(component, name) for component, params in merged.parameters.items() for name in params]
-        values = {key: setting[3] for key, setting in zip(keys, resolved)}
+        values = {key: setting[3] for key, setting in zip(keys, resolved, strict=True)}
     if outputs is None:  # the loop's signals this system has
         outputs = {name: source for name, source in OUTPUTS.items() if _real_output(descriptions, source)}
         if not outputs:
@@ -145,10 +145,10 @@ def order_connections(connections: list[Connection], feedthrough: dict[str, dict
     direct-feedthrough output after every connection into the inputs it depends on, so the
     copy reads an output already updated from this communication point's inputs; otherwise
     the declared order. (The master refuses algebraic loops, so the order exists.)"""
-    into = {}
+    into: dict[tuple[str, str], list[int]] = {}
     for index, c in enumerate(connections):
         into.setdefault((c.dst, c.input), []).append(index)
-    graph = graphlib.TopologicalSorter()
+    graph: graphlib.TopologicalSorter[int] = graphlib.TopologicalSorter()
     for index, c in enumerate(connections):
         graph.add(index)
         for i in feedthrough.get(c.src, {}).get(c.output, []):

@@ -99,7 +99,7 @@ def _units(root: ElementTree.Element, models: dict) -> None:
     for definition in units:
         base = definition.baseUnit
         unit = ElementTree.SubElement(table, tag(SSC, "Unit"), name=definition.name)
-        attributes = {}
+        attributes: dict[str, str] = {}
         if base is not None:
             for key in ("kg", "m", "s", "A", "K", "mol", "cd", "rad"):
                 if getattr(base, key):
@@ -108,7 +108,7 @@ def _units(root: ElementTree.Element, models: dict) -> None:
                 attributes["factor"] = repr(float(base.factor))
             if base.offset != 0.0:
                 attributes["offset"] = repr(float(base.offset))
-        ElementTree.SubElement(unit, tag(SSC, "BaseUnit"), **attributes)
+        ElementTree.SubElement(unit, tag(SSC, "BaseUnit"), attributes)
     root.insert(1, table)  # after System, before DefaultExperiment, as the schema orders them
 
 
@@ -126,7 +126,7 @@ def _parameter_set(name: str, values: dict[str, tuple[str, object]]) -> bytes:
 
 def _text(kind: str, value: object) -> str:
     if kind == "Real":
-        return repr(float(value))
+        return repr(float(value))  # type: ignore[arg-type]  # a Real variable's value is a number
     if kind == "Boolean":
         return "true" if value in (True, "true", "1", 1) else "false"
     return str(value if value is not None else "")
