@@ -32,7 +32,11 @@ AGGREGATES = ("worst", "mean")
 
 
 def cost_terms(samples: np.ndarray) -> dict[str, float]:
-    """The three integrals of J over the samples (trapezoid rule), each separately."""
+    """The three integrals of J over the samples (trapezoid rule), each separately.
+
+    The arithmetic is numpy.trapezoid's, written out once for the three integrands (same
+    results to the bit): the pruning monitor calls this on every new second of a run, where
+    numpy.trapezoid's generality cost more than the native FMUs' stepping of that second."""
     t = samples["time"]
     if len(t) < 2:
         return dict.fromkeys(TERMS, 0.0)
@@ -43,9 +47,13 @@ def cost_terms(samples: np.ndarray) -> dict[str, float]:
                             samples["plant.x2"] - samples["observer.xhat2"])
     else:
         distance = np.zeros_like(t)
-    return {"itae": float(np.trapezoid(t * np.abs(e), t)),
-            "estimation": float(np.trapezoid(distance, t)),
-            "effort": float(np.trapezoid(samples["controller.u"] ** 2, t))}
+    dt = t[1:] - t[:-1]
+    return {"itae": _trapezoid(t * np.abs(e), dt), "estimation": _trapezoid(distance, dt),
+            "effort": _trapezoid(samples["controller.u"] ** 2, dt)}
+
+
+def _trapezoid(y: np.ndarray, dt: np.ndarray) -> float:
+    return float((dt * (y[1:] + y[:-1]) / 2.0).sum())
 
 
 @dataclass
