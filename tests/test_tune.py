@@ -283,3 +283,14 @@ def test_bounds_that_leave_a_declared_range_are_refused_before_any_run(fmu_dir, 
         run_tune(TuneSettings(**{**SMALL, "bounds": {"k_e": (-1.0, 30.0)}}), tmp_path / "b", fmu_dir=fmu_dir)
     assert "tune.bounds.k_e = [-1, 30]: controller.k_e = -1.0 is outside its range [0, inf)" in str(error.value)
     assert not (tmp_path / "b").exists()
+
+
+def test_the_objective_integrates_exactly_as_numpy_trapezoid():
+    """cost_terms writes the trapezoid rule out for speed; it must agree with numpy to the bit."""
+    from orchestrator.objective import _trapezoid
+
+    rng = np.random.default_rng(3)
+    for n in (2, 3, 50, 51, 1001, 20001):
+        t = np.cumsum(rng.random(n))
+        y = rng.normal(size=n)
+        assert _trapezoid(y, t[1:] - t[:-1]) == float(np.trapezoid(y, t))
