@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -172,10 +173,10 @@ class BuildError(RuntimeError):
 def compile_binary(name: str, source_dir: Path, compiler: list[str], platform: str, out: Path,
                    extra_flags: tuple[str, ...] = ()) -> None:
     """Compile the FMU's C sources in source_dir into the shared library `out`."""
-    flags = [*CFLAGS, *extra_flags, "-shared", "-I."]
+    flags = [*CFLAGS, *extra_flags, "-shared", "-I.", "-g0", "-s"]  # no debug info or paths: reproducible
     if platform == "linux64":
         flags += ["-fPIC", "-Wl,--build-id=none"]
-    command = [*compiler, *flags, *source_files(name), "-o", str(out)]
+    command = [*compiler, *flags, *source_files(name), "-o", os.path.relpath(out, source_dir)]
     if platform != "win64":
         command.append("-lm")
     proc = subprocess.run(command, cwd=source_dir, capture_output=True, text=True)
@@ -226,3 +227,12 @@ def is_native(path: Path | str, name: str) -> bool:
         return read_model_description(str(path), validate=False).guid == native_guid(name)
     except Exception:  # missing or unreadable
         return False
+
+
+def ensure_built(out_dir: Path | str = DEFAULT_OUT, names: tuple[str, ...] = FMU_NAMES) -> dict[str, Path]:
+    """Build the native FMUs in out_dir that are missing or built from other sources."""
+    out_dir = Path(out_dir)
+    stale = [name for name in names if not is_native(out_dir / f"{name}.fmu", name)]
+    if stale:
+        build_all(out_dir, tuple(stale))
+    return {name: out_dir / f"{name}.fmu" for name in names}

@@ -8,6 +8,8 @@ that a drift of the shared machine's speed hits every figure alike:
   instances and buffers, issued bare in a loop with no master logic;
 - monolithic: the same equations as one pure-Python RK4;
 - fresh load vs reset: the setup cost of a run on newly loaded FMUs vs on reset instances;
+- native: cosim, floor, fresh load and reset again on the native (C) FMUs of build/native, in the
+  same interleaved runs, and native_speedup = pythonfmu cosim / native cosim;
 - tuning: the paper's budget (30 wolves x 50 iterations, 20 s horizon) through the FMUs on all
   cores, beside the naive way (a fresh load of the four FMUs per evaluation, serial, no pruning)
   timed on the first candidates of the same tune and scaled to the budget;
@@ -29,18 +31,23 @@ from orchestrator.master import CoSimulation
 from orchestrator.reference import rk4_monolithic
 from orchestrator.system import builtin_system
 
-TARGETS = {"master_over_floor": 1.15, "cosim_over_monolithic": 7.0, "tune_paper_budget_s": 90.0,
+TARGETS = {"native_speedup": 2.0, "master_over_floor": 1.15, "cosim_over_monolithic": 7.0, "tune_paper_budget_s": 90.0,
            "tune_speedup_vs_naive": 6.0, "campaign_parallel_efficiency": 0.9, "campaign_dask_over_pool": 0.8}
 
 
 def _floor_loop(cosim: CoSimulation, n_steps: int, h: float) -> float:
-    """Seconds for n_steps of the bare FMI calls the master issues."""
+    """Seconds for n_steps of the bare FMI calls the master issues, with the same copies of the
+    outputs into the inputs (without them the plant runs open loop, diverges at t = 2.28 s and
+    every later step is a refusal)."""
     calls = [(p.component.c_set_real, p.component.c_get_real, p.component.c_do_step, p.component.handle,
-              p.in_vr, p.in_val, len(p.in_val), p.out_vr, p.out_val, len(p.out_val)) for p in cosim.plans]
+              p.in_vr, p.in_val, len(p.in_val), p.out_vr, p.out_val, len(p.out_val), p.transfers)
+             for p in cosim.plans]
     started = time.perf_counter()
     for k in range(n_steps):
         t = k * h
-        for set_real, get_real, do_step, handle, in_vr, in_val, n_in, out_vr, out_val, n_out in calls:
+        for set_real, get_real, do_step, handle, in_vr, in_val, n_in, out_vr, out_val, n_out, transfers in calls:
+            for position, source, source_position in transfers:
+                in_val[position] = source[source_position]
             if n_in:
                 set_real(handle, in_vr, n_in, in_val)
             do_step(handle, t, h, 1)
@@ -48,38 +55,57 @@ def _floor_loop(cosim: CoSimulation, n_steps: int, h: float) -> float:
     return time.perf_counter() - started
 
 
-def run_bench(fmu_dir: Path | None = None, repeats: int = 5, stop: float = 4.0) -> dict:
-    """Measure every figure `repeats` times, interleaved; return medians, ratios and a table."""
+def _sample(cosim: CoSimulation, system, settings: list, experiment, samples: dict, prefix: str) -> None:
+    """One co-simulation, floor, reset and fresh load on `cosim`, into samples[prefix + figure]."""
+    n_steps = experiment.n_steps
+    result = cosim.run(experiment=experiment)
+    if not result.ok:
+        raise RuntimeError(f"bench run failed: {result.describe()}")
+    samples[prefix + "cosim"].append(result.wall_time_s / n_steps)
+    cosim._initialize(settings, experiment)
+    samples[prefix + "floor"].append(_floor_loop(cosim, n_steps, experiment.step) / n_steps)
+    started = time.perf_counter()
+    cosim._initialize(settings, experiment)
+    samples[prefix + "reset"].append(time.perf_counter() - started)
+    started = time.perf_counter()
+    fresh = CoSimulation(system)
+    fresh._initialize(fresh.check_parameters(system.parameters), experiment)
+    samples[prefix + "fresh_load"].append(time.perf_counter() - started)
+    fresh.close()
+
+
+def run_bench(fmu_dir: Path | None = None, repeats: int = 5, stop: float = 4.0,
+              native_dir: Path | None = None) -> dict:
+    """Measure every figure `repeats` times, interleaved; return medians, ratios and a table.
+    The native FMUs in native_dir (default build/native, built when missing) are measured
+    beside the pythonfmu ones in fmu_dir."""
+    from fmus import native_build
     from fmus.build import ensure_built
 
     if fmu_dir is None:
         fmu_dir = Path("build/fmus")
     ensure_built(fmu_dir)
-    system = builtin_system("fl", fmu_dir=fmu_dir)
-    experiment = replace(system.experiment, stop=stop, step=0.001, output_interval=0.01)
+    native_build.ensure_built(native_dir or native_build.DEFAULT_OUT)
+    systems = {"": builtin_system("fl", fmu_dir=fmu_dir),
+               "native_": builtin_system("fl", fmu_dir=Path(native_dir or native_build.DEFAULT_OUT))}
+    experiment = replace(systems[""].experiment, stop=stop, step=0.001, output_interval=0.01)
     n_steps = experiment.n_steps
-    samples = {"cosim": [], "floor": [], "monolithic": [], "fresh_load": [], "reset": []}
-    with CoSimulation(system) as cosim:
-        settings = cosim.check_parameters(system.parameters)
-        cosim.run(experiment=experiment)  # warm-up
+    samples = {prefix + figure: [] for prefix in systems for figure in ("cosim", "floor", "fresh_load", "reset")}
+    samples["monolithic"] = []
+    cosims = {prefix: CoSimulation(system) for prefix, system in systems.items()}
+    try:
+        settings = {prefix: cosim.check_parameters(systems[prefix].parameters) for prefix, cosim in cosims.items()}
+        for cosim in cosims.values():
+            cosim.run(experiment=experiment)  # warm-up
         for _ in range(repeats):
-            result = cosim.run(experiment=experiment)
-            if not result.ok:
-                raise RuntimeError(f"bench run failed: {result.describe()}")
-            samples["cosim"].append(result.wall_time_s / n_steps)
-            cosim._initialize(settings, experiment)
-            samples["floor"].append(_floor_loop(cosim, n_steps, experiment.step) / n_steps)
+            for prefix, cosim in cosims.items():
+                _sample(cosim, systems[prefix], settings[prefix], experiment, samples, prefix)
             started = time.perf_counter()
             rk4_monolithic(experiment.step, n_steps)
             samples["monolithic"].append((time.perf_counter() - started) / n_steps)
-            started = time.perf_counter()
-            cosim._initialize(settings, experiment)
-            samples["reset"].append(time.perf_counter() - started)
-            started = time.perf_counter()
-            fresh = CoSimulation(system)
-            fresh._initialize(fresh.check_parameters(system.parameters), experiment)
-            samples["fresh_load"].append(time.perf_counter() - started)
-            fresh.close()
+    finally:
+        for cosim in cosims.values():
+            cosim.close()
     median = {name: statistics.median(values) for name, values in samples.items()}
     report = {
         "cosim_us_per_step": median["cosim"] * 1e6,
@@ -90,6 +116,11 @@ def run_bench(fmu_dir: Path | None = None, repeats: int = 5, stop: float = 4.0) 
         "master_over_floor": median["cosim"] / median["floor"],
         "cosim_over_monolithic": median["cosim"] / median["monolithic"],
         "fresh_over_reset": median["fresh_load"] / median["reset"],
+        "native_cosim_us_per_step": median["native_cosim"] * 1e6,
+        "native_floor_us_per_step": median["native_floor"] * 1e6,
+        "native_fresh_load_ms": median["native_fresh_load"] * 1e3,
+        "native_reset_ms": median["native_reset"] * 1e3,
+        "native_speedup": median["cosim"] / median["native_cosim"],
         "repeats": repeats,
         "steps_per_run": n_steps,
         "machine": f"{platform.machine()}, {platform.python_implementation()} {platform.python_version()}, "
@@ -284,6 +315,11 @@ def _table(r: dict) -> str:
         ("fresh load of 4 FMUs per run", f"{r['fresh_load_ms']:.2f} ms"),
         ("reset + parameters per run", f"{r['reset_ms']:.3f} ms"),
         ("fresh / reset", f"{r['fresh_over_reset']:.0f}x"),
+        ("native FMUs: co-simulation (master)", f"{r['native_cosim_us_per_step']:.1f} us/step"),
+        ("native FMUs: FMI-call floor", f"{r['native_floor_us_per_step']:.1f} us/step"),
+        ("native FMUs: fresh load / reset", f"{r['native_fresh_load_ms']:.2f} ms / {r['native_reset_ms']:.3f} ms"),
+        ("native speed-up (pythonfmu / native co-sim)",
+         f"{r['native_speedup']:.1f}x (target >= {TARGETS['native_speedup']:g})"),
     ]
     width = max(len(name) for name, _ in rows)
     lines = [f"orchestrator bench: medians of {r['repeats']} interleaved runs of {r['steps_per_run']} steps "

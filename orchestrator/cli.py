@@ -104,6 +104,7 @@ def _parser() -> argparse.ArgumentParser:
     bench.add_argument("--repeats", type=int, default=5, help="runs per figure; the median is reported")
     bench.add_argument("--stop", type=float, default=4.0, help="horizon of each timed run (step 0.001)")
     bench.add_argument("--fmu-dir", type=Path, default=default_fmu_dir())
+    bench.add_argument("--native-dir", type=Path, help="folder of the native FMUs (default build/native; built when missing)")
     bench.add_argument("--tune-iterations", type=int, default=50,
                        help="iterations of the timed tune (the paper's 50; fewer are scaled)")
     bench.add_argument("--naive-evaluations", type=int, default=20,
@@ -159,7 +160,10 @@ def prepare_fmus(fmu_dir: Path | None) -> None:
     if fmu_dir is None:
         ensure_built(default_fmu_dir())
         return
-    stale = [name for name in stale_fmus(fmu_dir) if (Path(fmu_dir) / f"{name}.fmu").exists()]
+    from fmus.native_build import is_native
+
+    stale = [name for name in stale_fmus(fmu_dir) if (Path(fmu_dir) / f"{name}.fmu").exists()
+             and not is_native(Path(fmu_dir) / f"{name}.fmu", name)]  # native FMUs of these sources are current
     if stale:
         print(f"orchestrator: warning: {', '.join(stale)} in {fmu_dir} were built from other sources than "
               f"these; `orchestrator build --out {fmu_dir}` rebuilds them", file=sys.stderr)
@@ -391,7 +395,7 @@ def _host_env(args: argparse.Namespace) -> int:
 def _bench(args: argparse.Namespace) -> int:
     from orchestrator.bench import extra_table, run_bench, run_campaign_bench, run_optimizer_bench, run_tune_bench
 
-    report = run_bench(fmu_dir=args.fmu_dir, repeats=args.repeats, stop=args.stop)
+    report = run_bench(fmu_dir=args.fmu_dir, repeats=args.repeats, stop=args.stop, native_dir=args.native_dir)
     if not args.json:
         print(report["table"], flush=True)
     if "tune" not in args.skip:
