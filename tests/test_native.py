@@ -640,3 +640,40 @@ def test_a_binary_fmpy_compiles_from_the_shipped_sources_gives_the_same_results(
                 for path in (native_dir / f"{model}.fmu", folder)]
         for name in outputs:
             np.testing.assert_allclose(runs[1][name], runs[0][name], rtol=1e-13, atol=0, err_msg=f"{model}.{name}")
+
+
+# --- the native loop in other FMI tools --------------------------------------------------------
+
+def test_libcosim_runs_the_native_loop_from_export_ssp_like_our_jacobi_master(native_dir, tmp_path):
+    """`orchestrator export-ssp --fmu-dir <native>` in OSP libcosim (a fresh interpreter, as in
+    tests/test_ssp.py): our master's Jacobi samples on the same native FMUs, to 1e-12."""
+    pytest.importorskip("libcosimpy")
+    from test_ssp import _max_difference, _ours, _run_isolated
+
+    from orchestrator.cli import main
+
+    archive = tmp_path / "loop.ssp"
+    assert main(["export-ssp", "--fmu-dir", str(native_dir), "--out", str(archive)]) == 0
+    theirs = _run_isolated("libcosim", archive, 0.001, 5.0, tmp_path)
+    ours = _ours(builtin_system("fl", native_dir), 0.001, 5.0, "jacobi")
+    assert len(theirs["time_ns"]) == 5000 and np.ptp(theirs["plant.y"]) > 1.0
+    difference = _max_difference(theirs, ours)
+    assert max(difference.values()) < 1e-12, difference
+
+
+def test_fmpy_runs_the_native_closed_loop_fmu_from_export_fmu(fmu_dir, native_dir, tmp_path):
+    """`orchestrator export-fmu --fmu-dir <native>` in fmpy: the pythonfmu container's samples to
+    1e-10 (tests/test_container.py pins that container to our master: an exact replay of its
+    coupling, and first-order differences from both master modes)."""
+    from test_container import COMPARED, _container_run
+
+    from orchestrator.cli import main
+
+    stop, runs = 5.0, {}
+    for folder in (fmu_dir, native_dir):
+        path = tmp_path / f"{folder.name}-ClosedLoop.fmu"
+        assert main(["export-fmu", "--fmu-dir", str(folder), "--out", str(path)]) == 0
+        runs[folder] = _container_run(path, stop=stop)
+    for name in COMPARED:
+        assert np.ptp(runs[fmu_dir][name]) > 1e-2, name
+        assert np.max(np.abs(runs[native_dir][name] - runs[fmu_dir][name])) <= 1e-10, name
