@@ -677,3 +677,27 @@ def test_fmpy_runs_the_native_closed_loop_fmu_from_export_fmu(fmu_dir, native_di
     for name in COMPARED:
         assert np.ptp(runs[fmu_dir][name]) > 1e-2, name
         assert np.max(np.abs(runs[native_dir][name] - runs[fmu_dir][name])) <= 1e-10, name
+
+
+# --- the command ---------------------------------------------------------------------------------
+
+def test_orchestrator_build_native_says_what_it_built(native_dir, tmp_path, capsys, monkeypatch):
+    """One line names the platforms built; with no compiler at all, one line says what is
+    missing and the status is 2."""
+    from orchestrator.cli import main
+
+    import functools
+
+    monkeypatch.setattr(native_build, "build_all", functools.partial(native_build.build_all, names=("Signals",)))
+    assert main(["build", "--native", "--out", str(tmp_path / "one")]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines == [f"built {tmp_path / 'one' / 'Signals.fmu'}", "native FMUs for linux64, win64, darwin64"]
+    assert (tmp_path / "one" / "Signals.fmu").read_bytes() == (native_dir / "Signals.fmu").read_bytes()
+
+    monkeypatch.setenv("PATH", str(tmp_path / "empty"))
+    monkeypatch.setattr(native_build, "zig_command", lambda: None)
+    assert main(["build", "--native", "--out", str(tmp_path / "none")]) == 2
+    error = capsys.readouterr().err.strip()
+    assert error.count("\n") == 0 and error.startswith("orchestrator build: error: cannot build native FMUs: ")
+    assert "linux64: no C compiler `cc` on PATH" in error and "win64: the Python package ziglang is not installed" in error
+    assert not (tmp_path / "none").exists()
