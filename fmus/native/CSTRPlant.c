@@ -10,13 +10,7 @@ typedef struct {
     cstr_random noise; /* random.Random(noise_seed) */
 } Model;
 
-const char MODEL_NAME[] = MODEL_IDENTIFIER;
-const Variable MODEL_VARIABLES[] = MODEL_VARIABLE_TABLE;
-const size_t MODEL_N_VARIABLES = sizeof MODEL_VARIABLES / sizeof MODEL_VARIABLES[0];
-const size_t MODEL_STATE_SIZE = sizeof(Model);
-
-#define R(name) inst->real[vr_##name]
-#define I(name) inst->integer[vr_##name]
+MODEL_DEFINITIONS
 
 int model_validate(Instance *inst, char *message, size_t size)
 {

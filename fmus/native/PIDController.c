@@ -11,23 +11,13 @@ typedef struct {
     int saturation;
 } Model;
 
-const char MODEL_NAME[] = MODEL_IDENTIFIER;
-const Variable MODEL_VARIABLES[] = MODEL_VARIABLE_TABLE;
-const size_t MODEL_N_VARIABLES = sizeof MODEL_VARIABLES / sizeof MODEL_VARIABLES[0];
-const size_t MODEL_STATE_SIZE = sizeof(Model);
-
-#define R(name) inst->real[vr_##name]
-#define I(name) inst->integer[vr_##name]
+MODEL_DEFINITIONS
 
 int model_validate(Instance *inst, char *message, size_t size)
 {
-    char a[64], b[64];
-    if (R(u_min) > R(u_max)) {
-        cstr_repr_double(R(u_min), a, sizeof a);
-        cstr_repr_double(R(u_max), b, sizeof b);
-        snprintf(message, size, "parameters u_min = %s > u_max = %s", a, b);
+    char a[64];
+    if (cosim_crossed_limits(R(u_min), R(u_max), message, size))
         return 1;
-    }
     if (R(Tf) < 0.0) {
         cstr_repr_double(R(Tf), a, sizeof a);
         snprintf(message, size, "parameter Tf = %s must be >= 0", a);

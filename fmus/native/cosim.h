@@ -55,6 +55,17 @@ int model_advance(Instance *inst, double t, double h, char *message, size_t size
 /* Release what the model allocated (called before a reset and by fmi2FreeInstance). */
 void model_release(Instance *inst);
 
+/* What every model file defines the same way: its name and variables from config.h, the size of
+ * its Model struct; and accessors of the values by variable name (R(gamma), I(nsub), S(scaling)). */
+#define MODEL_DEFINITIONS                                                                       \
+    const char MODEL_NAME[] = MODEL_IDENTIFIER;                                                 \
+    const Variable MODEL_VARIABLES[] = MODEL_VARIABLE_TABLE;                                    \
+    const size_t MODEL_N_VARIABLES = sizeof MODEL_VARIABLES / sizeof MODEL_VARIABLES[0];        \
+    const size_t MODEL_STATE_SIZE = sizeof(Model);
+#define R(name) inst->real[vr_##name]
+#define I(name) inst->integer[vr_##name]
+#define S(name) inst->string[vr_##name]
+
 /* --- provided by the layer to the model files ------------------------------------------------ */
 /* Record the first reason this instance cannot run, and log it at Error level. */
 void cosim_reject(Instance *inst, const char *message);
@@ -62,5 +73,7 @@ void *cosim_allocate(Instance *inst, size_t count, size_t size);
 void cosim_free(Instance *inst, void *memory);
 /* "state x1 became non-finite (inf)" for the first non-finite of values, or 0. */
 int cosim_non_finite(const char *const *names, const double *values, int n, char *message, size_t size);
+/* "parameters u_min = 5.0 > u_max = 1.0" (return 1) when the actuator limits cross, else 0. */
+int cosim_crossed_limits(double u_min, double u_max, char *message, size_t size);
 
 #endif

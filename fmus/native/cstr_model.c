@@ -33,9 +33,8 @@ static void fail(int *err, int code)
 
 /* Python's math functions: an infinite result of a finite argument overflows, a NaN of a
  * non-NaN argument is a domain error. */
-static double py_exp(double x, int *err)
+static double checked(double r, double x, int *err)
 {
-    double r = exp(x);
     if (isnan(r) && !isnan(x))
         fail(err, CSTR_DOMAIN);
     else if (isinf(r) && isfinite(x))
@@ -43,14 +42,14 @@ static double py_exp(double x, int *err)
     return r;
 }
 
+static double py_exp(double x, int *err)
+{
+    return checked(exp(x), x, err);
+}
+
 static double py_expm1(double x, int *err)
 {
-    double r = expm1(x);
-    if (isnan(r) && !isnan(x))
-        fail(err, CSTR_DOMAIN);
-    else if (isinf(r) && isfinite(x))
-        fail(err, CSTR_RANGE);
-    return r;
+    return checked(expm1(x), x, err);
 }
 
 static double py_trig(double (*f)(double), double x, int *err)

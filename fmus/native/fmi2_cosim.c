@@ -77,6 +77,17 @@ int cosim_non_finite(const char *const *names, const double *values, int n, char
     return 0;
 }
 
+int cosim_crossed_limits(double u_min, double u_max, char *message, size_t size)
+{
+    if (!(u_min > u_max))
+        return 0;
+    char low[64], high[64];
+    cstr_repr_double(u_min, low, sizeof low);
+    cstr_repr_double(u_max, high, sizeof high);
+    snprintf(message, size, "parameters u_min = %s > u_max = %s", low, high);
+    return 1;
+}
+
 /* fmi2Error, logged, unless the call is allowed in the current state. */
 static int not_allowed(Instance *inst, const char *call, unsigned allowed)
 {
