@@ -701,3 +701,32 @@ def test_orchestrator_build_native_says_what_it_built(native_dir, tmp_path, caps
     assert error.count("\n") == 0 and error.startswith("orchestrator build: error: cannot build native FMUs: ")
     assert "linux64: no C compiler `cc` on PATH" in error and "win64: the Python package ziglang is not installed" in error
     assert not (tmp_path / "none").exists()
+
+
+def test_a_tune_and_a_campaign_on_native_fmus_give_the_pythonfmu_results(fmu_dir, native_dir, tmp_path):
+    """The same seeded tune and the same campaign on either folder: the same convergence and the
+    same best J (to 1e-9 relative), the same table of runs."""
+    import csv
+
+    from orchestrator.campaign import CampaignSettings, run_campaign
+    from orchestrator.tune import Progress, TuneSettings, run_tune
+
+    settings = TuneSettings(population=4, iterations=2, stop=5.0, step=0.02, output_interval=0.02, seed=3)
+    tunes = [run_tune(settings, tmp_path / f"tune-{folder.name}", fmu_dir=folder,
+                      progress=Progress(settings, io.StringIO())) for folder in (fmu_dir, native_dir)]
+    python_tune, native_tune = tunes
+    assert native_tune["J"] == pytest.approx(python_tune["J"], rel=1e-9) and math.isfinite(python_tune["J"])
+    assert native_tune["best"] == python_tune["best"]  # the same designs chosen
+    campaign = CampaignSettings(runs=3, stop=3.0)
+    tables = []
+    for folder in (fmu_dir, native_dir):
+        run_campaign(campaign, tmp_path / f"campaign-{folder.name}", fmu_dir=folder, stream=io.StringIO())
+        with open(tmp_path / f"campaign-{folder.name}" / "runs.csv") as f:
+            tables.append([{k: v for k, v in row.items() if k != "wall_time_s"} for row in csv.DictReader(f)])
+    assert len(tables[0]) >= 3 and all(row["status"] == "ok" for row in tables[0])
+    for python_row, native_row in zip(*tables):
+        for key, value in python_row.items():
+            try:
+                assert float(native_row[key]) == pytest.approx(float(value), rel=1e-9, abs=1e-12), key
+            except ValueError:
+                assert native_row[key] == value, key
