@@ -76,5 +76,7 @@ def test_build_and_bench_json(tmp_path):
     assert run.returncode == 0, run.stderr
     report = json.loads(run.stdout)
     for key in ("cosim_us_per_step", "floor_us_per_step", "monolithic_us_per_step", "fresh_load_ms", "reset_ms",
-                "tune_paper_budget_s", "tune_speedup_vs_naive"):
+                "tune_paper_budget_s", "tune_speedup_vs_naive", "native_cosim_us_per_step", "native_floor_us_per_step",
+                "native_fresh_load_ms", "native_reset_ms", "native_speedup"):
         assert report[key] > 0, key
+    assert (tmp_path / "build" / "native" / "CSTRPlant.fmu").is_file()  # the native FMUs, built when missing
