@@ -84,7 +84,8 @@ def run_bench(fmu_dir: Path | None = None, repeats: int = 5, stop: float = 4.0,
 
     if fmu_dir is None:
         fmu_dir = Path("build/fmus")
-    ensure_built(fmu_dir)
+    if not all(native_build.is_native(Path(fmu_dir) / f"{name}.fmu", name) for name in native_build.FMU_NAMES):
+        ensure_built(fmu_dir)  # pythonfmu FMUs; a folder of native FMUs is never overwritten with them
     native_build.ensure_built(native_dir or native_build.DEFAULT_OUT)
     systems = {"": builtin_system("fl", fmu_dir=fmu_dir),
                "native_": builtin_system("fl", fmu_dir=Path(native_dir or native_build.DEFAULT_OUT))}

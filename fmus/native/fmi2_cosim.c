@@ -302,56 +302,56 @@ static const Variable *variable(Instance *inst, fmi2ValueReference vr, VariableT
     return v;
 }
 
+/* fmi2Error, logged, unless the call is allowed now and every vr names a variable of the type. */
+static int bad_access(Instance *inst, const char *call, unsigned allowed, const fmi2ValueReference vr[], size_t nvr,
+                      VariableType type)
+{
+    if (not_allowed(inst, call, allowed))
+        return 1;
+    for (size_t i = 0; i < nvr; i++)
+        if (!variable(inst, vr[i], type, call))
+            return 1;
+    return 0;
+}
+
 fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[])
 {
     Instance *inst = c;
-    if (not_allowed(inst, "fmi2GetReal", ANY_READABLE))
+    if (bad_access(inst, "fmi2GetReal", ANY_READABLE, vr, nvr, TYPE_REAL))
         return fmi2Error;
     fmi2Status status = inst->initializing ? initial_outputs(inst) : fmi2OK;
-    for (size_t i = 0; i < nvr; i++) {
-        if (!variable(inst, vr[i], TYPE_REAL, "fmi2GetReal"))
-            return fmi2Error;
+    for (size_t i = 0; i < nvr; i++)
         value[i] = inst->real[vr[i]];
-    }
     return status;
 }
 
 fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Integer value[])
 {
     Instance *inst = c;
-    if (not_allowed(inst, "fmi2GetInteger", ANY_READABLE))
+    if (bad_access(inst, "fmi2GetInteger", ANY_READABLE, vr, nvr, TYPE_INTEGER))
         return fmi2Error;
-    for (size_t i = 0; i < nvr; i++) {
-        if (!variable(inst, vr[i], TYPE_INTEGER, "fmi2GetInteger"))
-            return fmi2Error;
+    for (size_t i = 0; i < nvr; i++)
         value[i] = inst->integer[vr[i]];
-    }
     return fmi2OK;
 }
 
 fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Boolean value[])
 {
     Instance *inst = c;
-    if (not_allowed(inst, "fmi2GetBoolean", ANY_READABLE))
+    if (bad_access(inst, "fmi2GetBoolean", ANY_READABLE, vr, nvr, TYPE_BOOLEAN))
         return fmi2Error;
-    for (size_t i = 0; i < nvr; i++) {
-        if (!variable(inst, vr[i], TYPE_BOOLEAN, "fmi2GetBoolean"))
-            return fmi2Error;
+    for (size_t i = 0; i < nvr; i++)
         value[i] = inst->integer[vr[i]] ? fmi2True : fmi2False;
-    }
     return fmi2OK;
 }
 
 fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2String value[])
 {
     Instance *inst = c;
-    if (not_allowed(inst, "fmi2GetString", ANY_READABLE))
+    if (bad_access(inst, "fmi2GetString", ANY_READABLE, vr, nvr, TYPE_STRING))
         return fmi2Error;
-    for (size_t i = 0; i < nvr; i++) {
-        if (!variable(inst, vr[i], TYPE_STRING, "fmi2GetString"))
-            return fmi2Error;
+    for (size_t i = 0; i < nvr; i++)
         value[i] = inst->string[vr[i]];
-    }
     return fmi2OK;
 }
 
@@ -390,13 +390,10 @@ fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
 fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Integer value[])
 {
     Instance *inst = c;
-    if (not_allowed(inst, "fmi2SetInteger", ANY_SETTABLE))
+    if (bad_access(inst, "fmi2SetInteger", ANY_SETTABLE, vr, nvr, TYPE_INTEGER))
         return fmi2Error;
-    for (size_t i = 0; i < nvr; i++) {
-        if (!variable(inst, vr[i], TYPE_INTEGER, "fmi2SetInteger"))
-            return fmi2Error;
+    for (size_t i = 0; i < nvr; i++)
         inst->integer[vr[i]] = value[i];
-    }
     inst->params_changed = 1;
     return fmi2OK;
 }
@@ -404,13 +401,10 @@ fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t
 fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Boolean value[])
 {
     Instance *inst = c;
-    if (not_allowed(inst, "fmi2SetBoolean", ANY_SETTABLE))
+    if (bad_access(inst, "fmi2SetBoolean", ANY_SETTABLE, vr, nvr, TYPE_BOOLEAN))
         return fmi2Error;
-    for (size_t i = 0; i < nvr; i++) {
-        if (!variable(inst, vr[i], TYPE_BOOLEAN, "fmi2SetBoolean"))
-            return fmi2Error;
+    for (size_t i = 0; i < nvr; i++)
         inst->integer[vr[i]] = value[i] ? 1 : 0;
-    }
     inst->params_changed = 1;
     return fmi2OK;
 }
@@ -418,11 +412,9 @@ fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t
 fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2String value[])
 {
     Instance *inst = c;
-    if (not_allowed(inst, "fmi2SetString", ANY_SETTABLE))
+    if (bad_access(inst, "fmi2SetString", ANY_SETTABLE, vr, nvr, TYPE_STRING))
         return fmi2Error;
     for (size_t i = 0; i < nvr; i++) {
-        if (!variable(inst, vr[i], TYPE_STRING, "fmi2SetString"))
-            return fmi2Error;
         char *copy = copy_string(inst, value[i] ? value[i] : "");
         if (!copy) {
             log_error(inst, "%s '%s': out of memory", MODEL_NAME, inst->name);
