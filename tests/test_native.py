@@ -640,3 +640,93 @@ def test_a_binary_fmpy_compiles_from_the_shipped_sources_gives_the_same_results(
                 for path in (native_dir / f"{model}.fmu", folder)]
         for name in outputs:
             np.testing.assert_allclose(runs[1][name], runs[0][name], rtol=1e-13, atol=0, err_msg=f"{model}.{name}")
+
+
+# --- the native loop in other FMI tools --------------------------------------------------------
+
+def test_libcosim_runs_the_native_loop_from_export_ssp_like_our_jacobi_master(native_dir, tmp_path):
+    """`orchestrator export-ssp --fmu-dir <native>` in OSP libcosim (a fresh interpreter, as in
+    tests/test_ssp.py): our master's Jacobi samples on the same native FMUs, to 1e-12."""
+    pytest.importorskip("libcosimpy")
+    from test_ssp import _max_difference, _ours, _run_isolated
+
+    from orchestrator.cli import main
+
+    archive = tmp_path / "loop.ssp"
+    assert main(["export-ssp", "--fmu-dir", str(native_dir), "--out", str(archive)]) == 0
+    theirs = _run_isolated("libcosim", archive, 0.001, 5.0, tmp_path)
+    ours = _ours(builtin_system("fl", native_dir), 0.001, 5.0, "jacobi")
+    assert len(theirs["time_ns"]) == 5000 and np.ptp(theirs["plant.y"]) > 1.0
+    difference = _max_difference(theirs, ours)
+    assert max(difference.values()) < 1e-12, difference
+
+
+def test_fmpy_runs_the_native_closed_loop_fmu_from_export_fmu(fmu_dir, native_dir, tmp_path):
+    """`orchestrator export-fmu --fmu-dir <native>` in fmpy: the pythonfmu container's samples to
+    1e-10 (tests/test_container.py pins that container to our master: an exact replay of its
+    coupling, and first-order differences from both master modes)."""
+    from test_container import COMPARED, _container_run
+
+    from orchestrator.cli import main
+
+    stop, runs = 5.0, {}
+    for folder in (fmu_dir, native_dir):
+        path = tmp_path / f"{folder.name}-ClosedLoop.fmu"
+        assert main(["export-fmu", "--fmu-dir", str(folder), "--out", str(path)]) == 0
+        runs[folder] = _container_run(path, stop=stop)
+    for name in COMPARED:
+        assert np.ptp(runs[fmu_dir][name]) > 1e-2, name
+        assert np.max(np.abs(runs[native_dir][name] - runs[fmu_dir][name])) <= 1e-10, name
+
+
+# --- the command ---------------------------------------------------------------------------------
+
+def test_orchestrator_build_native_says_what_it_built(native_dir, tmp_path, capsys, monkeypatch):
+    """One line names the platforms built; with no compiler at all, one line says what is
+    missing and the status is 2."""
+    import functools
+
+    from orchestrator.cli import main
+
+    monkeypatch.setattr(native_build, "build_all", functools.partial(native_build.build_all, names=("Signals",)))
+    assert main(["build", "--native", "--out", str(tmp_path / "one")]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines == [f"built {tmp_path / 'one' / 'Signals.fmu'}", "native FMUs for linux64, win64, darwin64"]
+    assert (tmp_path / "one" / "Signals.fmu").read_bytes() == (native_dir / "Signals.fmu").read_bytes()
+
+    monkeypatch.setenv("PATH", str(tmp_path / "empty"))
+    monkeypatch.setattr(native_build, "zig_command", lambda: None)
+    assert main(["build", "--native", "--out", str(tmp_path / "none")]) == 2
+    error = capsys.readouterr().err.strip()
+    assert error.count("\n") == 0 and error.startswith("orchestrator build: error: cannot build native FMUs: ")
+    assert "linux64: no C compiler `cc` on PATH" in error and "win64: the Python package ziglang is not installed" in error
+    assert not (tmp_path / "none").exists()
+
+
+def test_a_tune_and_a_campaign_on_native_fmus_give_the_pythonfmu_results(fmu_dir, native_dir, tmp_path):
+    """The same seeded tune and the same campaign on either folder: the same convergence and the
+    same best J (to 1e-9 relative), the same table of runs."""
+    import csv
+
+    from orchestrator.campaign import CampaignSettings, run_campaign
+    from orchestrator.tune import Progress, TuneSettings, run_tune
+
+    settings = TuneSettings(population=4, iterations=2, stop=5.0, step=0.02, output_interval=0.02, seed=3)
+    tunes = [run_tune(settings, tmp_path / f"tune-{folder.name}", fmu_dir=folder,
+                      progress=Progress(settings, io.StringIO())) for folder in (fmu_dir, native_dir)]
+    python_tune, native_tune = tunes
+    assert native_tune["J"] == pytest.approx(python_tune["J"], rel=1e-9) and math.isfinite(python_tune["J"])
+    assert native_tune["best"] == python_tune["best"]  # the same designs chosen
+    campaign = CampaignSettings(runs=3, stop=3.0)
+    tables = []
+    for folder in (fmu_dir, native_dir):
+        run_campaign(campaign, tmp_path / f"campaign-{folder.name}", fmu_dir=folder, stream=io.StringIO())
+        with open(tmp_path / f"campaign-{folder.name}" / "runs.csv") as f:
+            tables.append([{k: v for k, v in row.items() if k != "wall_time_s"} for row in csv.DictReader(f)])
+    assert len(tables[0]) >= 3 and all(row["status"] == "ok" for row in tables[0])
+    for python_row, native_row in zip(*tables):
+        for key, value in python_row.items():
+            try:
+                assert float(native_row[key]) == pytest.approx(float(value), rel=1e-9, abs=1e-12), key
+            except ValueError:
+                assert native_row[key] == value, key
