@@ -215,3 +215,35 @@ def test_sensor_noise_has_a_seed_per_run_and_reaches_the_loop(fmu_dir, tmp_path)
     residual = trace["plant.y"] - trace["plant.x2"]
     assert 0.03 < np.std(residual[trace["time"] > 0.5]) < 0.07  # y = x2 + noise of the stated size
     assert quiet["controllers"]["HGO-FL (Table 2)"]["failed"] == 0
+
+
+def _trace(folder, controller, run):
+    return np.genfromtxt(folder / "traces" / controller / f"run{run}.csv", delimiter=",", names=True, deletechars="")
+
+
+def test_any_component_parameter_takes_a_range_and_reaches_its_fmu(fmu_dir, tmp_path):
+    """README: any component.parameter can get a range (observer start, disturbance amplitude)."""
+    ranges = {"plant.Da": (0.06, 0.08), "observer.xhat1_0": (0.0, 0.3), "signals.d_amplitude": (0.1, 0.5)}
+    settings = CampaignSettings(runs=3, stop=1.0, ranges=ranges, controllers=CampaignSettings().controllers[:1])
+    run_campaign(settings, tmp_path / "r", fmu_dir=fmu_dir)
+    with closing(sqlite3.connect(tmp_path / "r" / "campaign.sqlite")) as db:
+        stored = [json.loads(d) for (d,) in db.execute("SELECT draws FROM runs ORDER BY run")]
+    assert stored == draw(settings) and len({d["observer.xhat1_0"] for d in stored}) == 3
+    for run, drawn in enumerate(stored):
+        assert set(drawn) >= set(ranges)
+        trace = _trace(tmp_path / "r", "HGO_FL__Table_2_", run)
+        assert trace["observer.xhat1"][0] == pytest.approx(drawn["observer.xhat1_0"], abs=1e-8)
+    y = [_trace(tmp_path / "r", "HGO_FL__Table_2_", run)["plant.y"] for run in range(3)]
+    assert not np.array_equal(y[0], y[1]) and not np.array_equal(y[1], y[2])
+
+
+def test_every_controller_sees_the_same_sensor_noise_in_a_run(fmu_dir, tmp_path):
+    """README: noise_std gives each run a noise seed of its own, the same for every controller:
+    the sampled noise y - x2 is the same sequence under the FL loop and the PID."""
+    settings = CampaignSettings(runs=2, stop=1.0, noise_std=0.05)
+    run_campaign(settings, tmp_path / "n", fmu_dir=fmu_dir)
+    noise = {(c, run): _trace(tmp_path / "n", c, run) for c in ("HGO_FL__Table_2_", "PID") for run in (0, 1)}
+    noise = {key: t["plant.y"] - t["plant.x2"] for key, t in noise.items()}
+    for run in (0, 1):
+        np.testing.assert_allclose(noise["HGO_FL__Table_2_", run], noise["PID", run], atol=2e-7)  # %.8g traces
+    assert np.std(noise["PID", 0] - noise["PID", 1]) > 0.05  # another run, other noise

@@ -1,6 +1,7 @@
 """The `orchestrator` command as a user runs it: files written, errors one line, exit codes."""
 import csv
 import json
+import re
 import subprocess
 import sys
 
@@ -78,3 +79,45 @@ def test_build_and_bench_json(tmp_path):
     for key in ("cosim_us_per_step", "floor_us_per_step", "monolithic_us_per_step", "fresh_load_ms", "reset_ms",
                 "tune_paper_budget_s", "tune_speedup_vs_naive"):
         assert report[key] > 0, key
+
+
+def test_missing_or_stale_fmus_in_the_default_folder_are_built_first(fmu_dir, tmp_path):
+    """README: without --fmu-dir, FMUs missing or stale in build/fmus are built before the run;
+    the current ones are left as they are."""
+    import shutil
+
+    from fmpy import read_model_description
+
+    build = tmp_path / "build" / "fmus"
+    build.mkdir(parents=True)
+    for name in ("CSTRPlant", "HighGainObserver", "FLController", "PIDController"):
+        shutil.copy(fmu_dir / f"{name}.fmu", build)
+    shutil.copy(fmu_dir / "Signals.fmu", build / "FLController.fmu")  # stale: another FMU's GUID; Signals missing
+    kept = (build / "CSTRPlant.fmu").stat().st_mtime_ns
+    run = orchestrator("simulate", "--stop", "0.1", "--out", "out", cwd=tmp_path)
+    assert run.returncode == 0, run.stderr
+    for name in ("Signals", "FLController"):
+        rebuilt = read_model_description(str(build / f"{name}.fmu"), validate=False)
+        assert rebuilt.guid == read_model_description(str(fmu_dir / f"{name}.fmu"), validate=False).guid, name
+    assert (build / "CSTRPlant.fmu").stat().st_mtime_ns == kept
+
+
+def test_report_command_writes_the_report_again(fmu_dir, tmp_path):
+    """`orchestrator report DIR` rewrites DIR/report.html from the stored campaign; a folder
+    without a campaign is one line and exit 2."""
+    (tmp_path / "c.toml").write_text("[campaign]\nruns = 2\nstop = 1.0\n")
+    campaign = orchestrator("campaign", "--config", "c.toml", "--fmu-dir", str(fmu_dir), "--workers", "1",
+                            "--out", "c", cwd=tmp_path)
+    assert campaign.returncode == 0, campaign.stderr
+    first = (tmp_path / "c" / "report.html").read_text()
+    (tmp_path / "c" / "report.html").unlink()
+    report = orchestrator("report", "c", cwd=tmp_path)
+    assert report.returncode == 0 and "report.html" in report.stdout, report.stderr
+    again = (tmp_path / "c" / "report.html").read_text()
+    def undated(page):
+        return re.sub(r"\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d", "", page)
+
+    assert undated(again) == undated(first) and "HGO-FL (Table 2)" in again and "PID" in again
+    missing = orchestrator("report", "nowhere", cwd=tmp_path)
+    assert missing.returncode == 2 and "nowhere" in missing.stderr and "campaign.sqlite" in missing.stderr
+    assert len(missing.stderr.strip().splitlines()) == 1

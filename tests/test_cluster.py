@@ -202,6 +202,16 @@ def test_a_worker_with_two_threads_stores_the_rows_of_the_local_engine(fmu_dir, 
     _assert_same_rows(got, want, "one Dask worker with two threads vs serial local engine")
 
 
+def test_dask_batches_hold_two_runs_by_default(cluster, fmu_dir, tmp_path):
+    """README: through a cluster the runs go in batches of 2 (one task per batch)."""
+    settings = CampaignSettings(runs=4, stop=1.0)  # 8 runs, batch left at its default
+    with get_task_stream(client=cluster.client) as stream:
+        run_campaign(settings, tmp_path / "dask", fmu_dir=fmu_dir, scheduler=cluster.address, stream=io.StringIO())
+    batches = [t for t in stream.data if str(t["key"]).startswith("run_batch")]
+    assert len(batches) == 4, [t["key"] for t in stream.data]
+    assert len(_rows(tmp_path / "dask" / "campaign.sqlite")) == 8
+
+
 # This test leaves the module's cluster with one worker: keep it the last one of the module.
 def test_campaign_survives_a_worker_killed_for_good_mid_campaign(cluster, fmu_dir, tmp_path):
     """SIGKILL one worker's whole process group (nanny and worker): it is really gone, nothing

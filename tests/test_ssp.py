@@ -288,6 +288,21 @@ def test_a_hand_written_ssp_runs_with_its_parameters(fmu_dir, tmp_path):
     (lambda e: {**e, "SystemStructure.ssd": e["SystemStructure.ssd"].replace(
         b'endConnector="yr" />', b'endConnector="yr"><ssc:LinearTransformation factor="2"/></ssd:Connection>', 1)},
      ["signals.yr -> controller.yr", "transformations"]),
+    (lambda e: {**e, "SystemStructure.ssd": e["SystemStructure.ssd"].replace(
+        b"<ssd:Elements>", b'<ssd:Elements><ssd:System name="inner" />', 1)},
+     ["element 'inner' is a System", "only a flat system"]),
+    (lambda e: {**e, "SystemStructure.ssd": e["SystemStructure.ssd"].replace(
+        b"<ssd:Elements>", b'<ssd:Elements><ssd:SignalDictionaryReference name="bus" dictionary="signals" />', 1)},
+     ["element 'bus' is a SignalDictionaryReference"]),
+    (lambda e: {**e, "SystemStructure.ssd": e["SystemStructure.ssd"].replace(
+        b"</ssd:Connections>", b'</ssd:Connections><ssd:SignalDictionaries><ssd:SignalDictionary name="signals" />'
+                               b'</ssd:SignalDictionaries>', 1)},
+     ["signal dictionaries are not supported"]),
+    (lambda e: {**e, "SystemStructure.ssd": e["SystemStructure.ssd"].replace(
+        b'source="resources/signals.ssv" />',
+        b'source="resources/signals.ssv"><ssd:ParameterMapping source="resources/signals.ssm" /></ssd:ParameterBinding>',
+        1)},
+     ["component signals", "parameter mappings are not supported"]),
 ])
 def test_bad_archives_are_refused_naming_the_problem(archive, tmp_path, change, words):
     entries = {info.filename: zipfile.ZipFile(archive).read(info) for info in zipfile.ZipFile(archive).infolist()}

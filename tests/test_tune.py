@@ -267,3 +267,25 @@ def test_J_matches_an_independent_naive_master(fmu_dir):
         suite = objective.evaluate(TABLE2).J
     assert naive_evaluate(spec, TABLE2) == pytest.approx(suite, rel=1e-12)
 
+
+def test_robust_mean_and_fixed_from_a_config(fmu_dir, tmp_path):
+    """README's [tune] table: robust = "mean" over the given scenarios, with `fixed` parameters
+    set in every run: J is the mean of the scenarios' weighted terms from plain co-simulations."""
+    (tmp_path / "t.toml").write_text(
+        '[tune]\nrobust = "mean"\nstop = 5.0\nstep = 0.02\noutput_interval = 0.02\n'
+        'scenarios = [{Da = 0.06, b = 7.5, gamma = 18.0}, {Da = 0.08, b = 8.5, gamma = 22.0}]\n'
+        'fixed = {"observer.scaling" = "khalil"}\n')
+    settings = TuneSettings.from_toml(tmp_path / "t.toml")
+    spec = objective_spec(settings, fmu_dir)
+    with Objective(spec) as o:
+        J = o.evaluate(TABLE2).J
+        gains = {spec.gains[n]: v for n, v in zip(GAINS["fl"], TABLE2)}
+        scores = {}
+        for scaling in ("khalil", "paper"):
+            runs = [o.cosim.run({**gains, "observer.scaling": scaling, "plant.Da": s["Da"], "plant.b": s["b"],
+                                 "plant.gamma": s["gamma"]}, spec.experiment) for s in settings.scenarios]
+            scores[scaling] = [sum(settings.weights[t] * cost_terms(r.samples)[t] for t in settings.weights)
+                               for r in runs]
+    assert J == pytest.approx(np.mean(scores["khalil"]), rel=1e-12)
+    assert abs(J - np.mean(scores["paper"])) > 1e-3 * J  # the fixed scaling took effect
+    assert scores["khalil"][0] != scores["khalil"][1]
