@@ -139,7 +139,10 @@ def run_fmus(fmu_dir, controller, h, stop, parameters):
 # one RK4 step per communication step (h = 0.01, its poles near -1 to -10: error of order
 # (10 h)^4 / 120, 1e-8); the observer is set to 100 RK4 substeps (|fast pole| x substep = 0.2, its
 # automatic ETDRK4 step is checked against the continuous loop below). Measured: 3e-7 on x2 and
-# xhat2 (values near 4), 1.2e-6 on u (near 40), so 8e-8 relative to each column's size.
+# xhat2 (values near 4), 1.2e-6 on u (near 40), so 8e-8 relative to each column's size. (The
+# automatic ETDRK4 step against this reference, Table 2: 1.9e-3 on xhat2 at h = 0.01, 4.8e-5 at
+# 0.002, 4.0e-6 at 0.001, from the start-up transient, where the reaction term follows the fast
+# pole within a step.)
 SAMPLED_BOUND = 1e-6
 
 
@@ -148,6 +151,8 @@ SAMPLED_BOUND = 1e-6
     ("khalil", dict(epsilon=0.2, L1=10.0, L2=199.82, k_e=5.7)),
 ])
 def test_fl_loop_is_the_sampled_data_loop_of_the_paper_equations(fmu_dir, scaling, design):
+    """Plant, observer (gains by the named scaling) and FL law, all five columns, against the
+    reference; and the other scaling's formula is far off, so the check tells them apart."""
     h, stop = 0.01, 0.6
     reference = sampled_fl_loop(h, round(stop / h), scaling=scaling, **design)
     result = run_fmus(fmu_dir, "fl", h, stop, {"observer.scaling": scaling, "observer.nsub": 100,
@@ -157,7 +162,6 @@ def test_fl_loop_is_the_sampled_data_loop_of_the_paper_equations(fmu_dir, scalin
         scale = max(1.0, float(np.max(np.abs(reference[:, column]))))
         error = np.max(np.abs(result[name] - reference[:, column])) / scale
         assert error < SAMPLED_BOUND, (name, error)
-    # The check tells the scalings apart: the other formula's loop is far off.
     other = sampled_fl_loop(h, 20, scaling="paper" if scaling == "khalil" else "khalil", **design)
     assert np.max(np.abs(result["observer.xhat1"][:21] - other[:, 3])) > 1e3 * SAMPLED_BOUND
 

@@ -118,6 +118,47 @@ def test_inputs_are_connected_before_the_fmus_leave_initialization(fmu_dir):
     assert result["controller.u"][0] == 6.0 * (4.0 - 0.5)  # a kick would add Kd*e/Tf = 17.5
 
 
+def test_a_bad_value_is_logged_at_error_level_naming_component_variable_and_time(fmu_dir):
+    """README: bad values are logged at Error level (fmi2Error = 3) and the next fmi2DoStep
+    refuses with a message naming the component, the variable and the time.
+
+    Its own CoSimulation: an FMU of `paper` logging after another CoSimulation was freed
+    crashes the process (fmpy's logger proxy; see the report of branch tests)."""
+    system = builtin_system("fl", fmu_dir=fmu_dir)
+    with CoSimulation(system) as cosim:
+        result = cosim.run({"observer.epsilon": -1.0}, experiment=replace(system.experiment, stop=0.1))
+        logged = list(cosim.components["observer"].messages)
+    assert not result.ok and result.failure_component == "observer"
+    errors = [message for status, message in logged if status == 3]
+    assert errors and all(status in (0, 3) for status, _ in logged), logged
+    assert any("epsilon = -1.0" in m for m in errors), errors
+    assert any("HighGainObserver 'observer' refuses the step at t = 0" in m for m in errors), errors
+
+
+def test_one_set_dostep_and_get_per_component_per_step(fmu_dir):
+    """README: the hot loop makes one fmi2SetReal (components with inputs), one fmi2DoStep and
+    one fmi2GetReal per component per step; initialization adds one set per component with
+    inputs and three gets per component. Counted on the real FMUs' ctypes functions."""
+    calls = {"set": 0, "step": 0, "get": 0}
+
+    def counting(function, kind):
+        def call(*args):
+            calls[kind] += 1
+            return function(*args)
+        return call
+
+    system = builtin_system("fl", fmu_dir=fmu_dir)
+    with CoSimulation(system) as cosim:
+        for component in cosim.components.values():
+            component.c_set_real = counting(component.c_set_real, "set")
+            component.c_do_step = counting(component.c_do_step, "step")
+            component.c_get_real = counting(component.c_get_real, "get")
+        n = 250
+        assert cosim.run(experiment=replace(system.experiment, stop=n * system.experiment.step)).ok
+    with_inputs = 3  # controller, plant, observer; the signals have none
+    assert calls == {"set": (n + 1) * with_inputs, "step": n * 4, "get": n * 4 + 3 * 4}
+
+
 def _system(fmu_dir, connections, components=None, parameters=None):
     components = components or {"signals": "Signals", "controller": "FLController", "plant": "CSTRPlant",
                                 "observer": "HighGainObserver"}
@@ -227,38 +268,3 @@ def test_an_unconnected_input_without_start_value_is_refused(fmu_dir, tmp_path):
     with CoSimulation(_system(fmu_dir, [*loop, "signals.dyr -> controller.dyr"], components=components)) as cosim:
         assert cosim.run().ok
 
-
-def test_a_bad_value_is_logged_at_error_level_naming_component_variable_and_time(paper):
-    """README: bad values are logged at Error level (fmi2Error = 3) and the next fmi2DoStep
-    refuses with a message naming the component, the variable and the time."""
-    result = paper.run({"observer.epsilon": -1.0}, experiment=replace(paper.system.experiment, stop=0.1))
-    assert not result.ok and result.failure_component == "observer"
-    logged = paper.components["observer"].messages
-    errors = [message for status, message in logged if status == 3]
-    assert errors and all(status in (0, 3) for status, _ in logged), logged
-    assert any("epsilon = -1.0" in m for m in errors), errors
-    assert any("HighGainObserver 'observer' refuses the step at t = 0" in m for m in errors), errors
-
-
-def test_one_set_dostep_and_get_per_component_per_step(fmu_dir):
-    """README: the hot loop makes one fmi2SetReal (components with inputs), one fmi2DoStep and
-    one fmi2GetReal per component per step; initialization adds one set per component with
-    inputs and three gets per component. Counted on the real FMUs' ctypes functions."""
-    calls = {"set": 0, "step": 0, "get": 0}
-
-    def counting(function, kind):
-        def call(*args):
-            calls[kind] += 1
-            return function(*args)
-        return call
-
-    system = builtin_system("fl", fmu_dir=fmu_dir)
-    with CoSimulation(system) as cosim:
-        for component in cosim.components.values():
-            component.c_set_real = counting(component.c_set_real, "set")
-            component.c_do_step = counting(component.c_do_step, "step")
-            component.c_get_real = counting(component.c_get_real, "get")
-        n = 250
-        assert cosim.run(experiment=replace(system.experiment, stop=n * system.experiment.step)).ok
-    with_inputs = 3  # controller, plant, observer; the signals have none
-    assert calls == {"set": (n + 1) * with_inputs, "step": n * 4, "get": n * 4 + 3 * 4}
