@@ -105,6 +105,7 @@ class Component:
         except Exception:
             pass
         self.fmu.fmi2FreeInstance(self.fmu.component)
+        _MESSAGES.pop(self.callbacks.componentEnvironment, None)
 
 
 def _check_archive(name: str, path: Path) -> list[str]:
@@ -135,12 +136,29 @@ def _check_archive(name: str, path: Path) -> list[str]:
     return entries
 
 
-def _callbacks(messages: list) -> fmi2CallbackFunctions:
-    def log(env, instance, status, category, message):
+# fmpy's logger proxy (addLoggerProxy) keeps one process-wide logger, the latest it was given, and
+# hands every FMU's messages to it. So there is one logger for the process, never freed, and each
+# component's callbacks carry a componentEnvironment key that routes its messages to its own list.
+# (A logger per component sent every message to the newest component, and crashed the process
+# once that component's CoSimulation was freed.)
+_MESSAGES: dict[int, list] = {}
+
+
+def _log(env, instance, status, category, message) -> None:
+    messages = _MESSAGES.get(env or 0)
+    if messages is not None:
         messages.append((status, message.decode("utf-8", "replace") if message else ""))
 
+
+_LOGGER = fmi2CallbackLoggerTYPE(_log)
+
+
+def _callbacks(messages: list) -> fmi2CallbackFunctions:
+    key = max(_MESSAGES, default=0) + 1
+    _MESSAGES[key] = messages
     callbacks = fmi2CallbackFunctions()
-    callbacks.logger = fmi2CallbackLoggerTYPE(log)
+    callbacks.logger = _LOGGER
+    callbacks.componentEnvironment = key
     callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
     callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
     addLoggerProxy(ctypes.byref(callbacks))  # formats the variadic FMI message for Python

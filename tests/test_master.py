@@ -120,10 +120,7 @@ def test_inputs_are_connected_before_the_fmus_leave_initialization(fmu_dir):
 
 def test_a_bad_value_is_logged_at_error_level_naming_component_variable_and_time(fmu_dir):
     """README: bad values are logged at Error level (fmi2Error = 3) and the next fmi2DoStep
-    refuses with a message naming the component, the variable and the time.
-
-    Its own CoSimulation: an FMU of `paper` logging after another CoSimulation was freed
-    crashes the process (fmpy's logger proxy; see the report of branch tests)."""
+    refuses with a message naming the component, the variable and the time."""
     system = builtin_system("fl", fmu_dir=fmu_dir)
     with CoSimulation(system) as cosim:
         result = cosim.run({"observer.epsilon": -1.0}, experiment=replace(system.experiment, stop=0.1))
@@ -158,6 +155,23 @@ def test_one_set_dostep_and_get_per_component_per_step(fmu_dir):
     with_inputs = 3  # controller, plant, observer; the signals have none
     assert calls == {"set": (n + 1) * with_inputs, "step": n * 4, "get": n * 4 + 3 * 4}
 
+
+
+def test_messages_reach_their_component_after_another_cosimulation_is_freed(paper, fmu_dir):
+    """fmpy's logger proxy keeps one logger per process: an FMU of `paper` that logs after
+    another CoSimulation was freed once crashed the process, and every message went to the
+    newest component. Each message lands in its own component's list."""
+    import gc
+
+    with CoSimulation(builtin_system("pid", fmu_dir=fmu_dir)) as other:
+        assert other.run(experiment=replace(other.system.experiment, stop=0.01)).ok
+    del other
+    gc.collect()
+    result = paper.run({"plant.nsub": 0}, experiment=replace(paper.system.experiment, stop=0.1))
+    assert result.failure_component == "plant" and "nsub = 0" in result.message, result.message
+    assert any("nsub = 0" in m for _, m in paper.components["plant"].messages)
+    assert not any("nsub = 0" in m for c in ("signals", "controller", "observer")
+                   for _, m in paper.components[c].messages)
 
 def _system(fmu_dir, connections, components=None, parameters=None):
     components = components or {"signals": "Signals", "controller": "FLController", "plant": "CSTRPlant",
