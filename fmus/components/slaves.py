@@ -174,8 +174,8 @@ class CstrComponent(Fmi2Slave):
     def error(self, message):
         """Log at Error level: to the host's logger whether or not debug logging is on, where
         it can be reached (see _HostLogger), else through pythonfmu (debug logging only)."""
-        if self.host_logger is None:
-            self.log(message, Fmi2Status.error)
+        if self.host_logger is None:  # pythonfmu passes the text as the printf format: double a literal %
+            self.log(message.replace("%", "%%"), Fmi2Status.error)
             return
         _, function, environment = self.host_logger
         # The host formats the message as printf does: a literal % must be doubled.

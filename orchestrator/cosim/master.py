@@ -155,6 +155,7 @@ class Component:
         with contextlib.suppress(Exception):  # an instance that failed may refuse to terminate
             self.fmu.terminate()
         self.fmu.fmi2FreeInstance(self.fmu.component)
+        _MESSAGES.pop(self.callbacks.key, None)
 
 
 def _check_archive(name: str, path: Path) -> list[str]:
@@ -193,31 +194,46 @@ class _LoggerTarget(ctypes.Structure):
 _FormattedLogger = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p,
                                     ctypes.c_char_p)
 
+# One logger for the process, never freed, and a key per instance (its componentEnvironment) that
+# routes the instance's messages to its own list. Not fmpy's addLoggerProxy: that proxy keeps one
+# process-wide Python logger, the latest registered by anyone (fmpy.simulate_fmu in the same
+# process too), so a plant's messages landed in the observer's list, and a logger freed with its
+# CoSimulation crashed the process when another instance logged.
+_MESSAGES: dict[int, list] = {}
+_TARGETS: dict[int, _LoggerTarget] = {}  # kept for the life of the process: an FMU holds their address
 
-def _callbacks(messages: list) -> fmi2CallbackFunctions:
-    """FMI callbacks whose logger appends (status, message) to this instance's list.
 
-    Not fmpy's addLoggerProxy: its native proxy forwards every instance's messages to one
-    process-wide logger, the last one registered, so a plant's messages landed in the
-    observer's list (the observer is loaded last). With the compiled core, the logger is its
-    proxy, which formats the printf-style message with its arguments and calls this instance's
-    own ctypes logger through the instance's componentEnvironment. Without it, the logger reads
-    the fixed arguments only: the format, which for pythonfmu FMUs is the message itself.
-    """
-    def log(env, instance, status, category, message):
+def _log(env, instance, status, category, message) -> None:
+    messages = _MESSAGES.get(env or 0)
+    if messages is not None:
         messages.append((status, message.decode("utf-8", "replace") if message else ""))
 
+
+_LOGGER = fmi2CallbackLoggerTYPE(_log)  # without the compiled core: the printf format alone
+_FORMATTED = _FormattedLogger(_log)  # the compiled proxy's target: the formatted message
+
+
+def _callbacks(messages: list) -> fmi2CallbackFunctions:
+    """FMI callbacks whose logger appends (status, message) to `messages`.
+
+    With the compiled core the logger is its proxy, which formats the printf-style message with
+    its arguments (a native FMU logs "%s" and its text) and calls the process's logger with this
+    instance's key. Without it the logger reads the fixed arguments only: the format, which for
+    pythonfmu FMUs is the message itself (pythonfmu passes its text with no arguments).
+    """
+    key = max(_MESSAGES, default=0) + 1
+    _MESSAGES[key] = messages
     callbacks = fmi2CallbackFunctions()
     callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
     callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
     if _stepper is None:
-        callbacks.logger = fmi2CallbackLoggerTYPE(log)
-        return callbacks
-    formatted = _FormattedLogger(log)
-    target = _LoggerTarget(ctypes.cast(formatted, ctypes.c_void_p), None)
-    callbacks.logger = ctypes.cast(ctypes.c_void_p(_stepper.logger_proxy_address()), fmi2CallbackLoggerTYPE)
-    callbacks.componentEnvironment = ctypes.addressof(target)
-    callbacks._keep = (formatted, target)  # alive as long as the instance that holds the callbacks
+        callbacks.logger = _LOGGER
+        callbacks.componentEnvironment = key
+    else:
+        _TARGETS[key] = target = _LoggerTarget(ctypes.cast(_FORMATTED, ctypes.c_void_p), key)
+        callbacks.logger = ctypes.cast(ctypes.c_void_p(_stepper.logger_proxy_address()), fmi2CallbackLoggerTYPE)
+        callbacks.componentEnvironment = ctypes.addressof(target)
+    callbacks.key = key  # type: ignore[attr-defined]  # which list Component.free unregisters
     return callbacks
 
 
