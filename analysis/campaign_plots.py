@@ -3,6 +3,7 @@
 Every function takes plain data (dicts of numpy arrays keyed by controller name, in display
 order), writes one PNG and returns its path; `analysis.report` decides what to draw.
 """
+
 from __future__ import annotations
 
 import csv
@@ -23,10 +24,20 @@ Trace = dict[str, np.ndarray]  # column name -> samples, as read from a traces/<
 
 LATE = 2.0  # s: the "after the transient" window of the *_after_2s metrics
 LABELS = {
-    "rmse": "RMSE", "mae": "MAE", "max_abs_e": "max |e|", "rmse_after_2s": "RMSE (t ≥ 2 s)",
-    "max_abs_e_after_2s": "max |e| (t ≥ 2 s)", "iae": "IAE", "ise": "ISE", "itae": "ITAE",
-    "overshoot": "overshoot", "settling_time": "settling time [s]", "control_energy": "∫u² dt",
-    "peak_abs_u": "peak |u|", "estimation_error": "∫‖x − x̂‖ dt", "wall_time_s": "wall time per run [s]",
+    "rmse": "RMSE",
+    "mae": "MAE",
+    "max_abs_e": "max |e|",
+    "rmse_after_2s": "RMSE (t ≥ 2 s)",
+    "max_abs_e_after_2s": "max |e| (t ≥ 2 s)",
+    "iae": "IAE",
+    "ise": "ISE",
+    "itae": "ITAE",
+    "overshoot": "overshoot",
+    "settling_time": "settling time [s]",
+    "control_energy": "∫u² dt",
+    "peak_abs_u": "peak |u|",
+    "estimation_error": "∫‖x − x̂‖ dt",
+    "wall_time_s": "wall time per run [s]",
     "failed_share": "failed share",
 }
 
@@ -95,8 +106,9 @@ def plot_tracking(name: str, median: Trace, traces: Sequence[Trace], color, path
     late = t >= LATE
     for col, mask in enumerate((np.ones_like(t, dtype=bool), late)):
         top, bottom = axes[0, col], axes[1, col]
-        top.fill_between(t[mask], *_envelope(y, mask), color=color, alpha=0.25, lw=0,
-                         label=f"envelope of {len(traces)} runs")
+        top.fill_between(
+            t[mask], *_envelope(y, mask), color=color, alpha=0.25, lw=0, label=f"envelope of {len(traces)} runs"
+        )
         bottom.fill_between(t[mask], *_envelope(e, mask), color=color, alpha=0.25, lw=0)
         top.plot(t[mask], median["signals.yr"][mask], "k--", lw=1.2, label="reference yr")
         top.plot(t[mask], median["plant.y"][mask], color=color, lw=1.5, label="median run y")
@@ -136,15 +148,19 @@ def plot_tracking_overlay(medians: Mapping[str, Trace], palette: Mapping[str, tu
     return _save(fig, path)
 
 
-def plot_error_statistics(stats: Mapping[str, Mapping[str, Mapping[str, float]]], palette: Mapping[str, tuple],
-                          path: Path, band: Mapping[str, tuple[float, float]],
-                          metrics: Sequence[str] = ("rmse", "mae", "max_abs_e", "rmse_after_2s",
-                                                    "max_abs_e_after_2s")) -> Path:
+def plot_error_statistics(
+    stats: Mapping[str, Mapping[str, Mapping[str, float]]],
+    palette: Mapping[str, tuple],
+    path: Path,
+    band: Mapping[str, tuple[float, float]],
+    metrics: Sequence[str] = ("rmse", "mae", "max_abs_e", "rmse_after_2s", "max_abs_e_after_2s"),
+) -> Path:
     """Fig. 12: per metric, the mean over the ok runs of each controller (error bars p5-p95),
     each on its own scale, against the paper's reported range (grey band; band[metric])."""
     names = list(stats)
-    fig, axes = plt.subplots(1, len(metrics), figsize=(2.2 * len(metrics) + 0.45 * len(metrics) * len(names), 4.2),
-                             squeeze=False)
+    fig, axes = plt.subplots(
+        1, len(metrics), figsize=(2.2 * len(metrics) + 0.45 * len(metrics) * len(names), 4.2), squeeze=False
+    )
     x = np.arange(len(names))
     for ax, metric in zip(axes[0], metrics, strict=True):
         s = [stats[n].get(metric, {}) for n in names]
@@ -154,8 +170,9 @@ def plot_error_statistics(stats: Mapping[str, Mapping[str, Mapping[str, float]]]
         ax.bar(x, mean, 0.7, yerr=[low, high], capsize=4, color=[palette[n] for n in names], error_kw={"lw": 1})
         if metric in band:
             ax.axhspan(*band[metric], color="0.3", alpha=0.18, lw=0, label="paper's reported range")
-        ax.set_xticks(x, names, rotation=30 if len(names) > 2 else 0, ha="right" if len(names) > 2 else "center",
-                      fontsize=8)
+        ax.set_xticks(
+            x, names, rotation=30 if len(names) > 2 else 0, ha="right" if len(names) > 2 else "center", fontsize=8
+        )
         ax.set_title(label(metric), fontsize=10)
     axes[0, 0].set_ylabel("mean over the ok runs (bars: p5-p95)")
     axes[0, 0].legend(fontsize=8, loc="lower right")
@@ -170,11 +187,13 @@ def _boxes(ax, values: Mapping[str, np.ndarray], palette: Mapping[str, tuple]) -
     names = [n for n, v in values.items() if np.size(v)]
     positions = np.arange(1, len(names) + 1)
     if names:
-        ax.boxplot([values[n] for n in names], positions=positions, widths=0.6, showfliers=False,
-                   medianprops={"color": "k"})
+        ax.boxplot(
+            [values[n] for n in names], positions=positions, widths=0.6, showfliers=False, medianprops={"color": "k"}
+        )
         for p, n in zip(positions, names, strict=True):
-            ax.plot(p + rng.uniform(-0.18, 0.18, np.size(values[n])), values[n], "o", ms=3.5,
-                    color=palette[n], alpha=0.75)
+            ax.plot(
+                p + rng.uniform(-0.18, 0.18, np.size(values[n])), values[n], "o", ms=3.5, color=palette[n], alpha=0.75
+            )
     ax.set_xticks(positions, names, rotation=20 if len(names) > 3 else 0, ha="right" if len(names) > 3 else "center")
     ax.set_xlim(0.4, max(len(names), 1) + 0.6)
     every = np.concatenate([np.ravel(values[n]) for n in names]) if names else np.array([])
@@ -195,8 +214,9 @@ def plot_wall_time(wall: Mapping[str, np.ndarray], palette: Mapping[str, tuple],
     return _save(fig, path)
 
 
-def plot_metric_boxes(values: Mapping[str, Mapping[str, np.ndarray]], palette: Mapping[str, tuple],
-                      path: Path, ncols: int = 4) -> Path:
+def plot_metric_boxes(
+    values: Mapping[str, Mapping[str, np.ndarray]], palette: Mapping[str, tuple], path: Path, ncols: int = 4
+) -> Path:
     """Spread of each metric over the draws: one box plot per metric, one box per controller.
 
     values: metric -> controller -> values of the ok runs."""
@@ -208,20 +228,25 @@ def plot_metric_boxes(values: Mapping[str, Mapping[str, np.ndarray]], palette: M
         _boxes(ax, values[metric], palette)
         ax.set_title(label(metric), fontsize=10)
         ax.tick_params(labelsize=8)
-    for ax in axes.ravel()[len(metrics):]:
+    for ax in axes.ravel()[len(metrics) :]:
         ax.set_visible(False)
     _finish_axes(axes)
     fig.suptitle("Spread of each metric over the draws (ok runs)")
     return _save(fig, path)
 
 
-def plot_sensitivity(metric: str, parameters: Sequence[str], draws: Mapping[str, Mapping[str, np.ndarray]],
-                     values: Mapping[str, np.ndarray], palette: Mapping[str, tuple], path: Path) -> Path:
+def plot_sensitivity(
+    metric: str,
+    parameters: Sequence[str],
+    draws: Mapping[str, Mapping[str, np.ndarray]],
+    values: Mapping[str, np.ndarray],
+    palette: Mapping[str, tuple],
+    path: Path,
+) -> Path:
     """metric against each drawn parameter, one dot per ok run, coloured by controller.
 
     draws: controller -> parameter -> drawn values (aligned with values[controller])."""
-    fig, axes = plt.subplots(1, len(parameters), figsize=(3.6 * len(parameters) + 1, 3.6), squeeze=False,
-                             sharey=True)
+    fig, axes = plt.subplots(1, len(parameters), figsize=(3.6 * len(parameters) + 1, 3.6), squeeze=False, sharey=True)
     for ax, p in zip(axes[0], parameters, strict=True):
         for name, v in values.items():
             ax.plot(draws[name][p], v, "o", ms=4, alpha=0.75, color=palette[name], label=name)
@@ -243,8 +268,13 @@ def unique_lowest(values: np.ndarray, rtol: float = 1e-9) -> int | None:
     return int(best) if ties.sum() == 1 else None
 
 
-def plot_dashboard(stats: Mapping[str, Mapping[str, Mapping[str, float]]], failed_share: Mapping[str, float],
-                   metrics: Sequence[str], palette: Mapping[str, tuple], path: Path) -> Path:
+def plot_dashboard(
+    stats: Mapping[str, Mapping[str, Mapping[str, float]]],
+    failed_share: Mapping[str, float],
+    metrics: Sequence[str],
+    palette: Mapping[str, tuple],
+    path: Path,
+) -> Path:
     """Fig. 14: one horizontal bar chart per key metric (mean over the ok runs) plus the failed
     share; lower is better everywhere; a bar lower than every other is outlined, a tie is not."""
     panels = [(m, {n: stats[n].get(m, {}).get("mean", np.nan) for n in stats}) for m in metrics]
@@ -263,13 +293,19 @@ def plot_dashboard(stats: Mapping[str, Mapping[str, Mapping[str, float]]], faile
             ax.set_xlim(0.0, 1.0)
         for bar, value in zip(bars, v, strict=True):
             text = f"{value:.3g}" if np.isfinite(value) else "n/a"
-            ax.annotate(text, (bar.get_width(), bar.get_y() + bar.get_height() / 2), xytext=(3, 0),
-                        textcoords="offset points", va="center", fontsize=8)
+            ax.annotate(
+                text,
+                (bar.get_width(), bar.get_y() + bar.get_height() / 2),
+                xytext=(3, 0),
+                textcoords="offset points",
+                va="center",
+                fontsize=8,
+            )
         ax.set_title(label(metric), fontsize=10)
         ax.invert_yaxis()
         ax.margins(x=0.25)
         ax.tick_params(labelsize=8)
-    for ax in axes.ravel()[len(panels):]:
+    for ax in axes.ravel()[len(panels) :]:
         ax.set_visible(False)
     _finish_axes(axes)
     fig.suptitle("Summary dashboard: mean over the ok runs (outlined: lower than every other)")

@@ -3,6 +3,7 @@
 e = yr - y on the measured output (docs/model.md); integrals by the trapezoidal rule over the
 recorded samples, so they are as accurate as the output interval allows.
 """
+
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
@@ -49,26 +50,27 @@ def tracking_metrics(samples, after: float = 2.0) -> TrackingMetrics:
     late = t >= after
     names = samples.dtype.names
     if all(n in names for n in ("plant.x1", "plant.x2", "observer.xhat1", "observer.xhat2")):
-        distance = np.hypot(samples["plant.x1"] - samples["observer.xhat1"],
-                            samples["plant.x2"] - samples["observer.xhat2"])
+        distance = np.hypot(
+            samples["plant.x1"] - samples["observer.xhat1"], samples["plant.x2"] - samples["observer.xhat2"]
+        )
     else:
         distance = np.full_like(t, np.nan)
     return TrackingMetrics(
-        rmse=float(np.sqrt(np.mean(e ** 2))),
+        rmse=float(np.sqrt(np.mean(e**2))),
         mae=float(np.mean(np.abs(e))),
         max_abs_e=float(np.max(np.abs(e))),
         rmse_after_2s=float(np.sqrt(np.mean(e[late] ** 2))) if late.any() else float("nan"),
         mae_after_2s=float(np.mean(np.abs(e[late]))) if late.any() else float("nan"),
         max_abs_e_after_2s=float(np.max(np.abs(e[late]))) if late.any() else float("nan"),
         iae=float(np.trapezoid(np.abs(e), t)),
-        ise=float(np.trapezoid(e ** 2, t)),
+        ise=float(np.trapezoid(e**2, t)),
         itae=float(np.trapezoid(t * np.abs(e), t)),
         overshoot=overshoot(t, samples["signals.yr"], samples["plant.y"]),
         settling_time=settling_time(t, samples["signals.yr"], samples["plant.y"]),
-        control_energy=float(np.trapezoid(u ** 2, t)),
+        control_energy=float(np.trapezoid(u**2, t)),
         peak_abs_u=float(np.max(np.abs(u))),
         estimation_error=float(np.trapezoid(distance, t)),
-        estimation_rmse=float(np.sqrt(np.mean(distance ** 2))),
+        estimation_rmse=float(np.sqrt(np.mean(distance**2))),
     )
 
 
@@ -77,7 +79,7 @@ def overshoot(t: np.ndarray, yr: np.ndarray, y: np.ndarray) -> float:
     reached = np.flatnonzero(y >= yr)
     if reached.size == 0:
         return 0.0
-    return float(max(0.0, np.max((y - yr)[reached[0]:])))
+    return float(max(0.0, np.max((y - yr)[reached[0] :])))
 
 
 def settling_time(t: np.ndarray, yr: np.ndarray, y: np.ndarray, band: float = SETTLING_BAND) -> float:

@@ -3,6 +3,7 @@
 The model is dimensionless (states, u, y and d carry unit "1"); time is in seconds, as the
 FMUs declare it. The tracking figure adds the error after the start-up transient on a scale of
 its own: the transient (e(0) = yr(0) - y(0) = 4) would hide the steady error of a few 0.01."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -26,8 +27,10 @@ def plot_run(samples, out_dir: Path | str, title: str = "") -> list[Path]:
     written = []
 
     fig, axes = plt.subplots(2, 1, sharex=True, figsize=(8, 6))
-    for ax, state, estimate, label in ((axes[0], "plant.x1", "observer.xhat1", "x1, concentration [1]"),
-                                       (axes[1], "plant.x2", "observer.xhat2", "x2, temperature [1]")):
+    for ax, state, estimate, label in (
+        (axes[0], "plant.x1", "observer.xhat1", "x1, concentration [1]"),
+        (axes[1], "plant.x2", "observer.xhat2", "x2, temperature [1]"),
+    ):
         ax.plot(t, samples[state], label=f"{label}")
         if estimate in names:
             ax.plot(t, samples[estimate], "--", label=f"estimate {estimate.split('.')[1]}")
@@ -73,8 +76,9 @@ def _save(fig, path: Path) -> Path:
     return path
 
 
-def plot_convergence(convergence_csv: Path | str, out_dir: Path | str, names: list[str],
-                     bounds: dict | None = None) -> list[Path]:
+def plot_convergence(
+    convergence_csv: Path | str, out_dir: Path | str, names: list[str], bounds: dict | None = None
+) -> list[Path]:
     """convergence.png (best J per iteration, Fig. 5) and gains.png (each gain, Fig. 6, with its
     search bounds when given: name -> (low, high)); iterations on integer ticks."""
     import numpy as np

@@ -7,6 +7,7 @@ JavaScript, figures by relative path. A partial campaign or missing inputs give 
 that says what is missing. Statistics are recomputed from the run rows (status "ok" only) and
 checked against summary.json.
 """
+
 from __future__ import annotations
 
 import csv
@@ -26,25 +27,57 @@ import numpy as np
 from analysis import campaign_plots as cp
 from analysis.metrics import sample_std
 
-METRICS = ("rmse", "mae", "max_abs_e", "rmse_after_2s", "max_abs_e_after_2s", "iae", "ise", "itae", "overshoot",
-           "settling_time", "control_energy", "peak_abs_u", "estimation_error", "wall_time_s")
+METRICS = (
+    "rmse",
+    "mae",
+    "max_abs_e",
+    "rmse_after_2s",
+    "max_abs_e_after_2s",
+    "iae",
+    "ise",
+    "itae",
+    "overshoot",
+    "settling_time",
+    "control_energy",
+    "peak_abs_u",
+    "estimation_error",
+    "wall_time_s",
+)
 STATISTICS = ("mean", "std", "min", "max", "p5", "p50", "p95")
 # Led by the figures that tell controllers apart: over the whole horizon max |e| is the start-up
 # error yr(0) - y(0), the same for every controller, so the dashboard shows it after 2 s.
-DASHBOARD = ("rmse_after_2s", "max_abs_e_after_2s", "control_energy", "peak_abs_u", "estimation_error", "rmse",
-             "wall_time_s")
+DASHBOARD = (
+    "rmse_after_2s",
+    "max_abs_e_after_2s",
+    "control_energy",
+    "peak_abs_u",
+    "estimation_error",
+    "rmse",
+    "wall_time_s",
+)
 TEXT_COLUMNS = {"campaign", "controller", "draws", "status", "reason", "scaling"}
 RANKING = ("rmse_after_2s", "max_abs_e", "rmse")  # the worst run: first of these the run has
 # Section 5.2 (Figs. 12, 14): the reported error figures of the paper's best and worst strategy.
-PAPER = {"PID": {"rmse": 0.498, "mae": 0.479, "max_abs_e": 0.799},
-         "GWO-HGO": {"rmse": 0.536, "mae": 0.516, "max_abs_e": 0.827}}
+PAPER = {
+    "PID": {"rmse": 0.498, "mae": 0.479, "max_abs_e": 0.799},
+    "GWO-HGO": {"rmse": 0.536, "mae": 0.516, "max_abs_e": 0.827},
+}
 PAPER_RANGE = {m: (PAPER["PID"][m], PAPER["GWO-HGO"][m]) for m in ("rmse", "mae", "max_abs_e")}
-SECTIONS = (("settings", "Campaign settings"), ("inputs", "Inputs"), ("runs", "Runs and failures"),
-            ("dashboard", "Summary dashboard (Fig. 14)"), ("paper", "Comparison with the paper's reported figures"),
-            ("tracking", "Tracking (Figs. 9-11)"), ("errors", "Error statistics (Fig. 12)"),
-            ("cost", "Computational cost (Fig. 13)"), ("spread", "Spread of the metrics over the draws"),
-            ("statistics", "Per-controller statistics"), ("worst", "Worst runs"),
-            ("convergence", "Tuning convergence"), ("certificate", "Robust-stability certificate"))
+SECTIONS = (
+    ("settings", "Campaign settings"),
+    ("inputs", "Inputs"),
+    ("runs", "Runs and failures"),
+    ("dashboard", "Summary dashboard (Fig. 14)"),
+    ("paper", "Comparison with the paper's reported figures"),
+    ("tracking", "Tracking (Figs. 9-11)"),
+    ("errors", "Error statistics (Fig. 12)"),
+    ("cost", "Computational cost (Fig. 13)"),
+    ("spread", "Spread of the metrics over the draws"),
+    ("statistics", "Per-controller statistics"),
+    ("worst", "Worst runs"),
+    ("convergence", "Tuning convergence"),
+    ("certificate", "Robust-stability certificate"),
+)
 CSS = """
 body{font-family:system-ui,sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;color:#222;line-height:1.45}
 h1{border-bottom:2px solid #444}h2{border-bottom:1px solid #bbb;margin-top:2em}h3{margin-top:1.4em}
@@ -154,8 +187,10 @@ def load_campaign(campaign_dir: Path | str) -> Campaign:
         except json.JSONDecodeError as exc:
             notes.append(f"summary.json is not valid JSON ({exc}).")
     else:
-        notes.append("summary.json is missing (a campaign still running writes it at the end); "
-                     "statistics are computed from the run rows.")
+        notes.append(
+            "summary.json is missing (a campaign still running writes it at the end); "
+            "statistics are computed from the run rows."
+        )
     if summary and not settings:
         settings, campaign_id = summary.get("settings") or {}, summary.get("campaign_id")
         notes.append("The settings come from summary.json (campaign.sqlite holds none).")
@@ -176,8 +211,16 @@ def metric_statistics(values: Iterable[float]) -> dict[str, float]:
     if not v.size:
         return dict.fromkeys(STATISTICS, math.nan) | {"n": 0}
     p5, p50, p95 = np.percentile(v, [5, 50, 95])
-    return {"mean": float(v.mean()), "std": sample_std(v), "min": float(v.min()),
-            "max": float(v.max()), "p5": float(p5), "p50": float(p50), "p95": float(p95), "n": int(v.size)}
+    return {
+        "mean": float(v.mean()),
+        "std": sample_std(v),
+        "min": float(v.min()),
+        "max": float(v.max()),
+        "p5": float(p5),
+        "p50": float(p50),
+        "p95": float(p95),
+        "n": int(v.size),
+    }
 
 
 # ----------------------------------------------------------------------------- HTML pieces
@@ -206,6 +249,7 @@ def fmt(value) -> str:
 
 def table(header: Sequence, rows: Iterable[Sequence]) -> Html:
     """An HTML table; plain cells are escaped (numbers right-aligned), Html cells inserted as is."""
+
     def cell(v, tag="td"):
         if isinstance(v, Html):
             return f"<{tag}>{v}</{tag}>"
@@ -246,8 +290,9 @@ class _Report:
         self.figures.mkdir(exist_ok=True)
         self.names = campaign.controllers
         self.palette = cp.colors(self.names)
-        self.stats = {n: {m: metric_statistics(r[m] for r in campaign.ok_runs(n) if m in r) for m in METRICS}
-                      for n in self.names}
+        self.stats = {
+            n: {m: metric_statistics(r[m] for r in campaign.ok_runs(n) if m in r) for m in METRICS} for n in self.names
+        }
         self.trace_files = {n: self._find_traces(n) for n in self.names}
         self._traces: dict[Path, cp.Trace | None] = {}
         self.tunes = {n: self._load_tune(n) for n in self.names}
@@ -307,8 +352,10 @@ class _Report:
                 if mine is not None and math.isfinite(theirs) and not close:
                     differ.append(f"mean {m}")
             if differ:
-                self.c.notes.append(f"summary.json disagrees with {self.c.source} for {name} ({', '.join(differ)}); "
-                                    f"the report uses {self.c.source} (summary.json may predate the last runs).")
+                self.c.notes.append(
+                    f"summary.json disagrees with {self.c.source} for {name} ({', '.join(differ)}); "
+                    f"the report uses {self.c.source} (summary.json may predate the last runs)."
+                )
 
     # -- helpers
 
@@ -323,8 +370,9 @@ class _Report:
     def figure_tag(self, path: Path, caption: str) -> Html:
         """<figure> of a PNG under the campaign folder, by relative path."""
         src = path.relative_to(self.c.folder).as_posix()
-        return Html(f'<figure><img src="{esc(src)}" alt="{esc(caption)}">'
-                    f"<figcaption>{esc(caption)}</figcaption></figure>")
+        return Html(
+            f'<figure><img src="{esc(src)}" alt="{esc(caption)}"><figcaption>{esc(caption)}</figcaption></figure>'
+        )
 
     def fig_name(self, kind: str, name: str) -> str:
         return f"{kind}_{self.names.index(name)}_{slug(name)}.png"
@@ -370,36 +418,65 @@ class _Report:
     def settings(self) -> list[Html]:
         s = self.c.settings
         known = {"runs", "sampler", "seed", "ranges", "stop", "step", "controllers"}
-        rows = [("campaign id", self.c.campaign_id or "—"), ("runs per controller (planned)", self.planned()),
-                ("sampler", s.get("sampler")), ("seed", s.get("seed")), ("horizon (stop) [s]", s.get("stop")),
-                ("step [s]", s.get("step"))]
+        rows = [
+            ("campaign id", self.c.campaign_id or "—"),
+            ("runs per controller (planned)", self.planned()),
+            ("sampler", s.get("sampler")),
+            ("seed", s.get("seed")),
+            ("horizon (stop) [s]", s.get("stop")),
+            ("step [s]", s.get("step")),
+        ]
         rows += [(k, json.dumps(v)) for k, v in s.items() if k not in known]
         out = [table(["setting", "value"], rows), Html("<h3>Parameter ranges drawn</h3>")]
         ranges = s.get("ranges") or {}
-        out.append(table(["parameter", "low", "high"], [(k, *map(_number, v)) for k, v in ranges.items()])
-                   if ranges else warn("The settings give no parameter ranges."))
+        out.append(
+            table(["parameter", "low", "high"], [(k, *map(_number, v)) for k, v in ranges.items()])
+            if ranges
+            else warn("The settings give no parameter ranges.")
+        )
         out.append(Html("<h3>Controllers</h3>"))
-        ctrl = [(n, c.get("kind"), _gains(c.get("gains")), c.get("tune") or "—", c.get("scaling") or "—")
-                for n in self.names for c in [self.c.controller_settings(n)]]
+        ctrl = [
+            (n, c.get("kind"), _gains(c.get("gains")), c.get("tune") or "—", c.get("scaling") or "—")
+            for n in self.names
+            for c in [self.c.controller_settings(n)]
+        ]
         out.append(table(["controller", "kind", "gains", "tune", "scaling"], ctrl) if ctrl else warn("No controllers."))
         return out
 
     def inputs(self) -> list[Html]:
         f = self.c.folder
-        found = [("campaign.sqlite", (f / "campaign.sqlite").exists()), ("runs.csv", (f / "runs.csv").exists()),
-                 ("summary.json", self.c.summary is not None), ("traces/", (f / "traces").is_dir())]
+        found = [
+            ("campaign.sqlite", (f / "campaign.sqlite").exists()),
+            ("runs.csv", (f / "runs.csv").exists()),
+            ("summary.json", self.c.summary is not None),
+            ("traces/", (f / "traces").is_dir()),
+        ]
         rows: list[tuple[str, str]] = [
-            (k, Html('<span class="ok">found</span>' if v else '<span class="bad">missing</span>')) for k, v in found]
+            (k, Html('<span class="ok">found</span>' if v else '<span class="bad">missing</span>')) for k, v in found
+        ]
         rows += [(f"traces of {n}", f"{len(self.trace_files[n])} files") for n in self.names]
         rows += [(f"tune.json of {n}", msg) for n, (_, _, msg) in self.tunes.items()]
-        out = [para(f"Runs read from {self.c.source or 'nowhere'}; statistics over the runs with status ok, "
-                    "recomputed from the rows."), table(["input", "state"], rows)]
+        out = [
+            para(
+                f"Runs read from {self.c.source or 'nowhere'}; statistics over the runs with status ok, "
+                "recomputed from the rows."
+            ),
+            table(["input", "state"], rows),
+        ]
         if not (f / "traces").is_dir():
-            out.append(warn("No traces/ folder: the tracking figures (Figs. 9-11) and the worst runs' trajectories "
-                            "cannot be drawn."))
+            out.append(
+                warn(
+                    "No traces/ folder: the tracking figures (Figs. 9-11) and the worst runs' trajectories "
+                    "cannot be drawn."
+                )
+            )
         if not any(data for _, data, _ in self.tunes.values()):
-            out.append(warn("No tune.json for any controller: no tuning convergence and no robust-stability "
-                            "certificate in this report."))
+            out.append(
+                warn(
+                    "No tune.json for any controller: no tuning convergence and no robust-stability "
+                    "certificate in this report."
+                )
+            )
         out += [warn(n) for n in self.c.notes]
         return out
 
@@ -422,14 +499,18 @@ class _Report:
                 path = self.trace_files[n].get(r["run"])
                 tr = self.trace(path) if path else None
                 ends = f"to t = {fmt(float(tr['time'][-1]))} s" if tr is not None and len(tr["time"]) else "none"
-                failures.append((n, r["run"], r.get("Da"), r.get("b"), r.get("gamma"), r["status"],
-                                 r["reason"] or "—", ends))
+                failures.append(
+                    (n, r["run"], r.get("Da"), r.get("b"), r.get("gamma"), r["status"], r["reason"] or "—", ends)
+                )
         out = [table(["controller", "runs recorded", "planned", "ok", "failed", "failed share"], rows)]
         if planned is not None and any(len(self.c.runs_of(n)) < planned for n in self.names):
             out.append(warn("The campaign is partial: some controllers have fewer runs recorded than planned."))
         out.append(Html("<h3>Failed runs</h3>"))
-        out.append(table(["controller", "run", "Da", "b", "gamma", "status", "reason", "trace"], failures)
-                   if failures else para("No failed runs."))
+        out.append(
+            table(["controller", "run", "Da", "b", "gamma", "status", "reason", "trace"], failures)
+            if failures
+            else para("No failed runs.")
+        )
         if failures:
             out.append(para("Failed runs are excluded from every statistic and figure below."))
         return out
@@ -438,9 +519,14 @@ class _Report:
         if not self.names:
             return [warn("No controllers: nothing to show.")]
         share = {n: self.failures(n)[2] for n in self.names}
-        return [self.figure(lambda p: cp.plot_dashboard(self.stats, share, DASHBOARD, self.palette, p), "dashboard.png",
-                            "Mean of the key metrics over the ok runs and the failed share per controller; lower is "
-                            "better in every panel; a bar lower than every other is outlined (a tie is not).")]
+        return [
+            self.figure(
+                lambda p: cp.plot_dashboard(self.stats, share, DASHBOARD, self.palette, p),
+                "dashboard.png",
+                "Mean of the key metrics over the ok runs and the failed share per controller; lower is "
+                "better in every panel; a bar lower than every other is outlined (a tie is not).",
+            )
+        ]
 
     def paper(self) -> list[Html]:
         rows = []
@@ -456,51 +542,81 @@ class _Report:
                 cells.append(f"{fmt(s['mean'])} ({fmt(s['p5'])}–{fmt(s['p95'])}), {where} the paper's range")
             paper_cell = f"{fmt(ref[0])}–{fmt(ref[1])}" + ("" if m in PAPER_RANGE else " (window not stated)")
             rows.append((cp.label(m), paper_cell, *cells))
-        reported = "; ".join(f"{k}: RMSE {v['rmse']}, MAE {v['mae']}, max |e| {v['max_abs_e']}"
-                             for k, v in PAPER.items())
+        reported = "; ".join(
+            f"{k}: RMSE {v['rmse']}, MAE {v['mae']}, max |e| {v['max_abs_e']}" for k, v in PAPER.items()
+        )
         return [
-            para(f"The paper's Section 5.2 reports (Figs. 12 and 14) {reported}. These are figures to beat, not to "
-                 "reproduce: the paper's own numbers contradict each other. Section 5.2 gives PID the lowest RMSE, MAE "
-                 "and max |e| yet says GWO-HGO 'has the best error performance', and the Conclusion credits GWO-HGO-FL "
-                 "with PID's numbers (RMSE 0.498, MAE 0.479, max error 0.799). An RMSE of about 0.5 for a reference "
-                 "of amplitude 0.5 is worse than a constant output at the reference's mean would score "
-                 "(0.5/√2 ≈ 0.354), and from x2(0) = 0 with yr(0) = 4 the whole-horizon max |e| is at least 4, not "
-                 "0.8. The paper does not say over which window it measured, so the rows after the transient "
-                 "(t ≥ 2 s) are set beside the same figures too."),
-            table(["metric", "paper (PID–GWO-HGO)", *[f"{n}: mean (p5–p95)" for n in self.names]], rows)]
+            para(
+                f"The paper's Section 5.2 reports (Figs. 12 and 14) {reported}. These are figures to beat, not to "
+                "reproduce: the paper's own numbers contradict each other. Section 5.2 gives PID the lowest RMSE, MAE "
+                "and max |e| yet says GWO-HGO 'has the best error performance', and the Conclusion credits GWO-HGO-FL "
+                "with PID's numbers (RMSE 0.498, MAE 0.479, max error 0.799). An RMSE of about 0.5 for a reference "
+                "of amplitude 0.5 is worse than a constant output at the reference's mean would score "
+                "(0.5/√2 ≈ 0.354), and from x2(0) = 0 with yr(0) = 4 the whole-horizon max |e| is at least 4, not "
+                "0.8. The paper does not say over which window it measured, so the rows after the transient "
+                "(t ≥ 2 s) are set beside the same figures too."
+            ),
+            table(["metric", "paper (PID–GWO-HGO)", *[f"{n}: mean (p5–p95)" for n in self.names]], rows),
+        ]
 
     def tracking(self) -> list[Html]:
         medians = {n: m for n in self.names if (m := self.median_trace(n))}
         if not medians:
             return [warn("No traces of ok runs: the tracking figures cannot be drawn.")]
         overlay = {n: tr for n, (_, tr) in medians.items()}
-        out = [self.figure(lambda p: cp.plot_tracking_overlay(overlay, self.palette, p),
-                           "tracking_overlay.png", "The median run of each controller: output against the reference, "
-                           "and the tracking error after the transient.")]
+        out = [
+            self.figure(
+                lambda p: cp.plot_tracking_overlay(overlay, self.palette, p),
+                "tracking_overlay.png",
+                "The median run of each controller: output against the reference, "
+                "and the tracking error after the transient.",
+            )
+        ]
         for n in self.names:
             if n not in medians:
                 out.append(warn(f"{n}: no trace of an ok run, no tracking figure."))
                 continue
             row, median = medians[n]
-            traces = [t for r in self.c.ok_runs(n) if r["run"] in self.trace_files[n]
-                      and (t := self.trace(self.trace_files[n][r["run"]])) is not None]
+            traces = [
+                t
+                for r in self.c.ok_runs(n)
+                if r["run"] in self.trace_files[n] and (t := self.trace(self.trace_files[n][r["run"]])) is not None
+            ]
             metric = self.ranking_metric(n)
-            caption = (f"{n}: median run (run {row['run']}, by {cp.label(metric or 'rank')}) with the min/max envelope over "
-                       f"{len(traces)} ok runs with traces; right, zoomed on t ≥ {cp.LATE:g} s.")
-            out.append(self.figure(partial(cp.plot_tracking, n, median, traces, self.palette[n]),
-                                   self.fig_name("tracking", n), caption))
+            caption = (
+                f"{n}: median run (run {row['run']}, by {cp.label(metric or 'rank')}) with the min/max envelope over "
+                f"{len(traces)} ok runs with traces; right, zoomed on t ≥ {cp.LATE:g} s."
+            )
+            out.append(
+                self.figure(
+                    partial(cp.plot_tracking, n, median, traces, self.palette[n]), self.fig_name("tracking", n), caption
+                )
+            )
         return out
 
     def errors(self) -> list[Html]:
         if not self.any_ok:
             return [warn("No ok runs: no error statistics.")]
-        rows = [(n, *[f"{fmt(self.stats[n][m]['mean'])} ± {fmt(self.stats[n][m]['std'])}"
-                      for m in ("rmse", "mae", "max_abs_e")]) for n in self.names]
+        rows = [
+            (
+                n,
+                *[
+                    f"{fmt(self.stats[n][m]['mean'])} ± {fmt(self.stats[n][m]['std'])}"
+                    for m in ("rmse", "mae", "max_abs_e")
+                ],
+            )
+            for n in self.names
+        ]
         band = PAPER_RANGE | {f"{m}_after_2s": PAPER_RANGE[m] for m in ("rmse", "max_abs_e")}
-        return [self.figure(lambda p: cp.plot_error_statistics(self.stats, self.palette, p, band),
-                            "error_statistics.png", "Mean over the ok runs with p5–p95 bars, each metric on its own "
-                            "scale; the grey band is the paper's reported range (PID to GWO-HGO)."),
-                table(["controller", "RMSE mean ± std", "MAE mean ± std", "max |e| mean ± std"], rows)]
+        return [
+            self.figure(
+                lambda p: cp.plot_error_statistics(self.stats, self.palette, p, band),
+                "error_statistics.png",
+                "Mean over the ok runs with p5–p95 bars, each metric on its own "
+                "scale; the grey band is the paper's reported range (PID to GWO-HGO).",
+            ),
+            table(["controller", "RMSE mean ± std", "MAE mean ± std", "max |e| mean ± std"], rows),
+        ]
 
     def cost(self) -> list[Html]:
         if not self.any_ok:
@@ -510,59 +626,106 @@ class _Report:
         rows = []
         for n in self.names:
             s = self.stats[n]["wall_time_s"]
-            rows.append((n, s["n"], s["mean"], s["p50"], s["p95"], s["max"],
-                         float(wall[n].sum()) if wall[n].size else math.nan,
-                         stop / s["mean"] if s["n"] and s["mean"] > 0 else math.nan))
-        return [self.figure(lambda p: cp.plot_wall_time(wall, self.palette, p), "wall_time.png",
-                            "Wall time of each ok run (box: quartiles; dots: runs)."),
-                table(["controller", "ok runs", "mean [s]", "p50 [s]", "p95 [s]", "max [s]", "total [s]",
-                       "simulated s per wall s"], rows)]
+            rows.append(
+                (
+                    n,
+                    s["n"],
+                    s["mean"],
+                    s["p50"],
+                    s["p95"],
+                    s["max"],
+                    float(wall[n].sum()) if wall[n].size else math.nan,
+                    stop / s["mean"] if s["n"] and s["mean"] > 0 else math.nan,
+                )
+            )
+        return [
+            self.figure(
+                lambda p: cp.plot_wall_time(wall, self.palette, p),
+                "wall_time.png",
+                "Wall time of each ok run (box: quartiles; dots: runs).",
+            ),
+            table(
+                [
+                    "controller",
+                    "ok runs",
+                    "mean [s]",
+                    "p50 [s]",
+                    "p95 [s]",
+                    "max [s]",
+                    "total [s]",
+                    "simulated s per wall s",
+                ],
+                rows,
+            ),
+        ]
 
     def spread(self) -> list[Html]:
         values = {m: {n: np.array([r[m] for r in self.ranked(n, m)]) for n in self.names} for m in METRICS}
         values = {m: v for m, v in values.items() if any(a.size for a in v.values())}
         if not values:
             return [warn("No ok runs with metrics: nothing to show.")]
-        out = [self.figure(lambda p: cp.plot_metric_boxes(values, self.palette, p), "metric_boxes.png",
-                           "Each metric over the ok runs: box from the 25th to the 75th percentile, whiskers 1.5 IQR, "
-                           "every run as a dot.")]
+        out = [
+            self.figure(
+                lambda p: cp.plot_metric_boxes(values, self.palette, p),
+                "metric_boxes.png",
+                "Each metric over the ok runs: box from the 25th to the 75th percentile, whiskers 1.5 IQR, "
+                "every run as a dot.",
+            )
+        ]
         metric = next((m for m in RANKING if m in values), None)
         params = list(self.c.settings.get("ranges") or {})
         if metric and params:
             runs = {n: self.ranked(n, metric) for n in self.names}
-            draws = {n: {p: np.array([_number(self.draws(r).get(p)) for r in rs]) for p in params}
-                     for n, rs in runs.items()}
-            out.append(self.figure(
-                lambda p: cp.plot_sensitivity(metric, params, draws, {n: values[metric][n] for n in self.names},
-                                              self.palette, p),
-                "sensitivity.png", f"{cp.label(metric)} of every ok run against each drawn parameter."))
+            draws = {
+                n: {p: np.array([_number(self.draws(r).get(p)) for r in rs]) for p in params} for n, rs in runs.items()
+            }
+            out.append(
+                self.figure(
+                    lambda p: cp.plot_sensitivity(
+                        metric, params, draws, {n: values[metric][n] for n in self.names}, self.palette, p
+                    ),
+                    "sensitivity.png",
+                    f"{cp.label(metric)} of every ok run against each drawn parameter.",
+                )
+            )
         return out
 
     def statistics(self) -> list[Html]:
-        out = [para("Over the runs with status ok (finite values; n counts them). std is the sample standard "
-                    "deviation (ddof = 1); percentiles interpolate linearly (numpy's default).")]
+        out = [
+            para(
+                "Over the runs with status ok (finite values; n counts them). std is the sample standard "
+                "deviation (ddof = 1); percentiles interpolate linearly (numpy's default)."
+            )
+        ]
         for n in self.names:
             failed, recorded, share = self.failures(n)
             out.append(Html(f"<h3>{esc(n)}</h3>"))
             out.append(para(f"{recorded} runs, {failed} failed (failed share {_share(share)})."))
-            out.append(table(["metric", *STATISTICS, "n"],
-                             [(cp.label(m), *[self.stats[n][m][k] for k in STATISTICS], self.stats[n][m]["n"])
-                              for m in METRICS]))
+            out.append(
+                table(
+                    ["metric", *STATISTICS, "n"],
+                    [(cp.label(m), *[self.stats[n][m][k] for k in STATISTICS], self.stats[n][m]["n"]) for m in METRICS],
+                )
+            )
         return out
 
     def _draws_table(self, row: dict) -> Html:
         ranges = self.c.settings.get("ranges") or {}
         rows = []
         for k, v in self.draws(row).items():
-            lo, hi = (map(_number, ranges[k]) if k in ranges else (math.nan, math.nan))
+            lo, hi = map(_number, ranges[k]) if k in ranges else (math.nan, math.nan)
             position = f"{(_number(v) - lo) / (hi - lo):.0%} of [{fmt(lo)}, {fmt(hi)}]" if hi > lo else "—"
             rows.append((k, _number(v), position))
         return table(["drawn parameter", "value", "position in its range"], rows)
 
     def worst(self) -> list[Html]:
-        out = [para(f"The worst run of each controller by {cp.label(RANKING[0])} (the whole-horizon max |e| is "
-                    "set by the initial error e(0) = yr(0) - x2(0) in every run, so the peak error after the "
-                    "transient ranks the runs instead), its drawn parameters and its trajectory.")]
+        out = [
+            para(
+                f"The worst run of each controller by {cp.label(RANKING[0])} (the whole-horizon max |e| is "
+                "set by the initial error e(0) = yr(0) - x2(0) in every run, so the peak error after the "
+                "transient ranks the runs instead), its drawn parameters and its trajectory."
+            )
+        ]
         for n in self.names:
             out.append(Html(f"<h3>{esc(n)}</h3>"))
             metric = self.ranking_metric(n)
@@ -574,8 +737,12 @@ class _Report:
                 if self.ranked(n, m):
                     by_run.setdefault(self.ranked(n, m)[-1]["run"], []).append(f"largest {cp.label(m)}")
             columns = ("rmse_after_2s", "max_abs_e_after_2s", "rmse", "max_abs_e")
-            rows = [(", ".join(why), k, *[r[c] for c in columns]) for k, why in by_run.items()
-                    for r in self.c.ok_runs(n) if r["run"] == k]
+            rows = [
+                (", ".join(why), k, *[r[c] for c in columns])
+                for k, why in by_run.items()
+                for r in self.c.ok_runs(n)
+                if r["run"] == k
+            ]
             rows.append(("median over the ok runs", "—", *[self.stats[n][c]["p50"] for c in columns]))
             out.append(table(["worst by", "run", *map(cp.label, columns)], rows))
             row = self.ranked(n, metric)[-1]
@@ -587,9 +754,13 @@ class _Report:
                 out.append(warn(f"No trace of run {row['run']}: its trajectory cannot be drawn."))
                 continue
             title = f"{n}, worst run {row['run']} ({cp.label(metric)} = {fmt(row[metric])})"
-            out.append(self.figure(partial(cp.plot_run_detail, tr, title, self.palette[n]),
-                                   self.fig_name("worst", n),
-                                   f"{title}: output, error, control and the observer's estimates."))
+            out.append(
+                self.figure(
+                    partial(cp.plot_run_detail, tr, title, self.palette[n]),
+                    self.fig_name("worst", n),
+                    f"{title}: output, error, control and the observer's estimates.",
+                )
+            )
         return out
 
     def _tunes_with_data(self, out: list[Html]):
@@ -607,13 +778,26 @@ class _Report:
 
         out: list = []
         for n, path, data in self._tunes_with_data(out):
-            out.append(table(["quantity", "value"], [
-                ("tune.json", str(path)), ("best gains", _gains(data.get("best"))), ("J", _number(data.get("J"))),
-                ("terms", _gains(data.get("terms"))), ("evaluations", data.get("evaluations")),
-                ("iterations", data.get("iterations")), ("wall time [s]", _number(data.get("wall_time_s")))]))
+            out.append(
+                table(
+                    ["quantity", "value"],
+                    [
+                        ("tune.json", str(path)),
+                        ("best gains", _gains(data.get("best"))),
+                        ("J", _number(data.get("J"))),
+                        ("terms", _gains(data.get("terms"))),
+                        ("evaluations", data.get("evaluations")),
+                        ("iterations", data.get("iterations")),
+                        ("wall time [s]", _number(data.get("wall_time_s"))),
+                    ],
+                )
+            )
             ran = self.c.controller_settings(n).get("gains") or {}
-            differ = [k for k, v in (data.get("best") or {}).items()
-                      if k in ran and not math.isclose(_number(v), _number(ran[k]), rel_tol=1e-9)]
+            differ = [
+                k
+                for k, v in (data.get("best") or {}).items()
+                if k in ran and not math.isclose(_number(v), _number(ran[k]), rel_tol=1e-9)
+            ]
             if differ:
                 out.append(warn(f"The campaign ran {n} with other gains than tune.json's best ({', '.join(differ)})."))
             conv = path.parent / "convergence.csv"
@@ -629,8 +813,10 @@ class _Report:
             except Exception as exc:  # noqa: BLE001 - a malformed convergence.csv must not cost the report
                 out.append(warn(f"{conv} could not be plotted: {type(exc).__name__}: {exc}"))
                 continue
-            out += [self.figure_tag(j_png, f"{n}: best J per iteration (convergence.csv)."),
-                    self.figure_tag(gains_png, f"{n}: the best design's gains per iteration.")]
+            out += [
+                self.figure_tag(j_png, f"{n}: best J per iteration (convergence.csv)."),
+                self.figure_tag(gains_png, f"{n}: the best design's gains per iteration."),
+            ]
         return out
 
     def certificate(self) -> list[Html]:
@@ -649,8 +835,10 @@ class _Report:
                 continue
             path, data, _ = self.tunes.get(n, (None, None, None))
             cert = (data or {}).get("certificate")
-            if cert and all(math.isclose(_number(((data or {}).get("best") or {}).get(k)), _number(gains[k]), rel_tol=1e-9)
-                            for k in ("epsilon", "L1", "L2", "k_e")):
+            if cert and all(
+                math.isclose(_number(((data or {}).get("best") or {}).get(k)), _number(gains[k]), rel_tol=1e-9)
+                for k in ("epsilon", "L1", "L2", "k_e")
+            ):
                 out.append(para(f"From {path} (the gains this campaign ran)."))
             else:
                 from tuning.robust import certify
@@ -691,28 +879,56 @@ def _certificate(cert: Mapping) -> list[Html]:
     hull, sampling = cert.get("hull") or {}, cert.get("sampling") or {}
     polys = kh.get("polynomials") or []
     worst = kh.get("worst_real_part", max((r[0] for p in polys for r in p.get("roots", [])), default=None))
-    out = [table(["verdict", "value"], [
-        ("overall", _verdict(cert.get("robust"))),
-        ("4-state interval family (Kharitonov)", _verdict(cert.get("interval_robust", kh.get("robust")))),
-        ("first-order error dynamics (Section 4.3)", _verdict(cert.get("first_order_robust", first.get("robust")))),
-        ("Kharitonov roots' worst real part", _number(worst)),
-        ("first-order dk interval", _interval(first.get("dk"))),
-        ("first-order a0 = k_e + dk interval", _interval(first.get("a0"))),
-        ("k_e", _number(first.get("k_e"))),
-        ("sampling check", f"{fmt(sampling.get('n_samples'))} loops, worst real part "
-                           f"{fmt(_number(sampling.get('worst_real_part')))}, all stable "
-                           f"{fmt(sampling.get('all_stable'))}, outside the hull "
-                           f"{fmt(sampling.get('n_outside_hull'))}"),
-        ("nominal poles", _roots(cert.get("nominal_poles") or [])),
-        ("design", _gains(cert.get("design")))])]
+    out = [
+        table(
+            ["verdict", "value"],
+            [
+                ("overall", _verdict(cert.get("robust"))),
+                ("4-state interval family (Kharitonov)", _verdict(cert.get("interval_robust", kh.get("robust")))),
+                (
+                    "first-order error dynamics (Section 4.3)",
+                    _verdict(cert.get("first_order_robust", first.get("robust"))),
+                ),
+                ("Kharitonov roots' worst real part", _number(worst)),
+                ("first-order dk interval", _interval(first.get("dk"))),
+                ("first-order a0 = k_e + dk interval", _interval(first.get("a0"))),
+                ("k_e", _number(first.get("k_e"))),
+                (
+                    "sampling check",
+                    f"{fmt(sampling.get('n_samples'))} loops, worst real part "
+                    f"{fmt(_number(sampling.get('worst_real_part')))}, all stable "
+                    f"{fmt(sampling.get('all_stable'))}, outside the hull "
+                    f"{fmt(sampling.get('n_outside_hull'))}",
+                ),
+                ("nominal poles", _roots(cert.get("nominal_poles") or [])),
+                ("design", _gains(cert.get("design"))),
+            ],
+        )
+    ]
     lower, upper = hull.get("lower") or [], hull.get("upper") or []
     out.append(Html("<h4>Coefficient hull of the closed-loop characteristic polynomial (ascending powers)</h4>"))
-    out.append(table(["coefficient", "lower", "upper"],
-                     [(f"a{i}", lo, hi) for i, (lo, hi) in enumerate(zip(lower, upper, strict=True))]))
+    out.append(
+        table(
+            ["coefficient", "lower", "upper"],
+            [(f"a{i}", lo, hi) for i, (lo, hi) in enumerate(zip(lower, upper, strict=True))],
+        )
+    )
     out.append(para(f"Hull method: {hull.get('method', '—')}; rigorous: {fmt(hull.get('rigorous'))}."))
-    out.append(table(["Kharitonov polynomial", "Hurwitz", "worst real part", "roots", "Routh-Hurwitz"],
-                     [(p.get("name"), p.get("stable"), _number(p.get("worst_real_part")), _roots(p.get("roots") or []),
-                       p.get("routh", "—")) for p in polys]))
+    out.append(
+        table(
+            ["Kharitonov polynomial", "Hurwitz", "worst real part", "roots", "Routh-Hurwitz"],
+            [
+                (
+                    p.get("name"),
+                    p.get("stable"),
+                    _number(p.get("worst_real_part")),
+                    _roots(p.get("roots") or []),
+                    p.get("routh", "—"),
+                )
+                for p in polys
+            ],
+        )
+    )
     if cert.get("caveat"):
         out.append(para(f"Caveat: {cert['caveat']}"))
     return out
@@ -726,13 +942,16 @@ def write_report(campaign_dir: Path | str) -> Path:
     bodies["inputs"] = report.inputs()  # last, so that it lists the notes the other sections made
     title = f"Monte Carlo campaign {campaign.campaign_id or campaign.folder.name}"
     nav = "".join(f'<li><a href="#{k}">{esc(t)}</a></li>' for k, t in SECTIONS)
-    sections = "\n".join(f'<section id="{k}"><h2>{esc(t)}</h2>\n' + "\n".join(bodies[k]) + "\n</section>"
-                         for k, t in SECTIONS)
+    sections = "\n".join(
+        f'<section id="{k}"><h2>{esc(t)}</h2>\n' + "\n".join(bodies[k]) + "\n</section>" for k, t in SECTIONS
+    )
     stamp = datetime.datetime.now().isoformat(timespec="seconds")
-    page = (f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8"><title>{esc(title)}</title>'
-            f"<style>{CSS}</style></head><body>\n<h1>{esc(title)}</h1>\n"
-            f"<p>Folder {esc(campaign.folder.resolve())}; written {esc(stamp)} by analysis.report.</p>\n"
-            f"<nav><ol>{nav}</ol></nav>\n{sections}\n</body></html>\n")
+    page = (
+        f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8"><title>{esc(title)}</title>'
+        f"<style>{CSS}</style></head><body>\n<h1>{esc(title)}</h1>\n"
+        f"<p>Folder {esc(campaign.folder.resolve())}; written {esc(stamp)} by analysis.report.</p>\n"
+        f"<nav><ol>{nav}</ol></nav>\n{sections}\n</body></html>\n"
+    )
     out = campaign.folder / "report.html"
     out.write_text(page, encoding="utf-8")
     return out

@@ -10,6 +10,7 @@ Limits: a keyword argument, else the environment variables CSTR_COSIM_ARCHIVE_MA
 CSTR_COSIM_ARCHIVE_MAX_ENTRIES (read by every command and every Dask worker), else 1 GiB and
 10,000 entries, generous for real FMUs (ours unpack to 0.7 MB in 18 entries).
 """
+
 from __future__ import annotations
 
 import copy
@@ -56,17 +57,20 @@ def _limit(value: int | None, variable: str, default: int) -> int:
     return int(text)
 
 
-def check_archive(archive: zipfile.ZipFile, label: str, max_bytes: int | None = None,
-                  max_entries: int | None = None) -> list[zipfile.ZipInfo]:
+def check_archive(
+    archive: zipfile.ZipFile, label: str, max_bytes: int | None = None, max_entries: int | None = None
+) -> list[zipfile.ZipInfo]:
     """Refuse, from the central directory alone, an archive whose entries escape its folder, are
     more than max_entries or declare more than max_bytes uncompressed; return its entries."""
     max_bytes = _limit(max_bytes, MAX_BYTES_VARIABLE, DEFAULT_MAX_BYTES)
     max_entries = _limit(max_entries, MAX_ENTRIES_VARIABLE, DEFAULT_MAX_ENTRIES)
     infos = archive.infolist()
     if len(infos) > max_entries:
-        raise ArchiveError(f"{label}: {len(infos)} entries, more than the limit of {max_entries} (entry "
-                           f"{infos[max_entries].filename!r} is one too many; {MAX_ENTRIES_VARIABLE} raises it); "
-                           f"refused")
+        raise ArchiveError(
+            f"{label}: {len(infos)} entries, more than the limit of {max_entries} (entry "
+            f"{infos[max_entries].filename!r} is one too many; {MAX_ENTRIES_VARIABLE} raises it); "
+            f"refused"
+        )
     entry = escaping_entry([info.filename for info in infos])
     if entry is not None:
         raise ArchiveError(f"{label}: holds the path {entry!r}, which escapes the archive's folder; refused")
@@ -74,9 +78,11 @@ def check_archive(archive: zipfile.ZipFile, label: str, max_bytes: int | None = 
     for info in infos:
         total += info.file_size
         if total > max_bytes:
-            raise ArchiveError(f"{label}: entry {info.filename!r} ({info.file_size} bytes uncompressed) takes the "
-                               f"archive to {total} bytes, over the limit of {max_bytes} bytes ({MAX_BYTES_VARIABLE} "
-                               f"raises it); refused")
+            raise ArchiveError(
+                f"{label}: entry {info.filename!r} ({info.file_size} bytes uncompressed) takes the "
+                f"archive to {total} bytes, over the limit of {max_bytes} bytes ({MAX_BYTES_VARIABLE} "
+                f"raises it); refused"
+            )
     return infos
 
 
@@ -95,15 +101,16 @@ def _copy_entry(archive: zipfile.ZipFile, info: zipfile.ZipInfo, label: str, out
             while chunk := source.read(_CHUNK):
                 written += len(chunk)
                 if written > info.file_size:
-                    raise ArchiveError(f"{label}: entry {info.filename!r} unpacks to more than the {info.file_size} "
-                                       f"bytes its header declares (a lying header); refused")
+                    raise ArchiveError(
+                        f"{label}: entry {info.filename!r} unpacks to more than the {info.file_size} "
+                        f"bytes its header declares (a lying header); refused"
+                    )
                 out.write(chunk)
     except (zipfile.BadZipFile, EOFError, zlib.error) as error:  # a CRC that fails, data cut short or corrupt
         raise ArchiveError(f"{label}: entry {info.filename!r} cannot be unpacked: {error}; refused") from None
 
 
-def extract(path: Path | str, folder: Path | str, max_bytes: int | None = None,
-            max_entries: int | None = None) -> Path:
+def extract(path: Path | str, folder: Path | str, max_bytes: int | None = None, max_entries: int | None = None) -> Path:
     """Unpack the archive at path into folder (made here; removed again when refused), as
     fmpy.extract does, but checked (see the module); return the folder."""
     path, folder = Path(path), Path(folder)
@@ -125,8 +132,9 @@ def extract(path: Path | str, folder: Path | str, max_bytes: int | None = None,
     return folder
 
 
-def read_entries(source: Path | str | bytes, label: str | None = None, max_bytes: int | None = None,
-                 max_entries: int | None = None) -> dict[str, bytes]:
+def read_entries(
+    source: Path | str | bytes, label: str | None = None, max_bytes: int | None = None, max_entries: int | None = None
+) -> dict[str, bytes]:
     """The files of an archive (a path or its bytes) by name, read into memory, checked (see the
     module); directories are left out. label names the archive in errors (default: the path)."""
     label = label or str(source)

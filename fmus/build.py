@@ -10,6 +10,7 @@ GUID and the build time, and caches a slave module by name in `sys.modules`. The
   ModelStructure (Outputs with their input dependencies, InitialUnknowns);
 - writes the zip deterministically: the same sources give a byte-identical FMU.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -99,11 +100,13 @@ def _entry_script(name: str, tag: str) -> str:
     if relative not in source:
         raise RuntimeError("slaves.py must import its equations as `from . import equations as eq`")
     source = source.replace(relative, f"import cstr_equations_{tag} as eq\n")
-    return (f"# pythonfmu script of {name}, written by the cstr-cosim build from fmus/components/slaves.py.\n"
-            f"{source}\n\nclass {name}({name}):\n    \"\"\"{name}, the model of this FMU.\"\"\"\n\n\n"
-            "# Works around pythonfmu 0.7.0 releasing a reference to this module's globals at every\n"
-            "# instantiation (see fmus/build.py).\n"
-            "_PYTHONFMU_DICT_REFS = [globals()] * 100_000\n")
+    return (
+        f"# pythonfmu script of {name}, written by the cstr-cosim build from fmus/components/slaves.py.\n"
+        f'{source}\n\nclass {name}({name}):\n    """{name}, the model of this FMU."""\n\n\n'
+        "# Works around pythonfmu 0.7.0 releasing a reference to this module's globals at every\n"
+        "# instantiation (see fmus/build.py).\n"
+        "_PYTHONFMU_DICT_REFS = [globals()] * 100_000\n"
+    )
 
 
 def _rewrite(raw: Path, target: Path, slave_class: type[slaves.CstrComponent], guid: str) -> None:
@@ -114,7 +117,7 @@ def _rewrite(raw: Path, target: Path, slave_class: type[slaves.CstrComponent], g
     write_zip(target, entries)
 
 
-def _child(element: ElementTree.Element, name: str) -> ElementTree.Element:
+def required_child(element: ElementTree.Element, name: str) -> ElementTree.Element:
     """A child pythonfmu always writes; a ValueError if a pythonfmu version stopped writing it."""
     child = element.find(name)
     if child is None:
@@ -131,7 +134,7 @@ def complete_model_description(xml: bytes, slave_class: type[slaves.CstrComponen
     root.set("guid", guid)
     root.attrib.pop("generationDateAndTime", None)
     declared = {var.name: var for var in slave_class.VARIABLES}
-    variables = _child(root, "ModelVariables").findall("ScalarVariable")
+    variables = required_child(root, "ModelVariables").findall("ScalarVariable")
     index = {sv.get("name"): position + 1 for position, sv in enumerate(variables)}
     used_units = set()
     for sv in variables:
@@ -152,10 +155,10 @@ def complete_model_description(xml: bytes, slave_class: type[slaves.CstrComponen
         element = ElementTree.SubElement(units, "Unit", name=unit)
         ElementTree.SubElement(element, "BaseUnit", _UNITS[unit])
     children = list(root)
-    position = children.index(_child(root, "CoSimulation")) + 1
+    position = children.index(required_child(root, "CoSimulation")) + 1
     root.insert(position, units)
 
-    root.remove(_child(root, "ModelStructure"))
+    root.remove(required_child(root, "ModelStructure"))
     structure = ElementTree.SubElement(root, "ModelStructure")
     outputs = ElementTree.SubElement(structure, "Outputs")
     initial = ElementTree.SubElement(structure, "InitialUnknowns")
@@ -164,9 +167,13 @@ def complete_model_description(xml: bytes, slave_class: type[slaves.CstrComponen
             continue
         name = sv.get("name")
         inputs = slave_class.FEEDTHROUGH[name]
-        ElementTree.SubElement(outputs, "Unknown", index=str(index[name]),
-                               dependencies=" ".join(str(index[i]) for i in inputs),
-                               dependenciesKind=" ".join("dependent" for _ in inputs))
+        ElementTree.SubElement(
+            outputs,
+            "Unknown",
+            index=str(index[name]),
+            dependencies=" ".join(str(index[i]) for i in inputs),
+            dependenciesKind=" ".join("dependent" for _ in inputs),
+        )
         # No dependencies attribute: an initial output may depend on every known (parameters too).
         ElementTree.SubElement(initial, "Unknown", index=str(index[name]))
     return parseString(ElementTree.tostring(root, encoding="UTF-8")).toprettyxml(indent="  ", encoding="UTF-8")
@@ -180,8 +187,9 @@ def stale_fmus(out_dir: Path | str, names: tuple[str, ...] = FMU_NAMES) -> list[
     stale = []
     for name in names:
         try:
-            current = read_model_description(str(Path(out_dir) / f"{name}.fmu"), validate=False).guid \
-                == fmu_guid(name, digest)
+            current = read_model_description(str(Path(out_dir) / f"{name}.fmu"), validate=False).guid == fmu_guid(
+                name, digest
+            )
         except Exception:  # missing or unreadable
             current = False
         if not current:

@@ -16,6 +16,7 @@ that a drift of the shared machine's speed hits every figure alike:
   timed on the first candidates of the same tune and scaled to the budget;
 - optimizers: our GWO against mealpy's and niapy's on shifted functions, equal evaluations.
 """
+
 from __future__ import annotations
 
 import io
@@ -32,19 +33,39 @@ from orchestrator.cosim.master import CoSimulation, compiled_stepper_available
 from orchestrator.reference import rk4_monolithic
 from orchestrator.systems import builtin_system
 
-TARGETS = {"native_speedup": 2.0, "python_loop_over_compiled": 1.0, "monolithic_over_compiled_native": 10.0,
-           "master_over_floor": 1.15,
-           "cosim_over_monolithic": 7.0, "tune_paper_budget_s": 90.0,
-           "tune_speedup_vs_naive": 6.0, "campaign_parallel_efficiency": 0.9, "campaign_dask_over_pool": 0.8}
+TARGETS = {
+    "native_speedup": 2.0,
+    "python_loop_over_compiled": 1.0,
+    "monolithic_over_compiled_native": 10.0,
+    "master_over_floor": 1.15,
+    "cosim_over_monolithic": 7.0,
+    "tune_paper_budget_s": 90.0,
+    "tune_speedup_vs_naive": 6.0,
+    "campaign_parallel_efficiency": 0.9,
+    "campaign_dask_over_pool": 0.8,
+}
 
 
 def _floor_loop(cosim: CoSimulation, n_steps: int, h: float) -> float:
     """Seconds for n_steps of the bare FMI calls the master issues, with the same copies of the
     outputs into the inputs (without them the plant runs open loop, diverges at t = 2.28 s and
     every later step is a refusal)."""
-    calls = [(p.component.c_set_real, p.component.c_get_real, p.component.c_do_step, p.component.handle,
-              p.in_vr, p.in_val, len(p.in_val), p.out_vr, p.out_val, len(p.out_val), p.transfers)
-             for p in cosim.plans]
+    calls = [
+        (
+            p.component.c_set_real,
+            p.component.c_get_real,
+            p.component.c_do_step,
+            p.component.handle,
+            p.in_vr,
+            p.in_val,
+            len(p.in_val),
+            p.out_vr,
+            p.out_val,
+            len(p.out_val),
+            p.transfers,
+        )
+        for p in cosim.plans
+    ]
     started = time.perf_counter()
     for k in range(n_steps):
         t = k * h
@@ -81,8 +102,7 @@ def _sample(cosim: CoSimulation, system, settings: list, experiment, samples: di
     fresh.close()
 
 
-def run_bench(fmu_dir: Path | None = None, repeats: int = 5, stop: float = 4.0,
-              native_dir: Path | None = None) -> dict:
+def run_bench(fmu_dir: Path | None = None, repeats: int = 5, stop: float = 4.0, native_dir: Path | None = None) -> dict:
     """Measure every figure `repeats` times, interleaved; return medians, ratios and a table.
     The native FMUs in native_dir (default build/native, built when missing) are measured
     beside the pythonfmu ones in fmu_dir."""
@@ -94,8 +114,10 @@ def run_bench(fmu_dir: Path | None = None, repeats: int = 5, stop: float = 4.0,
     if not all(native_build.is_native(Path(fmu_dir) / f"{name}.fmu", name) for name in native_build.FMU_NAMES):
         ensure_built(fmu_dir)  # pythonfmu FMUs; a folder of native FMUs is never overwritten with them
     native_build.ensure_built(native_dir or native_build.DEFAULT_OUT)
-    systems = {"": builtin_system("fl", fmu_dir=fmu_dir),
-               "native_": builtin_system("fl", fmu_dir=Path(native_dir or native_build.DEFAULT_OUT))}
+    systems = {
+        "": builtin_system("fl", fmu_dir=fmu_dir),
+        "native_": builtin_system("fl", fmu_dir=Path(native_dir or native_build.DEFAULT_OUT)),
+    }
     experiment = replace(systems[""].experiment, stop=stop, step=0.001, output_interval=0.01)
     n_steps = experiment.n_steps
     figures = ("cosim", "compiled", "floor", "fresh_load", "reset")
@@ -130,15 +152,20 @@ def run_bench(fmu_dir: Path | None = None, repeats: int = 5, stop: float = 4.0,
         "native_fresh_load_ms": median["native_fresh_load"] * 1e3,
         "native_reset_ms": median["native_reset"] * 1e3,
         "native_speedup": median["cosim"] / median["native_cosim"],
-        **({"compiled_pythonfmu_us_per_step": median["compiled"] * 1e6,
-            "compiled_cosim_us_per_step": median["native_compiled"] * 1e6,
-            "python_loop_over_compiled": median["cosim"] / median["compiled"],
-            "monolithic_over_compiled_native": median["monolithic"] / median["native_compiled"]}
-           if "compiled" in median else {}),
+        **(
+            {
+                "compiled_pythonfmu_us_per_step": median["compiled"] * 1e6,
+                "compiled_cosim_us_per_step": median["native_compiled"] * 1e6,
+                "python_loop_over_compiled": median["cosim"] / median["compiled"],
+                "monolithic_over_compiled_native": median["monolithic"] / median["native_compiled"],
+            }
+            if "compiled" in median
+            else {}
+        ),
         "repeats": repeats,
         "steps_per_run": n_steps,
         "machine": f"{platform.machine()}, {platform.python_implementation()} {platform.python_version()}, "
-                   f"{_cores()} cores",
+        f"{_cores()} cores",
         "targets": TARGETS,
     }
     report["table"] = _table(report)
@@ -161,23 +188,33 @@ def run_tune_bench(fmu_dir: Path, iterations: int = 50, naive_evaluations: int =
         started = time.perf_counter()
         result = run_tune(settings, Path(tmp) / "tune", fmu_dir=fmu_dir, progress=Progress(settings, io.StringIO()))
         total = time.perf_counter() - started
-        flat = [e for iteration in json.loads((Path(tmp) / "tune" / "checkpoint.json").read_text())["evaluations"]
-                for e in iteration]
+        flat = [
+            e
+            for iteration in json.loads((Path(tmp) / "tune" / "checkpoint.json").read_text())["evaluations"]
+            for e in iteration
+        ]
     scale = 50 / iterations
     tune_s = result["wall_time_s"] * scale
     spec = objective_spec(settings, fmu_dir)
-    sample = flat[::max(1, len(flat) // naive_evaluations)][:naive_evaluations]  # designs from the whole tune
+    sample = flat[:: max(1, len(flat) // naive_evaluations)][:naive_evaluations]  # designs from the whole tune
     naive = []
     for evaluation in sample:
         started = time.perf_counter()
         naive_evaluate(spec, evaluation["theta"])
         naive.append(time.perf_counter() - started)
     naive_s = statistics.mean(naive) * settings.population * 50
-    return {"tune_paper_budget_s": tune_s, "tune_evaluations_per_s": settings.population * 50 / tune_s,
-            "tune_total_s": total * scale, "tune_workers": workers, "tune_iterations_measured": iterations,
-            "tune_naive_paper_budget_s": naive_s, "tune_naive_s_per_evaluation": statistics.mean(naive),
-            "tune_speedup_vs_naive": naive_s / tune_s, "tune_runs_pruned": result["pruning"]["runs_pruned"],
-            "tune_best_J": result["J"]}
+    return {
+        "tune_paper_budget_s": tune_s,
+        "tune_evaluations_per_s": settings.population * 50 / tune_s,
+        "tune_total_s": total * scale,
+        "tune_workers": workers,
+        "tune_iterations_measured": iterations,
+        "tune_naive_paper_budget_s": naive_s,
+        "tune_naive_s_per_evaluation": statistics.mean(naive),
+        "tune_speedup_vs_naive": naive_s / tune_s,
+        "tune_runs_pruned": result["pruning"]["runs_pruned"],
+        "tune_best_J": result["J"],
+    }
 
 
 def naive_evaluate(spec, theta) -> float:
@@ -192,15 +229,21 @@ def naive_evaluate(spec, theta) -> float:
 
     from orchestrator.objective import TERMS, cost_terms
 
-    system = spec.system.with_parameters({**spec.fixed, **{spec.gains[n]: v for n, v in zip(spec.gains, theta, strict=True)}})
+    system = spec.system.with_parameters(
+        {**spec.fixed, **{spec.gains[n]: v for n, v in zip(spec.gains, theta, strict=True)}}
+    )
     experiment = spec.experiment
     tmp = tempfile.mkdtemp(prefix="cstr_naive_")
     fmus, names = {}, {}
     try:
         for name, path in system.components.items():
             md = read_model_description(str(path))
-            fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(path), unzipdir=f"{tmp}/{name}"),
-                            modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
+            fmu = FMU2Slave(
+                guid=md.guid,
+                unzipDirectory=extract(str(path), unzipdir=f"{tmp}/{name}"),
+                modelIdentifier=md.coSimulation.modelIdentifier,
+                instanceName=name,
+            )
             fmu.instantiate()
             fmu.setupExperiment(startTime=experiment.start)
             refs = {v.name: (v.valueReference, v.type) for v in md.modelVariables}
@@ -211,8 +254,12 @@ def naive_evaluate(spec, theta) -> float:
             fmu.exitInitializationMode()
             fmus[name], names[name] = fmu, refs
         order = ["signals", "controller", "plant", "observer"]
-        outputs = {"signals": ["yr", "dyr", "d"], "controller": ["u"], "plant": ["y", "x1", "x2"],
-                   "observer": ["xhat1", "xhat2"]}
+        outputs = {
+            "signals": ["yr", "dyr", "d"],
+            "controller": ["u"],
+            "plant": ["y", "x1", "x2"],
+            "observer": ["xhat1", "xhat2"],
+        }
         values = {f"{c}.{o}": fmus[c].getReal([names[c][o][0]])[0] for c in order for o in outputs[c]}
 
         def exchange(c):
@@ -257,7 +304,7 @@ def run_campaign_bench(fmu_dir: Path, runs: int = 30) -> dict:
     from orchestrator.controllers import DEFAULT_CONTROLLERS
 
     settings = CampaignSettings(runs=runs, controllers=DEFAULT_CONTROLLERS[:1])
-    rates = {}
+    rates: dict[int | str, float] = {}
     with tempfile.TemporaryDirectory(prefix="cstr_bench_campaign_") as tmp:
         for workers in (1, 2):
             started = time.perf_counter()
@@ -265,12 +312,22 @@ def run_campaign_bench(fmu_dir: Path, runs: int = 30) -> dict:
             rates[workers] = runs / (time.perf_counter() - started)
         with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
             started = time.perf_counter()
-            run_campaign(replace(settings, batch=2), Path(tmp) / "dask", fmu_dir=fmu_dir,
-                         scheduler=cluster.scheduler_address, stream=io.StringIO())
+            run_campaign(
+                replace(settings, batch=2),
+                Path(tmp) / "dask",
+                fmu_dir=fmu_dir,
+                scheduler=cluster.scheduler_address,
+                stream=io.StringIO(),
+            )
             rates["dask"] = runs / (time.perf_counter() - started)
-    return {"campaign_runs_per_s_1": rates[1], "campaign_runs_per_s_2": rates[2],
-            "campaign_dask_runs_per_s": rates["dask"], "campaign_parallel_efficiency": rates[2] / (2 * rates[1]),
-            "campaign_dask_over_pool": rates["dask"] / rates[2], "campaign_runs": runs}
+    return {
+        "campaign_runs_per_s_1": rates[1],
+        "campaign_runs_per_s_2": rates[2],
+        "campaign_dask_runs_per_s": rates["dask"],
+        "campaign_parallel_efficiency": rates[2] / (2 * rates[1]),
+        "campaign_dask_over_pool": rates["dask"] / rates[2],
+        "campaign_runs": runs,
+    }
 
 
 def run_optimizer_bench(seeds: int = 11) -> dict:
@@ -289,49 +346,62 @@ def run_optimizer_bench(seeds: int = 11) -> dict:
         except ImportError:
             missing.append(name)
     if missing:
-        note = (f"bench: GWO comparison skipped: {' and '.join(missing)} not installed "
-                f"(pip install -e '.[test]')")
+        note = f"bench: GWO comparison skipped: {' and '.join(missing)} not installed (pip install -e '.[test]')"
         return {"gwo_comparison_skipped": note}
 
     report = compare_gwo(seeds=seeds)
-    rows = {name: {who: entry[who] for who in ("ours", "mealpy", "niapy")}
-            for name, entry in report["functions"].items()}
-    return {"gwo_comparison": rows, "gwo_comparison_settings": {k: report[k] for k in (
-        "dim", "population", "iterations", "evaluations")} | {"seeds": len(report["seeds"])},
-        "gwo_at_least_as_good": {name: {who: entry[who] >= entry["ours"] for who in ("mealpy", "niapy")}
-                                 for name, entry in rows.items()}}
+    rows = {
+        name: {who: entry[who] for who in ("ours", "mealpy", "niapy")} for name, entry in report["functions"].items()
+    }
+    return {
+        "gwo_comparison": rows,
+        "gwo_comparison_settings": {k: report[k] for k in ("dim", "population", "iterations", "evaluations")}
+        | {"seeds": len(report["seeds"])},
+        "gwo_at_least_as_good": {
+            name: {who: entry[who] >= entry["ours"] for who in ("mealpy", "niapy")} for name, entry in rows.items()
+        },
+    }
 
 
 def _cores() -> int:
     import os
 
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
 def extra_table(r: dict) -> str:
     """Lines for the tuning and optimizer rows, when measured."""
     lines = []
     if "tune_paper_budget_s" in r:
-        lines += [f"  paper's tune budget (30 x 50, {r['tune_workers']} workers)  {r['tune_paper_budget_s']:.1f} s "
-                  f"({r['tune_evaluations_per_s']:.1f} evaluations/s; target < {TARGETS['tune_paper_budget_s']:g} s)"
-                  + ("" if r["tune_iterations_measured"] == 50 else
-                     f", scaled from {r['tune_iterations_measured']} iterations"),
-                  f"  naive way (fresh load per evaluation, serial)  {r['tune_naive_paper_budget_s']:.0f} s "
-                  f"({r['tune_naive_s_per_evaluation'] * 1e3:.0f} ms per evaluation)",
-                  f"  tune speed-up over the naive way  {r['tune_speedup_vs_naive']:.1f}x "
-                  f"(target >= {TARGETS['tune_speedup_vs_naive']:g})"]
+        lines += [
+            f"  paper's tune budget (30 x 50, {r['tune_workers']} workers)  {r['tune_paper_budget_s']:.1f} s "
+            f"({r['tune_evaluations_per_s']:.1f} evaluations/s; target < {TARGETS['tune_paper_budget_s']:g} s)"
+            + (
+                ""
+                if r["tune_iterations_measured"] == 50
+                else f", scaled from {r['tune_iterations_measured']} iterations"
+            ),
+            f"  naive way (fresh load per evaluation, serial)  {r['tune_naive_paper_budget_s']:.0f} s "
+            f"({r['tune_naive_s_per_evaluation'] * 1e3:.0f} ms per evaluation)",
+            f"  tune speed-up over the naive way  {r['tune_speedup_vs_naive']:.1f}x "
+            f"(target >= {TARGETS['tune_speedup_vs_naive']:g})",
+        ]
     if "campaign_runs_per_s_1" in r:
-        lines += [f"  campaign, {r['campaign_runs']} runs at step 0.001: {r['campaign_runs_per_s_1']:.2f} runs/s on 1 "
-                  f"worker, {r['campaign_runs_per_s_2']:.2f} on 2 (efficiency {r['campaign_parallel_efficiency']:.2f}, "
-                  f"target >= {TARGETS['campaign_parallel_efficiency']}), {r['campaign_dask_runs_per_s']:.2f} on a "
-                  f"local Dask cluster ({r['campaign_dask_over_pool']:.2f} of the pool, target >= "
-                  f"{TARGETS['campaign_dask_over_pool']})"]
+        lines += [
+            f"  campaign, {r['campaign_runs']} runs at step 0.001: {r['campaign_runs_per_s_1']:.2f} runs/s on 1 "
+            f"worker, {r['campaign_runs_per_s_2']:.2f} on 2 (efficiency {r['campaign_parallel_efficiency']:.2f}, "
+            f"target >= {TARGETS['campaign_parallel_efficiency']}), {r['campaign_dask_runs_per_s']:.2f} on a "
+            f"local Dask cluster ({r['campaign_dask_over_pool']:.2f} of the pool, target >= "
+            f"{TARGETS['campaign_dask_over_pool']})"
+        ]
     if "gwo_comparison_skipped" in r:
         lines.append("  " + r["gwo_comparison_skipped"])
     if "gwo_comparison" in r:
         settings = r["gwo_comparison_settings"]
-        lines.append(f"  GWO median best, dim {settings['dim']}, {settings['evaluations']} evaluations, "
-                     f"{settings['seeds']} seeds (ours / mealpy OriginalGWO / niapy):")
+        lines.append(
+            f"  GWO median best, dim {settings['dim']}, {settings['evaluations']} evaluations, "
+            f"{settings['seeds']} seeds (ours / mealpy OriginalGWO / niapy):"
+        )
         for name, row in r["gwo_comparison"].items():
             lines.append(f"    {name:<11} {row['ours']:.4g} / {row['mealpy']:.4g} / {row['niapy']:.4g}")
     return "\n".join(lines)
@@ -343,25 +413,45 @@ def _table(r: dict) -> str:
         ("FMI-call floor (bare calls)", f"{r['floor_us_per_step']:.1f} us/step"),
         ("monolithic pure-Python RK4", f"{r['monolithic_us_per_step']:.1f} us/step"),
         ("master / floor", f"{r['master_over_floor']:.3f} (target <= {TARGETS['master_over_floor']})"),
-        ("co-simulation / monolithic", f"{r['cosim_over_monolithic']:.2f} (target <= {TARGETS['cosim_over_monolithic']})"),
-        *([("the same, compiled stepping core", f"{r['compiled_pythonfmu_us_per_step']:.1f} us/step"),
-           ("Python loop / compiled core", f"{r['python_loop_over_compiled']:.3f} (target > 1)")]
-          if "python_loop_over_compiled" in r else [("compiled stepping core", "not built")]),
+        (
+            "co-simulation / monolithic",
+            f"{r['cosim_over_monolithic']:.2f} (target <= {TARGETS['cosim_over_monolithic']})",
+        ),
+        *(
+            [
+                ("the same, compiled stepping core", f"{r['compiled_pythonfmu_us_per_step']:.1f} us/step"),
+                ("Python loop / compiled core", f"{r['python_loop_over_compiled']:.3f} (target > 1)"),
+            ]
+            if "python_loop_over_compiled" in r
+            else [("compiled stepping core", "not built")]
+        ),
         ("fresh load of 4 FMUs per run", f"{r['fresh_load_ms']:.2f} ms"),
         ("reset + parameters per run", f"{r['reset_ms']:.3f} ms"),
         ("fresh / reset", f"{r['fresh_over_reset']:.0f}x"),
         ("native FMUs: co-simulation (master)", f"{r['native_cosim_us_per_step']:.1f} us/step"),
         ("native FMUs: FMI-call floor", f"{r['native_floor_us_per_step']:.1f} us/step"),
         ("native FMUs: fresh load / reset", f"{r['native_fresh_load_ms']:.2f} ms / {r['native_reset_ms']:.3f} ms"),
-        ("native speed-up (pythonfmu / native co-sim)",
-         f"{r['native_speedup']:.1f}x (target >= {TARGETS['native_speedup']:g})"),
-        *([("native FMUs: compiled stepping core", f"{r['compiled_cosim_us_per_step']:.2f} us/step"),
-           ("monolithic RK4 / native compiled co-sim",
-            f"{r['monolithic_over_compiled_native']:.1f}x (target >= {TARGETS['monolithic_over_compiled_native']:g})")]
-          if "compiled_cosim_us_per_step" in r else []),
+        (
+            "native speed-up (pythonfmu / native co-sim)",
+            f"{r['native_speedup']:.1f}x (target >= {TARGETS['native_speedup']:g})",
+        ),
+        *(
+            [
+                ("native FMUs: compiled stepping core", f"{r['compiled_cosim_us_per_step']:.2f} us/step"),
+                (
+                    "monolithic RK4 / native compiled co-sim",
+                    f"{r['monolithic_over_compiled_native']:.1f}x "
+                    f"(target >= {TARGETS['monolithic_over_compiled_native']:g})",
+                ),
+            ]
+            if "compiled_cosim_us_per_step" in r
+            else []
+        ),
     ]
     width = max(len(name) for name, _ in rows)
-    lines = [f"orchestrator bench: medians of {r['repeats']} interleaved runs of {r['steps_per_run']} steps "
-             f"(step 0.001) on {r['machine']}"]
+    lines = [
+        f"orchestrator bench: medians of {r['repeats']} interleaved runs of {r['steps_per_run']} steps "
+        f"(step 0.001) on {r['machine']}"
+    ]
     lines += [f"  {name:<{width}}  {value}" for name, value in rows]
     return "\n".join(lines)

@@ -8,6 +8,7 @@ Finished runs are committed to campaign.sqlite as their batch comes back, so a k
 loses only the runs in flight and `--resume` completes exactly the table an uninterrupted
 campaign gives.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -32,8 +33,19 @@ from orchestrator.systems import builtin_system
 from orchestrator.tune import PLANT_BOX
 
 SAMPLERS = ("random", "lhs", "sobol", "vertices", "cases")
-_KEYS = {"runs", "sampler", "seed", "ranges", "cases", "controllers", "stop", "step", "output_interval", "batch",
-         "noise_std"}
+_KEYS = {
+    "runs",
+    "sampler",
+    "seed",
+    "ranges",
+    "cases",
+    "controllers",
+    "stop",
+    "step",
+    "output_interval",
+    "batch",
+    "noise_std",
+}
 
 
 @dataclass(frozen=True)
@@ -64,14 +76,21 @@ class CampaignSettings:
         for name, pair in self.ranges.items():
             if "." not in name:
                 raise ConfigError(f"campaign.ranges.{name}: write component.parameter (e.g. plant.Da)")
-            if not (isinstance(pair, (list, tuple)) and len(pair) == 2 and all(
-                    isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in pair)):
+            if not (
+                isinstance(pair, (list, tuple))
+                and len(pair) == 2
+                and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in pair)
+            ):
                 raise ConfigError(f"campaign.ranges.{name} = {pair!r} must be [low, high], two finite numbers")
             if pair[0] > pair[1]:
                 raise ConfigError(f"campaign.ranges.{name}: low {pair[0]!r} > high {pair[1]!r}")
         object.__setattr__(self, "ranges", {k: [float(v) for v in pair] for k, pair in self.ranges.items()})
-        if isinstance(self.noise_std, bool) or not isinstance(self.noise_std, (int, float)) or \
-                not self.noise_std >= 0 or not math.isfinite(self.noise_std):
+        if (
+            isinstance(self.noise_std, bool)
+            or not isinstance(self.noise_std, (int, float))
+            or not self.noise_std >= 0
+            or not math.isfinite(self.noise_std)
+        ):
             raise ConfigError(f"campaign.noise_std = {self.noise_std!r} must be a finite number >= 0")
         if self.sampler == "cases" and not self.cases:
             raise ConfigError("campaign.cases: the cases sampler needs a list of cases")
@@ -87,8 +106,9 @@ class CampaignSettings:
         table = read_settings_table(path, "campaign", _KEYS)
         try:
             if "controllers" in table:
-                table["controllers"] = tuple(ControllerSpec.from_dict(c, Path(path).parent, i)
-                                             for i, c in enumerate(table["controllers"]))
+                table["controllers"] = tuple(
+                    ControllerSpec.from_dict(c, Path(path).parent, i) for i, c in enumerate(table["controllers"])
+                )
             if "cases" in table:
                 table["cases"] = tuple(dict(c) for c in table["cases"])
             return cls(**{**table, **overrides})
@@ -114,7 +134,7 @@ def draw(settings: CampaignSettings) -> list[dict[str, float]]:
     low = np.array([settings.ranges[n][0] for n in names])
     high = np.array([settings.ranges[n][1] for n in names])
     if settings.sampler == "cases":
-        draws = [{str(k): float(v) for k, v in case.items()} for case in settings.cases][:settings.runs]
+        draws = [{str(k): float(v) for k, v in case.items()} for case in settings.cases][: settings.runs]
     else:
         if settings.sampler == "vertices":
             corners: list[list[float]] = [[]]
@@ -132,8 +152,12 @@ def draw(settings: CampaignSettings) -> list[dict[str, float]]:
         draws = [dict(zip(names, map(float, row), strict=True)) for row in points]
     if settings.noise_std > 0:
         for k, d in enumerate(draws):  # a noise sequence of its own per run, the same for every controller
-            d.update({"plant.noise_std": float(settings.noise_std),
-                      "plant.noise_seed": int(np.random.SeedSequence([settings.seed, k]).generate_state(1)[0] >> 1)})
+            d.update(
+                {
+                    "plant.noise_std": float(settings.noise_std),
+                    "plant.noise_seed": int(np.random.SeedSequence([settings.seed, k]).generate_state(1)[0] >> 1),
+                }
+            )
     return draws
 
 
@@ -148,16 +172,34 @@ def _run_batch_task(args: tuple) -> list[dict]:
 
 # --- the campaign -------------------------------------------------------------------------
 
+
 def tasks_for(settings: CampaignSettings, draws: list[dict], done: set) -> list[dict]:
-    experiment = {"start": 0.0, "stop": settings.stop, "step": settings.step,
-                  "output_interval": settings.output_interval, "algorithm": "gauss-seidel"}
-    return [{"campaign": settings.campaign_id, "controller": asdict(c), "run": k, "draws": d, "experiment": experiment}
-            for c in settings.controllers for k, d in enumerate(draws) if (c.name, k) not in done]
+    experiment = {
+        "start": 0.0,
+        "stop": settings.stop,
+        "step": settings.step,
+        "output_interval": settings.output_interval,
+        "algorithm": "gauss-seidel",
+    }
+    return [
+        {"campaign": settings.campaign_id, "controller": asdict(c), "run": k, "draws": d, "experiment": experiment}
+        for c in settings.controllers
+        for k, d in enumerate(draws)
+        if (c.name, k) not in done
+    ]
 
 
-def run_campaign(settings: CampaignSettings, out_dir: Path, fmu_dir: Path | None = None, workers: int = 1,
-                 scheduler: str | None = None, resume: bool = False, stream=sys.stderr,
-                 worker_wait: float = 60.0, header: str | None = None) -> dict:
+def run_campaign(
+    settings: CampaignSettings,
+    out_dir: Path,
+    fmu_dir: Path | None = None,
+    workers: int = 1,
+    scheduler: str | None = None,
+    resume: bool = False,
+    stream=sys.stderr,
+    worker_wait: float = 60.0,
+    header: str | None = None,
+) -> dict:
     """Run (or complete) a campaign in out_dir; return its summary. On Dask, a cluster without
     workers for worker_wait seconds stops it (ConfigError; the stored runs stay for --resume).
     `header` is printed to `stream` once the settings have been checked against the FMUs."""
@@ -192,7 +234,7 @@ def run_campaign(settings: CampaignSettings, out_dir: Path, fmu_dir: Path | None
         progress = _Progress(total, len(done), stream)
         fmu = str(Path(fmu_dir or default_fmu_dir()).resolve())  # workers may run elsewhere on this host
         size = settings.batch or (2 if scheduler else 1)
-        batches = [tasks[i:i + size] for i in range(0, len(tasks), size)]
+        batches = [tasks[i : i + size] for i in range(0, len(tasks), size)]
         if scheduler:
             from orchestrator.cluster import run_on_dask
 
@@ -237,8 +279,14 @@ def _write_traces(out_dir: Path, rows: list[dict]) -> None:
             continue
         folder = out_dir / "traces" / trace_folder(row["controller"])
         folder.mkdir(parents=True, exist_ok=True)
-        np.savetxt(folder / f"run{row['run']}.csv", np.array(row["trace"]), delimiter=",", fmt="%.8g",
-                   header=",".join(TRACE_COLUMNS), comments="")
+        np.savetxt(
+            folder / f"run{row['run']}.csv",
+            np.array(row["trace"]),
+            delimiter=",",
+            fmt="%.8g",
+            header=",".join(TRACE_COLUMNS),
+            comments="",
+        )
 
 
 def trace_folder(controller: str) -> str:
@@ -256,8 +304,11 @@ class _Progress:
         elapsed = time.perf_counter() - self.started
         rate = (self.done - self.first) / elapsed if elapsed > 0 else 0.0
         eta = (self.total - self.done) / rate if rate > 0 else 0.0
-        print(f"campaign: {self.done}/{self.total} runs, {self.failed} failed, {rate:.2f} runs/s, eta {eta:.0f} s",
-              file=self.stream, flush=True)
+        print(
+            f"campaign: {self.done}/{self.total} runs, {self.failed} failed, {rate:.2f} runs/s, eta {eta:.0f} s",
+            file=self.stream,
+            flush=True,
+        )
 
 
 def summarize(rows: list[dict], settings: CampaignSettings) -> dict:
@@ -272,12 +323,19 @@ def summarize(rows: list[dict], settings: CampaignSettings) -> dict:
         for metric in (*METRICS, "wall_time_s"):
             values = np.array([r[metric] for r in ok if r[metric] is not None], dtype=float)
             if values.size:
-                metrics[metric] = {"mean": float(values.mean()), "std": sample_std(values) if values.size > 1
-                                   else 0.0, "min": float(values.min()), "max": float(values.max()),
-                                   "p5": float(np.percentile(values, 5)), "p50": float(np.percentile(values, 50)),
-                                   "p95": float(np.percentile(values, 95))}
-        controllers[controller.name] = {"runs": len(mine), "failed": len(mine) - len(ok),
-                                        "failed_share": (len(mine) - len(ok)) / len(mine) if mine else 0.0,
-                                        "metrics": metrics}
+                metrics[metric] = {
+                    "mean": float(values.mean()),
+                    "std": sample_std(values) if values.size > 1 else 0.0,
+                    "min": float(values.min()),
+                    "max": float(values.max()),
+                    "p5": float(np.percentile(values, 5)),
+                    "p50": float(np.percentile(values, 50)),
+                    "p95": float(np.percentile(values, 95)),
+                }
+        controllers[controller.name] = {
+            "runs": len(mine),
+            "failed": len(mine) - len(ok),
+            "failed_share": (len(mine) - len(ok)) / len(mine) if mine else 0.0,
+            "metrics": metrics,
+        }
     return {"campaign_id": settings.campaign_id, "settings": settings.comparable(), "controllers": controllers}
-

@@ -3,6 +3,7 @@
 Bad input is a one-line error naming what is wrong and exit status 2, before anything is
 written; a co-simulation that fails is data: its samples and reason are written, exit status 1.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -41,14 +42,18 @@ def _parser() -> argparse.ArgumentParser:
 
     build = commands.add_parser("build", help="build the FMUs")
     build.add_argument("--out", type=Path, help="folder for the FMUs (default build/fmus; build/native with --native)")
-    build.add_argument("--native", action="store_true",
-                       help="build the FMUs from C sources (linux64, win64, darwin64 binaries and sources/)")
+    build.add_argument(
+        "--native",
+        action="store_true",
+        help="build the FMUs from C sources (linux64, win64, darwin64 binaries and sources/)",
+    )
     build.set_defaults(command=_build, name="build")
 
     simulate = commands.add_parser("simulate", help="co-simulate a system and write results and figures")
     _system_arguments(simulate)
-    simulate.add_argument("--verify", action="store_true",
-                          help="compare with a monolithic solve_ivp integration (paper loop only)")
+    simulate.add_argument(
+        "--verify", action="store_true", help="compare with a monolithic solve_ivp integration (paper loop only)"
+    )
     simulate.add_argument("--out", type=Path, required=True, help="folder for result.csv, metrics.json, figures")
     _stepper_argument(simulate)
     simulate.set_defaults(command=_simulate, name="simulate")
@@ -73,13 +78,23 @@ def _parser() -> argparse.ArgumentParser:
     campaign.add_argument("--runs", type=int, help="draws (default 30)")
     campaign.add_argument("--sampler", help="random (default), lhs, sobol, vertices or cases")
     campaign.add_argument("--seed", type=int, help="random seed (default 0)")
-    campaign.add_argument("--tune", type=Path, action="append", default=[],
-                          help="a tune.json whose design joins the comparison (repeatable)")
+    campaign.add_argument(
+        "--tune",
+        type=Path,
+        action="append",
+        default=[],
+        help="a tune.json whose design joins the comparison (repeatable)",
+    )
     engine = campaign.add_mutually_exclusive_group()
     engine.add_argument("--workers", type=int, help="local worker processes (default: all cores)")
     engine.add_argument("--scheduler", help="a Dask scheduler address, e.g. tcp://127.0.0.1:8786")
-    campaign.add_argument("--worker-wait", type=float, default=60.0, metavar="S",
-                          help="with --scheduler: stop (resumable) after S seconds without any worker (default 60)")
+    campaign.add_argument(
+        "--worker-wait",
+        type=float,
+        default=60.0,
+        metavar="S",
+        help="with --scheduler: stop (resumable) after S seconds without any worker (default 60)",
+    )
     campaign.add_argument("--resume", action="store_true", help="complete the interrupted campaign in --out")
     campaign.add_argument("--fmu-dir", type=Path, help="folder of the FMUs (default build/fmus; built when missing)")
     campaign.add_argument("--out", type=Path, required=True, help="folder for campaign.sqlite, runs.csv, report")
@@ -96,53 +111,80 @@ def _parser() -> argparse.ArgumentParser:
     export_ssp.add_argument("--out", type=Path, required=True, help="the archive to write, e.g. loop.ssp")
     export_ssp.set_defaults(command=_export_ssp, name="export-ssp")
 
-    export_fmu = commands.add_parser("export-fmu", help="write the whole loop as one co-simulation FMU "
-                                                        "(fmpy's container FMU)")
+    export_fmu = commands.add_parser(
+        "export-fmu", help="write the whole loop as one co-simulation FMU (fmpy's container FMU)"
+    )
     _system_arguments(export_fmu, recording=False)
     export_fmu.add_argument("--tune", type=Path, help="a tune.json whose tuned gains become the FMU's start values")
     export_fmu.add_argument("--out", type=Path, required=True, help="the FMU to write, e.g. ClosedLoop.fmu")
     export_fmu.set_defaults(command=_export_fmu, name="export-fmu")
 
-    host_env = commands.add_parser("host-env", help="the environment a C host needs for these FMUs (LD_PRELOAD, "
-                                                    "PYTHONHOME): print it, or run COMMAND with it")
-    host_env.add_argument("host_command", nargs=argparse.REMAINDER, metavar="COMMAND",
-                          help="a host to run with the environment (default: print shell exports)")
+    host_env = commands.add_parser(
+        "host-env",
+        help="the environment a C host needs for these FMUs (LD_PRELOAD, PYTHONHOME): print it, or run COMMAND with it",
+    )
+    host_env.add_argument(
+        "host_command",
+        nargs=argparse.REMAINDER,
+        metavar="COMMAND",
+        help="a host to run with the environment (default: print shell exports)",
+    )
     host_env.set_defaults(command=_host_env, name="host-env")
 
     bench = commands.add_parser("bench", help="measure the master against the FMI-call floor and a monolithic RK4")
     bench.add_argument("--json", action="store_true", help="print one JSON object")
     bench.add_argument("--repeats", type=int, default=5, help="runs per figure; the median is reported")
     bench.add_argument("--stop", type=float, default=4.0, help="horizon of each timed run (step 0.001)")
-    bench.add_argument("--fmu-dir", type=Path, default=default_fmu_dir(),
-                       help="folder of the FMUs to time (default build/fmus)")
-    bench.add_argument("--native-dir", type=Path, help="folder of the native FMUs (default build/native; built when missing)")
-    bench.add_argument("--tune-iterations", type=int, default=50,
-                       help="iterations of the timed tune (the paper's 50; fewer are scaled)")
-    bench.add_argument("--naive-evaluations", type=int, default=20,
-                       help="designs timed the naive way (spread over the tune)")
-    bench.add_argument("--skip", action="append", default=[], choices=("tune", "optimizers", "campaign"),
-                       help="leave out the tuning, optimizer or campaign rows (repeatable: --skip tune "
-                            "--skip campaign)")
+    bench.add_argument(
+        "--fmu-dir", type=Path, default=default_fmu_dir(), help="folder of the FMUs to time (default build/fmus)"
+    )
+    bench.add_argument(
+        "--native-dir", type=Path, help="folder of the native FMUs (default build/native; built when missing)"
+    )
+    bench.add_argument(
+        "--tune-iterations",
+        type=int,
+        default=50,
+        help="iterations of the timed tune (the paper's 50; fewer are scaled)",
+    )
+    bench.add_argument(
+        "--naive-evaluations", type=int, default=20, help="designs timed the naive way (spread over the tune)"
+    )
+    bench.add_argument(
+        "--skip",
+        action="append",
+        default=[],
+        choices=("tune", "optimizers", "campaign"),
+        help="leave out the tuning, optimizer or campaign rows (repeatable: --skip tune --skip campaign)",
+    )
     _stepper_argument(bench)
     bench.set_defaults(command=_bench, name="bench")
     return parser
 
 
 def _stepper_argument(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--stepper", choices=STEPPERS,
-                        help="the master's stepping loop: compiled (default, where it was built) or python; both "
-                             "give the same samples")
+    parser.add_argument(
+        "--stepper",
+        choices=STEPPERS,
+        help="the master's stepping loop: compiled (default, where it was built) or python; both give the same samples",
+    )
 
 
 def _system_arguments(parser: argparse.ArgumentParser, recording: bool = True) -> None:
     """The options that describe a system; `recording=False` leaves out the coupling and the
     recording interval (a closed-loop FMU fixes its coupling, its host chooses what it records)."""
-    parser.add_argument("--config", type=Path,
-                        help="system description: TOML or an SSP archive (.ssp) (default: the paper loop)")
-    parser.add_argument("--controller", choices=("fl", "pid"), default="fl",
-                        help="built-in loop when no --config: FL on the HGO (paper) or PID")
-    parser.add_argument("--set", action="append", default=[], metavar="COMPONENT.PARAM=VALUE",
-                        help="override a parameter (repeatable)")
+    parser.add_argument(
+        "--config", type=Path, help="system description: TOML or an SSP archive (.ssp) (default: the paper loop)"
+    )
+    parser.add_argument(
+        "--controller",
+        choices=("fl", "pid"),
+        default="fl",
+        help="built-in loop when no --config: FL on the HGO (paper) or PID",
+    )
+    parser.add_argument(
+        "--set", action="append", default=[], metavar="COMPONENT.PARAM=VALUE", help="override a parameter (repeatable)"
+    )
     parser.add_argument("--step", type=float, help="communication step")
     parser.add_argument("--stop", type=float, help="stop time")
     if recording:
@@ -168,9 +210,16 @@ def load_system_from_args(args: argparse.Namespace) -> SystemDescription:
     if args.config is None or args.config.suffix.lower() != ".ssp":  # an archive carries its FMUs
         prepare_fmus(fmu_dir)
     system = system.with_parameters({**tuned, **dict(parse_assignment(text) for text in args.set)})
-    changes = {key: value for key, value in (("step", args.step), ("stop", args.stop),
-                                             ("output_interval", args.output_interval),
-                                             ("algorithm", args.algorithm)) if value is not None}
+    changes = {
+        key: value
+        for key, value in (
+            ("step", args.step),
+            ("stop", args.stop),
+            ("output_interval", args.output_interval),
+            ("algorithm", args.algorithm),
+        )
+        if value is not None
+    }
     if "step" in changes and "output_interval" not in changes:
         changes["output_interval"] = max(changes["step"], system.experiment.output_interval)
     return replace(system, experiment=replace(system.experiment, **changes))
@@ -184,17 +233,26 @@ def prepare_fmus(fmu_dir: Path | None) -> None:
     if fmu_dir is None:
         missing = stale_fmus(default_fmu_dir())
         if missing:
-            print(f"orchestrator: building {', '.join(missing)} into {default_fmu_dir().resolve()} (missing or "
-                  f"built from other sources; --fmu-dir names another folder)", file=sys.stderr)
+            print(
+                f"orchestrator: building {', '.join(missing)} into {default_fmu_dir().resolve()} (missing or "
+                f"built from other sources; --fmu-dir names another folder)",
+                file=sys.stderr,
+            )
         ensure_built(default_fmu_dir())
         return
     from fmus.native_build import is_native
 
-    stale = [name for name in stale_fmus(fmu_dir) if (Path(fmu_dir) / f"{name}.fmu").exists()
-             and not is_native(Path(fmu_dir) / f"{name}.fmu", name)]  # native FMUs of these sources are current
+    stale = [
+        name
+        for name in stale_fmus(fmu_dir)
+        if (Path(fmu_dir) / f"{name}.fmu").exists() and not is_native(Path(fmu_dir) / f"{name}.fmu", name)
+    ]  # native FMUs of these sources are current
     if stale:
-        print(f"orchestrator: warning: {', '.join(stale)} in {fmu_dir} were built from other sources than "
-              f"these; `orchestrator build --out {fmu_dir}` rebuilds them", file=sys.stderr)
+        print(
+            f"orchestrator: warning: {', '.join(stale)} in {fmu_dir} were built from other sources than "
+            f"these; `orchestrator build --out {fmu_dir}` rebuilds them",
+            file=sys.stderr,
+        )
 
 
 def parse_assignment(text: str) -> tuple[str, object]:
@@ -248,19 +306,23 @@ def _simulate(args: argparse.Namespace) -> int:
         verification = _verify(cosim, system, result) if args.verify and result.ok else None
     extra = {"verification": verification} if verification is not None else None
     _, metrics, written = write_run(args.out, result, system, extra)
-    if not result.ok:
+    if not result.ok or metrics is None:
         print(f"co-simulation {result.describe()}", file=sys.stderr)
         print(f"wrote {', '.join(str(p) for p in written)} (samples up to the failure)")
         return 1
-    print(f"co-simulation {result.describe()} in {result.wall_time_s:.2f} s "
-          f"({system.experiment.algorithm}, step {system.experiment.step:g})")
+    print(
+        f"co-simulation {result.describe()} in {result.wall_time_s:.2f} s "
+        f"({system.experiment.algorithm}, step {system.experiment.step:g})"
+    )
     print("tracking metrics (e = yr - y):")
     print(metrics.table())
     if verification is not None:
-        print(f"verify against solve_ivp (LSODA, rtol 1e-10): max |y - y_ref| for t >= 1 s = "
-              f"{verification['max_abs_y_error']:.3g} at step {verification['step']:g}, "
-              f"{verification['max_abs_y_error_half_step']:.3g} at step {verification['step'] / 2:g} "
-              f"(ratio {verification['error_ratio']:.2f}, first order expects about 2)")
+        print(
+            f"verify against solve_ivp (LSODA, rtol 1e-10): max |y - y_ref| for t >= 1 s = "
+            f"{verification['max_abs_y_error']:.3g} at step {verification['step']:g}, "
+            f"{verification['max_abs_y_error_half_step']:.3g} at step {verification['step'] / 2:g} "
+            f"(ratio {verification['error_ratio']:.2f}, first order expects about 2)"
+        )
     print(f"wrote {', '.join(str(p) for p in written)}")
     return 0
 
@@ -271,8 +333,10 @@ def _verify(cosim, system: SystemDescription, result) -> dict:
 
     from orchestrator.reference import solve_reference
 
-    if sorted(system.components) != ["controller", "observer", "plant", "signals"] or \
-            system.components["controller"].stem != "FLController":
+    if (
+        sorted(system.components) != ["controller", "observer", "plant", "signals"]
+        or system.components["controller"].stem != "FLController"
+    ):
         raise ConfigError("--verify compares the paper loop (signals, FL controller, plant, observer) only")
     overrides = {f"{c}.{k}": v for c, values in system.parameters.items() for k, v in values.items()}
     errors = []
@@ -282,8 +346,13 @@ def _verify(cosim, system: SystemDescription, result) -> dict:
         reference = solve_reference(run["time"], overrides)
         late = run["time"] >= 1.0
         errors.append(float(np.max(np.abs(run["plant.y"] - reference["plant.y"])[late])))
-    return {"step": system.experiment.step, "max_abs_y_error": errors[0], "max_abs_y_error_half_step": errors[1],
-            "error_ratio": errors[0] / errors[1] if errors[1] > 0 else float("inf"), "reference": "solve_ivp LSODA"}
+    return {
+        "step": system.experiment.step,
+        "max_abs_y_error": errors[0],
+        "max_abs_y_error_half_step": errors[1],
+        "error_ratio": errors[0] / errors[1] if errors[1] > 0 else float("inf"),
+        "reference": "solve_ivp LSODA",
+    }
 
 
 def _tune(args: argparse.Namespace) -> int:
@@ -291,36 +360,56 @@ def _tune(args: argparse.Namespace) -> int:
 
     from orchestrator.tune import Progress, TuneSettings, run_tune
 
-    overrides = {key: value for key, value in (
-        ("controller", args.controller), ("optimizer", args.optimizer), ("population", args.wolves),
-        ("iterations", args.iterations), ("workers", args.workers), ("seed", args.seed), ("step", args.step))
-        if value is not None}
+    overrides = {
+        key: value
+        for key, value in (
+            ("controller", args.controller),
+            ("optimizer", args.optimizer),
+            ("population", args.wolves),
+            ("iterations", args.iterations),
+            ("workers", args.workers),
+            ("seed", args.seed),
+            ("step", args.step),
+        )
+        if value is not None
+    }
     flags = {"population": "--wolves", **{k: f"--{k}" for k in overrides if k != "population"}}
     overrides.setdefault("workers", len(os.sched_getaffinity(0)))
     with _flag_names("tune", flags):
         settings = TuneSettings.from_toml(args.config, **overrides) if args.config else TuneSettings(**overrides)
     prepare_fmus(args.fmu_dir)
-    reduced = "" if (settings.population, settings.iterations) == (30, 50) else \
-        " (a reduced budget: the paper's is 30 x 50)"
-    header = (f"tuning {', '.join(settings.bounds)} of the {settings.controller} design with {settings.optimizer}: "
-              f"{settings.population} x {settings.iterations} evaluations{reduced} at step {settings.step:g} over "
-              f"{settings.stop:g} s on {settings.workers} worker(s), seed {settings.seed}")
+    reduced = (
+        "" if (settings.population, settings.iterations) == (30, 50) else " (a reduced budget: the paper's is 30 x 50)"
+    )
+    header = (
+        f"tuning {', '.join(settings.bounds)} of the {settings.controller} design with {settings.optimizer}: "
+        f"{settings.population} x {settings.iterations} evaluations{reduced} at step {settings.step:g} over "
+        f"{settings.stop:g} s on {settings.workers} worker(s), seed {settings.seed}"
+    )
     try:
-        result = run_tune(settings, args.out, fmu_dir=args.fmu_dir, resume=args.resume,
-                          progress=Progress(settings, header=header))
+        result = run_tune(
+            settings, args.out, fmu_dir=args.fmu_dir, resume=args.resume, progress=Progress(settings, header=header)
+        )
     except KeyboardInterrupt:
-        print(f"orchestrator tune: interrupted; the last finished iteration is checkpointed in {args.out}, "
-              f"continue with --resume", file=sys.stderr)
+        print(
+            f"orchestrator tune: interrupted; the last finished iteration is checkpointed in {args.out}, "
+            f"continue with --resume",
+            file=sys.stderr,
+        )
         return 130
     best = ", ".join(f"{k} = {v:.6g}" for k, v in result["best"].items())
     certificate = result["certificate"]
     verdict = {True: "robustly stable", False: "NOT certified robust", None: "not applicable"}[certificate["robust"]]
-    print(f"best {best}: J = {result['J']:.6g} at step {settings.step:g}, J = {result['fine_step']['J']:.6g} at step "
-          f"{settings.fine_step:g}; {result['evaluations']} evaluations in {result['wall_time_s']:.1f} s "
-          f"({result['evaluations_per_s']:.1f}/s), {result['pruning']['runs_pruned']} runs pruned "
-          f"(~{result['pruning']['wall_time_saved_s_estimate']:.0f} s saved); Kharitonov: {verdict}")
-    print(f"wrote {args.out / 'tune.json'}, convergence.csv, evaluations.csv, convergence.png, gains.png and "
-          f"{args.out / 'best'}/ (the best design at step {settings.fine_step:g})")
+    print(
+        f"best {best}: J = {result['J']:.6g} at step {settings.step:g}, J = {result['fine_step']['J']:.6g} at step "
+        f"{settings.fine_step:g}; {result['evaluations']} evaluations in {result['wall_time_s']:.1f} s "
+        f"({result['evaluations_per_s']:.1f}/s), {result['pruning']['runs_pruned']} runs pruned "
+        f"(~{result['pruning']['wall_time_saved_s_estimate']:.0f} s saved); Kharitonov: {verdict}"
+    )
+    print(
+        f"wrote {args.out / 'tune.json'}, convergence.csv, evaluations.csv, convergence.png, gains.png and "
+        f"{args.out / 'best'}/ (the best design at step {settings.fine_step:g})"
+    )
     return 0
 
 
@@ -334,16 +423,20 @@ def _flag_names(table: str, flags: dict[str, str]):
         text = str(error)
         for key, flag in flags.items():
             if f"{table}.{key} = " in text:
-                raise ConfigError(flag + " " + text[text.index(f"{table}.{key} = ") + len(f"{table}.{key} = "):]) \
-                    from None
+                raise ConfigError(
+                    flag + " " + text[text.index(f"{table}.{key} = ") + len(f"{table}.{key} = ") :]
+                ) from None
         raise
 
 
 def _campaign(args: argparse.Namespace) -> int:
     from orchestrator.campaign import CampaignSettings, run_campaign
 
-    overrides = {key: value for key, value in (("runs", args.runs), ("sampler", args.sampler), ("seed", args.seed))
-                 if value is not None}
+    overrides = {
+        key: value
+        for key, value in (("runs", args.runs), ("sampler", args.sampler), ("seed", args.seed))
+        if value is not None
+    }
     if args.tune:
         from orchestrator.controllers import DEFAULT_CONTROLLERS, ControllerSpec
 
@@ -353,34 +446,53 @@ def _campaign(args: argparse.Namespace) -> int:
                 optimizer = json.loads(path.read_text()).get("settings", {}).get("optimizer", "tuned")
             except (OSError, json.JSONDecodeError):
                 optimizer = "tuned"  # from_dict names the file and the problem
-            tuned.append(ControllerSpec.from_dict({"name": f"{optimizer.upper()}-HGO", "tune": str(path.resolve())},
-                                                  Path.cwd(), k))
+            tuned.append(
+                ControllerSpec.from_dict(
+                    {"name": f"{optimizer.upper()}-HGO", "tune": str(path.resolve())}, Path.cwd(), k
+                )
+            )
         overrides["controllers"] = (*tuned, *DEFAULT_CONTROLLERS)
     with _flag_names("campaign", {k: f"--{k}" for k in overrides if k != "controllers"}):
-        settings = CampaignSettings.from_toml(args.config, **overrides) if args.config else \
-            CampaignSettings(**overrides)
+        settings = (
+            CampaignSettings.from_toml(args.config, **overrides) if args.config else CampaignSettings(**overrides)
+        )
     if not 0.0 < args.worker_wait < float("inf"):
         raise ConfigError(f"--worker-wait {args.worker_wait:g} must be a positive number of seconds")
     prepare_fmus(args.fmu_dir)
     workers = args.workers or len(os.sched_getaffinity(0))
     engine = f"Dask at {args.scheduler}" if args.scheduler else f"{workers} local worker(s)"
-    header = (f"campaign {settings.campaign_id}: {settings.runs} {settings.sampler} draws of "
-              f"{', '.join(settings.ranges)} x {len(settings.controllers)} controllers "
-              f"({', '.join(c.name for c in settings.controllers)}), {settings.stop:g} s at step {settings.step:g}, "
-              f"on {engine}")
+    header = (
+        f"campaign {settings.campaign_id}: {settings.runs} {settings.sampler} draws of "
+        f"{', '.join(settings.ranges)} x {len(settings.controllers)} controllers "
+        f"({', '.join(c.name for c in settings.controllers)}), {settings.stop:g} s at step {settings.step:g}, "
+        f"on {engine}"
+    )
     try:
-        summary = run_campaign(settings, args.out, fmu_dir=args.fmu_dir, workers=workers, scheduler=args.scheduler,
-                               resume=args.resume, worker_wait=args.worker_wait, header=header)
+        summary = run_campaign(
+            settings,
+            args.out,
+            fmu_dir=args.fmu_dir,
+            workers=workers,
+            scheduler=args.scheduler,
+            resume=args.resume,
+            worker_wait=args.worker_wait,
+            header=header,
+        )
     except KeyboardInterrupt:
-        print(f"orchestrator campaign: interrupted; finished runs are stored in {args.out / 'campaign.sqlite'}, "
-              f"complete them with --resume", file=sys.stderr)
+        print(
+            f"orchestrator campaign: interrupted; finished runs are stored in {args.out / 'campaign.sqlite'}, "
+            f"complete them with --resume",
+            file=sys.stderr,
+        )
         return 130
     for name, entry in summary["controllers"].items():
         m = entry["metrics"]
         # The figures that tell controllers apart (max |e| over the whole horizon is the start-up error).
-        figures = ", ".join(f"{key} {m[key]['mean']:.4g} +- {m[key]['std']:.2g}"
-                            for key in ("rmse_after_2s", "max_abs_e_after_2s", "control_energy", "peak_abs_u")
-                            if key in m)
+        figures = ", ".join(
+            f"{key} {m[key]['mean']:.4g} +- {m[key]['std']:.2g}"
+            for key in ("rmse_after_2s", "max_abs_e_after_2s", "control_energy", "peak_abs_u")
+            if key in m
+        )
         print(f"{name}: {entry['runs']} runs, {entry['failed']} failed; mean {figures}")
     report = _write_report(args.out)
     print(f"wrote {args.out / 'campaign.sqlite'}, runs.csv, summary.json" + (f", {report}" if report else ""))
@@ -411,8 +523,10 @@ def _export_ssp(args: argparse.Namespace) -> int:
 
     system = load_system_from_args(args)
     path = export_ssp(system, args.out)
-    print(f"wrote {path} ({len(system.components)} components, {len(system.connections)} connections, "
-          f"step {system.experiment.step:g}, stop {system.experiment.stop:g})")
+    print(
+        f"wrote {path} ({len(system.components)} components, {len(system.connections)} connections, "
+        f"step {system.experiment.step:g}, stop {system.experiment.stop:g})"
+    )
     return 0
 
 
@@ -421,8 +535,10 @@ def _export_fmu(args: argparse.Namespace) -> int:
 
     system = load_system_from_args(args)
     path = export_closed_loop_fmu(system, args.out)
-    print(f"wrote {path} ({', '.join(system.components)} inside; fixed internal step {system.experiment.step:g}: "
-          f"a communication step must be a whole multiple of it)")
+    print(
+        f"wrote {path} ({', '.join(system.components)} inside; fixed internal step {system.experiment.step:g}: "
+        f"a communication step must be a whole multiple of it)"
+    )
     return 0
 
 
@@ -448,8 +564,9 @@ def _bench(args: argparse.Namespace) -> int:
     if not args.json:
         print(report["table"], flush=True)
     if "tune" not in args.skip:
-        report.update(run_tune_bench(args.fmu_dir, iterations=args.tune_iterations,
-                                     naive_evaluations=args.naive_evaluations))
+        report.update(
+            run_tune_bench(args.fmu_dir, iterations=args.tune_iterations, naive_evaluations=args.naive_evaluations)
+        )
     if "campaign" not in args.skip:
         report.update(run_campaign_bench(args.fmu_dir))
     if "optimizers" not in args.skip:

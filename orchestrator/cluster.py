@@ -5,6 +5,7 @@ out with client.map and come back as they finish. When a worker dies, the schedu
 its unfinished batches on the others; the store's INSERT OR IGNORE keeps every run once. When
 every worker is gone, the campaign stops after a grace period instead of waiting forever.
 """
+
 from __future__ import annotations
 
 import time
@@ -34,12 +35,14 @@ def connect(address: str, timeout: float) -> Client:
     try:
         return Client(address, timeout=timeout)
     except (OSError, TimeoutError) as error:
-        raise ConfigError(f"--scheduler {address}: cannot connect within {timeout:g} s (--worker-wait): "
-                          f"{error}") from None
+        raise ConfigError(
+            f"--scheduler {address}: cannot connect within {timeout:g} s (--worker-wait): {error}"
+        ) from None
 
 
-def run_on_dask(client: Client, address: str, fmu_dir: str, batches: list[list[dict]],
-                worker_wait: float = 60.0) -> Iterator[list[dict]]:
+def run_on_dask(
+    client: Client, address: str, fmu_dir: str, batches: list[list[dict]], worker_wait: float = 60.0
+) -> Iterator[list[dict]]:
     """Yield the rows of each batch as it finishes on the cluster of `client` (at `address`),
     and close the client at the end.
 
@@ -67,16 +70,20 @@ def run_on_dask(client: Client, address: str, fmu_dir: str, batches: list[list[d
                 without_workers = without_workers or time.monotonic()
                 if time.monotonic() - without_workers >= worker_wait:
                     runs = sum(len(batch_of[f.key]) for f in pending)
-                    raise ConfigError(f"--scheduler {address}: no worker for {worker_wait:g} s with {runs} runs "
-                                      f"still to do; the runs done so far are stored: start workers and run the "
-                                      f"campaign again with --resume")
+                    raise ConfigError(
+                        f"--scheduler {address}: no worker for {worker_wait:g} s with {runs} runs "
+                        f"still to do; the runs done so far are stored: start workers and run the "
+                        f"campaign again with --resume"
+                    )
                 continue
             for future in done:
                 try:
                     rows = future.result()
                 except KilledWorker as error:
-                    rows = [failed_row(task, f"the worker running this batch died repeatedly: {error}")
-                            for task in batch_of[future.key]]
+                    rows = [
+                        failed_row(task, f"the worker running this batch died repeatedly: {error}")
+                        for task in batch_of[future.key]
+                    ]
                 future.release()
                 yield rows
     finally:

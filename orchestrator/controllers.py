@@ -1,4 +1,5 @@
 """The controllers a campaign compares: an HGO-FL design (its four gains) or the PID baseline."""
+
 from __future__ import annotations
 
 import json
@@ -53,15 +54,24 @@ class ControllerSpec:
                 raise ConfigError(f"{where}.gains.{name} = {value!r} must be a finite number")
         gains = {name: float(gains.get(name, defaults[name])) for name in expected}
         name = data.get("name") or f"{kind}-{index}"
-        return cls(name=str(name), kind=kind, gains=gains, tune=tune,
-                   scaling=data.get("scaling", "paper") if kind == "fl" else None)
+        return cls(
+            name=str(name),
+            kind=kind,
+            gains=gains,
+            tune=tune,
+            scaling=data.get("scaling", "paper") if kind == "fl" else None,
+        )
 
     def parameters(self) -> dict[str, object]:
         """The FMU parameter values of this controller ("component.parameter")."""
         if self.kind == "fl":
-            return {"observer.epsilon": self.gains["epsilon"], "observer.L1": self.gains["L1"],
-                    "observer.L2": self.gains["L2"], "controller.k_e": self.gains["k_e"],
-                    "observer.scaling": self.scaling}
+            return {
+                "observer.epsilon": self.gains["epsilon"],
+                "observer.L1": self.gains["L1"],
+                "observer.L2": self.gains["L2"],
+                "controller.k_e": self.gains["k_e"],
+                "observer.scaling": self.scaling,
+            }
         return {f"controller.{k}": v for k, v in self.gains.items()}
 
 

@@ -6,6 +6,7 @@ the run is scored, and stored, as failed ("fmi2SetReal failed") and the loop car
 where FMUs run in this process, SIGINT only raises a flag that the loops check between runs;
 pool workers ignore SIGINT and leave it to their parent, which stops them.
 """
+
 from __future__ import annotations
 
 import signal

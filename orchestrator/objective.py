@@ -8,6 +8,7 @@ integrates a non-negative quantity, so the J of the samples recorded so far only
 run: a run whose partial J already exceeds the bound the optimizer gives (`prune_bounds`)
 cannot change the optimizer's course and is stopped early ("pruned"), told its partial J.
 """
+
 from __future__ import annotations
 
 import math
@@ -43,13 +44,17 @@ def cost_terms(samples: np.ndarray) -> dict[str, float]:
     e = samples["signals.yr"] - samples["plant.y"]
     names = samples.dtype.names or ()
     if "observer.xhat1" in names:
-        distance = np.hypot(samples["plant.x1"] - samples["observer.xhat1"],
-                            samples["plant.x2"] - samples["observer.xhat2"])
+        distance = np.hypot(
+            samples["plant.x1"] - samples["observer.xhat1"], samples["plant.x2"] - samples["observer.xhat2"]
+        )
     else:
         distance = np.zeros_like(t)
     dt = t[1:] - t[:-1]
-    return {"itae": _trapezoid(t * np.abs(e), dt), "estimation": _trapezoid(distance, dt),
-            "effort": _trapezoid(samples["controller.u"] ** 2, dt)}
+    return {
+        "itae": _trapezoid(t * np.abs(e), dt),
+        "estimation": _trapezoid(distance, dt),
+        "effort": _trapezoid(samples["controller.u"] ** 2, dt),
+    }
 
 
 def _trapezoid(y: np.ndarray, dt: np.ndarray) -> float:
@@ -122,7 +127,7 @@ class Objective:
             seen = {"row": 0, "J": 0.0}  # the monitor adds the new rows' share: each call costs O(new rows)
 
             def monitor(samples, done=done, seen=seen):
-                new = samples[max(seen["row"] - 1, 0):]  # from the last row already counted
+                new = samples[max(seen["row"] - 1, 0) :]  # from the last row already counted
                 if np.max(np.abs(new["plant.y"])) > DIVERGENCE_LIMIT:
                     return f"diverged: |y| > {DIVERGENCE_LIMIT:g}"
                 seen["row"], seen["J"] = len(samples), seen["J"] + self.weighted(cost_terms(new))
@@ -133,11 +138,19 @@ class Objective:
                 return None
 
             try:
-                result = self.cosim.run({**parameters, **scenario}, self.experiment,
-                                        monitor=monitor, monitor_every=self.monitor_every)
+                result = self.cosim.run(
+                    {**parameters, **scenario}, self.experiment, monitor=monitor, monitor_every=self.monitor_every
+                )
             except ConfigError as error:  # a candidate outside a declared range: refused, scored inf
-                return Evaluation(theta, math.inf, dict.fromkeys(TERMS, math.inf), "failed", str(error), simulated,
-                                  time.perf_counter() - started)
+                return Evaluation(
+                    theta,
+                    math.inf,
+                    dict.fromkeys(TERMS, math.inf),
+                    "failed",
+                    str(error),
+                    simulated,
+                    time.perf_counter() - started,
+                )
             simulated += result["time"][-1] - self.experiment.start if len(result.samples) else 0.0
             terms = cost_terms(result.samples)
             wall = time.perf_counter() - started

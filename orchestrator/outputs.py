@@ -1,4 +1,5 @@
 """Files a run leaves for the user: result.csv, metrics.json and the figures."""
+
 from __future__ import annotations
 
 import json
@@ -51,14 +52,16 @@ def write_json(path: Path, data: dict, exact: bool = False) -> Path:
 
 def read_json(path: Path):
     """Read a JSON file written by write_json, restoring tagged non-finite numbers."""
+
     def restore(obj: dict):
         return float(obj[_TAG]) if len(obj) == 1 and _TAG in obj else obj
 
     return json.loads(Path(path).read_text(), object_hook=restore)
 
 
-def write_run(out_dir: Path, result: SimulationResult, system: SystemDescription,
-              extra: dict | None = None) -> tuple[dict, TrackingMetrics | None, list[Path]]:
+def write_run(
+    out_dir: Path, result: SimulationResult, system: SystemDescription, extra: dict | None = None
+) -> tuple[dict, TrackingMetrics | None, list[Path]]:
     """Write result.csv, metrics.json and (for a finished run) the figures into out_dir.
 
     Returns the summary written to metrics.json, the metrics (None for a run that did not
@@ -66,10 +69,18 @@ def write_run(out_dir: Path, result: SimulationResult, system: SystemDescription
     """
     out_dir.mkdir(parents=True, exist_ok=True)
     written = [result.to_csv(out_dir / "result.csv")]
-    summary = {"status": result.status, "message": result.message, "failure_time": result.failure_time,
-               "failure_component": result.failure_component, "wall_time_s": result.wall_time_s,
-               "experiment": asdict(result.experiment), "parameters": system.parameters,
-               "system": system.source, "fmu_guids": result.guids, **(extra or {})}
+    summary = {
+        "status": result.status,
+        "message": result.message,
+        "failure_time": result.failure_time,
+        "failure_component": result.failure_component,
+        "wall_time_s": result.wall_time_s,
+        "experiment": asdict(result.experiment),
+        "parameters": system.parameters,
+        "system": system.source,
+        "fmu_guids": result.guids,
+        **(extra or {}),
+    }
     metrics = None
     if result.ok:
         metrics = tracking_metrics(result.samples)

@@ -7,6 +7,7 @@ pure-Python RK4 for the benchmark's monolithic row. Both use the same equations 
 FMUs carry; parameters are named as in the paper loop ("plant.Da", "observer.epsilon", ...),
 with the FMUs' declared start values as defaults.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -28,8 +29,12 @@ class LoopParameters:
 
     @classmethod
     def resolve(cls, overrides: dict | None = None) -> LoopParameters:
-        values = {f"{instance}.{var.name}": var.start
-                  for instance, model in _LOOP.items() for var in SLAVES[model].VARIABLES if var.causality == "parameter"}
+        values = {
+            f"{instance}.{var.name}": var.start
+            for instance, model in _LOOP.items()
+            for var in SLAVES[model].VARIABLES
+            if var.causality == "parameter"
+        }
         for key, value in (overrides or {}).items():
             if key not in values:
                 raise KeyError(f"the reference loop has no parameter {key!r}")
@@ -70,21 +75,30 @@ def initial_state(p: LoopParameters) -> tuple[float, float, float, float]:
     return p["plant.x1_0"], p["plant.x2_0"], p["observer.xhat1_0"], p["observer.xhat2_0"]
 
 
-def solve_reference(times: np.ndarray, overrides: dict | None = None, method: str = "LSODA",
-                    rtol: float = 1e-10, atol: float = 1e-12) -> dict[str, np.ndarray]:
+def solve_reference(
+    times: np.ndarray, overrides: dict | None = None, method: str = "LSODA", rtol: float = 1e-10, atol: float = 1e-12
+) -> dict[str, np.ndarray]:
     """Integrate the monolithic loop with solve_ivp; return columns named like the master's."""
     p = LoopParameters.resolve(overrides)
     rhs, control = _loop_functions(p)
     times = np.asarray(times, dtype=float)
     # max_step keeps the integrator from stepping over a reference step or the fast transient.
-    solution = solve_ivp(rhs, (times[0], times[-1]), initial_state(p), method=method, t_eval=times,
-                         rtol=rtol, atol=atol, max_step=0.01)
+    solution = solve_ivp(
+        rhs, (times[0], times[-1]), initial_state(p), method=method, t_eval=times, rtol=rtol, atol=atol, max_step=0.01
+    )
     if not solution.success:
         raise RuntimeError(f"reference integration failed: {solution.message}")
     x1, x2, xh1, xh2 = solution.y
     u = np.array([control(t, a, c) for t, a, c in zip(times, xh1, xh2, strict=True)])
-    return {"time": times, "plant.x1": x1, "plant.x2": x2, "plant.y": x2,
-            "observer.xhat1": xh1, "observer.xhat2": xh2, "controller.u": u}
+    return {
+        "time": times,
+        "plant.x1": x1,
+        "plant.x2": x2,
+        "plant.y": x2,
+        "observer.xhat1": xh1,
+        "observer.xhat2": xh2,
+        "controller.u": u,
+    }
 
 
 def rk4_monolithic(step: float, n_steps: int, overrides: dict | None = None) -> tuple[float, float, float, float]:
@@ -103,6 +117,8 @@ def rk4_monolithic(step: float, n_steps: int, overrides: dict | None = None) -> 
         c = rhs(t + half, s3)
         s4 = tuple(x + step * d for x, d in zip(state, c, strict=True))
         d4 = rhs(t + step, s4)
-        state = tuple(x + step / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-                      for x, k1, k2, k3, k4 in zip(state, a, b, c, d4, strict=True))
+        state = tuple(
+            x + step / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+            for x, k1, k2, k3, k4 in zip(state, a, b, c, d4, strict=True)
+        )
     return state

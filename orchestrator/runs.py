@@ -3,6 +3,7 @@
 Both engines (the local process pool in `orchestrator.campaign`, the Dask cluster in
 `orchestrator.cluster`) run batches through these functions, so a run gives the same row on either.
 """
+
 from __future__ import annotations
 
 import json
@@ -18,8 +19,16 @@ from orchestrator.cosim.system import Experiment
 from orchestrator.store import GAIN_COLUMNS
 from orchestrator.systems import builtin_system
 
-TRACE_COLUMNS = ("time", "signals.yr", "plant.y", "controller.u", "plant.x1", "plant.x2", "observer.xhat1",
-                 "observer.xhat2")
+TRACE_COLUMNS = (
+    "time",
+    "signals.yr",
+    "plant.y",
+    "controller.u",
+    "plant.x1",
+    "plant.x2",
+    "observer.xhat1",
+    "observer.xhat2",
+)
 TRACE_INTERVAL = 0.05
 
 _workers = threading.local()  # a Dask worker may run several threads: each needs its own instances
@@ -51,8 +60,11 @@ def run_one(sims: dict, task: dict) -> dict:
     except ConfigError as error:  # a drawn value the FMUs do not accept (a case outside a range)
         return {**failed_row(task, f"refused before the first step: {error}"), "trace": []}
     row = failed_row(task, result.describe())
-    row.update(status="ok" if result.ok else "failed", reason="" if result.ok else result.describe(),
-               wall_time_s=result.wall_time_s)
+    row.update(
+        status="ok" if result.ok else "failed",
+        reason="" if result.ok else result.describe(),
+        wall_time_s=result.wall_time_s,
+    )
     if result.ok:
         row.update(tracking_metrics(result.samples).as_dict())
     every = max(1, round(TRACE_INTERVAL / experiment.output_interval))
@@ -64,8 +76,17 @@ def run_one(sims: dict, task: dict) -> dict:
 def failed_row(task: dict, reason: str) -> dict:
     """The row of a run that could not be executed at all."""
     controller = ControllerSpec(**task["controller"])
-    return {"campaign": task["campaign"], "controller": controller.name, "run": task["run"],
-            "Da": task["draws"].get("plant.Da", 0.07), "b": task["draws"].get("plant.b", 8.0),
-            "gamma": task["draws"].get("plant.gamma", 20.0), "draws": json.dumps(task["draws"], sort_keys=True),
-            "status": "failed", "reason": reason, "wall_time_s": 0.0,
-            **{g: controller.gains.get(g) for g in GAIN_COLUMNS}, "scaling": controller.scaling}
+    return {
+        "campaign": task["campaign"],
+        "controller": controller.name,
+        "run": task["run"],
+        "Da": task["draws"].get("plant.Da", 0.07),
+        "b": task["draws"].get("plant.b", 8.0),
+        "gamma": task["draws"].get("plant.gamma", 20.0),
+        "draws": json.dumps(task["draws"], sort_keys=True),
+        "status": "failed",
+        "reason": reason,
+        "wall_time_s": 0.0,
+        **{g: controller.gains.get(g) for g in GAIN_COLUMNS},
+        "scaling": controller.scaling,
+    }

@@ -5,6 +5,7 @@ other settings is refused naming the first setting that differs. Rows are keyed 
 controller and run index and inserted with INSERT OR IGNORE, so a run that is delivered twice
 (a rescheduled batch) is still stored exactly once.
 """
+
 from __future__ import annotations
 
 import csv
@@ -14,13 +15,45 @@ from pathlib import Path
 
 from orchestrator.cosim.errors import ConfigError
 
-METRICS = ("rmse", "mae", "max_abs_e", "rmse_after_2s", "max_abs_e_after_2s", "iae", "ise", "itae", "overshoot",
-           "settling_time", "control_energy", "peak_abs_u", "estimation_error")
+METRICS = (
+    "rmse",
+    "mae",
+    "max_abs_e",
+    "rmse_after_2s",
+    "max_abs_e_after_2s",
+    "iae",
+    "ise",
+    "itae",
+    "overshoot",
+    "settling_time",
+    "control_energy",
+    "peak_abs_u",
+    "estimation_error",
+)
 GAIN_COLUMNS = ("epsilon", "L1", "L2", "k_e", "scaling", "Kp", "Ki", "Kd")
-COLUMNS = ("campaign", "controller", "run", "Da", "b", "gamma", "draws", "status", "reason", *METRICS,
-           "wall_time_s", *GAIN_COLUMNS)
-_TYPES = {"campaign": "TEXT", "controller": "TEXT", "run": "INTEGER", "draws": "TEXT", "status": "TEXT",
-          "reason": "TEXT", "scaling": "TEXT"}
+COLUMNS = (
+    "campaign",
+    "controller",
+    "run",
+    "Da",
+    "b",
+    "gamma",
+    "draws",
+    "status",
+    "reason",
+    *METRICS,
+    "wall_time_s",
+    *GAIN_COLUMNS,
+)
+_TYPES = {
+    "campaign": "TEXT",
+    "controller": "TEXT",
+    "run": "INTEGER",
+    "draws": "TEXT",
+    "status": "TEXT",
+    "reason": "TEXT",
+    "scaling": "TEXT",
+}
 
 
 class ResultStore:
@@ -42,19 +75,24 @@ class ResultStore:
         if not stored:
             with self.db:
                 self.db.execute("DELETE FROM campaign")
-                self.db.executemany("INSERT INTO campaign VALUES (?, ?)",
-                                    [("campaign_id", campaign_id), ("settings", json.dumps(settings))])
+                self.db.executemany(
+                    "INSERT INTO campaign VALUES (?, ?)",
+                    [("campaign_id", campaign_id), ("settings", json.dumps(settings))],
+                )
             return
         if not resume:
-            raise ConfigError(f"{self.path} already holds a campaign; pass --resume to continue it or choose "
-                              f"another --out")
+            raise ConfigError(
+                f"{self.path} already holds a campaign; pass --resume to continue it or choose another --out"
+            )
         if stored.get("campaign_id") != campaign_id:
             old = json.loads(stored["settings"])
             for key in sorted(set(old) | set(settings)):
                 if old.get(key) != settings.get(key):
-                    raise ConfigError(f"--resume: {self.path} holds a campaign with other settings: {key} was "
-                                      f"{old.get(key)!r}, now {settings.get(key)!r} (two campaigns never share "
-                                      f"a table)")
+                    raise ConfigError(
+                        f"--resume: {self.path} holds a campaign with other settings: {key} was "
+                        f"{old.get(key)!r}, now {settings.get(key)!r} (two campaigns never share "
+                        f"a table)"
+                    )
             raise ConfigError(f"--resume: {self.path} holds another campaign")
 
     def done(self, campaign_id: str) -> set[tuple[str, int]]:
@@ -66,13 +104,16 @@ class ResultStore:
         placeholders = ", ".join("?" for _ in COLUMNS)
         with self.db:
             before = self.db.total_changes
-            self.db.executemany(f"INSERT OR IGNORE INTO runs VALUES ({placeholders})",
-                                [tuple(row.get(c) for c in COLUMNS) for row in rows])
+            self.db.executemany(
+                f"INSERT OR IGNORE INTO runs VALUES ({placeholders})",
+                [tuple(row.get(c) for c in COLUMNS) for row in rows],
+            )
             return self.db.total_changes - before
 
     def rows(self, campaign_id: str) -> list[dict]:
-        cursor = self.db.execute(f"SELECT {', '.join(COLUMNS)} FROM runs WHERE campaign = ? "
-                                 f"ORDER BY controller, run", (campaign_id,))
+        cursor = self.db.execute(
+            f"SELECT {', '.join(COLUMNS)} FROM runs WHERE campaign = ? ORDER BY controller, run", (campaign_id,)
+        )
         return [dict(zip(COLUMNS, values, strict=True)) for values in cursor]
 
     def export_csv(self, campaign_id: str, path: Path) -> Path:

@@ -5,6 +5,7 @@ processes that each load the FMUs once and reset between runs: pythonfmu runs un
 GIL, so processes, not threads), tells the scores back and checkpoints. `--resume` continues
 from the last finished iteration and ends where an uninterrupted tune with the same seed ends.
 """
+
 from __future__ import annotations
 
 import csv
@@ -33,8 +34,24 @@ DEFAULT_BOUNDS = {
     "fl": {"epsilon": (0.02, 0.5), "L1": (1.0, 50.0), "L2": (10.0, 400.0), "k_e": (0.5, 30.0)},
     "pid": {"Kp": (0.1, 50.0), "Ki": (0.0, 100.0), "Kd": (0.0, 2.0)},
 }
-_KEYS = {"controller", "optimizer", "population", "iterations", "seed", "workers", "step", "stop", "output_interval",
-         "prune", "robust", "scenarios", "bounds", "weights", "fixed", "fine_step"}
+_KEYS = {
+    "controller",
+    "optimizer",
+    "population",
+    "iterations",
+    "seed",
+    "workers",
+    "step",
+    "stop",
+    "output_interval",
+    "prune",
+    "robust",
+    "scenarios",
+    "bounds",
+    "weights",
+    "fixed",
+    "fine_step",
+}
 _NOT_COMPARED = {"workers"}  # settings that may change between an interrupted tune and its resume
 
 
@@ -73,17 +90,23 @@ class TuneSettings:
         bounds = {**DEFAULT_BOUNDS[self.controller], **self.bounds}
         for name, pair in bounds.items():
             if name not in GAINS[self.controller]:
-                raise ConfigError(f"tune.bounds.{name}: not a gain of the {self.controller} design "
-                                  f"(gains: {', '.join(GAINS[self.controller])})")
-            if not (isinstance(pair, (list, tuple)) and len(pair) == 2 and all(
-                    isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in pair)):
+                raise ConfigError(
+                    f"tune.bounds.{name}: not a gain of the {self.controller} design "
+                    f"(gains: {', '.join(GAINS[self.controller])})"
+                )
+            if not (
+                isinstance(pair, (list, tuple))
+                and len(pair) == 2
+                and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in pair)
+            ):
                 raise ConfigError(f"tune.bounds.{name} = {pair!r} must be [low, high], two finite numbers")
             if pair[0] > pair[1]:
                 raise ConfigError(f"tune.bounds.{name}: low {pair[0]!r} > high {pair[1]!r}")
         if bounds.get("epsilon", (1.0,))[0] <= 0:
             raise ConfigError(f"tune.bounds.epsilon: the lower bound {bounds['epsilon'][0]!r} must be > 0")
-        object.__setattr__(self, "bounds", {name: tuple(float(v) for v in bounds[name])
-                                             for name in GAINS[self.controller]})
+        object.__setattr__(
+            self, "bounds", {name: tuple(float(v) for v in bounds[name]) for name in GAINS[self.controller]}
+        )
         for term in self.weights:
             if term not in TERMS:
                 raise ConfigError(f"tune.weights.{term}: unknown term (terms: {', '.join(TERMS)})")
@@ -170,14 +193,25 @@ class Evaluator:
 
 def objective_spec(settings: TuneSettings, fmu_dir: Path | None) -> ObjectiveSpec:
     system = builtin_system(settings.controller, fmu_dir=fmu_dir)
-    experiment = replace(system.experiment, step=settings.step, stop=settings.stop,
-                         output_interval=max(settings.output_interval, settings.step))
-    return ObjectiveSpec(system=system, gains=GAINS[settings.controller], weights=settings.weights,
-                         experiment=experiment, scenarios=settings.plant_scenarios(),
-                         aggregate="mean" if settings.robust == "mean" else "worst", fixed=dict(settings.fixed))
+    experiment = replace(
+        system.experiment,
+        step=settings.step,
+        stop=settings.stop,
+        output_interval=max(settings.output_interval, settings.step),
+    )
+    return ObjectiveSpec(
+        system=system,
+        gains=GAINS[settings.controller],
+        weights=settings.weights,
+        experiment=experiment,
+        scenarios=settings.plant_scenarios(),
+        aggregate="mean" if settings.robust == "mean" else "worst",
+        fixed=dict(settings.fixed),
+    )
 
 
 # --- the tune -------------------------------------------------------------------------------
+
 
 class Progress:
     """One line per iteration: a bar, iteration, best J, evaluations, rate, pruned runs, ETA."""
@@ -192,8 +226,11 @@ class Progress:
         if self.header:
             print(self.header, file=self.stream, flush=True)
         if done_iterations:
-            print(f"resuming at iteration {done_iterations + 1} of {self.settings.iterations} "
-                  f"({done_iterations} done)", file=self.stream, flush=True)
+            print(
+                f"resuming at iteration {done_iterations + 1} of {self.settings.iterations} ({done_iterations} done)",
+                file=self.stream,
+                flush=True,
+            )
         self.first, self.started = done_iterations, time.perf_counter()
 
     def __call__(self, iteration: int, best: float, evaluations: int, new_evaluations: int, pruned: int) -> None:
@@ -202,13 +239,21 @@ class Progress:
         filled = round(width * iteration / total)
         rate = new_evaluations / elapsed if elapsed > 0 else 0.0
         eta = (total - iteration) * elapsed / max(1, iteration - self.first)
-        print(f"[{'#' * filled}{'.' * (width - filled)}] {self.settings.optimizer} iteration {iteration}/{total}  "
-              f"best J {best:.6g}  evaluations {evaluations}  {rate:.1f}/s  pruned {pruned}  eta {eta:.0f} s",
-              file=self.stream, flush=True)
+        print(
+            f"[{'#' * filled}{'.' * (width - filled)}] {self.settings.optimizer} iteration {iteration}/{total}  "
+            f"best J {best:.6g}  evaluations {evaluations}  {rate:.1f}/s  pruned {pruned}  eta {eta:.0f} s",
+            file=self.stream,
+            flush=True,
+        )
 
 
-def run_tune(settings: TuneSettings, out_dir: Path, fmu_dir: Path | None = None, resume: bool = False,
-             progress: Progress | None = None) -> dict:
+def run_tune(
+    settings: TuneSettings,
+    out_dir: Path,
+    fmu_dir: Path | None = None,
+    resume: bool = False,
+    progress: Progress | None = None,
+) -> dict:
     """Tune, checkpointing every iteration into out_dir; write tune.json, convergence.csv,
     the convergence figures and the best design's fine-step run. Returns tune.json's content."""
     from tuning import make_optimizer
@@ -239,6 +284,7 @@ def run_tune(settings: TuneSettings, out_dir: Path, fmu_dir: Path | None = None,
     started = time.perf_counter()
     evaluator = Evaluator(spec, settings.workers)
     new_evaluations = 0
+
     def submit() -> Callable[[], list[Evaluation]] | None:
         if optimizer.done:
             return None
@@ -257,10 +303,18 @@ def run_tune(settings: TuneSettings, out_dir: Path, fmu_dir: Path | None = None,
                 state = optimizer.get_state()  # before the next ask: a resume asks the same population again
                 scores = submit()  # the workers score the next iteration while this one is written
                 wall = elapsed_before + time.perf_counter() - started
-                write_json(checkpoint_path, {"settings": settings.comparable(), "optimizer": state,
-                                             "evaluations": log, "wall_time_s": wall}, exact=True)
-                progress(optimizer.nit, optimizer.best_f, optimizer.nfev, new_evaluations,
-                         sum(e["status"] == "pruned" for it in log for e in it))
+                write_json(
+                    checkpoint_path,
+                    {"settings": settings.comparable(), "optimizer": state, "evaluations": log, "wall_time_s": wall},
+                    exact=True,
+                )
+                progress(
+                    optimizer.nit,
+                    optimizer.best_f,
+                    optimizer.nfev,
+                    new_evaluations,
+                    sum(e["status"] == "pruned" for it in log for e in it),
+                )
                 interrupt.check()
     finally:
         evaluator.close()
@@ -271,8 +325,10 @@ def run_tune(settings: TuneSettings, out_dir: Path, fmu_dir: Path | None = None,
 def _check_compatible(stored: dict, current: dict, path: Path) -> None:
     for key in sorted(set(stored) | set(current)):
         if stored.get(key) != current.get(key):
-            raise ConfigError(f"--resume: {path} came from other settings: {key} was {stored.get(key)!r}, "
-                              f"now {current.get(key)!r} (never mix two tunes in one folder)")
+            raise ConfigError(
+                f"--resume: {path} came from other settings: {key} was {stored.get(key)!r}, "
+                f"now {current.get(key)!r} (never mix two tunes in one folder)"
+            )
 
 
 def _finish(settings, spec, optimizer, log, wall_time, out_dir: Path, names: list[str]) -> dict:
@@ -284,13 +340,19 @@ def _finish(settings, spec, optimizer, log, wall_time, out_dir: Path, names: lis
     fine = _fine_run(settings, spec, best, out_dir / "best")
     certificate = _certificate(settings, best)
     result = {
-        "best": best, "J": float(optimizer.best_f),
+        "best": best,
+        "J": float(optimizer.best_f),
         "terms": best_eval["terms"] if best_eval else dict.fromkeys(TERMS, math.inf),
-        "evaluations": optimizer.nfev, "iterations": optimizer.nit, "wall_time_s": wall_time,
+        "evaluations": optimizer.nfev,
+        "iterations": optimizer.nit,
+        "wall_time_s": wall_time,
         "evaluations_per_s": optimizer.nfev / wall_time if wall_time > 0 else None,
         "failed_runs": sum(e["status"] == "failed" for e in flat),
-        "pruning": pruning, "certificate": certificate, "fine_step": fine,
-        "settings": asdict(settings), "fmu_guids": fine.get("fmu_guids", {}),
+        "pruning": pruning,
+        "certificate": certificate,
+        "fine_step": fine,
+        "settings": asdict(settings),
+        "fmu_guids": fine.get("fmu_guids", {}),
     }
     _write_convergence(out_dir, optimizer, names)
     write_json(out_dir / "tune.json", result)
@@ -308,9 +370,13 @@ def _pruning_figures(flat: list[dict], spec: ObjectiveSpec, enabled: bool) -> di
     wall_per_simulated_s = sum(e["wall_time_s"] for e in full) / sum(e["simulated_s"] for e in full) if full else 0.0
     pruned = [e for e in flat if e["status"] == "pruned"]
     saved = sum(horizon - e["simulated_s"] for e in pruned)
-    return {"runs_pruned": len(pruned), "share_pruned": len(pruned) / len(flat) if flat else 0.0,
-            "simulated_time_saved_s": saved, "wall_time_saved_s_estimate": saved * wall_per_simulated_s,
-            "enabled": enabled}
+    return {
+        "runs_pruned": len(pruned),
+        "share_pruned": len(pruned) / len(flat) if flat else 0.0,
+        "simulated_time_saved_s": saved,
+        "wall_time_saved_s_estimate": saved * wall_per_simulated_s,
+        "enabled": enabled,
+    }
 
 
 def _fine_run(settings: TuneSettings, spec: ObjectiveSpec, best: dict, out_dir: Path) -> dict:
@@ -319,15 +385,23 @@ def _fine_run(settings: TuneSettings, spec: ObjectiveSpec, best: dict, out_dir: 
     from orchestrator.objective import cost_terms
 
     system = spec.system.with_parameters({**spec.fixed, **{spec.gains[n]: v for n, v in best.items()}})
-    system = replace(system, experiment=replace(system.experiment, step=settings.fine_step,
-                                                stop=settings.stop, output_interval=0.01))
+    system = replace(
+        system, experiment=replace(system.experiment, step=settings.fine_step, stop=settings.stop, output_interval=0.01)
+    )
     with CoSimulation(system) as cosim:
         result = cosim.run()
     summary, metrics, _ = write_run(out_dir, result, system)
     terms = cost_terms(result.samples) if result.ok else dict.fromkeys(TERMS, math.inf)
-    return {"step": settings.fine_step, "status": result.status, "message": result.message,
-            "J": sum(settings.weights[t] * terms[t] for t in TERMS), "terms": terms,
-            "metrics": summary.get("metrics"), "folder": str(out_dir), "fmu_guids": result.guids}
+    return {
+        "step": settings.fine_step,
+        "status": result.status,
+        "message": result.message,
+        "J": sum(settings.weights[t] * terms[t] for t in TERMS),
+        "terms": terms,
+        "metrics": summary.get("metrics"),
+        "folder": str(out_dir),
+        "fmu_guids": result.guids,
+    }
 
 
 def _certificate(settings: TuneSettings, best: dict) -> dict:
@@ -353,5 +427,15 @@ def _write_evaluations(path: Path, log: list[list[dict]], names: list[str]) -> N
         writer.writerow(["iteration", *names, "J", *TERMS, "status", "reason", "simulated_s", "wall_time_s"])
         for k, iteration in enumerate(log, start=1):
             for e in iteration:
-                writer.writerow([k, *e["theta"], e["J"], *[e["terms"][t] for t in TERMS], e["status"], e["reason"],
-                                 e["simulated_s"], e["wall_time_s"]])
+                writer.writerow(
+                    [
+                        k,
+                        *e["theta"],
+                        e["J"],
+                        *[e["terms"][t] for t in TERMS],
+                        e["status"],
+                        e["reason"],
+                        e["simulated_s"],
+                        e["wall_time_s"],
+                    ]
+                )

@@ -1,4 +1,5 @@
 """Shared fixtures: the FMUs are built once per test session, for real."""
+
 import os
 import sys
 

@@ -2,6 +2,7 @@
 anything is unpacked, wherever the suite unpacks an FMU or an SSP, with one line naming the
 archive, the entry and the limit, and nothing left behind. The archives are made here with
 zipfile (a bomb is megabytes of zeros that deflate to kilobytes) and patched in their bytes."""
+
 import filecmp
 import os
 import shutil
@@ -15,8 +16,8 @@ import pytest
 
 from fmus.archive import DEFAULT_MAX_BYTES, DEFAULT_MAX_ENTRIES, MAX_BYTES_VARIABLE, ArchiveError, extract, read_entries
 
-BOMB = 4 << 20                  # 4 MiB of zeros: about 4 kB deflated
-LOWERED = str(2 << 20)          # a 2 MiB limit: our FMUs unpack to 0.7 MB
+BOMB = 4 << 20  # 4 MiB of zeros: about 4 kB deflated
+LOWERED = str(2 << 20)  # a 2 MiB limit: our FMUs unpack to 0.7 MB
 HUGE = DEFAULT_MAX_BYTES + (1 << 28)  # declared only, never written: 1.25 GiB
 
 
@@ -36,7 +37,7 @@ def _declare(path: Path, entry: str, size: int) -> Path:
     data = bytearray(path.read_bytes())
     with zipfile.ZipFile(path) as archive:
         local = archive.getinfo(entry).header_offset
-    assert data[local:local + 4] == b"PK\x03\x04"
+    assert data[local : local + 4] == b"PK\x03\x04"
     struct.pack_into("<I", data, local + 22, size)
     struct.pack_into("<I", data, _central_header(data, entry) + 24, size)
     path.write_bytes(bytes(data))
@@ -48,7 +49,7 @@ def _declare(path: Path, entry: str, size: int) -> Path:
 def _central_header(data: bytes, entry: str) -> int:
     """Where the central directory's header of entry starts."""
     at = data.find(b"PK\x01\x02")
-    while data[at + 46:at + 46 + len(entry)] != entry.encode():
+    while data[at + 46 : at + 46 + len(entry)] != entry.encode():
         at = data.find(b"PK\x01\x02", at + 1)
         assert at >= 0, entry
     return at
@@ -73,13 +74,22 @@ def _lying(source: Path, target: Path) -> Path:
 # name -> (make the archive, environment, words the one line must hold)
 HOSTILE = {
     "bomb": (_bomb, {MAX_BYTES_VARIABLE: LOWERED}, ["'resources/zeros.bin'", f"limit of {LOWERED}"]),
-    "declared over 1 GiB": (_declared_huge, {}, ["'resources/zeros.bin'", f"{HUGE} bytes", f"limit of {DEFAULT_MAX_BYTES}"]),
-    "too many entries": (_many, {}, [f"{DEFAULT_MAX_ENTRIES + 18} entries", "'resources/many/", f"limit of {DEFAULT_MAX_ENTRIES}"]),
+    "declared over 1 GiB": (
+        _declared_huge,
+        {},
+        ["'resources/zeros.bin'", f"{HUGE} bytes", f"limit of {DEFAULT_MAX_BYTES}"],
+    ),
+    "too many entries": (
+        _many,
+        {},
+        [f"{DEFAULT_MAX_ENTRIES + 18} entries", "'resources/many/", f"limit of {DEFAULT_MAX_ENTRIES}"],
+    ),
     "lying header": (_lying, {}, ["'resources/zeros.bin'", "more than the 1000 bytes", "lying header"]),
 }
 
 
 # --- fmus.archive itself --------------------------------------------------------------------
+
 
 def test_extract_gives_what_fmpy_extract_gives(fmu_dir, tmp_path):
     from fmpy import extract as fmpy_extract
@@ -88,8 +98,9 @@ def test_extract_gives_what_fmpy_extract_gives(fmu_dir, tmp_path):
     theirs = Path(fmpy_extract(str(fmu_dir / "CSTRPlant.fmu"), unzipdir=str(tmp_path / "fmpy")))
     files = sorted(p.relative_to(theirs) for p in theirs.rglob("*"))
     assert files and sorted(p.relative_to(ours) for p in ours.rglob("*")) == files
-    match, mismatch, errors = filecmp.cmpfiles(ours, theirs, [str(f) for f in files if (theirs / f).is_file()],
-                                               shallow=False)
+    match, mismatch, errors = filecmp.cmpfiles(
+        ours, theirs, [str(f) for f in files if (theirs / f).is_file()], shallow=False
+    )
     assert not mismatch and not errors and len(match) == 18
 
 
@@ -136,13 +147,15 @@ def test_the_limits_are_keyword_arguments_and_the_environment(fmu_dir, tmp_path,
 
 # --- through the command --------------------------------------------------------------------
 
+
 def _orchestrator(*args, cwd: Path, environment: dict[str, str]) -> subprocess.CompletedProcess:
     """The command with a scratch TMPDIR of its own, so that whatever it leaves there is seen."""
     scratch = cwd / "scratch"
     scratch.mkdir(exist_ok=True)
     env = {**os.environ, **environment, "TMPDIR": str(scratch)}
-    return subprocess.run([sys.executable, "-m", "orchestrator.cli", *args], cwd=cwd, capture_output=True, text=True,
-                          env=env)
+    return subprocess.run(
+        [sys.executable, "-m", "orchestrator.cli", *args], cwd=cwd, capture_output=True, text=True, env=env
+    )
 
 
 def _assert_refused(run: subprocess.CompletedProcess, cwd: Path, words: list[str]) -> str:
@@ -159,8 +172,9 @@ def test_simulate_refuses_a_hostile_fmu(fmu_dir, tmp_path, name):
     hostile = tmp_path / "fmus"
     shutil.copytree(fmu_dir, hostile)
     make(fmu_dir / "CSTRPlant.fmu", hostile / "CSTRPlant.fmu")
-    run = _orchestrator("simulate", "--fmu-dir", str(hostile), "--stop", "1", "--out", "out", cwd=tmp_path,
-                        environment=environment)
+    run = _orchestrator(
+        "simulate", "--fmu-dir", str(hostile), "--stop", "1", "--out", "out", cwd=tmp_path, environment=environment
+    )
     _assert_refused(run, tmp_path, ["component plant", str(hostile / "CSTRPlant.fmu"), *words])
     assert not list((tmp_path / "scratch").iterdir())  # no extracted FMU left behind
 
@@ -189,8 +203,9 @@ def _with_fmu(ssp: Path, target: Path, member: str, make) -> Path:
 
 def test_an_ssp_bomb_is_refused(ssp, tmp_path):
     archive = _bomb(ssp, tmp_path / "loop.ssp")
-    run = _orchestrator("simulate", "--config", "loop.ssp", "--out", "out", cwd=tmp_path,
-                        environment={MAX_BYTES_VARIABLE: LOWERED})
+    run = _orchestrator(
+        "simulate", "--config", "loop.ssp", "--out", "out", cwd=tmp_path, environment={MAX_BYTES_VARIABLE: LOWERED}
+    )
     _assert_refused(run, tmp_path, [str(archive.name), "'resources/zeros.bin'", f"limit of {LOWERED}"])
     assert not list((tmp_path / "scratch").iterdir())
 
@@ -205,8 +220,9 @@ def test_an_ssp_with_too_many_entries_is_refused(ssp, tmp_path):
 def test_an_ssp_whose_fmu_declares_over_1_gib_is_refused_before_any_fmu_is_written(ssp, tmp_path):
     _with_fmu(ssp, tmp_path / "loop.ssp", "resources/CSTRPlant.fmu", _declared_huge)
     run = _orchestrator("simulate", "--config", "loop.ssp", "--out", "out", cwd=tmp_path, environment={})
-    _assert_refused(run, tmp_path, ["loop.ssp: resources/CSTRPlant.fmu:",
-                                    "'resources/zeros.bin'", f"limit of {DEFAULT_MAX_BYTES}"])
+    _assert_refused(
+        run, tmp_path, ["loop.ssp: resources/CSTRPlant.fmu:", "'resources/zeros.bin'", f"limit of {DEFAULT_MAX_BYTES}"]
+    )
     assert not list((tmp_path / "scratch").iterdir())
 
 
@@ -233,9 +249,11 @@ def test_the_dask_worker_plugin_refuses_a_hostile_fmu(fmu_dir, tmp_path, monkeyp
     scratch = tmp_path / "scratch"
     scratch.mkdir()
     monkeypatch.setenv("TMPDIR", str(scratch))  # the worker process inherits it
-    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
-        with pytest.raises(ConfigError) as error:
-            next(run_on_dask(cluster.scheduler_address, str(hostile), [[{}]], worker_wait=5.0))
+    with (
+        LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster,
+        pytest.raises(ConfigError) as error,
+    ):
+        next(run_on_dask(cluster.scheduler_address, str(hostile), [[{}]], worker_wait=5.0))
     message = str(error.value)
     assert "\n" not in message and "component plant" in message and "'resources/zeros.bin'" in message, message
     assert f"limit of {DEFAULT_MAX_BYTES}" in message

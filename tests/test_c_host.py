@@ -9,6 +9,7 @@ both run the same binary and the same Python slave, so they agree to the last bi
 Without the environment the host fails as pythonfmu issue 202 reports: dlopen cannot resolve
 _Py_NoneStruct. With a wrong PYTHONHOME the embedded interpreter dies at start.
 """
+
 import io
 import os
 import re
@@ -35,13 +36,19 @@ TYPE_LETTER = {"Real": "r", "Integer": "i", "Boolean": "b", "String": "s"}
 # tests/test_libcosim.py's CASES, and seeded sensor noise on the plant. Integer and String
 # values change the outputs; anti_windup (the only Boolean) cannot with constant inputs.
 CASES = {
-    "CSTRPlant": ({"u": 9.0, "d": 0.3, "Da": 0.075, "x1_0": 0.1, "x2_0": 0.5, "nsub": 3,
-                   "noise_std": 0.01, "noise_seed": 7}, ("y", "x1", "x2")),
-    "HighGainObserver": ({"y": 4.0, "u": 9.0, "epsilon": 0.2, "scaling": "khalil", "xhat2_0": 1.0, "nsub": 2},
-                         ("xhat1", "xhat2")),
+    "CSTRPlant": (
+        {"u": 9.0, "d": 0.3, "Da": 0.075, "x1_0": 0.1, "x2_0": 0.5, "nsub": 3, "noise_std": 0.01, "noise_seed": 7},
+        ("y", "x1", "x2"),
+    ),
+    "HighGainObserver": (
+        {"y": 4.0, "u": 9.0, "epsilon": 0.2, "scaling": "khalil", "xhat2_0": 1.0, "nsub": 2},
+        ("xhat1", "xhat2"),
+    ),
     "FLController": ({"xhat1": 0.6, "xhat2": 3.9, "yr": 4.0, "dyr": 0.1, "k_e": 12.0, "u_max": 50.0}, ("u",)),
-    "Signals": ({"yr_amplitude": 0.7, "yr_omega": 1.5, "yr_steps": "1.0005:4.5", "d_amplitude": 0.2},
-                ("yr", "dyr", "d")),
+    "Signals": (
+        {"yr_amplitude": 0.7, "yr_omega": 1.5, "yr_steps": "1.0005:4.5", "d_amplitude": 0.2},
+        ("yr", "dyr", "d"),
+    ),
     "PIDController": ({"y": 3.8, "yr": 4.0, "Ki": 25.0, "u_max": 6.0, "anti_windup": False}, ("u",)),
 }
 
@@ -59,9 +66,23 @@ def host(tmp_path_factory):
     headers = Path(fmpy.__file__).parent / "c-code"
     assert (headers / "fmi2FunctionTypes.h").is_file(), f"no FMI 2.0 headers in {headers}"
     exe = tmp_path_factory.mktemp("c_host") / "fmi2_host"
-    proc = subprocess.run([gcc, "-std=c99", "-D_DEFAULT_SOURCE", "-O2", "-Wall", "-Wextra",
-                           f"-I{headers}", str(HOST_SOURCE), "-o", str(exe), "-ldl"],
-                          capture_output=True, text=True)
+    proc = subprocess.run(
+        [
+            gcc,
+            "-std=c99",
+            "-D_DEFAULT_SOURCE",
+            "-O2",
+            "-Wall",
+            "-Wextra",
+            f"-I{headers}",
+            str(HOST_SOURCE),
+            "-o",
+            str(exe),
+            "-ldl",
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert proc.returncode == 0, f"gcc failed:\n{proc.stderr}"
     return exe
 
@@ -89,8 +110,7 @@ def host_command(host, folder, start_values, outputs, n_steps=N_STEPS, step=STEP
         text = repr(float(value)) if v.type == "Real" else str(int(value)) if v.type == "Boolean" else str(value)
         settings.append(f"{TYPE_LETTER[v.type]}{v.valueReference}={text}")  # repr: exact round trip
     vrs = ",".join(str(variables[name].valueReference) for name in outputs)
-    return [str(host), str(folder), md.coSimulation.modelIdentifier, md.guid, repr(step), str(n_steps),
-            vrs, *settings]
+    return [str(host), str(folder), md.coSimulation.modelIdentifier, md.guid, repr(step), str(n_steps), vrs, *settings]
 
 
 def run_host(command, env):
@@ -108,6 +128,7 @@ def without_host_environment():
 
 # --- the FMUs in the C host ----------------------------------------------------------------
 
+
 @pytest.mark.parametrize("model", CASES)
 def test_c_host_matches_fmpy(host, extracted, fmu_dir, model):
     """Same FMU, same start values, same communication points: the same numbers as fmpy."""
@@ -118,8 +139,15 @@ def test_c_host_matches_fmpy(host, extracted, fmu_dir, model):
     c = np.loadtxt(io.StringIO(proc.stdout), delimiter=",", ndmin=2)
     assert c.shape == (N_STEPS + 1, 1 + len(outputs))
 
-    reference = simulate_fmu(str(fmu_dir / f"{model}.fmu"), start_time=0.0, stop_time=STOP, step_size=STEP,
-                             output_interval=STEP, start_values=start_values, output=list(outputs))
+    reference = simulate_fmu(
+        str(fmu_dir / f"{model}.fmu"),
+        start_time=0.0,
+        stop_time=STOP,
+        step_size=STEP,
+        output_interval=STEP,
+        start_values=start_values,
+        output=list(outputs),
+    )
     np.testing.assert_array_equal(c[:, 0], reference["time"], err_msg=f"{model}: other sample times")
     assert c[-1, 0] == pytest.approx(STOP, abs=1e-12)
     for column, name in enumerate(outputs, start=1):
@@ -136,13 +164,15 @@ def test_c_host_flcontroller_output_is_the_control_law(host, extracted):
     from fmus.components import equations as eq
 
     start_values, outputs = CASES["FLController"]
-    proc = run_host(host_command(host, extracted["FLController"], start_values, outputs, n_steps=10),
-                    with_host_environment())
+    proc = run_host(
+        host_command(host, extracted["FLController"], start_values, outputs, n_steps=10), with_host_environment()
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     u = np.loadtxt(io.StringIO(proc.stdout), delimiter=",", ndmin=2)[:, 1]
     s = {**eq.NOMINAL, "u_min": -1.0e6, **start_values}
-    expected = eq.fl_control(s["xhat1"], s["xhat2"], s["yr"], s["dyr"], s["Da"], s["b"], s["gamma"],
-                             s["k_e"], s["u_min"], s["u_max"])
+    expected = eq.fl_control(
+        s["xhat1"], s["xhat2"], s["yr"], s["dyr"], s["Da"], s["b"], s["gamma"], s["k_e"], s["u_min"], s["u_max"]
+    )
     assert abs(expected) > 1.0 and np.all(u == expected)
 
 
@@ -162,8 +192,9 @@ def test_c_host_plant_trajectory_is_plausible(host, extracted):
 def test_c_host_reports_a_discarded_step(host, extracted):
     """An invalid parameter: the FMU logs why through the host's logger and discards the step;
     the host stops, naming the call and the status."""
-    proc = run_host(host_command(host, extracted["CSTRPlant"], {"gamma": -1.0}, ("y",), n_steps=10),
-                    with_host_environment())
+    proc = run_host(
+        host_command(host, extracted["CSTRPlant"], {"gamma": -1.0}, ("y",), n_steps=10), with_host_environment()
+    )
     assert proc.returncode == 1
     assert "gamma = -1.0 is outside its range [0, inf)" in proc.stderr
     assert "fmi2_host: fmi2DoStep failed at t = 0 with fmi2Discard" in proc.stderr
@@ -171,6 +202,7 @@ def test_c_host_reports_a_discarded_step(host, extracted):
 
 
 # --- why the environment is needed -----------------------------------------------------------
+
 
 def test_without_the_environment_dlopen_fails_on_a_python_symbol(host, extracted):
     """pythonfmu issue 202: the FMU library is not linked against libpython."""
@@ -194,9 +226,13 @@ def test_a_wrong_pythonhome_kills_the_embedded_interpreter(host, extracted, tmp_
 def test_the_shell_recipe_runs_the_host(host, extracted):
     """eval "$(exports)" in a POSIX shell, then the host: what the README tells a user to do."""
     command = host_command(host, extracted["Signals"], {"yr_amplitude": 0.7}, ("yr",), n_steps=100)
-    proc = subprocess.run(["sh", "-c", 'eval "$EXPORTS" && exec "$@"', "sh", *command],
-                          env={**without_host_environment(), "EXPORTS": shell_exports(host_environment())},
-                          capture_output=True, text=True, timeout=60)
+    proc = subprocess.run(
+        ["sh", "-c", 'eval "$EXPORTS" && exec "$@"', "sh", *command],
+        env={**without_host_environment(), "EXPORTS": shell_exports(host_environment())},
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert len(proc.stdout.splitlines()) == 101
 
@@ -219,6 +255,7 @@ def test_orchestrator_host_env_runs_the_host(host, extracted):
 
 # --- orchestrator.interop.host_env--------------------------------------------------------------
 
+
 def test_ld_preload_is_this_interpreters_libpython():
     library = Path(host_environment()["LD_PRELOAD"].split()[0])
     assert library.is_absolute() and library.is_file()
@@ -229,8 +266,11 @@ def test_ld_preload_is_this_interpreters_libpython():
         assert f"Library soname: [{sysconfig.get_config_var('INSTSONAME')}]" in dynamic
     # this process runs on a shared libpython: it must be the very file mapped here, not
     # another build of the same version (Debian's beside pyenv's)
-    mapped = {line.split(None, 5)[5] for line in Path("/proc/self/maps").read_text().splitlines()
-              if len(line.split(None, 5)) == 6 and "/libpython" in line}
+    mapped = {
+        line.split(None, 5)[5]
+        for line in Path("/proc/self/maps").read_text().splitlines()
+        if len(line.split(None, 5)) == 6 and "/libpython" in line
+    }
     assert mapped, "this interpreter has no libpython mapped"
     assert any(os.path.samefile(path, library) for path in mapped), (library, mapped)
 
@@ -244,15 +284,23 @@ def test_pythonhome_holds_this_interpreters_standard_library():
 
 def test_ld_preload_merges_with_the_existing_one_and_is_idempotent():
     library = str(shared_libpython())
-    env = host_environment({"LD_PRELOAD": "/opt/libfaketime.so:/usr/lib/x86_64-linux-gnu/libpython3.11.so.1.0 /x/liby.so"})
+    env = host_environment(
+        {"LD_PRELOAD": "/opt/libfaketime.so:/usr/lib/x86_64-linux-gnu/libpython3.11.so.1.0 /x/liby.so"}
+    )
     assert env["LD_PRELOAD"] == f"{library} /opt/libfaketime.so /x/liby.so"  # no second libpython
     assert host_environment(env) == env
     assert host_environment({})["LD_PRELOAD"] == library
 
 
 def test_no_shared_libpython_is_a_config_error(monkeypatch, tmp_path):
-    static = {"LIBDIR": str(tmp_path), "INSTSONAME": "libpython3.11.a", "LDLIBRARY": "libpython3.11.a",
-              "Py_ENABLE_SHARED": 0, "MULTIARCH": "", "LIBPL": str(tmp_path)}
+    static = {
+        "LIBDIR": str(tmp_path),
+        "INSTSONAME": "libpython3.11.a",
+        "LDLIBRARY": "libpython3.11.a",
+        "Py_ENABLE_SHARED": 0,
+        "MULTIARCH": "",
+        "LIBPL": str(tmp_path),
+    }
     monkeypatch.setattr(sysconfig, "get_config_var", static.get)
     with pytest.raises(ConfigError, match="no shared libpython") as error:
         host_environment({})
@@ -263,6 +311,11 @@ def test_shell_exports_survive_the_shell():
     variables = {"LD_PRELOAD": "/a/lib python.so /b/it's.so", "PYTHONHOME": "/opt/py $HOME"}
     text = shell_exports(variables)
     assert text.splitlines()[0].startswith("export LD_PRELOAD=")
-    out = subprocess.run(["sh", "-c", 'eval "$0"; printf "%s\\n" "$LD_PRELOAD" "$PYTHONHOME"', text],
-                         capture_output=True, text=True, check=True, env={"PATH": os.environ["PATH"]}).stdout
+    out = subprocess.run(
+        ["sh", "-c", 'eval "$0"; printf "%s\\n" "$LD_PRELOAD" "$PYTHONHOME"', text],
+        capture_output=True,
+        text=True,
+        check=True,
+        env={"PATH": os.environ["PATH"]},
+    ).stdout
     assert out.splitlines() == list(variables.values())

@@ -1,4 +1,5 @@
 """Monte Carlo campaigns on the local engine: draws, rows, resume, refusals."""
+
 import csv
 import json
 import re
@@ -18,15 +19,42 @@ from orchestrator.reference import solve_reference
 from orchestrator.store import COLUMNS
 
 SHORT = dict(runs=4, stop=3.0)
-REQUIRED = ["controller", "run", "Da", "b", "gamma", "status", "rmse", "mae", "max_abs_e", "rmse_after_2s",
-            "max_abs_e_after_2s", "iae", "ise", "itae", "overshoot", "settling_time", "control_energy", "peak_abs_u",
-            "wall_time_s", "epsilon", "L1", "L2", "k_e", "scaling", "Kp", "Ki", "Kd"]
+REQUIRED = [
+    "controller",
+    "run",
+    "Da",
+    "b",
+    "gamma",
+    "status",
+    "rmse",
+    "mae",
+    "max_abs_e",
+    "rmse_after_2s",
+    "max_abs_e_after_2s",
+    "iae",
+    "ise",
+    "itae",
+    "overshoot",
+    "settling_time",
+    "control_energy",
+    "peak_abs_u",
+    "wall_time_s",
+    "epsilon",
+    "L1",
+    "L2",
+    "k_e",
+    "scaling",
+    "Kp",
+    "Ki",
+    "Kd",
+]
 
 
 def _rows(folder):
     db = sqlite3.connect(folder / "campaign.sqlite")
-    rows = db.execute("SELECT controller, run, Da, b, gamma, status, rmse, itae, control_energy FROM runs "
-                      "ORDER BY controller, run").fetchall()
+    rows = db.execute(
+        "SELECT controller, run, Da, b, gamma, status, rmse, itae, control_energy FROM runs ORDER BY controller, run"
+    ).fetchall()
     db.close()
     return rows
 
@@ -65,10 +93,11 @@ def test_campaign_rows_metrics_and_summary(fmu_dir, tmp_path):
     # One run against the monolithic loop with the same drawn plant (independent integration).
     first = fl[0]
     times = np.linspace(0.0, 3.0, 301)
-    ref = solve_reference(times, {"plant.Da": float(first["Da"]), "plant.b": float(first["b"]),
-                                  "plant.gamma": float(first["gamma"])})
+    ref = solve_reference(
+        times, {"plant.Da": float(first["Da"]), "plant.b": float(first["b"]), "plant.gamma": float(first["gamma"])}
+    )
     e = (4 + 0.5 * np.sin(0.5 * times)) - ref["plant.y"]
-    assert float(first["rmse"]) == pytest.approx(np.sqrt(np.mean(e ** 2)), rel=2e-3)
+    assert float(first["rmse"]) == pytest.approx(np.sqrt(np.mean(e**2)), rel=2e-3)
     assert float(first["itae"]) == pytest.approx(np.trapezoid(times * np.abs(e), times), rel=2e-2)
     # The summary is the statistics of the stored rows.
     rmse = np.array([float(r["rmse"]) for r in fl])
@@ -101,19 +130,31 @@ def test_a_failing_run_is_a_row_with_its_reason(fmu_dir, tmp_path):
     assert summary["controllers"]["fl"]["failed_share"] == 1.0
 
 
-STOPPED_CAMPAIGN = "[campaign]\nruns = 6\nstop = 4.0\nsampler = \"sobol\"\nseed = 1\n"
+STOPPED_CAMPAIGN = '[campaign]\nruns = 6\nstop = 4.0\nsampler = "sobol"\nseed = 1\n'
 
 
 def _campaign_command(fmu_dir):
-    return [sys.executable, "-m", "orchestrator.cli", "campaign", "--config", "c.toml", "--fmu-dir", str(fmu_dir),
-            "--workers", "1"]
+    return [
+        sys.executable,
+        "-m",
+        "orchestrator.cli",
+        "campaign",
+        "--config",
+        "c.toml",
+        "--fmu-dir",
+        str(fmu_dir),
+        "--workers",
+        "1",
+    ]
 
 
 def _table(folder):
     """Every column of every stored run, in order."""
     with closing(sqlite3.connect(folder / "campaign.sqlite")) as db:
-        return [dict(zip(COLUMNS, row, strict=True)) for row in
-                db.execute(f"SELECT {', '.join(COLUMNS)} FROM runs ORDER BY controller, run").fetchall()]
+        return [
+            dict(zip(COLUMNS, row, strict=True))
+            for row in db.execute(f"SELECT {', '.join(COLUMNS)} FROM runs ORDER BY controller, run").fetchall()
+        ]
 
 
 def _results(table):
@@ -125,15 +166,13 @@ def _results(table):
 def whole_campaign(fmu_dir, tmp_path_factory):
     folder = tmp_path_factory.mktemp("whole_campaign")
     (folder / "c.toml").write_text(STOPPED_CAMPAIGN)
-    whole = subprocess.run(_campaign_command(fmu_dir) + ["--out", "whole"], cwd=folder, capture_output=True,
-                           text=True)
+    whole = subprocess.run(_campaign_command(fmu_dir) + ["--out", "whole"], cwd=folder, capture_output=True, text=True)
     assert whole.returncode == 0, whole.stderr
     return folder / "whole"
 
 
 @pytest.mark.parametrize("signum", [signal.SIGKILL, signal.SIGINT], ids=["SIGKILL", "SIGINT"])
-def test_a_stopped_campaign_resumes_to_the_same_table_without_redoing_runs(fmu_dir, tmp_path, whole_campaign,
-                                                                           signum):
+def test_a_stopped_campaign_resumes_to_the_same_table_without_redoing_runs(fmu_dir, tmp_path, whole_campaign, signum):
     """Killed, or Ctrl-C: the finished runs stay stored as they were (wall times included),
     --resume runs only the missing ones (counted from its progress lines) and the table equals
     the uninterrupted campaign's in every column."""
@@ -147,8 +186,13 @@ def test_a_stopped_campaign_resumes_to_the_same_table_without_redoing_runs(fmu_d
         except sqlite3.OperationalError:  # not created yet, or locked for a moment
             return 0
 
-    process = subprocess.Popen(_campaign_command(fmu_dir) + ["--out", "cut"], cwd=tmp_path,
-                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    process = subprocess.Popen(
+        _campaign_command(fmu_dir) + ["--out", "cut"],
+        cwd=tmp_path,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     at_signal = signal_when(process, lambda: stored() >= 2 and stored(), signum, "two stored runs")
     _, stderr = process.communicate(timeout=DEADLINE_S)
     if signum == signal.SIGINT:  # stops after the run in flight, stored, with one line
@@ -157,8 +201,9 @@ def test_a_stopped_campaign_resumes_to_the_same_table_without_redoing_runs(fmu_d
         assert process.returncode == -signal.SIGKILL
     partial = _table(tmp_path / "cut")
     assert at_signal <= len(partial) <= at_signal + 1 < 12
-    resumed = subprocess.run(_campaign_command(fmu_dir) + ["--out", "cut", "--resume"], cwd=tmp_path,
-                             capture_output=True, text=True)
+    resumed = subprocess.run(
+        _campaign_command(fmu_dir) + ["--out", "cut", "--resume"], cwd=tmp_path, capture_output=True, text=True
+    )
     assert resumed.returncode == 0, resumed.stderr
     done = [int(m) for m in re.findall(r"campaign: (\d+)/12 runs", resumed.stderr)]
     assert done == list(range(len(partial) + 1, 13)), resumed.stderr  # only the missing runs ran
@@ -169,32 +214,55 @@ def test_a_stopped_campaign_resumes_to_the_same_table_without_redoing_runs(fmu_d
 
 def test_resume_refuses_other_settings_and_a_fresh_start_refuses_a_used_folder(fmu_dir, whole_campaign):
     command = _campaign_command(fmu_dir)
-    other = subprocess.run(command + ["--out", "whole", "--resume", "--seed", "2"], cwd=whole_campaign.parent,
-                           capture_output=True, text=True)
+    other = subprocess.run(
+        command + ["--out", "whole", "--resume", "--seed", "2"],
+        cwd=whole_campaign.parent,
+        capture_output=True,
+        text=True,
+    )
     assert other.returncode == 2 and "seed was 1, now 2" in other.stderr
     again = subprocess.run(command + ["--out", "whole"], cwd=whole_campaign.parent, capture_output=True, text=True)
     assert again.returncode == 2 and "already holds a campaign" in again.stderr
 
 
-@pytest.mark.parametrize("text, words", [
-    ("[campaign]\nrunz = 3\n", ["campaign.runz"]),
-    ("[campaign]\nranges = {\"plant.Da\" = [0.08, 0.06]}\n", ["campaign.ranges.plant.Da", "low 0.08 > high 0.06"]),
-    ("[campaign]\nsampler = \"halton\"\n", ["campaign.sampler", "halton"]),
-    ("[[campaign.controllers]]\nname = \"GWO\"\ntune = \"missing/tune.json\"\n", ["controllers[0].tune", "not found"]),
-    ("[[campaign.controllers]]\nname = \"x\"\ngains = {Kp = 1.0}\n", ["controllers[0].gains.Kp"]),
-])
+@pytest.mark.parametrize(
+    "text, words",
+    [
+        ("[campaign]\nrunz = 3\n", ["campaign.runz"]),
+        ('[campaign]\nranges = {"plant.Da" = [0.08, 0.06]}\n', ["campaign.ranges.plant.Da", "low 0.08 > high 0.06"]),
+        ('[campaign]\nsampler = "halton"\n', ["campaign.sampler", "halton"]),
+        ('[[campaign.controllers]]\nname = "GWO"\ntune = "missing/tune.json"\n', ["controllers[0].tune", "not found"]),
+        ('[[campaign.controllers]]\nname = "x"\ngains = {Kp = 1.0}\n', ["controllers[0].gains.Kp"]),
+    ],
+)
 def test_bad_configs_are_refused_before_any_run(fmu_dir, tmp_path, text, words):
     (tmp_path / "bad.toml").write_text(text)
-    run = subprocess.run([sys.executable, "-m", "orchestrator.cli", "campaign", "--config", "bad.toml", "--fmu-dir",
-                          str(fmu_dir), "--out", "o"], cwd=tmp_path, capture_output=True, text=True)
+    run = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "orchestrator.cli",
+            "campaign",
+            "--config",
+            "bad.toml",
+            "--fmu-dir",
+            str(fmu_dir),
+            "--out",
+            "o",
+        ],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+    )
     assert run.returncode == 2 and all(w in run.stderr for w in words), run.stderr
     assert "bad.toml" in run.stderr and len(run.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "o").exists()
 
 
 def test_controller_gains_from_a_tune_json(tmp_path):
-    (tmp_path / "tune.json").write_text(json.dumps({"best": {"epsilon": 0.2, "L1": 5.0, "L2": 50.0, "k_e": 12.0},
-                                                    "settings": {"controller": "fl"}}))
+    (tmp_path / "tune.json").write_text(
+        json.dumps({"best": {"epsilon": 0.2, "L1": 5.0, "L2": 50.0, "k_e": 12.0}, "settings": {"controller": "fl"}})
+    )
     spec = ControllerSpec.from_dict({"name": "GWO-HGO", "tune": "tune.json"}, tmp_path, 0)
     assert spec.kind == "fl" and spec.gains == {"epsilon": 0.2, "L1": 5.0, "L2": 50.0, "k_e": 12.0}
     assert spec.parameters()["controller.k_e"] == 12.0
@@ -209,13 +277,15 @@ def test_sensor_noise_has_a_seed_per_run_and_reaches_the_loop(fmu_dir, tmp_path)
     draws = draw(settings)
     assert draws[0]["plant.noise_seed"] != draws[1]["plant.noise_seed"] and draws == draw(settings)
     run_campaign(settings, tmp_path / "n", fmu_dir=fmu_dir)
-    quiet = run_campaign(CampaignSettings(runs=2, stop=2.0, controllers=settings.controllers), tmp_path / "q",
-                         fmu_dir=fmu_dir)
+    quiet = run_campaign(
+        CampaignSettings(runs=2, stop=2.0, controllers=settings.controllers), tmp_path / "q", fmu_dir=fmu_dir
+    )
     noisy_rows, quiet_rows = _rows(tmp_path / "n"), _rows(tmp_path / "q")
     assert all(n[2:5] == q[2:5] for n, q in zip(noisy_rows, quiet_rows, strict=True))  # the same plants
     assert all(n[6] != q[6] for n, q in zip(noisy_rows, quiet_rows, strict=True))  # the noise reaches the loop
-    trace = np.genfromtxt(tmp_path / "n" / "traces" / "HGO_FL__Table_2_" / "run0.csv", delimiter=",", names=True,
-                          deletechars="")
+    trace = np.genfromtxt(
+        tmp_path / "n" / "traces" / "HGO_FL__Table_2_" / "run0.csv", delimiter=",", names=True, deletechars=""
+    )
     residual = trace["plant.y"] - trace["plant.x2"]
     assert 0.03 < np.std(residual[trace["time"] > 0.5]) < 0.07  # y = x2 + noise of the stated size
     assert quiet["controllers"]["HGO-FL (Table 2)"]["failed"] == 0

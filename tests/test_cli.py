@@ -1,4 +1,5 @@
 """The `orchestrator` command as a user runs it: files written, errors one line, exit codes."""
+
 import csv
 import json
 import os
@@ -8,8 +9,17 @@ import sys
 
 import pytest
 
-REQUIRED = ["time", "plant.x1", "plant.x2", "plant.y", "observer.xhat1", "observer.xhat2", "controller.u",
-            "signals.yr", "signals.d"]
+REQUIRED = [
+    "time",
+    "plant.x1",
+    "plant.x2",
+    "plant.y",
+    "observer.xhat1",
+    "observer.xhat2",
+    "controller.u",
+    "signals.yr",
+    "signals.d",
+]
 
 
 def orchestrator(*args, cwd):
@@ -39,12 +49,15 @@ def test_verify_reports_the_error_against_solve_ivp(fmu_dir, tmp_path):
     assert "solve_ivp" in run.stdout
 
 
-@pytest.mark.parametrize("args, words", [
-    (["--set", "observer.epsilo=0.1"], ["observer", "epsilo"]),
-    (["--set", "epsilon=0.1"], ["--set", "component.parameter=value"]),
-    (["--step", "0.0007"], ["whole number of steps"]),
-    (["--config", "missing.toml"], ["missing.toml"]),
-])
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["--set", "observer.epsilo=0.1"], ["observer", "epsilo"]),
+        (["--set", "epsilon=0.1"], ["--set", "component.parameter=value"]),
+        (["--step", "0.0007"], ["whole number of steps"]),
+        (["--config", "missing.toml"], ["missing.toml"]),
+    ],
+)
 def test_bad_input_is_one_line_exit_2_and_writes_nothing(fmu_dir, tmp_path, args, words):
     run = orchestrator("simulate", "--fmu-dir", str(fmu_dir), *args, "--out", "never", cwd=tmp_path)
     assert run.returncode == 2
@@ -61,8 +74,18 @@ def test_unknown_config_key_is_named(fmu_dir, tmp_path):
 
 def test_a_failed_run_is_data_exit_1(fmu_dir, tmp_path):
     # Valid values whose run diverges: u = 1e308 overflows the plant's state in its first step.
-    run = orchestrator("simulate", "--fmu-dir", str(fmu_dir), "--set", "controller.u_min=1e308",
-                       "--set", "controller.u_max=1e308", "--out", "f", cwd=tmp_path)
+    run = orchestrator(
+        "simulate",
+        "--fmu-dir",
+        str(fmu_dir),
+        "--set",
+        "controller.u_min=1e308",
+        "--set",
+        "controller.u_max=1e308",
+        "--out",
+        "f",
+        cwd=tmp_path,
+    )
     assert run.returncode == 1, run.stderr
     summary = json.loads((tmp_path / "f" / "metrics.json").read_text())
     assert summary["status"] == "failed" and summary["failure_component"] == "plant"
@@ -93,7 +116,9 @@ def test_bad_values_are_refused_before_anything_runs_or_is_written(fmu_dir, tmp_
     if command == "tune":  # a tune takes fixed values from its config
         if "observer.epsilon" in values:
             pytest.skip("epsilon is a tuned gain: tune.bounds.epsilon is checked (tests/test_tune.py)")
-        (tmp_path / "t.toml").write_text("[tune]\nfixed = {%s}\n" % ", ".join(f'"{k}" = {v}' for k, v in values.items()))
+        (tmp_path / "t.toml").write_text(
+            "[tune]\nfixed = {" + ", ".join(f'"{k}" = {v}' for k, v in values.items()) + "}\n"
+        )
         args = ["--config", "t.toml"]
     else:
         args = [a for k, v in values.items() for a in ("--set", f"{k}={v}")]
@@ -103,29 +128,66 @@ def test_bad_values_are_refused_before_anything_runs_or_is_written(fmu_dir, tmp_
     _refused_before_anything(run, tmp_path, out, words)
 
 
-@pytest.mark.parametrize("table, words", [
-    ('[[campaign.controllers]]\nname = "x"\ngains = {epsilon = 0.0}\n', ["observer", "epsilon = 0.0", "must be > 0"]),
-    ('[[campaign.controllers]]\nname = "x"\ngains = {L2 = -5.0}\n', ["observer.L2 = -5.0", "outside its range"]),
-    ('ranges = {"plant.Da" = [-0.01, 0.08]}\n', ["campaign.ranges.plant.Da", "-0.01", "outside its range [0, inf)"]),
-])
+@pytest.mark.parametrize(
+    "table, words",
+    [
+        (
+            '[[campaign.controllers]]\nname = "x"\ngains = {epsilon = 0.0}\n',
+            ["observer", "epsilon = 0.0", "must be > 0"],
+        ),
+        ('[[campaign.controllers]]\nname = "x"\ngains = {L2 = -5.0}\n', ["observer.L2 = -5.0", "outside its range"]),
+        (
+            'ranges = {"plant.Da" = [-0.01, 0.08]}\n',
+            ["campaign.ranges.plant.Da", "-0.01", "outside its range [0, inf)"],
+        ),
+    ],
+)
 def test_a_campaign_with_bad_values_is_refused_when_read(fmu_dir, tmp_path, table, words):
     (tmp_path / "c.toml").write_text("[campaign]\nruns = 2\n" + table)
-    run = orchestrator("campaign", "--fmu-dir", str(fmu_dir), "--config", "c.toml", "--workers", "1", "--out", "never",
-                       cwd=tmp_path)
+    run = orchestrator(
+        "campaign", "--fmu-dir", str(fmu_dir), "--config", "c.toml", "--workers", "1", "--out", "never", cwd=tmp_path
+    )
     _refused_before_anything(run, tmp_path, "never", words)
 
 
 def test_build_and_bench_json(tmp_path):
     run = orchestrator("build", "--out", "fmus", cwd=tmp_path)
     assert run.returncode == 0 and len(list((tmp_path / "fmus").glob("*.fmu"))) == 5
-    run = orchestrator("bench", "--json", "--repeats", "1", "--stop", "0.2", "--fmu-dir", "fmus",
-                       "--tune-iterations", "1", "--naive-evaluations", "2", "--skip", "optimizers", "--skip", "campaign",
-                       cwd=tmp_path)
+    run = orchestrator(
+        "bench",
+        "--json",
+        "--repeats",
+        "1",
+        "--stop",
+        "0.2",
+        "--fmu-dir",
+        "fmus",
+        "--tune-iterations",
+        "1",
+        "--naive-evaluations",
+        "2",
+        "--skip",
+        "optimizers",
+        "--skip",
+        "campaign",
+        cwd=tmp_path,
+    )
     assert run.returncode == 0, run.stderr
     report = json.loads(run.stdout)
-    for key in ("cosim_us_per_step", "floor_us_per_step", "monolithic_us_per_step", "fresh_load_ms", "reset_ms",
-                "tune_paper_budget_s", "tune_speedup_vs_naive", "native_cosim_us_per_step", "native_floor_us_per_step",
-                "native_fresh_load_ms", "native_reset_ms", "native_speedup"):
+    for key in (
+        "cosim_us_per_step",
+        "floor_us_per_step",
+        "monolithic_us_per_step",
+        "fresh_load_ms",
+        "reset_ms",
+        "tune_paper_budget_s",
+        "tune_speedup_vs_naive",
+        "native_cosim_us_per_step",
+        "native_floor_us_per_step",
+        "native_fresh_load_ms",
+        "native_reset_ms",
+        "native_speedup",
+    ):
         assert report[key] > 0, key
     assert (tmp_path / "build" / "native" / "CSTRPlant.fmu").is_file()  # the native FMUs, built when missing
 
@@ -135,10 +197,31 @@ def test_bench_without_the_test_extras_skips_the_gwo_rows_and_prints_json(fmu_di
     for name in ("mealpy", "niapy"):
         (tmp_path / "shadow" / name).mkdir(parents=True)
         (tmp_path / "shadow" / name / "__init__.py").write_text(
-            f"raise ModuleNotFoundError({'No module named ' + name!r}, name={name!r})\n")
-    run = subprocess.run([sys.executable, "-m", "orchestrator.cli", "bench", "--json", "--repeats", "1", "--stop", "0.2",
-                          "--fmu-dir", str(fmu_dir), "--skip", "tune", "--skip", "campaign"], cwd=tmp_path,
-                         capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(tmp_path / "shadow")})
+            f"raise ModuleNotFoundError({'No module named ' + name!r}, name={name!r})\n"
+        )
+    run = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "orchestrator.cli",
+            "bench",
+            "--json",
+            "--repeats",
+            "1",
+            "--stop",
+            "0.2",
+            "--fmu-dir",
+            str(fmu_dir),
+            "--skip",
+            "tune",
+            "--skip",
+            "campaign",
+        ],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        env={**os.environ, "PYTHONPATH": str(tmp_path / "shadow")},
+    )
     assert run.returncode == 0, run.stderr
     report = json.loads(run.stdout, parse_constant=lambda token: pytest.fail(f"not JSON: {token}"))
     assert report["cosim_us_per_step"] > 0 and "gwo_comparison" not in report
@@ -154,7 +237,9 @@ def test_smaller_things_a_user_noticed(fmu_dir, tmp_path):
     assert "repeatable" in bench_help and "folder of the FMUs" in bench_help
     assert "at least 4" in orchestrator("tune", "--help", cwd=tmp_path).stdout
     run = orchestrator("tune", "--fmu-dir", str(fmu_dir), "--wolves", "0", "--out", "t", cwd=tmp_path)
-    assert run.returncode == 2 and run.stderr.strip() == "orchestrator tune: error: --wolves 0 must be a whole number >= 4"
+    assert (
+        run.returncode == 2 and run.stderr.strip() == "orchestrator tune: error: --wolves 0 must be a whole number >= 4"
+    )
     # simulate in a folder without FMUs builds them there and says so in one line.
     run = orchestrator("simulate", "--stop", "0.1", "--out", "s", cwd=tmp_path)
     assert run.returncode == 0, run.stderr
@@ -186,14 +271,16 @@ def test_report_command_writes_the_report_again(fmu_dir, tmp_path):
     """`orchestrator report DIR` rewrites DIR/report.html from the stored campaign; a folder
     without a campaign is one line and exit 2."""
     (tmp_path / "c.toml").write_text("[campaign]\nruns = 2\nstop = 1.0\n")
-    campaign = orchestrator("campaign", "--config", "c.toml", "--fmu-dir", str(fmu_dir), "--workers", "1",
-                            "--out", "c", cwd=tmp_path)
+    campaign = orchestrator(
+        "campaign", "--config", "c.toml", "--fmu-dir", str(fmu_dir), "--workers", "1", "--out", "c", cwd=tmp_path
+    )
     assert campaign.returncode == 0, campaign.stderr
     first = (tmp_path / "c" / "report.html").read_text()
     (tmp_path / "c" / "report.html").unlink()
     report = orchestrator("report", "c", cwd=tmp_path)
     assert report.returncode == 0 and "report.html" in report.stdout, report.stderr
     again = (tmp_path / "c" / "report.html").read_text()
+
     def undated(page):
         return re.sub(r"\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d", "", page)
 

@@ -6,6 +6,7 @@ for good mid-way (worker and nanny SIGKILLed, nothing restarts it) still finishe
 run stored exactly once and equal to the local reference. A worker with two threads gives the
 same rows too (each thread loads its own FMU instances).
 """
+
 from __future__ import annotations
 
 import io
@@ -17,7 +18,7 @@ import sqlite3
 import subprocess
 import sys
 import time
-from contextlib import closing, contextmanager
+from contextlib import closing, contextmanager, suppress
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -64,14 +65,10 @@ def _free_port() -> int:
 
 
 def _kill_group(process: subprocess.Popen, timeout: float = 10.0) -> None:
-    try:
+    with suppress(ProcessLookupError, PermissionError):
         os.killpg(process.pid, signal.SIGKILL)
-    except (ProcessLookupError, PermissionError):
-        pass
-    try:
+    with suppress(subprocess.TimeoutExpired):
         process.wait(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        pass
 
 
 def _wait_until(predicate, what: str, cluster: Cluster | None = None, interval: float = 0.1):
@@ -98,16 +95,38 @@ def _dask_cluster(root: Path, workers: dict[str, int]):
 
     def start(name: str, argv: list[str]) -> None:
         logs[name] = root / f"{name}.log"
-        handle = open(logs[name], "wb")
+        handle = open(logs[name], "wb")  # noqa: SIM115  (the process writes to it; closed at teardown)
         handles.append(handle)
-        processes[name] = subprocess.Popen(argv, stdout=handle, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                           cwd=root, env=env, start_new_session=True)
+        processes[name] = subprocess.Popen(
+            argv,
+            stdout=handle,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            cwd=root,
+            env=env,
+            start_new_session=True,
+        )
 
     try:
         start("scheduler", [str(DASK), "scheduler", "--port", str(port), *loopback])
         for name, threads in workers.items():
-            start(name, [str(DASK), "worker", address, "--nthreads", str(threads), "--nworkers", "1", "--name", name,
-                         *loopback, "--death-timeout", "60"])
+            start(
+                name,
+                [
+                    str(DASK),
+                    "worker",
+                    address,
+                    "--nthreads",
+                    str(threads),
+                    "--nworkers",
+                    "1",
+                    "--name",
+                    name,
+                    *loopback,
+                    "--death-timeout",
+                    "60",
+                ],
+            )
         cluster = Cluster(address, root, None, processes, logs)
 
         def alive():
@@ -123,16 +142,18 @@ def _dask_cluster(root: Path, workers: dict[str, int]):
             except OSError:
                 time.sleep(0.2)
         cluster.client = client
-        _wait_until(lambda: alive() or len(cluster.workers()) == len(workers),
-                    f"{len(workers)} workers at the scheduler", cluster, interval=0.2)
+        _wait_until(
+            lambda: alive() or len(cluster.workers()) == len(workers),
+            f"{len(workers)} workers at the scheduler",
+            cluster,
+            interval=0.2,
+        )
         assert sorted(cluster.workers()) == sorted(workers)
         yield cluster
     finally:
         if client is not None:
-            try:
+            with suppress(Exception):
                 client.close(timeout=5)
-            except Exception:
-                pass
         for name in (*workers, "scheduler"):
             if name in processes:
                 _kill_group(processes[name])
@@ -179,8 +200,9 @@ def test_cluster_campaign_stores_the_rows_of_the_local_engine(cluster, fmu_dir, 
     settings = CampaignSettings(runs=6, stop=2.0, batch=1)
     started = time.perf_counter()
     with get_task_stream(client=cluster.client) as stream:
-        summary = run_campaign(settings, tmp_path / "dask", fmu_dir=fmu_dir, scheduler=cluster.address,
-                               stream=io.StringIO())
+        summary = run_campaign(
+            settings, tmp_path / "dask", fmu_dir=fmu_dir, scheduler=cluster.address, stream=io.StringIO()
+        )
     dask_time = time.perf_counter() - started
     got = _rows(tmp_path / "dask" / "campaign.sqlite")
     assert len(got) == 12 and all(r["status"] == "ok" for r in got), [(r["run"], r["reason"]) for r in got]
@@ -226,8 +248,20 @@ def test_campaign_survives_a_worker_killed_for_good_mid_campaign(cluster, fmu_di
     out = tmp_path / "dask"
     db = out / "campaign.sqlite"
     log = tmp_path / "cli.log"
-    argv = [sys.executable, "-m", "orchestrator.cli", "campaign", "--config", str(config), "--scheduler",
-            cluster.address, "--fmu-dir", str(fmu_dir), "--out", str(out)]
+    argv = [
+        sys.executable,
+        "-m",
+        "orchestrator.cli",
+        "campaign",
+        "--config",
+        str(config),
+        "--scheduler",
+        cluster.address,
+        "--fmu-dir",
+        str(fmu_dir),
+        "--out",
+        str(out),
+    ]
 
     def stored() -> int:
         if not db.exists():
@@ -240,11 +274,18 @@ def test_campaign_survives_a_worker_killed_for_good_mid_campaign(cluster, fmu_di
 
     started = time.perf_counter()
     with open(log, "wb") as handle:
-        cli = subprocess.Popen(argv, stdout=handle, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=tmp_path,
-                               start_new_session=True)
+        cli = subprocess.Popen(
+            argv,
+            stdout=handle,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            cwd=tmp_path,
+            start_new_session=True,
+        )
     stream = get_task_stream(client=cluster.client)
     stream.__enter__()
     try:
+
         def some_stored():
             assert cli.poll() is None, f"the campaign ended before the kill:\n{log.read_text()}"
             return stored() >= 2
@@ -264,16 +305,20 @@ def test_campaign_survives_a_worker_killed_for_good_mid_campaign(cluster, fmu_di
         cluster.processes[victim].wait(timeout=DEADLINE_S)
         assert 0 < before_kill < total, f"{before_kill} of {total} stored at the kill: too late to test anything"
 
-        _wait_until(lambda: sorted(cluster.workers()) == [survivor],
-                    f"the scheduler to drop {victim} (and nothing to bring it back)", cluster)
+        _wait_until(
+            lambda: sorted(cluster.workers()) == [survivor],
+            f"the scheduler to drop {victim} (and nothing to bring it back)",
+            cluster,
+        )
         # The serial local reference, on the core the killed worker left free.
         settings = CampaignSettings(runs=runs, stop=5.0, batch=1)
         want = _local_reference(settings, tmp_path / "local", fmu_dir)
         try:
             code = cli.wait(timeout=DEADLINE_S)
         except subprocess.TimeoutExpired:
-            raise AssertionError(f"the campaign did not finish after {victim} was killed\n{log.read_text()}\n"
-                                 f"{cluster.all_logs()}") from None
+            raise AssertionError(
+                f"the campaign did not finish after {victim} was killed\n{log.read_text()}\n{cluster.all_logs()}"
+            ) from None
     finally:
         if cli.poll() is None:
             _kill_group(cli)
@@ -283,16 +328,19 @@ def test_campaign_survives_a_worker_killed_for_good_mid_campaign(cluster, fmu_di
     for t in stream.data:
         if str(t["key"]).startswith("run_batch"):
             done_on.setdefault(t["key"], []).append(t["worker"])
-    print(f"{victim} killed at {killed_at:.1f} s with {before_kill}/{total} runs stored and {len(in_flight)} "
-          f"batch(es) on it; campaign finished at {elapsed:.1f} s (exit {code}); {len(done_on)} batches, "
-          f"{sum(len(w) > 1 for w in done_on.values())} of them computed twice")
+    print(
+        f"{victim} killed at {killed_at:.1f} s with {before_kill}/{total} runs stored and {len(in_flight)} "
+        f"batch(es) on it; campaign finished at {elapsed:.1f} s (exit {code}); {len(done_on)} batches, "
+        f"{sum(len(w) > 1 for w in done_on.values())} of them computed twice"
+    )
     output = log.read_text()
     assert code == 0, f"exit {code}\n{output}\n{cluster.all_logs()}"
     assert sorted(cluster.workers()) == [survivor], "the killed worker came back"
 
     with closing(sqlite3.connect(f"file:{db}?mode=ro", uri=True)) as connection:
         count, distinct = connection.execute(
-            "SELECT count(*), count(DISTINCT controller || '/' || run) FROM runs").fetchone()
+            "SELECT count(*), count(DISTINCT controller || '/' || run) FROM runs"
+        ).fetchone()
         statuses = dict(connection.execute("SELECT status, count(*) FROM runs GROUP BY status").fetchall())
         campaign_id = dict(connection.execute("SELECT key, value FROM campaign"))["campaign_id"]
     assert count == total, f"{count} rows stored, want {total}\n{output}"
@@ -301,14 +349,17 @@ def test_campaign_survives_a_worker_killed_for_good_mid_campaign(cluster, fmu_di
     # What the victim held (one batch running, one queued) and had not finished was rescheduled and
     # computed on the survivor; at least the queued one cannot have finished in the moment before the kill.
     unfinished = {key for key in in_flight if addresses[victim] not in done_on.get(key, [])}
-    assert unfinished and all(addresses[survivor] in done_on.get(key, []) for key in unfinished), (in_flight,
-                                                                                                 done_on)
+    assert unfinished and all(addresses[survivor] in done_on.get(key, []) for key in unfinished), (in_flight, done_on)
 
     assert campaign_id == settings.campaign_id
     got = _rows(db)
     assert len(list((out / "traces").rglob("run*.csv"))) == total
-    _assert_same_rows(got, want, f"Dask with {victim} killed at {killed_at:.1f} s ({before_kill}/{total} stored; "
-                                 f"campaign {elapsed:.1f} s) vs serial local engine")
+    _assert_same_rows(
+        got,
+        want,
+        f"Dask with {victim} killed at {killed_at:.1f} s ({before_kill}/{total} stored; "
+        f"campaign {elapsed:.1f} s) vs serial local engine",
+    )
     assert all(r[m] is not None for r in got for m in METRICS if m not in ("overshoot", "settling_time"))
 
 
@@ -330,11 +381,31 @@ def test_a_cluster_left_without_workers_stops_the_campaign_and_resume_completes_
             return 0
 
     with _dask_cluster(tmp_path / "cluster", {"solo": 1}) as solo:
-        argv = [sys.executable, "-m", "orchestrator.cli", "campaign", "--config", str(config), "--scheduler",
-                solo.address, "--fmu-dir", str(fmu_dir), "--worker-wait", "3", "--out", str(out)]
+        argv = [
+            sys.executable,
+            "-m",
+            "orchestrator.cli",
+            "campaign",
+            "--config",
+            str(config),
+            "--scheduler",
+            solo.address,
+            "--fmu-dir",
+            str(fmu_dir),
+            "--worker-wait",
+            "3",
+            "--out",
+            str(out),
+        ]
         with open(log, "wb") as handle:
-            cli = subprocess.Popen(argv, stdout=handle, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                   cwd=tmp_path, start_new_session=True)
+            cli = subprocess.Popen(
+                argv,
+                stdout=handle,
+                stderr=subprocess.STDOUT,
+                stdin=subprocess.DEVNULL,
+                cwd=tmp_path,
+                start_new_session=True,
+            )
         try:
             _wait_until(lambda: db.exists() and stored() >= 1, "the first stored run", solo, interval=0.05)
             os.killpg(solo.processes["solo"].pid, signal.SIGKILL)
@@ -354,13 +425,29 @@ def test_a_cluster_left_without_workers_stops_the_campaign_and_resume_completes_
 
         # A new worker joins the same scheduler; --resume completes what is missing.
         with open(tmp_path / "fresh.log", "wb") as handle:
-            fresh = subprocess.Popen([str(DASK), "worker", solo.address, "--nthreads", "1", "--name", "fresh",
-                                      "--host", "127.0.0.1", "--no-dashboard"], stdout=handle,
-                                     stderr=subprocess.STDOUT, cwd=tmp_path, start_new_session=True)
+            fresh = subprocess.Popen(
+                [
+                    str(DASK),
+                    "worker",
+                    solo.address,
+                    "--nthreads",
+                    "1",
+                    "--name",
+                    "fresh",
+                    "--host",
+                    "127.0.0.1",
+                    "--no-dashboard",
+                ],
+                stdout=handle,
+                stderr=subprocess.STDOUT,
+                cwd=tmp_path,
+                start_new_session=True,
+            )
         try:
             _wait_until(lambda: "fresh" in solo.workers(), "the fresh worker", solo, interval=0.2)
-            resumed = subprocess.run([*argv, "--resume"], capture_output=True, text=True, timeout=DEADLINE_S,
-                                     cwd=tmp_path)
+            resumed = subprocess.run(
+                [*argv, "--resume"], capture_output=True, text=True, timeout=DEADLINE_S, cwd=tmp_path
+            )
         finally:
             _kill_group(fresh)
     assert resumed.returncode == 0, resumed.stderr[-3000:]

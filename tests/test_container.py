@@ -13,6 +13,7 @@ What the container computes is established three ways:
 Run as a script, the file does one libcosim run of a container in a fresh interpreter, like
 tests/test_libcosim.py (whose runner it reuses), and for the same reasons.
 """
+
 import ctypes
 import json
 import os
@@ -31,11 +32,21 @@ INTERVAL = 0.01
 ROOT = Path(__file__).resolve().parents[1]
 # A tuned-looking design (all four gains off Table 2) and a reference step at 8 s that sits
 # between the samples of both step sizes compared.
-TUNED = {"observer.epsilon": 0.3, "observer.L1": 8.0, "observer.L2": 150.0, "controller.k_e": 6.0,
-         "signals.yr_steps": "8.0003:4.4"}
+TUNED = {
+    "observer.epsilon": 0.3,
+    "observer.L1": 8.0,
+    "observer.L2": 150.0,
+    "controller.k_e": 6.0,
+    "signals.yr_steps": "8.0003:4.4",
+}
 OUTSIDE = {"plant.Da": 0.08, "controller.k_e": 8.0, "observer.epsilon": 0.2}
-COMPARED = {"y": "plant.y", "u": "controller.u", "yr": "signals.yr", "xhat1": "observer.xhat1",
-            "xhat2": "observer.xhat2"}
+COMPARED = {
+    "y": "plant.y",
+    "u": "controller.u",
+    "yr": "signals.yr",
+    "xhat1": "observer.xhat1",
+    "xhat2": "observer.xhat2",
+}
 # Container vs master at h = 0.001 over the 20 s, max abs difference; the bounds are about twice
 # the larger of the two designs compared (TUNED, and TUNED with OUTSIDE), measured
 #   gauss-seidel  y 4.7e-3 / 7.4e-3, u 1.1e-2 / 3.1e-2, xhat1 1.2e-3 / 1.6e-3, xhat2 2.2e-2 / 2.9e-2
@@ -45,16 +56,24 @@ COMPARED = {"y": "plant.y", "u": "controller.u", "yr": "signals.yr", "xhat1": "o
 # down). The master's Gauss-Seidel computes u like the container (from this point's estimates)
 # but steps plant and observer on the newer signals and y; its Jacobi steps them on the same
 # point's values like the container, but with the u of the point before (its larger u column).
-BOUND = {"gauss-seidel": {"y": 0.015, "u": 0.06, "yr": 0.0, "xhat1": 0.003, "xhat2": 0.06},
-         "jacobi": {"y": 0.015, "u": 0.35, "yr": 0.0, "xhat1": 0.0015, "xhat2": 0.015}}
+BOUND = {
+    "gauss-seidel": {"y": 0.015, "u": 0.06, "yr": 0.0, "xhat1": 0.003, "xhat2": 0.06},
+    "jacobi": {"y": 0.015, "u": 0.35, "yr": 0.0, "xhat1": 0.0015, "xhat2": 0.015},
+}
 LIBCOSIM_STOP = 5.0  # libcosim calls the FMUs from a worker thread: pythonfmu is 6x slower there
 
 
 def _container_run(path, start_values=None, stop=STOP, interval=INTERVAL, output=tuple(COMPARED)):
     import fmpy
 
-    result = fmpy.simulate_fmu(str(path), start_time=0.0, stop_time=stop, output_interval=interval,
-                               start_values=dict(start_values or {}), output=list(output))
+    result = fmpy.simulate_fmu(
+        str(path),
+        start_time=0.0,
+        stop_time=stop,
+        output_interval=interval,
+        start_values=dict(start_values or {}),
+        output=list(output),
+    )
     return {name: np.asarray(result[name]) for name in ("time", *output)}
 
 
@@ -85,15 +104,20 @@ def replay_container(path, start_values, stop, tmp_path):
     variables = {v.name: v.valueReference for v in read_model_description(str(path)).modelVariables}
     fmus = []
     for c in config["components"]:
-        fmu = FMU2Slave(guid=c["instantiationToken"], unzipDirectory=str(unzipped / "resources" / c["path"]),
-                        modelIdentifier=c["modelIdentifier"], instanceName=c["name"])
+        fmu = FMU2Slave(
+            guid=c["instantiationToken"],
+            unzipDirectory=str(unzipped / "resources" / c["path"]),
+            modelIdentifier=c["modelIdentifier"],
+            instanceName=c["name"],
+        )
         fmu.instantiate()
         fmus.append(fmu)
     setter = {"Float64": "setReal", "Int32": "setInteger", "Boolean": "setBoolean", "String": "setString"}
     parse = {"Float64": float, "Int32": int, "Boolean": lambda text: text == "true", "String": str}
     # The container's start values (set at instantiation), then the caller's, through the mappings.
-    values = {vr: parse[v["variableType"]](v["start"][0])
-              for vr, v in enumerate(config["variables"], start=1) if "start" in v}
+    values = {
+        vr: parse[v["variableType"]](v["start"][0]) for vr, v in enumerate(config["variables"], start=1) if "start" in v
+    }
     values.update({variables[name]: value for name, value in start_values.items()})
     for vr, value in values.items():
         variable = config["variables"][vr - 1]
@@ -108,8 +132,16 @@ def replay_container(path, start_values, stop, tmp_path):
     for c in config["connections"]:
         assert c["variableType"] == "Float64" and c["size"] == 1
         src, dst = fmus[c["srcComponent"]], fmus[c["dstComponent"]]
-        copies.append((src._functions["fmi2GetReal"], src.component, (ctypes.c_uint * 1)(*c["srcValueReferences"]),
-                       dst._functions["fmi2SetReal"], dst.component, (ctypes.c_uint * 1)(*c["dstValueReferences"])))
+        copies.append(
+            (
+                src._functions["fmi2GetReal"],
+                src.component,
+                (ctypes.c_uint * 1)(*c["srcValueReferences"]),
+                dst._functions["fmi2SetReal"],
+                dst.component,
+                (ctypes.c_uint * 1)(*c["dstValueReferences"]),
+            )
+        )
 
     def update_connections():
         for get, src, out, set_, dst, into in copies:
@@ -139,6 +171,7 @@ def replay_container(path, start_values, stop, tmp_path):
 
 
 # --- fixtures: exported once, run once ------------------------------------------------------
+
 
 @pytest.fixture(scope="module")
 def fl_system(fmu_dir):
@@ -179,6 +212,7 @@ def runs(exported):
 
 # --- the tests ------------------------------------------------------------------------------
 
+
 def test_model_description_promises_the_loop_interface(exported, fl_system):
     from fmpy import read_model_description
     from fmpy.util import fmu_info
@@ -191,15 +225,25 @@ def test_model_description_promises_the_loop_interface(exported, fl_system):
     variables = {v.name: v for v in md.modelVariables}
     assert len(variables) == len(md.modelVariables), "duplicate variable names"
     assert md.variableNamingConvention == "structured" and md.coSimulation.modelIdentifier == "container_fmu"
-    assert (float(md.defaultExperiment.startTime), float(md.defaultExperiment.stopTime),
-            float(md.defaultExperiment.stepSize)) == (0.0, 20.0, STEP)
+    assert (
+        float(md.defaultExperiment.startTime),
+        float(md.defaultExperiment.stopTime),
+        float(md.defaultExperiment.stepSize),
+    ) == (0.0, 20.0, STEP)
     for name in ("y", "u", "yr", "xhat1", "xhat2", "x1", "x2", "d"):
-        assert (variables[name].causality, variables[name].variability, variables[name].type) == \
-            ("output", "continuous", "Real"), name
+        assert (variables[name].causality, variables[name].variability, variables[name].type) == (
+            "output",
+            "continuous",
+            "Real",
+        ), name
     assert {u.variable.name for u in md.outputs} == {"y", "u", "yr", "xhat1", "xhat2", "x1", "x2", "d"}
     # Every parameter of every component, under its master name; start = system + TUNED values.
-    inner = {(name, v.name): v for name, fmu in fl_system.components.items()
-             for v in read_model_description(str(fmu)).modelVariables if v.causality == "parameter"}
+    inner = {
+        (name, v.name): v
+        for name, fmu in fl_system.components.items()
+        for v in read_model_description(str(fmu)).modelVariables
+        if v.causality == "parameter"
+    }
     assert {n for n, v in variables.items() if v.causality == "parameter"} == {f"{c}.{p}" for c, p in inner}
     for (component, parameter), v in inner.items():
         container = variables[f"{component}.{parameter}"]
@@ -216,10 +260,13 @@ def test_model_description_promises_the_loop_interface(exported, fl_system):
     assert config["fixedStepSize"] == STEP and config["parallelDoStep"] is False
     assert [c["name"] for c in config["components"]] == ["signals", "controller", "plant", "observer"]
     # The controller's inputs are copied before its output, so u is this point's u(xhat, yr).
-    order = [(config["components"][c["srcComponent"]]["name"], config["components"][c["dstComponent"]]["name"])
-             for c in config["connections"]]
-    assert max(i for i, (_, dst) in enumerate(order) if dst == "controller") < \
-        min(i for i, (src, _) in enumerate(order) if src == "controller")
+    order = [
+        (config["components"][c["srcComponent"]]["name"], config["components"][c["dstComponent"]]["name"])
+        for c in config["connections"]
+    ]
+    assert max(i for i, (_, dst) in enumerate(order) if dst == "controller") < min(
+        i for i, (src, _) in enumerate(order) if src == "controller"
+    )
 
 
 def test_export_is_deterministic_and_orders_feedthrough_connections(fl_system, tmp_path):
@@ -231,9 +278,15 @@ def test_export_is_deterministic_and_orders_feedthrough_connections(fl_system, t
     reversed_loop = list(reversed(fl_system.connections))  # controller.u first: must move behind its inputs
     feedthrough = {"controller": {"u": ["xhat1", "xhat2", "yr", "dyr"]}}
     ordered = [str(c) for c in order_connections(reversed_loop, feedthrough)]
-    assert ordered.index("controller.u -> plant.u") > max(ordered.index(f"{s} -> controller.{i}") for s, i in
-                                                         [("signals.yr", "yr"), ("signals.dyr", "dyr"),
-                                                          ("observer.xhat1", "xhat1"), ("observer.xhat2", "xhat2")])
+    assert ordered.index("controller.u -> plant.u") > max(
+        ordered.index(f"{s} -> controller.{i}")
+        for s, i in [
+            ("signals.yr", "yr"),
+            ("signals.dyr", "dyr"),
+            ("observer.xhat1", "xhat1"),
+            ("observer.xhat2", "xhat2"),
+        ]
+    )
 
 
 def test_container_is_exactly_the_documented_coupling(exported, runs, tmp_path):
@@ -264,7 +317,7 @@ def test_connection_order_decides_when_the_controller_is_evaluated(exported, run
     for name in ("time", *COMPARED):
         assert np.array_equal(container[name], replay[name]), name
     ordered = runs(STEP)
-    assert np.max(np.abs(container["y"] - ordered["y"][:len(container["y"])])) > 1e-3
+    assert np.max(np.abs(container["y"] - ordered["y"][: len(container["y"])])) > 1e-3
 
 
 def test_container_agrees_with_the_master_to_first_order_in_the_step(exported, runs, fl_system):
@@ -272,8 +325,12 @@ def test_container_agrees_with_the_master_to_first_order_in_the_step(exported, r
     half = STEP / 2
     for algorithm in ("gauss-seidel", "jacobi"):
         coarse = _differences(runs(STEP), _master_run(fl_system, TUNED, STEP, algorithm))
-        fine = _differences(runs(half), _master_run(replace(fl_system, experiment=replace(
-            fl_system.experiment, step=half)), TUNED, half, algorithm))
+        fine = _differences(
+            runs(half),
+            _master_run(
+                replace(fl_system, experiment=replace(fl_system.experiment, step=half)), TUNED, half, algorithm
+            ),
+        )
         for name in COMPARED:
             assert coarse[name] <= BOUND[algorithm][name], (algorithm, name, coarse[name])
             if name == "yr":  # a function of time alone: the same samples
@@ -299,10 +356,15 @@ def test_parameters_set_from_outside_reach_the_inner_fmus(exported, runs, fl_sys
     for name in ("y", "u", "xhat2"):
         assert np.max(np.abs(outside[name] - default[name])) > 10 * differences[name], name
     # Read back through the container: the inner FMUs hold the values set from outside.
-    read_back = _container_run(exported(STEP), OUTSIDE, stop=0.02,
-                               output=("plant.Da", "controller.k_e", "observer.epsilon", "observer.L2"))
-    assert [read_back[n][-1] for n in ("plant.Da", "controller.k_e", "observer.epsilon", "observer.L2")] == \
-        [0.08, 8.0, 0.2, 150.0]
+    read_back = _container_run(
+        exported(STEP), OUTSIDE, stop=0.02, output=("plant.Da", "controller.k_e", "observer.epsilon", "observer.L2")
+    )
+    assert [read_back[n][-1] for n in ("plant.Da", "controller.k_e", "observer.epsilon", "observer.L2")] == [
+        0.08,
+        8.0,
+        0.2,
+        150.0,
+    ]
 
 
 def test_libcosim_runs_the_container_like_fmpy(exported, runs, tmp_path):
@@ -311,8 +373,14 @@ def test_libcosim_runs_the_container_like_fmpy(exported, runs, tmp_path):
     start_values = {**OUTSIDE, "signals.yr_steps": "3.0003:4.2"}
     out = tmp_path / "libcosim.json"
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
-    proc = subprocess.run([sys.executable, __file__, str(exported(STEP)), json.dumps(start_values), str(out)],
-                          capture_output=True, text=True, timeout=300, env=env, cwd=ROOT)
+    proc = subprocess.run(
+        [sys.executable, __file__, str(exported(STEP)), json.dumps(start_values), str(out)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=env,
+        cwd=ROOT,
+    )
     assert proc.returncode == 0, f"libcosim run failed:\n{proc.stderr[-3000:]}"
     cosim = json.loads(out.read_text())
     assert cosim["start_values"] == start_values, "libcosim did not apply the start values"
@@ -323,7 +391,7 @@ def test_libcosim_runs_the_container_like_fmpy(exported, runs, tmp_path):
         values = np.array(cosim[name][::every])
         assert np.all(np.isfinite(values))
         np.testing.assert_allclose(values, reference[name], rtol=1e-12, atol=1e-12, err_msg=name)
-    assert np.max(np.abs(np.array(cosim["y"][::every]) - runs(STEP)["y"][:len(reference["y"])])) > 0.05
+    assert np.max(np.abs(np.array(cosim["y"][::every]) - runs(STEP)["y"][: len(reference["y"])])) > 0.05
 
 
 def test_pid_loop_exports_with_its_gains(fmu_dir, tmp_path):
@@ -352,16 +420,21 @@ def test_pid_loop_exports_with_its_gains(fmu_dir, tmp_path):
     assert kicked["u"][1] != container["u"][1]
 
 
-@pytest.mark.parametrize("change, words", [
-    (lambda s: {"parameters": {"observer.epsilonn": 0.3}}, ["observer", "epsilonn"]),
-    (lambda s: {"parameters": {"estimator.epsilon": 0.3}}, ["estimator"]),
-    (lambda s: {"parameters": {"plant.y": 1.0}}, ["plant.y", "output"]),
-    (lambda s: {"parameters": {"observer.epsilon": "small"}}, ["observer.epsilon", "number"]),
-    (lambda s: {"outputs": {"T": "plant.temperature"}}, ["T", "plant.temperature"]),
-    (lambda s: {"system": replace(s, components={**s.components, "plant": Path("/nowhere/CSTRPlant.fmu")})},
-     ["plant", "/nowhere/CSTRPlant.fmu"]),
-    (lambda s: {"out": "ClosedLoop.zip"}, ["ClosedLoop.zip", ".fmu"]),
-])
+@pytest.mark.parametrize(
+    "change, words",
+    [
+        (lambda s: {"parameters": {"observer.epsilonn": 0.3}}, ["observer", "epsilonn"]),
+        (lambda s: {"parameters": {"estimator.epsilon": 0.3}}, ["estimator"]),
+        (lambda s: {"parameters": {"plant.y": 1.0}}, ["plant.y", "output"]),
+        (lambda s: {"parameters": {"observer.epsilon": "small"}}, ["observer.epsilon", "number"]),
+        (lambda s: {"outputs": {"T": "plant.temperature"}}, ["T", "plant.temperature"]),
+        (
+            lambda s: {"system": replace(s, components={**s.components, "plant": Path("/nowhere/CSTRPlant.fmu")})},
+            ["plant", "/nowhere/CSTRPlant.fmu"],
+        ),
+        (lambda s: {"out": "ClosedLoop.zip"}, ["ClosedLoop.zip", ".fmu"]),
+    ],
+)
 def test_bad_input_is_a_config_error_naming_it(fl_system, tmp_path, change, words):
     from orchestrator.cosim.errors import ConfigError
     from orchestrator.interop.container import export_closed_loop_fmu
@@ -409,15 +482,25 @@ def test_cli_exports_the_tuned_loop(fmu_dir, tmp_path, capsys):
     from orchestrator.cli import main
 
     tune = tmp_path / "tune.json"
-    tune.write_text(json.dumps({"best": {"epsilon": 0.25, "L1": 12.0, "L2": 90.0, "k_e": 7.5},
-                                "settings": {"controller": "fl"}}))
+    tune.write_text(
+        json.dumps({"best": {"epsilon": 0.25, "L1": 12.0, "L2": 90.0, "k_e": 7.5}, "settings": {"controller": "fl"}})
+    )
     out = tmp_path / "ClosedLoop.fmu"
-    assert main(["export-fmu", "--fmu-dir", str(fmu_dir), "--tune", str(tune), "--set", "plant.Da=0.075",
-                 "--out", str(out)]) == 0
+    assert (
+        main(
+            ["export-fmu", "--fmu-dir", str(fmu_dir), "--tune", str(tune), "--set", "plant.Da=0.075", "--out", str(out)]
+        )
+        == 0
+    )
     assert "fixed internal step 0.001" in capsys.readouterr().out
     start = {v.name: v.start for v in read_model_description(str(out)).modelVariables}
-    assert (start["observer.epsilon"], start["observer.L1"], start["observer.L2"], start["controller.k_e"],
-            start["plant.Da"]) == ("0.25", "12.0", "90.0", "7.5", "0.075")
+    assert (
+        start["observer.epsilon"],
+        start["observer.L1"],
+        start["observer.L2"],
+        start["controller.k_e"],
+        start["plant.Da"],
+    ) == ("0.25", "12.0", "90.0", "7.5", "0.075")
     # export-fmu has no --algorithm (its coupling is fixed): argparse refuses it, status 2.
     with pytest.raises(SystemExit) as refused:
         main(["export-fmu", "--fmu-dir", str(fmu_dir), "--algorithm", "jacobi", "--out", str(tmp_path / "other.fmu")])
@@ -446,8 +529,9 @@ def test_an_inner_fmus_refusal_reaches_the_hosts_logger_and_never_crashes_it(exp
     """fmpy's container passes its nested FMUs a callbacks struct that lives on its stack; our
     FMUs keep a copy, so a message after fmi2Instantiate no longer crashes the host (it did
     with debug logging on, rc 139), and an Error reaches the host with debug logging off."""
-    run = subprocess.run([sys.executable, "-c", HOST, str(exported(0.001)), logging], capture_output=True, text=True,
-                         timeout=300)
+    run = subprocess.run(
+        [sys.executable, "-c", HOST, str(exported(0.001)), logging], capture_output=True, text=True, timeout=300
+    )
     assert run.returncode == 0, (run.returncode, run.stderr[-2000:])
     result = json.loads(run.stdout.splitlines()[-1])
     errors = [m for status, m in result["messages"] if status == 3]

@@ -1,4 +1,5 @@
 """Files a user opens are valid: strict JSON everywhere, checkpoints that restore exactly."""
+
 import json
 import math
 
@@ -8,6 +9,7 @@ from orchestrator.tune import TuneSettings, run_tune
 
 def strict_load(text: str):
     """json.loads that refuses NaN, Infinity and -Infinity, as JSON.parse in a browser does."""
+
     def refuse(token):
         raise ValueError(f"not JSON: {token}")
 
@@ -27,8 +29,16 @@ def test_non_finite_numbers_are_null_or_tagged_and_restored(tmp_path):
 
 def test_a_tune_whose_runs_all_fail_writes_strict_json_and_a_restorable_checkpoint(fmu_dir, tmp_path):
     # u = 1e308 overflows the plant in its first step: every candidate scores J = inf.
-    settings = TuneSettings(population=4, iterations=2, stop=1.0, step=0.02, output_interval=0.02, seed=1,
-                            workers=1, fixed={"controller.u_min": 1e308, "controller.u_max": 1e308})
+    settings = TuneSettings(
+        population=4,
+        iterations=2,
+        stop=1.0,
+        step=0.02,
+        output_interval=0.02,
+        seed=1,
+        workers=1,
+        fixed={"controller.u_min": 1e308, "controller.u_max": 1e308},
+    )
     result = run_tune(settings, tmp_path / "t", fmu_dir=fmu_dir)
     assert result["J"] == math.inf and result["failed_runs"] == 8
     for path in (tmp_path / "t").rglob("*.json"):
@@ -59,8 +69,19 @@ def test_report_on_a_campaign_without_runs_says_so_in_one_line(tmp_path):
 
 
 def test_a_campaign_that_cannot_reach_its_scheduler_leaves_nothing_that_blocks_a_retry(fmu_dir, tmp_path):
-    args = ("campaign", "--fmu-dir", str(fmu_dir), "--runs", "2", "--scheduler", "tcp://127.0.0.1:1",
-            "--worker-wait", "2", "--out", "d")
+    args = (
+        "campaign",
+        "--fmu-dir",
+        str(fmu_dir),
+        "--runs",
+        "2",
+        "--scheduler",
+        "tcp://127.0.0.1:1",
+        "--worker-wait",
+        "2",
+        "--out",
+        "d",
+    )
     run = _cli(*args, cwd=tmp_path)
     assert run.returncode == 2 and "cannot connect within 2 s" in run.stderr, run.stderr
     assert len(run.stderr.strip().splitlines()) == 1 and not (tmp_path / "d").exists()

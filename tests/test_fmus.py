@@ -1,4 +1,5 @@
 """The FMUs on their own: conformance, structure, determinism, error handling, accuracy."""
+
 import math
 import zipfile
 from pathlib import Path
@@ -55,8 +56,12 @@ def test_plant_alone_matches_solve_ivp(fmu_dir):
     """Constant u and d: the plant FMU in fmpy.simulate_fmu against scipy on the same ODE
     (fmpy steps at the output interval; 10 RK4 substeps make each 0.001 long)."""
     u, d, Da, b, gamma = 9.0, 0.3, 0.075, 7.8, 21.0
-    result = simulate_fmu(str(fmu_dir / "CSTRPlant.fmu"), stop_time=3.0, output_interval=0.01,
-                          start_values={"u": u, "d": d, "Da": Da, "b": b, "gamma": gamma, "x2_0": 0.5, "nsub": 10})
+    result = simulate_fmu(
+        str(fmu_dir / "CSTRPlant.fmu"),
+        stop_time=3.0,
+        output_interval=0.01,
+        start_values={"u": u, "d": d, "Da": Da, "b": b, "gamma": gamma, "x2_0": 0.5, "nsub": 10},
+    )
 
     def rhs(t, x):
         r = Da * (1 - x[0]) * math.exp(gamma * x[1] / (gamma + x[1]))
@@ -70,8 +75,13 @@ def test_plant_alone_matches_solve_ivp(fmu_dir):
 
 
 def test_signals_alone_match_the_analytic_reference(fmu_dir):
-    result = simulate_fmu(str(fmu_dir / "Signals.fmu"), stop_time=6.0, step_size=0.01, output_interval=0.5,
-                          start_values={"yr_amplitude": 0.2, "yr_steps": "2:5, 4:3.5"})
+    result = simulate_fmu(
+        str(fmu_dir / "Signals.fmu"),
+        stop_time=6.0,
+        step_size=0.01,
+        output_interval=0.5,
+        start_values={"yr_amplitude": 0.2, "yr_steps": "2:5, 4:3.5"},
+    )
     t = result["time"]
     base = np.where(t >= 4, 3.5, np.where(t >= 2, 5.0, 4.0))
     np.testing.assert_allclose(result["yr"], base + 0.2 * np.sin(0.5 * t), atol=1e-12)
@@ -97,17 +107,20 @@ def _step_status(c, t=0.0, h=0.001):
     return c.c_do_step(c.handle, t, h, 1)
 
 
-@pytest.mark.parametrize("name, values, words", [
-    ("HighGainObserver", {"epsilon": -0.1}, ["epsilon = -0.1", "outside its range [0, inf)"]),
-    ("HighGainObserver", {"epsilon": 0.0}, ["epsilon", "must be > 0"]),
-    ("CSTRPlant", {"Da": -1.0}, ["Da = -1.0", "outside its range [0, inf)"]),
-    ("PIDController", {"Tf": -1.0}, ["Tf = -1.0", "outside its range [0, inf)"]),
-    ("HighGainObserver", {"scaling": "textbook"}, ["scaling", "textbook"]),
-    ("FLController", {"u_min": 5.0, "u_max": 1.0}, ["u_min", "u_max"]),
-    ("CSTRPlant", {"Da": float("nan")}, ["Da", "not finite"]),
-    ("CSTRPlant", {"nsub": 0}, ["nsub"]),
-    ("Signals", {"yr_steps": "2:five"}, ["yr_steps", "2:five"]),
-])
+@pytest.mark.parametrize(
+    "name, values, words",
+    [
+        ("HighGainObserver", {"epsilon": -0.1}, ["epsilon = -0.1", "outside its range [0, inf)"]),
+        ("HighGainObserver", {"epsilon": 0.0}, ["epsilon", "must be > 0"]),
+        ("CSTRPlant", {"Da": -1.0}, ["Da = -1.0", "outside its range [0, inf)"]),
+        ("PIDController", {"Tf": -1.0}, ["Tf = -1.0", "outside its range [0, inf)"]),
+        ("HighGainObserver", {"scaling": "textbook"}, ["scaling", "textbook"]),
+        ("FLController", {"u_min": 5.0, "u_max": 1.0}, ["u_min", "u_max"]),
+        ("CSTRPlant", {"Da": float("nan")}, ["Da", "not finite"]),
+        ("CSTRPlant", {"nsub": 0}, ["nsub"]),
+        ("Signals", {"yr_steps": "2:five"}, ["yr_steps", "2:five"]),
+    ],
+)
 def test_bad_parameters_refuse_the_step_with_a_message(fmu_dir, tmp_path, name, values, words):
     c = _component(fmu_dir, tmp_path, name)
     try:
@@ -189,8 +202,11 @@ def test_two_versions_of_the_model_do_not_shadow_each_other(fmu_dir, tmp_path, m
     other = build.build_fmu("Signals", tmp_path)
     assert read_model_description(str(other)).guid != read_model_description(str(fmu_dir / "Signals.fmu")).guid
 
-    system = system_from_dict({"components": {"original": str(fmu_dir / "Signals.fmu"), "modified": str(other)}},
-                              base=tmp_path, fmu_dir=fmu_dir)
+    system = system_from_dict(
+        {"components": {"original": str(fmu_dir / "Signals.fmu"), "modified": str(other)}},
+        base=tmp_path,
+        fmu_dir=fmu_dir,
+    )
     with CoSimulation(system) as cosim:
         result = cosim.run()
     assert np.max(np.abs(result["original.d"])) > 0.4
@@ -198,8 +214,15 @@ def test_two_versions_of_the_model_do_not_shadow_each_other(fmu_dir, tmp_path, m
 
 
 def test_sensor_noise_is_seeded_and_of_the_stated_size(fmu_dir):
-    runs = [simulate_fmu(str(fmu_dir / "CSTRPlant.fmu"), stop_time=2.0, output_interval=0.01,
-                         start_values={"u": 9.0, "noise_std": 0.1, "noise_seed": seed}) for seed in (1, 1, 2)]
+    runs = [
+        simulate_fmu(
+            str(fmu_dir / "CSTRPlant.fmu"),
+            stop_time=2.0,
+            output_interval=0.01,
+            start_values={"u": 9.0, "noise_std": 0.1, "noise_seed": seed},
+        )
+        for seed in (1, 1, 2)
+    ]
     np.testing.assert_array_equal(runs[0]["y"], runs[1]["y"])
     assert not np.array_equal(runs[0]["y"], runs[2]["y"])
     residual = runs[0]["y"] - runs[0]["x2"]
@@ -212,7 +235,10 @@ def test_outputs_are_computed_in_initialization_mode(fmu_dir, tmp_path):
     The controller's u must already be the control law at those inputs, the plant's y its x2_0."""
     from fmus.components import equations as eq
 
-    controller, plant = _component(fmu_dir, tmp_path / "c", "FLController"), _component(fmu_dir, tmp_path / "p", "CSTRPlant")
+    controller, plant = (
+        _component(fmu_dir, tmp_path / "c", "FLController"),
+        _component(fmu_dir, tmp_path / "p", "CSTRPlant"),
+    )
     try:
         inputs = {"xhat1": 0.6, "xhat2": 3.9, "yr": 4.0, "dyr": 0.1, "k_e": 12.0}
         controller.fmu.setupExperiment(startTime=0.0)
@@ -220,8 +246,9 @@ def test_outputs_are_computed_in_initialization_mode(fmu_dir, tmp_path):
         controller.fmu.setReal([controller.variables[n].valueReference for n in inputs], list(inputs.values()))
         (u,) = controller.fmu.getReal([controller.variables["u"].valueReference])
         s = {**eq.NOMINAL, **inputs}
-        expected = eq.fl_control(s["xhat1"], s["xhat2"], s["yr"], s["dyr"], s["Da"], s["b"], s["gamma"], s["k_e"],
-                                 -1.0e6, 1.0e6)
+        expected = eq.fl_control(
+            s["xhat1"], s["xhat2"], s["yr"], s["dyr"], s["Da"], s["b"], s["gamma"], s["k_e"], -1.0e6, 1.0e6
+        )
         assert abs(expected) > 1.0 and u == pytest.approx(expected, rel=1e-15)
         controller.fmu.exitInitializationMode()
         assert controller.fmu.getReal([controller.variables["u"].valueReference]) == [u]
@@ -281,8 +308,10 @@ def test_phi_functions_match_their_definitions_near_and_far_from_zero():
             assert (p1, p2, p3) == pytest.approx((1.0, 0.5, 1.0 / 6.0), rel=1e-3)
 
 
-@pytest.mark.parametrize("epsilon, L1, L2, scaling", [(0.1, 10.0, 199.82, "paper"), (0.02, 50.0, 400.0, "paper"),
-                                                      (0.1, 10.0, 199.82, "khalil")])
+@pytest.mark.parametrize(
+    "epsilon, L1, L2, scaling",
+    [(0.1, 10.0, 199.82, "paper"), (0.02, 50.0, 400.0, "paper"), (0.1, 10.0, 199.82, "khalil")],
+)
 def test_stiff_observer_alone_matches_solve_ivp(fmu_dir, epsilon, L1, L2, scaling):
     """The HGO FMU at the tuning step 0.02 and at 0.001, held y and u, an initial estimate far
     off (xhat2 jumps 0 -> 4 on the fast pole), against Radau on the same ODE. At 0.02 the fast
@@ -291,15 +320,28 @@ def test_stiff_observer_alone_matches_solve_ivp(fmu_dir, epsilon, L1, L2, scalin
 
     y, u, Da, b, gamma = 4.0, 10.0, 0.07, 8.0, 20.0
     l1, l2 = eq.observer_gains(epsilon, L1, L2, scaling)
-    reference = solve_ivp(lambda t, z: eq.observer_rhs(z[0], z[1], y, u, Da, b, gamma, l1, l2), (0.0, 1.0),
-                          [0.0, 0.0], method="Radau", rtol=1e-12, atol=1e-12, dense_output=True)
+    reference = solve_ivp(
+        lambda t, z: eq.observer_rhs(z[0], z[1], y, u, Da, b, gamma, l1, l2),
+        (0.0, 1.0),
+        [0.0, 0.0],
+        method="Radau",
+        rtol=1e-12,
+        atol=1e-12,
+        dense_output=True,
+    )
     for step, tolerance in ((0.02, 1e-2), (0.001, 2e-4)):  # RK4 with 21-201 substeps: 2e-5 to 1.1e-2
-        result = simulate_fmu(str(fmu_dir / "HighGainObserver.fmu"), stop_time=1.0, step_size=step,
-                              output_interval=step, start_values={"y": y, "u": u, "epsilon": epsilon, "L1": L1,
-                                                                  "L2": L2, "scaling": scaling})
+        result = simulate_fmu(
+            str(fmu_dir / "HighGainObserver.fmu"),
+            stop_time=1.0,
+            step_size=step,
+            output_interval=step,
+            start_values={"y": y, "u": u, "epsilon": epsilon, "L1": L1, "L2": L2, "scaling": scaling},
+        )
         later = result["time"] >= 0.1
         exact = reference.sol(result["time"][later])
-        error = max(np.max(np.abs(result["xhat1"][later] - exact[0])), np.max(np.abs(result["xhat2"][later] - exact[1])))
+        error = max(
+            np.max(np.abs(result["xhat1"][later] - exact[0])), np.max(np.abs(result["xhat2"][later] - exact[1]))
+        )
         assert error < tolerance, (step, error)
         assert abs(result["xhat2"][-1] - y) < 0.05  # the estimate reached the measurement
 
@@ -311,8 +353,13 @@ def test_a_bad_value_reaches_the_hosts_logger_at_error_level_without_debug_loggi
     from fmpy import simulate_fmu
 
     messages = []
-    simulate_fmu(str(fmu_dir / "HighGainObserver.fmu"), start_values={"epsilon": 0.0}, stop_time=0.002,
-                 output_interval=0.001, debug_logging=debug_logging,
-                 logger=lambda env, name, status, category, message: messages.append((status, message.decode())))
+    simulate_fmu(
+        str(fmu_dir / "HighGainObserver.fmu"),
+        start_values={"epsilon": 0.0},
+        stop_time=0.002,
+        output_interval=0.001,
+        debug_logging=debug_logging,
+        logger=lambda env, name, status, category, message: messages.append((status, message.decode())),
+    )
     assert messages[0] == (3, "HighGainObserver 'HighGainObserver': parameter epsilon = 0.0 must be > 0")
     assert [status for status, _ in messages] == [3, 3] and "refuses the step at t = 0" in messages[1][1]

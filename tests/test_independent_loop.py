@@ -14,6 +14,7 @@ Two references:
 - the continuous loop (u evaluated continuously, no hold), which the co-simulation approaches to
   first order in the step.
 """
+
 import math
 from dataclasses import replace
 
@@ -45,7 +46,7 @@ def plant(x, u, d, Da, b, gamma):
 def gains(epsilon, L1, L2, scaling):
     """Observer injection gains: paper l_i = L_i/eps; khalil l1 = L1/eps^2, l2 = L2/eps."""
     if scaling == "khalil":
-        return L1 / epsilon ** 2, L2 / epsilon
+        return L1 / epsilon**2, L2 / epsilon
     return L1 / epsilon, L2 / epsilon
 
 
@@ -146,18 +147,30 @@ def run_fmus(fmu_dir, controller, h, stop, parameters):
 SAMPLED_BOUND = 1e-6
 
 
-@pytest.mark.parametrize("scaling, design", [
-    ("paper", TABLE2),
-    ("khalil", dict(epsilon=0.2, L1=10.0, L2=199.82, k_e=5.7)),
-])
+@pytest.mark.parametrize(
+    "scaling, design",
+    [
+        ("paper", TABLE2),
+        ("khalil", dict(epsilon=0.2, L1=10.0, L2=199.82, k_e=5.7)),
+    ],
+)
 def test_fl_loop_is_the_sampled_data_loop_of_the_paper_equations(fmu_dir, scaling, design):
     """Plant, observer (gains by the named scaling) and FL law, all five columns, against the
     reference; and the other scaling's formula is far off, so the check tells them apart."""
     h, stop = 0.01, 0.6
     reference = sampled_fl_loop(h, round(stop / h), scaling=scaling, **design)
-    result = run_fmus(fmu_dir, "fl", h, stop, {"observer.scaling": scaling, "observer.nsub": 100,
-                                               **{f"observer.{k}": v for k, v in design.items() if k != "k_e"},
-                                               "controller.k_e": design["k_e"]})
+    result = run_fmus(
+        fmu_dir,
+        "fl",
+        h,
+        stop,
+        {
+            "observer.scaling": scaling,
+            "observer.nsub": 100,
+            **{f"observer.{k}": v for k, v in design.items() if k != "k_e"},
+            "controller.k_e": design["k_e"],
+        },
+    )
     for column, name in enumerate(["plant.x1", "plant.x2", "observer.xhat1", "observer.xhat2", "controller.u"], 1):
         scale = max(1.0, float(np.max(np.abs(reference[:, column]))))
         error = np.max(np.abs(result[name] - reference[:, column])) / scale
@@ -179,8 +192,20 @@ def test_fl_loop_with_an_uncertain_plant_and_actuator_limits(fmu_dir):
         xh = hold(lambda z, x=x, u=u: observer(z, x[1], u, l1, l2), xh, h)
         rows.append((u, *x, *xh))
     reference = np.array(rows)
-    result = run_fmus(fmu_dir, "fl", h, stop, {"plant.Da": 0.062, "plant.b": 8.4, "plant.gamma": 18.5,
-                                               "observer.nsub": 100, "controller.u_min": -5.0, "controller.u_max": 20.0})
+    result = run_fmus(
+        fmu_dir,
+        "fl",
+        h,
+        stop,
+        {
+            "plant.Da": 0.062,
+            "plant.b": 8.4,
+            "plant.gamma": 18.5,
+            "observer.nsub": 100,
+            "controller.u_min": -5.0,
+            "controller.u_max": 20.0,
+        },
+    )
     assert np.sum(reference[:, 0] == 20.0) > 5  # the limit really acts
     for column, name in enumerate(["controller.u", "plant.x1", "plant.x2", "observer.xhat1", "observer.xhat2"]):
         scale = max(1.0, float(np.max(np.abs(reference[:, column]))))
@@ -194,8 +219,13 @@ def test_pid_loop_is_the_sampled_data_pid_of_its_documented_law(fmu_dir, anti_wi
     gains_ = dict(Kp=8.0, Ki=20.0, Kd=0.05, Tf=0.05, u_min=-2.0, u_max=12.0)
     h, stop = 0.01, 2.0
     reference = sampled_pid_loop(h, round(stop / h), anti_windup=anti_windup, **gains_)
-    result = run_fmus(fmu_dir, "pid", h, stop, {**{f"controller.{k}": v for k, v in gains_.items()},
-                                                "controller.anti_windup": anti_windup})
+    result = run_fmus(
+        fmu_dir,
+        "pid",
+        h,
+        stop,
+        {**{f"controller.{k}": v for k, v in gains_.items()}, "controller.anti_windup": anti_windup},
+    )
     assert np.sum(reference[:, 3] == 12.0) > 10  # saturated for a while
     for column, name in enumerate(["plant.x1", "plant.x2", "controller.u"], 1):
         scale = max(1.0, float(np.max(np.abs(reference[:, column]))))
@@ -216,8 +246,9 @@ def continuous_fl_loop(times, scaling, epsilon, L1, L2, k_e):
         u = fl_law(z[2], z[3], yr, dyr, k_e)
         return [*plant(z[:2], u, d, DA, B, GAMMA), *observer(z[2:], z[1], u, l1, l2)]
 
-    solution = solve_ivp(rhs, (times[0], times[-1]), np.zeros(4), t_eval=times, method="LSODA", rtol=1e-10,
-                         atol=1e-12, max_step=0.01)
+    solution = solve_ivp(
+        rhs, (times[0], times[-1]), np.zeros(4), t_eval=times, method="LSODA", rtol=1e-10, atol=1e-12, max_step=0.01
+    )
     assert solution.success, solution.message
     return solution.y
 

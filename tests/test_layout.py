@@ -11,6 +11,7 @@ The rooms, from the bottom (README, Layout):
 
 Every import counts, at module level or inside a function, since a lazy import only hides a cycle.
 """
+
 from __future__ import annotations
 
 import ast
@@ -93,8 +94,12 @@ def imports(root: Path, packages=PACKAGES) -> dict[str, set[str]]:
 
 def violations(graph: dict[str, set[str]]) -> list[str]:
     """Imports that go up a room, and import cycles, each as one line."""
-    found = [f"{a} ({room(a)}) imports {b} ({room(b)})" for a, targets in sorted(graph.items())
-             for b in sorted(targets) if room(b) not in ALLOWED[room(a)]]
+    found = [
+        f"{a} ({room(a)}) imports {b} ({room(b)})"
+        for a, targets in sorted(graph.items())
+        for b in sorted(targets)
+        if room(b) not in ALLOWED[room(a)]
+    ]
     try:
         graphlib.TopologicalSorter(graph).prepare()
     except graphlib.CycleError as error:
@@ -112,15 +117,21 @@ def test_the_rooms_hold_what_the_readme_says():
     graph = imports(ROOT)
     assert {room(m) for m in graph} == set(ALLOWED)
     assert not any(m.startswith("tuning.objective") for m in graph)  # the FMU objective is the application's
-    assert graph["orchestrator.cluster"] >= {"orchestrator.runs"} and "orchestrator.campaign" not in graph[
-        "orchestrator.cluster"]
+    assert (
+        graph["orchestrator.cluster"] >= {"orchestrator.runs"}
+        and "orchestrator.campaign" not in graph["orchestrator.cluster"]
+    )
 
 
 def test_the_check_finds_an_upward_import_and_a_cycle(tmp_path):
-    for name, text in {"tuning/__init__.py": "", "tuning/solver.py": "from orchestrator.cosim import master\n",
-                       "orchestrator/__init__.py": "", "orchestrator/cosim/__init__.py": "",
-                       "orchestrator/cosim/master.py": "def f():\n    from . import system\n",
-                       "orchestrator/cosim/system.py": "import orchestrator.cosim.master\n"}.items():
+    for name, text in {
+        "tuning/__init__.py": "",
+        "tuning/solver.py": "from orchestrator.cosim import master\n",
+        "orchestrator/__init__.py": "",
+        "orchestrator/cosim/__init__.py": "",
+        "orchestrator/cosim/master.py": "def f():\n    from . import system\n",
+        "orchestrator/cosim/system.py": "import orchestrator.cosim.master\n",
+    }.items():
         (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
         (tmp_path / name).write_text(text)
     found = violations(imports(tmp_path, ("tuning", "orchestrator")))
@@ -128,8 +139,16 @@ def test_the_check_finds_an_upward_import_and_a_cycle(tmp_path):
     assert any(line.startswith("import cycle:") and "orchestrator.cosim.system" in line for line in found)
 
 
-@pytest.mark.parametrize("public", ["tuning.minimize", "tuning.robust.kharitonov", "tuning.robust.certify",
-                                    "orchestrator.cosim.master.CoSimulation", "orchestrator.cosim.CoSimulation"])
+@pytest.mark.parametrize(
+    "public",
+    [
+        "tuning.minimize",
+        "tuning.robust.kharitonov",
+        "tuning.robust.certify",
+        "orchestrator.cosim.master.CoSimulation",
+        "orchestrator.cosim.CoSimulation",
+    ],
+)
 def test_public_names_import(public):
     import importlib
 

@@ -19,6 +19,7 @@ libcosimpy 0.0.6 notes:
   starts at step 0 silently loses its last sample. `_libcosim_run` reads step 0 and the later
   steps separately.
 """
+
 import json
 import subprocess
 import sys
@@ -36,28 +37,34 @@ RTOL, ATOL = 1e-9, 1e-12
 CASES = {
     "CSTRPlant": (
         {"u": 9.0, "d": 0.3, "Da": 0.075, "x1_0": 0.1, "x2_0": 0.5, "nsub": 3},
-        ("y", "x1", "x2"), ("y", "x1", "x2"),
+        ("y", "x1", "x2"),
+        ("y", "x1", "x2"),
     ),
     "HighGainObserver": (
         {"y": 4.0, "u": 9.0, "epsilon": 0.2, "scaling": "khalil", "xhat2_0": 1.0, "nsub": 2},
-        ("xhat1", "xhat2"), ("xhat1", "xhat2"),
+        ("xhat1", "xhat2"),
+        ("xhat1", "xhat2"),
     ),
     "FLController": (
         {"xhat1": 0.6, "xhat2": 3.9, "yr": 4.0, "dyr": 0.1, "k_e": 12.0, "u_max": 50.0},
-        ("u",), (),  # algebraic: constant inputs give a constant u, checked against the law
+        ("u",),
+        (),  # algebraic: constant inputs give a constant u, checked against the law
     ),
     "Signals": (  # the step sits between samples, so sample timing decides, not rounding
         {"yr_amplitude": 0.7, "yr_omega": 1.5, "yr_steps": "1.0005:4.5", "d_amplitude": 0.2},
-        ("yr", "dyr", "d"), ("yr", "dyr", "d"),
+        ("yr", "dyr", "d"),
+        ("yr", "dyr", "d"),
     ),
     "PIDController": (  # u = 1.6 + 5 t runs into u_max = 6 at t = 0.88 s
         {"y": 3.8, "yr": 4.0, "Ki": 25.0, "u_max": 6.0, "anti_windup": False},
-        ("u",), ("u",),
+        ("u",),
+        ("u",),
     ),
 }
 
 
 # --- the two masters (each called in its own interpreter) ------------------------------------
+
 
 def _libcosim_run(fmu_path, start_values, outputs, stop=STOP, step=STEP):
     """Run one FMU alone in libcosim: sample times (ns), outputs at steps 0..n, and the start
@@ -77,8 +84,12 @@ def _libcosim_run(fmu_path, start_values, outputs, stop=STOP, step=STEP):
     variables = {v.name.decode(): v for v in execution.slave_variables(index)}
     kind = {name: T(v.type) for name, v in variables.items()}
 
-    set_initial = {T.REAL: execution.real_initial_value, T.INTEGER: execution.integer_initial_value,
-                   T.BOOLEAN: execution.boolean_initial_value, T.STRING: execution.string_initial_value}
+    set_initial = {
+        T.REAL: execution.real_initial_value,
+        T.INTEGER: execution.integer_initial_value,
+        T.BOOLEAN: execution.boolean_initial_value,
+        T.STRING: execution.string_initial_value,
+    }
     for name, value in start_values.items():
         assert set_initial[kind[name]](index, variables[name].reference, value), f"initial value of {name}"
 
@@ -99,8 +110,12 @@ def _libcosim_run(fmu_path, start_values, outputs, stop=STOP, step=STEP):
         assert steps0[:1] == [0] and steps == list(range(1, n_steps + 1)), f"{name}: missing samples"
         result["time_ns"], result[name] = t0[:1] + t, v0[:1] + v
 
-    read_back = {T.REAL: last.last_real_values, T.INTEGER: last.last_integer_values,
-                 T.BOOLEAN: last.last_boolean_values, T.STRING: last.last_string_values}
+    read_back = {
+        T.REAL: last.last_real_values,
+        T.INTEGER: last.last_integer_values,
+        T.BOOLEAN: last.last_boolean_values,
+        T.STRING: last.last_string_values,
+    }
     result["start_values"] = {}
     for name in start_values:
         (value,) = read_back[kind[name]](index, [variables[name].reference])
@@ -112,8 +127,15 @@ def _fmpy_run(fmu_path, start_values, outputs, stop=STOP, step=STEP):
     """Run one FMU with fmpy.simulate_fmu, sampling every communication step."""
     import fmpy
 
-    trajectory = fmpy.simulate_fmu(str(fmu_path), start_time=0.0, stop_time=stop, step_size=step,
-                                   output_interval=step, start_values=start_values, output=list(outputs))
+    trajectory = fmpy.simulate_fmu(
+        str(fmu_path),
+        start_time=0.0,
+        stop_time=stop,
+        step_size=step,
+        output_interval=step,
+        start_values=start_values,
+        output=list(outputs),
+    )
     result = {name: trajectory[name].tolist() for name in outputs}
     result["time_ns"] = [round(t * NS) for t in trajectory["time"]]
     return result
@@ -126,13 +148,15 @@ def _run_isolated(master, fmu_path, model, out_dir):
     """Run `master` on one FMU in a fresh interpreter (one instantiation per process)."""
     start_values, outputs, _ = CASES[model]
     out = Path(out_dir) / f"{model}-{master}.json"
-    proc = subprocess.run([sys.executable, __file__, master, model, str(fmu_path), str(out)],
-                          capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, __file__, master, model, str(fmu_path), str(out)], capture_output=True, text=True, timeout=120
+    )
     assert proc.returncode == 0, f"{master} run of {model} failed:\n{proc.stderr[-3000:]}"
     return json.loads(out.read_text())
 
 
 # --- the tests -------------------------------------------------------------------------------
+
 
 @pytest.fixture(scope="module")
 def fmus(tmp_path_factory):
@@ -181,8 +205,9 @@ def test_flcontroller_output_is_the_control_law(runs):
 
     start_values, _, _ = CASES["FLController"]
     s = {**eq.NOMINAL, "u_min": -1.0e6, **start_values}
-    expected = eq.fl_control(s["xhat1"], s["xhat2"], s["yr"], s["dyr"], s["Da"], s["b"], s["gamma"],
-                             s["k_e"], s["u_min"], s["u_max"])
+    expected = eq.fl_control(
+        s["xhat1"], s["xhat2"], s["yr"], s["dyr"], s["Da"], s["b"], s["gamma"], s["k_e"], s["u_min"], s["u_max"]
+    )
     assert abs(expected) > 1.0
     assert runs("libcosim", "FLController")["u"][0] == pytest.approx(expected, rel=1e-15)
 

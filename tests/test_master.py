@@ -1,4 +1,5 @@
 """The co-simulation master on the real FMUs, checked against independent computations."""
+
 import subprocess
 import sys
 from dataclasses import replace
@@ -42,8 +43,15 @@ def test_paper_loop_tracks_solve_ivp_within_2e4_and_converges_first_order(paper)
 
 
 def test_uncertain_plant_and_khalil_scaling_against_solve_ivp(paper):
-    overrides = {"plant.Da": 0.062, "plant.b": 8.4, "plant.gamma": 18.5, "observer.scaling": "khalil",
-                 "observer.epsilon": 0.2, "observer.xhat1_0": 0.3, "controller.k_e": 5.7}
+    overrides = {
+        "plant.Da": 0.062,
+        "plant.b": 8.4,
+        "plant.gamma": 18.5,
+        "observer.scaling": "khalil",
+        "observer.epsilon": 0.2,
+        "observer.xhat1_0": 0.3,
+        "controller.k_e": 5.7,
+    }
     error, _, _ = _max_y_error(paper, 0.001, overrides=overrides)
     assert error < 3e-4, error  # README: within 3e-4 for this drawn plant (measured 2.57e-4)
 
@@ -161,6 +169,7 @@ def test_one_set_dostep_and_get_per_component_per_step(fmu_dir):
         def call(*args):
             calls[kind] += 1
             return function(*args)
+
         return call
 
     system = builtin_system("fl", fmu_dir=fmu_dir)
@@ -173,7 +182,6 @@ def test_one_set_dostep_and_get_per_component_per_step(fmu_dir):
         assert cosim.run(experiment=replace(system.experiment, stop=n * system.experiment.step)).ok
     with_inputs = 3  # controller, plant, observer; the signals have none
     assert calls == {"set": (n + 1) * with_inputs, "step": n * 4, "get": n * 4 + 3 * 4}
-
 
 
 def test_messages_reach_their_component_after_another_cosimulation_is_freed(paper, fmu_dir):
@@ -189,24 +197,33 @@ def test_messages_reach_their_component_after_another_cosimulation_is_freed(pape
     result = paper.run({"plant.nsub": 0}, experiment=replace(paper.system.experiment, stop=0.1))
     assert result.failure_component == "plant" and "nsub = 0" in result.message, result.message
     assert any("nsub = 0" in m for _, m in paper.components["plant"].messages)
-    assert not any("nsub = 0" in m for c in ("signals", "controller", "observer")
-                   for _, m in paper.components[c].messages)
+    assert not any(
+        "nsub = 0" in m for c in ("signals", "controller", "observer") for _, m in paper.components[c].messages
+    )
+
 
 def _system(fmu_dir, connections, components=None, parameters=None):
-    components = components or {"signals": "Signals", "controller": "FLController", "plant": "CSTRPlant",
-                                "observer": "HighGainObserver"}
+    components = components or {
+        "signals": "Signals",
+        "controller": "FLController",
+        "plant": "CSTRPlant",
+        "observer": "HighGainObserver",
+    }
     data = {"components": components, "connections": connections, "parameters": parameters or {}}
     return system_from_dict(data, base=fmu_dir, fmu_dir=fmu_dir)
 
 
-@pytest.mark.parametrize("connections, words", [
-    (["signals.yr -> controlr.yr"], ["controlr"]),
-    (["signals.yrr -> controller.yr"], ["signals", "yrr"]),
-    (["signals.yr -> plant.y"], ["plant.y", "output, not an input"]),
-    (["plant.u -> observer.u"], ["plant.u", "input, not an output"]),
-    (["signals.yr -> controller.yr", "signals.d -> controller.yr"], ["controller.yr", "fed twice"]),
-    (["signals.yr -> plant.Da"], ["plant.Da", "parameter, not an input"]),
-])
+@pytest.mark.parametrize(
+    "connections, words",
+    [
+        (["signals.yr -> controlr.yr"], ["controlr"]),
+        (["signals.yrr -> controller.yr"], ["signals", "yrr"]),
+        (["signals.yr -> plant.y"], ["plant.y", "output, not an input"]),
+        (["plant.u -> observer.u"], ["plant.u", "input, not an output"]),
+        (["signals.yr -> controller.yr", "signals.d -> controller.yr"], ["controller.yr", "fed twice"]),
+        (["signals.yr -> plant.Da"], ["plant.Da", "parameter, not an input"]),
+    ],
+)
 def test_bad_connections_are_refused_naming_them(fmu_dir, connections, words):
     with pytest.raises(ConfigError) as error:
         CoSimulation(_system(fmu_dir, connections))
@@ -222,19 +239,25 @@ def test_a_feedthrough_loop_is_refused_naming_it(fmu_dir):
 
 
 def test_a_state_loop_is_not_an_algebraic_loop(fmu_dir):
-    system = _system(fmu_dir, ["plant.y -> observer.y", "observer.xhat2 -> plant.u"],
-                     {"plant": "CSTRPlant", "observer": "HighGainObserver"})
+    system = _system(
+        fmu_dir,
+        ["plant.y -> observer.y", "observer.xhat2 -> plant.u"],
+        {"plant": "CSTRPlant", "observer": "HighGainObserver"},
+    )
     with CoSimulation(system) as cosim:
         assert cosim.run(experiment=replace(system.experiment, stop=0.1)).ok
 
 
-@pytest.mark.parametrize("parameters, words", [
-    ({"observer": {"epsilo": 0.1}}, ["observer", "epsilo"]),
-    ({"observr": {"epsilon": 0.1}}, ["observr"]),
-    ({"observer": {"epsilon": "small"}}, ["observer.epsilon", "number"]),
-    ({"observer": {"nsub": 2.5}}, ["observer.nsub", "whole number"]),
-    ({"plant": {"y": 1.0}}, ["plant.y", "output"]),
-])
+@pytest.mark.parametrize(
+    "parameters, words",
+    [
+        ({"observer": {"epsilo": 0.1}}, ["observer", "epsilo"]),
+        ({"observr": {"epsilon": 0.1}}, ["observr"]),
+        ({"observer": {"epsilon": "small"}}, ["observer.epsilon", "number"]),
+        ({"observer": {"nsub": 2.5}}, ["observer.nsub", "whole number"]),
+        ({"plant": {"y": 1.0}}, ["plant.y", "output"]),
+    ],
+)
 def test_bad_parameters_are_refused_before_running(fmu_dir, parameters, words):
     with pytest.raises(ConfigError) as error:
         CoSimulation(_system(fmu_dir, ["controller.u -> plant.u"], parameters=parameters))
@@ -257,14 +280,20 @@ def _altered_fmu(source, target, drop=(), add=(), replace_md=None):
     return target
 
 
-@pytest.mark.parametrize("change, words", [
-    (dict(add=[("../evil.txt", b"x")]), ["'../evil.txt'", "escapes"]),
-    (dict(add=[("/etc/evil.txt", b"x")]), ["'/etc/evil.txt'", "escapes"]),
-    (dict(drop=["binaries/linux64/Signals.so"]), ["no binary for this platform", "binaries/linux64/Signals.so"]),
-    (dict(replace_md=lambda xml: xml.replace(b"<ModelVariables>", b"<ModelVariables")), ["cannot read"]),
-    (dict(replace_md=lambda xml: xml.replace(b'fmiVersion="2.0"', b'fmiVersion="3.0"')), ["FMI 3.0", "only FMI 2.0"]),
-    (dict(drop=["modelDescription.xml"]), ["no modelDescription.xml"]),
-])
+@pytest.mark.parametrize(
+    "change, words",
+    [
+        (dict(add=[("../evil.txt", b"x")]), ["'../evil.txt'", "escapes"]),
+        (dict(add=[("/etc/evil.txt", b"x")]), ["'/etc/evil.txt'", "escapes"]),
+        (dict(drop=["binaries/linux64/Signals.so"]), ["no binary for this platform", "binaries/linux64/Signals.so"]),
+        (dict(replace_md=lambda xml: xml.replace(b"<ModelVariables>", b"<ModelVariables")), ["cannot read"]),
+        (
+            dict(replace_md=lambda xml: xml.replace(b'fmiVersion="2.0"', b'fmiVersion="3.0"')),
+            ["FMI 3.0", "only FMI 2.0"],
+        ),
+        (dict(drop=["modelDescription.xml"]), ["no modelDescription.xml"]),
+    ],
+)
 def test_foreign_or_broken_fmus_are_refused_before_anything_runs(fmu_dir, tmp_path, change, words):
     broken = _altered_fmu(fmu_dir / "Signals.fmu", tmp_path / "Signals.fmu", **change)
     system = system_from_dict({"components": {"signals": str(broken)}}, base=tmp_path, fmu_dir=fmu_dir)
@@ -277,8 +306,9 @@ def test_foreign_or_broken_fmus_are_refused_before_anything_runs(fmu_dir, tmp_pa
 
 def test_a_file_that_is_no_zip_is_refused(fmu_dir, tmp_path):
     (tmp_path / "Signals.fmu").write_text("not a zip")
-    system = system_from_dict({"components": {"signals": str(tmp_path / "Signals.fmu")}}, base=tmp_path,
-                              fmu_dir=fmu_dir)
+    system = system_from_dict(
+        {"components": {"signals": str(tmp_path / "Signals.fmu")}}, base=tmp_path, fmu_dir=fmu_dir
+    )
     with pytest.raises(ConfigError, match="not a zip archive"):
         CoSimulation(system)
 
@@ -286,18 +316,29 @@ def test_a_file_that_is_no_zip_is_refused(fmu_dir, tmp_path):
 def test_an_unconnected_input_without_start_value_is_refused(fmu_dir, tmp_path):
     """An FMU (not ours: ours give every input a start) whose input has no start value must be
     connected; left open, the system is refused naming the input. Connected, it runs."""
+
     def drop_start(xml):
         head, _, rest = xml.partition(b'<ScalarVariable name="dyr"')
         body, end, tail = rest.partition(b"</ScalarVariable>")
         return head + b'<ScalarVariable name="dyr"' + body.replace(b'start="0.0" ', b"") + end + tail
 
     altered = _altered_fmu(fmu_dir / "FLController.fmu", tmp_path / "FLController.fmu", replace_md=drop_start)
-    components = {"signals": "Signals", "controller": str(altered), "plant": "CSTRPlant", "observer": "HighGainObserver"}
-    loop = ["signals.yr -> controller.yr", "signals.d -> plant.d", "observer.xhat1 -> controller.xhat1",
-            "observer.xhat2 -> controller.xhat2", "controller.u -> plant.u", "controller.u -> observer.u",
-            "plant.y -> observer.y"]
+    components = {
+        "signals": "Signals",
+        "controller": str(altered),
+        "plant": "CSTRPlant",
+        "observer": "HighGainObserver",
+    }
+    loop = [
+        "signals.yr -> controller.yr",
+        "signals.d -> plant.d",
+        "observer.xhat1 -> controller.xhat1",
+        "observer.xhat2 -> controller.xhat2",
+        "controller.u -> plant.u",
+        "controller.u -> observer.u",
+        "plant.y -> observer.y",
+    ]
     with pytest.raises(ConfigError, match=r"input controller\.dyr is not connected and has no start value"):
         CoSimulation(_system(fmu_dir, loop, components=components))
     with CoSimulation(_system(fmu_dir, [*loop, "signals.dyr -> controller.dyr"], components=components)) as cosim:
         assert cosim.run().ok
-

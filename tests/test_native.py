@@ -8,6 +8,7 @@ through ctypes on random inputs; Python's exceptions there (math range errors, d
 zero) must come back as the same error. Tests that need a tool missing here (cmake, wine)
 skip with the reason, and fail instead when CI=true.
 """
+
 import ctypes
 import io
 import math
@@ -22,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from fmpy import simulate_fmu
+from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 
 from fmus import native_build
@@ -55,6 +57,7 @@ def native_dir(tmp_path_factory):
 
 # --- the C equations against the Python ones -----------------------------------------------
 
+
 @pytest.fixture(scope="module")
 def model_lib(tmp_path_factory):
     """fmus/native/cstr_model.c as a shared library of its own, with the FMUs' flags."""
@@ -62,13 +65,22 @@ def model_lib(tmp_path_factory):
     need(cc is not None, "no C compiler on PATH")
     out = tmp_path_factory.mktemp("model_lib") / "libcstr_model.so"
     flags = [flag for flag in native_build.CFLAGS if flag != "-fvisibility=hidden"]  # ctypes needs the symbols
-    proc = subprocess.run([cc, *flags, "-shared", "-fPIC", str(native_build.NATIVE_DIR / "cstr_model.c"),
-                           "-o", str(out), "-lm"], capture_output=True, text=True)
+    proc = subprocess.run(
+        [cc, *flags, "-shared", "-fPIC", str(native_build.NATIVE_DIR / "cstr_model.c"), "-o", str(out), "-lm"],
+        capture_output=True,
+        text=True,
+    )
     assert proc.returncode == 0, proc.stderr
     lib = ctypes.CDLL(str(out))
     lib.cstr_error_type.restype = lib.cstr_error_text.restype = ctypes.c_char_p
-    for name in ("cstr_arrhenius", "cstr_reaction", "cstr_fl_control", "cstr_disturbance", "cstr_random_gauss",
-                 "cstr_random_random"):
+    for name in (
+        "cstr_arrhenius",
+        "cstr_reaction",
+        "cstr_fl_control",
+        "cstr_disturbance",
+        "cstr_random_gauss",
+        "cstr_random_random",
+    ):
         getattr(lib, name).restype = ctypes.c_double
     return lib
 
@@ -110,8 +122,9 @@ def same(c_result, py_result, what):
     assert c_error == py_error, f"{what}: C error {c_error}, Python {py_error}"
     if py_error is None:
         c_values, py_values = np.ravel(c_value).tolist(), np.ravel(py_value).tolist()
-        assert len(c_values) == len(py_values) and all(close(a, b) for a, b in zip(c_values, py_values, strict=True)), \
+        assert len(c_values) == len(py_values) and all(close(a, b) for a, b in zip(c_values, py_values, strict=True)), (
             f"{what}: C {c_values}, Python {py_values}"
+        )
 
 
 def close(a: float, b: float) -> bool:
@@ -123,8 +136,15 @@ def close(a: float, b: float) -> bool:
 def plant_args(rng):
     """x1, x2, u, d, Da, b, gamma; one draw in 50 hits a Python exception (x2 = -gamma: a
     division by zero; a huge gamma and x2: exp overflows)."""
-    args = [rng.uniform(-0.5, 1.5), rng.uniform(-5.0, 10.0), rng.uniform(-50, 50), rng.uniform(-1, 1),
-            rng.uniform(0.01, 0.2), rng.uniform(1.0, 15.0), rng.uniform(5.0, 40.0)]
+    args = [
+        rng.uniform(-0.5, 1.5),
+        rng.uniform(-5.0, 10.0),
+        rng.uniform(-50, 50),
+        rng.uniform(-1, 1),
+        rng.uniform(0.01, 0.2),
+        rng.uniform(1.0, 15.0),
+        rng.uniform(5.0, 40.0),
+    ]
     pick = rng.random()
     if pick < 0.01:
         args[1] = -args[6]
@@ -139,15 +159,24 @@ def test_rates_and_right_hand_sides_match_python(model_lib):
         x1, x2, u, d, Da, b, gamma = plant_args(rng)
         same(c.call("cstr_arrhenius", x2, gamma), python(eq.arrhenius, x2, gamma), "arrhenius")
         same(c.call("cstr_reaction", x1, x2, Da, gamma), python(eq.reaction, x1, x2, Da, gamma), "reaction")
-        same(c.call("cstr_plant_rhs", x1, x2, u, d, Da, b, gamma, out=2),
-             python(eq.plant_rhs, x1, x2, u, d, Da, b, gamma), "plant_rhs")
+        same(
+            c.call("cstr_plant_rhs", x1, x2, u, d, Da, b, gamma, out=2),
+            python(eq.plant_rhs, x1, x2, u, d, Da, b, gamma),
+            "plant_rhs",
+        )
         l1, l2 = rng.uniform(0, 1000), rng.uniform(0, 1e4)
-        same(c.call("cstr_observer_rhs", x1, x2, u / 10, u, Da, b, gamma, l1, l2, out=2),
-             python(eq.observer_rhs, x1, x2, u / 10, u, Da, b, gamma, l1, l2), "observer_rhs")
+        same(
+            c.call("cstr_observer_rhs", x1, x2, u / 10, u, Da, b, gamma, l1, l2, out=2),
+            python(eq.observer_rhs, x1, x2, u / 10, u, Da, b, gamma, l1, l2),
+            "observer_rhs",
+        )
         k_e, low = rng.uniform(0, 30), rng.uniform(-100, 10)
         high = low + rng.uniform(0, 100)
-        same(c.call("cstr_fl_control", x1, x2, d + 4, d, Da, b, gamma, k_e, low, high),
-             python(eq.fl_control, x1, x2, d + 4, d, Da, b, gamma, k_e, low, high), "fl_control")
+        same(
+            c.call("cstr_fl_control", x1, x2, d + 4, d, Da, b, gamma, k_e, low, high),
+            python(eq.fl_control, x1, x2, d + 4, d, Da, b, gamma, k_e, low, high),
+            "fl_control",
+        )
 
 
 def test_observer_gains_substeps_plan_and_phi_functions_match_python(model_lib):
@@ -155,12 +184,18 @@ def test_observer_gains_substeps_plan_and_phi_functions_match_python(model_lib):
     for k in range(N):
         epsilon = rng.choice([rng.uniform(0.01, 1.0), 1e-200, 0.0]) if k % 100 == 0 else rng.uniform(0.01, 1.0)
         L1, L2, scaling = rng.uniform(0.1, 100), rng.uniform(1, 1000), rng.randrange(2)
-        same(c.call("cstr_observer_gains", epsilon, L1, L2, scaling, out=2),
-             python(eq.observer_gains, epsilon, L1, L2, eq.SCALINGS[scaling]), "observer_gains")
+        same(
+            c.call("cstr_observer_gains", epsilon, L1, L2, scaling, out=2),
+            python(eq.observer_gains, epsilon, L1, L2, eq.SCALINGS[scaling]),
+            "observer_gains",
+        )
         l1, l2 = rng.uniform(0, 1e4), rng.uniform(0, 1e5)
         h, nsub = rng.choice([0.001, 0.02, rng.uniform(1e-4, 0.1)]), rng.choice([0, 0, 1, 3])
-        same(c.call("cstr_observer_substeps", h, l1, l2, nsub), python(eq.observer_substeps, h, l1, l2, nsub),
-             "observer_substeps")
+        same(
+            c.call("cstr_observer_substeps", h, l1, l2, nsub),
+            python(eq.observer_substeps, h, l1, l2, nsub),
+            "observer_substeps",
+        )
         etd, coefficients, err = ctypes.c_int(0), (D * 18)(), ctypes.c_int(0)
         n = model_lib.cstr_observer_plan(D(h), D(l1), D(l2), nsub, ctypes.byref(etd), coefficients, ctypes.byref(err))
         py_n, py_coefficients = eq.observer_plan(h, l1, l2, nsub)
@@ -171,8 +206,11 @@ def test_observer_gains_substeps_plan_and_phi_functions_match_python(model_lib):
         same(c.call("cstr_phi_functions", x, out=4), python(eq.phi_functions, x), "phi_functions")
         dt = rng.uniform(1e-4, 0.05)
         l2 = max(l2, 1.0 / dt)
-        same(c.call("cstr_etd_coefficients", l1, l2, dt, out=18),
-             python(lambda *a: np.ravel(eq.etd_coefficients(*a)), l1, l2, dt), "etd_coefficients")
+        same(
+            c.call("cstr_etd_coefficients", l1, l2, dt, out=18),
+            python(lambda *a: np.ravel(eq.etd_coefficients(*a)), l1, l2, dt),
+            "etd_coefficients",
+        )
 
 
 def test_integrators_match_python(model_lib):
@@ -180,18 +218,27 @@ def test_integrators_match_python(model_lib):
     for _ in range(N):
         x1, x2, u, d, Da, b, gamma = plant_args(rng)
         h, n = rng.uniform(1e-4, 0.05), rng.randrange(1, 5)
-        same(c.call("cstr_rk4_plant", x1, x2, u, d, Da, b, gamma, h, n, out=2),
-             python(eq.rk4_plant, x1, x2, u, d, Da, b, gamma, h, n), "rk4_plant")
+        same(
+            c.call("cstr_rk4_plant", x1, x2, u, d, Da, b, gamma, h, n, out=2),
+            python(eq.rk4_plant, x1, x2, u, d, Da, b, gamma, h, n),
+            "rk4_plant",
+        )
         epsilon, L1, L2 = rng.uniform(0.02, 0.5), rng.uniform(1, 50), rng.uniform(10, 400)
         l1, l2 = eq.observer_gains(epsilon, L1, L2, rng.choice(eq.SCALINGS))
         nsub = rng.choice([0, 0, 0, 1, 2])
         etd, coefficients, err = ctypes.c_int(0), (D * 18)(), ctypes.c_int(0)
         m = model_lib.cstr_observer_plan(D(h), D(l1), D(l2), nsub, ctypes.byref(etd), coefficients, ctypes.byref(err))
         y = rng.uniform(0, 6)
-        same(c.call("cstr_advance_observer", x1, x2, y, u, Da, b, gamma, l1, l2, h, m, etd, coefficients, out=2),
-             python(eq.advance_observer, x1, x2, y, u, Da, b, gamma, l1, l2, h, nsub), "advance_observer")
-        same(c.call("cstr_rk4_observer", x1, x2, y, u, Da, b, gamma, l1, l2, h, n, out=2),
-             python(eq.rk4_observer, x1, x2, y, u, Da, b, gamma, l1, l2, h, n), "rk4_observer")
+        same(
+            c.call("cstr_advance_observer", x1, x2, y, u, Da, b, gamma, l1, l2, h, m, etd, coefficients, out=2),
+            python(eq.advance_observer, x1, x2, y, u, Da, b, gamma, l1, l2, h, nsub),
+            "advance_observer",
+        )
+        same(
+            c.call("cstr_rk4_observer", x1, x2, y, u, Da, b, gamma, l1, l2, h, n, out=2),
+            python(eq.rk4_observer, x1, x2, y, u, Da, b, gamma, l1, l2, h, n),
+            "rk4_observer",
+        )
 
 
 def test_pid_and_signals_match_python(model_lib):
@@ -204,24 +251,59 @@ def test_pid_and_signals_match_python(model_lib):
         high = low + rng.uniform(0, 300)
         u = D(0.0)
         err = ctypes.c_int(0)
-        saturation = model_lib.cstr_pid_output(D(e), D(integral), D(e_f), D(Kp), D(Ki), D(Kd), D(Tf), D(low), D(high),
-                                               ctypes.byref(u), ctypes.byref(err))
+        saturation = model_lib.cstr_pid_output(
+            D(e), D(integral), D(e_f), D(Kp), D(Ki), D(Kd), D(Tf), D(low), D(high), ctypes.byref(u), ctypes.byref(err)
+        )
         assert ((u.value, saturation), err.value) == (eq.pid_output(e, integral, e_f, Kp, Ki, Kd, Tf, low, high), 0)
         h, anti_windup = rng.uniform(1e-4, 0.05), rng.randrange(2)
         sat = rng.choice([-1, 0, 1])
-        same(c.call("cstr_pid_advance", e, integral, e_f, sat, Ki, Tf, h, anti_windup, out=2),
-             python(eq.pid_advance, e, integral, e_f, sat, Ki, Tf, h, bool(anti_windup)), "pid_advance")
+        same(
+            c.call("cstr_pid_advance", e, integral, e_f, sat, Ki, Tf, h, anti_windup, out=2),
+            python(eq.pid_advance, e, integral, e_f, sat, Ki, Tf, h, bool(anti_windup)),
+            "pid_advance",
+        )
         t, offset, amplitude, omega = rng.uniform(0, 30), rng.uniform(0, 5), rng.uniform(0, 1), rng.uniform(0, 3)
         steps = sorted((rng.uniform(0, 30), rng.uniform(0, 5)) for _ in range(rng.randrange(4)))
         flat = (D * max(1, 2 * len(steps)))(*[v for step in steps for v in step])
-        same(c.call("cstr_reference", t, offset, amplitude, omega, flat, ctypes.c_size_t(len(steps)), out=2),
-             python(eq.reference, t, offset, amplitude, omega, steps), "reference")
-        same(c.call("cstr_disturbance", t, amplitude, omega), python(eq.disturbance, t, amplitude, omega), "disturbance")
+        same(
+            c.call("cstr_reference", t, offset, amplitude, omega, flat, ctypes.c_size_t(len(steps)), out=2),
+            python(eq.reference, t, offset, amplitude, omega, steps),
+            "reference",
+        )
+        same(
+            c.call("cstr_disturbance", t, amplitude, omega), python(eq.disturbance, t, amplitude, omega), "disturbance"
+        )
     assert c.call("cstr_disturbance", math.inf, 1.0, 1.0)[1] == ("ValueError", "math domain error")
 
 
-NUMBERS = ["1", "2.5", " 3e1 ", "1_0", "+4", "-2", ".5", "7.", "1e-3", "inf", "-Infinity", "nan", "1__0", "_1",
-           "0x10", "abc", "", "1e", "1.5.2", "\t6\n", "1e400", "2:3", "1_000.2_5", "e5", "+", "-.5e+2"]
+NUMBERS = [
+    "1",
+    "2.5",
+    " 3e1 ",
+    "1_0",
+    "+4",
+    "-2",
+    ".5",
+    "7.",
+    "1e-3",
+    "inf",
+    "-Infinity",
+    "nan",
+    "1__0",
+    "_1",
+    "0x10",
+    "abc",
+    "",
+    "1e",
+    "1.5.2",
+    "\t6\n",
+    "1e400",
+    "2:3",
+    "1_000.2_5",
+    "e5",
+    "+",
+    "-.5e+2",
+]
 
 
 def test_step_schedule_parser_matches_python(model_lib):
@@ -230,9 +312,19 @@ def test_step_schedule_parser_matches_python(model_lib):
     for _ in range(N):
         items = []
         for _ in range(rng.randrange(5)):
-            items.append(rng.choice([f"{rng.choice(NUMBERS)}:{rng.choice(NUMBERS)}",
-                                     f"{rng.uniform(0, 20):.6g} : {rng.uniform(0, 6):.4g}", rng.choice(NUMBERS), " "]))
-        text = "".join(f"{item}{rng.choice([',', ';', ' ,'])}" for item in items)[:-1] if items else rng.choice(["", " "])
+            items.append(
+                rng.choice(
+                    [
+                        f"{rng.choice(NUMBERS)}:{rng.choice(NUMBERS)}",
+                        f"{rng.uniform(0, 20):.6g} : {rng.uniform(0, 6):.4g}",
+                        rng.choice(NUMBERS),
+                        " ",
+                    ]
+                )
+            )
+        text = (
+            "".join(f"{item}{rng.choice([',', ';', ' ,'])}" for item in items)[:-1] if items else rng.choice(["", " "])
+        )
         encoded = text.encode()
         steps = (D * (2 * model_lib.cstr_count_steps(encoded)))()
         model_lib.cstr_parse_steps.restype = ctypes.c_long
@@ -250,10 +342,31 @@ def test_repr_and_random_match_python(model_lib):
     """Messages quote values as Python's repr() does; the sensor noise is random.Random's."""
     rng = random.Random(6)
     out = ctypes.create_string_buffer(128)
-    specials = [0.0, -0.0, 1e16, 1e15, 123456789012345678.0, 1e-4, 1e-5, 0.1, -1.5, 5e-324, 1.7976931348623157e308,
-                math.inf, -math.inf, math.nan, 1e6, 0.07, 199.82, 2.0 ** 60]
-    values = specials + [struct.unpack("d", rng.randbytes(8))[0] for _ in range(N)] + \
-        [round(rng.uniform(-1e3, 1e3), rng.randrange(8)) for _ in range(N)]
+    specials = [
+        0.0,
+        -0.0,
+        1e16,
+        1e15,
+        123456789012345678.0,
+        1e-4,
+        1e-5,
+        0.1,
+        -1.5,
+        5e-324,
+        1.7976931348623157e308,
+        math.inf,
+        -math.inf,
+        math.nan,
+        1e6,
+        0.07,
+        199.82,
+        2.0**60,
+    ]
+    values = (
+        specials
+        + [struct.unpack("d", rng.randbytes(8))[0] for _ in range(N)]
+        + [round(rng.uniform(-1e3, 1e3), rng.randrange(8)) for _ in range(N)]
+    )
     for value in values:
         model_lib.cstr_repr_double(D(value), out, ctypes.c_size_t(128))
         assert out.value.decode() == repr(value)
@@ -263,7 +376,7 @@ def test_repr_and_random_match_python(model_lib):
         model_lib.cstr_repr_string(text.encode(), out, ctypes.c_size_t(128))
         assert out.value.decode() == repr(text)
     state = ctypes.create_string_buffer(8192)
-    for seed in (0, 1, 7, -5, 2 ** 31 - 1, -2 ** 31, 123456789):
+    for seed in (0, 1, 7, -5, 2**31 - 1, -(2**31), 123456789):
         model_lib.cstr_random_seed(state, ctypes.c_longlong(seed))
         reference = random.Random(seed)
         draws = [model_lib.cstr_random_gauss(state) for _ in range(1500)]
@@ -304,7 +417,10 @@ def test_model_description_equals_the_pythonfmu_one(fmu_dir, native_dir):
         assert native_md.get("guid") == native_build.native_guid(name) != python_md.get("guid")
         assert native_md.get("generationTool") == native_build.GENERATION_TOOL
         cosim = native_md.find("CoSimulation")
-        assert cosim.get("needsExecutionTool") == "false" and python_md.find("CoSimulation").get("needsExecutionTool") == "true"
+        assert (
+            cosim.get("needsExecutionTool") == "false"
+            and python_md.find("CoSimulation").get("needsExecutionTool") == "true"
+        )
         listed = [f.get("name") for f in cosim.find("SourceFiles")]
         assert listed == [f"{name}.c", "fmi2_cosim.c", "cstr_model.c"]
         cosim.remove(cosim.find("SourceFiles"))
@@ -320,8 +436,12 @@ def test_model_description_equals_the_pythonfmu_one(fmu_dir, native_dir):
 def _set(c, values):
     for key, value in values.items():
         v = c.variables[key]
-        setter = {"Real": c.fmu.setReal, "Integer": c.fmu.setInteger, "String": c.fmu.setString,
-                  "Boolean": c.fmu.setBoolean}[v.type]
+        setter = {
+            "Real": c.fmu.setReal,
+            "Integer": c.fmu.setInteger,
+            "String": c.fmu.setString,
+            "Boolean": c.fmu.setBoolean,
+        }[v.type]
         setter([v.valueReference], [value])
 
 
@@ -338,32 +458,35 @@ def _scenario(c, parameters, later=None, t=0.0, h=0.001):
     return statuses, c.fmu.getReal(outputs), list(c.messages)
 
 
-@pytest.mark.parametrize("name, parameters, later, t, h", [
-    ("HighGainObserver", {"epsilon": -0.1}, None, 0.0, 0.001),
-    ("HighGainObserver", {"epsilon": 0.0}, None, 0.0, 0.001),
-    ("HighGainObserver", {"scaling": "textbook"}, None, 0.0, 0.001),
-    ("HighGainObserver", {"scaling": "it's"}, None, 0.0, 0.001),
-    ("HighGainObserver", {"nsub": -1}, None, 0.0, 0.001),
-    ("HighGainObserver", {"gamma": -2.5}, None, 0.0, 0.001),
-    ("FLController", {"u_min": 5.0, "u_max": 1.0}, None, 0.0, 0.001),
-    ("FLController", {"gamma": 0.0}, None, 0.0, 0.001),
-    ("FLController", {}, {"xhat2": -20.0}, 0.0, 0.001),  # the law divides by gamma + xhat2 = 0
-    ("CSTRPlant", {"Da": float("nan")}, None, 0.0, 0.001),
-    ("CSTRPlant", {"nsub": 0}, None, 0.0, 0.001),
-    ("CSTRPlant", {"gamma": -1.0}, None, 0.0, 0.001),
-    ("CSTRPlant", {"noise_std": -0.1}, None, 0.0, 0.001),
-    ("CSTRPlant", {}, {"u": float("inf")}, 0.0, 0.001),
-    ("CSTRPlant", {}, {"y": 1.0}, 0.0, 0.001),  # an output cannot be set
-    ("CSTRPlant", {}, {"u": 1e308}, 1.5, 10.0),  # the state turns non-finite
-    ("CSTRPlant", {"noise_std": 0.1, "noise_seed": -3}, {"u": 9.0}, 0.0, 0.01),  # no problem: the same noise
-    ("Signals", {"yr_steps": "2:five"}, None, 0.0, 0.001),
-    ("Signals", {"yr_steps": "1:2:3"}, None, 0.0, 0.001),
-    ("Signals", {"yr_steps": "inf:2; 1:3"}, None, 0.0, 0.001),
-    ("Signals", {"yr_steps": " 0.0005 : 4.5 ; 1_0:3"}, None, 0.0, 0.001),  # valid, the step at once
-    ("PIDController", {"Tf": -1.0}, None, 0.0, 0.001),
-    ("PIDController", {"u_min": 2.0, "u_max": -2.0}, None, 0.0, 0.001),
-    ("PIDController", {"Kd": 0.5, "anti_windup": False}, {"y": 3.0, "yr": 4.0}, 0.0, 0.001),
-])
+@pytest.mark.parametrize(
+    "name, parameters, later, t, h",
+    [
+        ("HighGainObserver", {"epsilon": -0.1}, None, 0.0, 0.001),
+        ("HighGainObserver", {"epsilon": 0.0}, None, 0.0, 0.001),
+        ("HighGainObserver", {"scaling": "textbook"}, None, 0.0, 0.001),
+        ("HighGainObserver", {"scaling": "it's"}, None, 0.0, 0.001),
+        ("HighGainObserver", {"nsub": -1}, None, 0.0, 0.001),
+        ("HighGainObserver", {"gamma": -2.5}, None, 0.0, 0.001),
+        ("FLController", {"u_min": 5.0, "u_max": 1.0}, None, 0.0, 0.001),
+        ("FLController", {"gamma": 0.0}, None, 0.0, 0.001),
+        ("FLController", {}, {"xhat2": -20.0}, 0.0, 0.001),  # the law divides by gamma + xhat2 = 0
+        ("CSTRPlant", {"Da": float("nan")}, None, 0.0, 0.001),
+        ("CSTRPlant", {"nsub": 0}, None, 0.0, 0.001),
+        ("CSTRPlant", {"gamma": -1.0}, None, 0.0, 0.001),
+        ("CSTRPlant", {"noise_std": -0.1}, None, 0.0, 0.001),
+        ("CSTRPlant", {}, {"u": float("inf")}, 0.0, 0.001),
+        ("CSTRPlant", {}, {"y": 1.0}, 0.0, 0.001),  # an output cannot be set
+        ("CSTRPlant", {}, {"u": 1e308}, 1.5, 10.0),  # the state turns non-finite
+        ("CSTRPlant", {"noise_std": 0.1, "noise_seed": -3}, {"u": 9.0}, 0.0, 0.01),  # no problem: the same noise
+        ("Signals", {"yr_steps": "2:five"}, None, 0.0, 0.001),
+        ("Signals", {"yr_steps": "1:2:3"}, None, 0.0, 0.001),
+        ("Signals", {"yr_steps": "inf:2; 1:3"}, None, 0.0, 0.001),
+        ("Signals", {"yr_steps": " 0.0005 : 4.5 ; 1_0:3"}, None, 0.0, 0.001),  # valid, the step at once
+        ("PIDController", {"Tf": -1.0}, None, 0.0, 0.001),
+        ("PIDController", {"u_min": 2.0, "u_max": -2.0}, None, 0.0, 0.001),
+        ("PIDController", {"Kd": 0.5, "anti_windup": False}, {"y": 3.0, "yr": 4.0}, 0.0, 0.001),
+    ],
+)
 def test_refusals_and_messages_are_the_pythonfmu_ones(fmu_dir, native_dir, tmp_path, name, parameters, later, t, h):
     """The same calls on both kinds: the same statuses (fmi2Discard on a refused step), the same
     outputs and the same messages, word for word, logged at Error level."""
@@ -392,7 +515,7 @@ def test_wrong_state_calls_are_errors(native_dir, tmp_path):
         assert c.messages[-1] == (3, "CSTRPlant 'c': fmi2DoStep is not allowed in Instantiated")
         c.fmu.setupExperiment(startTime=0.0)
         c.fmu.enterInitializationMode()
-        with pytest.raises(Exception):
+        with pytest.raises(FMICallException):  # fmpy's error for a call that returns fmi2Error
             c.fmu.enterInitializationMode()
         assert "fmi2EnterInitializationMode is not allowed in Initialization Mode" in c.messages[-1][1]
         c.fmu.exitInitializationMode()
@@ -409,7 +532,12 @@ def test_forty_instances_interleaved_are_independent_and_reset_to_start(native_d
     try:
         for k in range(40):
             c = Component(f"o{k}", native_dir / "HighGainObserver.fmu", tmp_path / str(k))
-            values = {"epsilon": 0.05 + 0.01 * k, "xhat2_0": 0.1 * k, "scaling": eq.SCALINGS[k % 2], "nsub": 30 if k % 3 == 0 else 0}
+            values = {
+                "epsilon": 0.05 + 0.01 * k,
+                "xhat2_0": 0.1 * k,
+                "scaling": eq.SCALINGS[k % 2],
+                "nsub": 30 if k % 3 == 0 else 0,
+            }
             c.fmu.setupExperiment(startTime=0.0)
             _set(c, values)
             c.fmu.enterInitializationMode()
@@ -439,6 +567,7 @@ def test_forty_instances_interleaved_are_independent_and_reset_to_start(native_d
 
 # --- conformance and the archive -------------------------------------------------------------
 
+
 @pytest.mark.parametrize("name", FMU_NAMES)
 def test_native_fmu_conformance(native_dir, name):
     """fmpy validate, the FMI 2.0 XSD, no escaping paths, no Python, the binaries and sources."""
@@ -455,7 +584,9 @@ def test_native_fmu_conformance(native_dir, name):
     assert not [e for e in entries if e.endswith((".py", ".pyc")) or "python" in e.lower()]
     assert {f"binaries/linux64/{name}.so", f"binaries/win64/{name}.dll"} <= set(entries)
     assert {f"sources/{f}" for f in native_build.source_files(name)} <= set(entries)
-    assert set(archive.read(f"binaries/linux64/{name}.so")[:4]) and archive.read(f"binaries/win64/{name}.dll")[:2] == b"MZ"
+    assert (
+        set(archive.read(f"binaries/linux64/{name}.so")[:4]) and archive.read(f"binaries/win64/{name}.dll")[:2] == b"MZ"
+    )
 
 
 def test_same_sources_give_a_byte_identical_fmu(native_dir, tmp_path):
@@ -467,6 +598,7 @@ def test_same_sources_give_a_byte_identical_fmu(native_dir, tmp_path):
 
 # --- other hosts: the C host on Linux, under Wine, and under the sanitizers -------------------
 
+
 def _fmi_headers() -> Path:
     import fmpy
 
@@ -474,9 +606,25 @@ def _fmi_headers() -> Path:
 
 
 def _compile_host(compiler: list[str], out: Path, extra=()) -> Path:
-    proc = subprocess.run([*compiler, "-std=c99", "-D_DEFAULT_SOURCE", "-O2", "-Wall", "-Wextra", "-Werror", *extra,
-                           f"-I{_fmi_headers()}", str(HOST_SOURCE), "-o", str(out),
-                           *(["-ldl"] if not out.suffix == ".exe" else [])], capture_output=True, text=True)
+    proc = subprocess.run(
+        [
+            *compiler,
+            "-std=c99",
+            "-D_DEFAULT_SOURCE",
+            "-O2",
+            "-Wall",
+            "-Wextra",
+            "-Werror",
+            *extra,
+            f"-I{_fmi_headers()}",
+            str(HOST_SOURCE),
+            "-o",
+            str(out),
+            *(["-ldl"] if out.suffix != ".exe" else []),
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert proc.returncode == 0, f"compiling the C host failed:\n{proc.stderr}"
     return out
 
@@ -518,12 +666,24 @@ def test_c_host_runs_native_fmus_without_any_environment(linux_host, extracted_n
     from test_c_host import CASES, N_STEPS, STEP, STOP, host_command
 
     start_values, outputs = CASES[model]
-    proc = subprocess.run(host_command(linux_host, extracted_native[model], start_values, outputs),
-                          env=_clean_environment(), capture_output=True, text=True, timeout=60)
+    proc = subprocess.run(
+        host_command(linux_host, extracted_native[model], start_values, outputs),
+        env=_clean_environment(),
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     rows = _host_rows(proc)
     assert rows.shape == (N_STEPS + 1, 1 + len(outputs))
-    reference = simulate_fmu(str(native_dir / f"{model}.fmu"), start_time=0.0, stop_time=STOP, step_size=STEP,
-                             output_interval=STEP, start_values=start_values, output=list(outputs))
+    reference = simulate_fmu(
+        str(native_dir / f"{model}.fmu"),
+        start_time=0.0,
+        stop_time=STOP,
+        step_size=STEP,
+        output_interval=STEP,
+        start_values=start_values,
+        output=list(outputs),
+    )
     for column, name in enumerate(outputs, start=1):
         np.testing.assert_array_equal(rows[:, column], reference[name], err_msg=f"{model}.{name}")
 
@@ -553,7 +713,9 @@ def test_c_host_under_wine_runs_the_win64_binaries_as_linux_does(linux_host, win
     for model in FMU_NAMES:
         start_values, outputs = CASES[model]
         command = host_command(linux_host, extracted_native[model], start_values, outputs, n_steps=500)
-        linux = _host_rows(subprocess.run(command, env=_clean_environment(), capture_output=True, text=True, timeout=60))
+        linux = _host_rows(
+            subprocess.run(command, env=_clean_environment(), capture_output=True, text=True, timeout=60)
+        )
         windows_command = [wine_command, str(exe), _windows_path(extracted_native[model]), *command[2:]]
         windows = _host_rows(subprocess.run(windows_command, env=env, capture_output=True, text=True, timeout=300))
         assert windows.shape == linux.shape == (501, 1 + len(outputs)), model
@@ -573,21 +735,37 @@ def sanitized(extracted_native, tmp_path_factory):
         copy = root / model
         shutil.copytree(folder, copy)
         sources = copy / "sources"
-        proc = subprocess.run([gcc, *native_build.CFLAGS, *flags, "-shared", "-fPIC", f"-I{sources}",
-                               *[str(sources / f) for f in native_build.source_files(model)],
-                               "-o", str(copy / "binaries" / "linux64" / f"{model}.so"), "-lm"],
-                              capture_output=True, text=True)
+        proc = subprocess.run(
+            [
+                gcc,
+                *native_build.CFLAGS,
+                *flags,
+                "-shared",
+                "-fPIC",
+                f"-I{sources}",
+                *[str(sources / f) for f in native_build.source_files(model)],
+                "-o",
+                str(copy / "binaries" / "linux64" / f"{model}.so"),
+                "-lm",
+            ],
+            capture_output=True,
+            text=True,
+        )
         assert proc.returncode == 0, proc.stderr
         folders[model] = copy
-    env = {**_clean_environment(), "ASAN_OPTIONS": "detect_leaks=1:abort_on_error=0",
-           "UBSAN_OPTIONS": "print_stacktrace=1:halt_on_error=1"}
+    env = {
+        **_clean_environment(),
+        "ASAN_OPTIONS": "detect_leaks=1:abort_on_error=0",
+        "UBSAN_OPTIONS": "print_stacktrace=1:halt_on_error=1",
+    }
     return host, folders, env
 
 
 def _assert_clean(proc):
     report = proc.stderr
-    assert "AddressSanitizer" not in report and "runtime error" not in report and "LeakSanitizer" not in report, \
-        report[-4000:]
+    assert "AddressSanitizer" not in report and "runtime error" not in report and "LeakSanitizer" not in report, report[
+        -4000:
+    ]
 
 
 @pytest.mark.parametrize("model", FMU_NAMES)
@@ -597,22 +775,35 @@ def test_sanitizers_find_nothing_in_2000_resets(sanitized, model):
     host, folders, env = sanitized
     start_values, outputs = CASES[model]
     command = host_command(host, folders[model], start_values, outputs, n_steps=20)
-    proc = subprocess.run([command[0], "-r", "2000", *command[1:]], env=env, capture_output=True, text=True,
-                          timeout=300)
+    proc = subprocess.run(
+        [command[0], "-r", "2000", *command[1:]], env=env, capture_output=True, text=True, timeout=300
+    )
     _assert_clean(proc)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert len(proc.stdout.splitlines()) == 21  # the last run only
 
 
-@pytest.mark.parametrize("model, bad", [("CSTRPlant", {"gamma": -1.0}), ("Signals", {"yr_steps": "1:2, x:'3'"}),
-                                        ("HighGainObserver", {"scaling": "z" * 3000}), ("PIDController", {"Tf": -1.0})])
+@pytest.mark.parametrize(
+    "model, bad",
+    [
+        ("CSTRPlant", {"gamma": -1.0}),
+        ("Signals", {"yr_steps": "1:2, x:'3'"}),
+        ("HighGainObserver", {"scaling": "z" * 3000}),
+        ("PIDController", {"Tf": -1.0}),
+    ],
+)
 def test_sanitizers_find_nothing_on_bad_input(sanitized, model, bad):
     from test_c_host import CASES, host_command
 
     host, folders, env = sanitized
     start_values, outputs = CASES[model]
-    proc = subprocess.run(host_command(host, folders[model], {**start_values, **bad}, outputs, n_steps=5), env=env,
-                          capture_output=True, text=True, timeout=300)
+    proc = subprocess.run(
+        host_command(host, folders[model], {**start_values, **bad}, outputs, n_steps=5),
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     _assert_clean(proc)
     assert proc.returncode == 1 and "fmi2DoStep failed at t = 0 with fmi2Discard" in proc.stderr, proc.stderr[-3000:]
     assert f"{model} '{model}' refuses the step at t = 0: " in proc.stderr, proc.stderr[-3000:]
@@ -635,14 +826,23 @@ def test_a_binary_fmpy_compiles_from_the_shipped_sources_gives_the_same_results(
         build_platform_binary(folder, build_dir=tmp_path / f"{model}-build")
         assert shipped.is_file()
         start_values, outputs = CASES[model]
-        runs = [simulate_fmu(str(path), stop_time=2.0, step_size=0.001, output_interval=0.001,
-                             start_values=start_values, output=list(outputs))
-                for path in (native_dir / f"{model}.fmu", folder)]
+        runs = [
+            simulate_fmu(
+                str(path),
+                stop_time=2.0,
+                step_size=0.001,
+                output_interval=0.001,
+                start_values=start_values,
+                output=list(outputs),
+            )
+            for path in (native_dir / f"{model}.fmu", folder)
+        ]
         for name in outputs:
             np.testing.assert_allclose(runs[1][name], runs[0][name], rtol=1e-13, atol=0, err_msg=f"{model}.{name}")
 
 
 # --- the native loop in other FMI tools --------------------------------------------------------
+
 
 def test_libcosim_runs_the_native_loop_from_export_ssp_like_our_jacobi_master(native_dir, tmp_path):
     """`orchestrator export-ssp --fmu-dir <native>` in OSP libcosim (a fresh interpreter, as in
@@ -681,6 +881,7 @@ def test_fmpy_runs_the_native_closed_loop_fmu_from_export_fmu(fmu_dir, native_di
 
 # --- the command ---------------------------------------------------------------------------------
 
+
 def test_orchestrator_build_native_says_what_it_built(native_dir, tmp_path, capsys, monkeypatch):
     """One line names the platforms built; with no compiler at all, one line says what is
     missing and the status is 2."""
@@ -699,7 +900,9 @@ def test_orchestrator_build_native_says_what_it_built(native_dir, tmp_path, caps
     assert main(["build", "--native", "--out", str(tmp_path / "none")]) == 2
     error = capsys.readouterr().err.strip()
     assert error.count("\n") == 0 and error.startswith("orchestrator build: error: cannot build native FMUs: ")
-    assert "linux64: no C compiler `cc` on PATH" in error and "win64: the Python package ziglang is not installed" in error
+    assert (
+        "linux64: no C compiler `cc` on PATH" in error and "win64: the Python package ziglang is not installed" in error
+    )
     assert not (tmp_path / "none").exists()
 
 
@@ -712,8 +915,10 @@ def test_a_tune_and_a_campaign_on_native_fmus_give_the_pythonfmu_results(fmu_dir
     from orchestrator.tune import Progress, TuneSettings, run_tune
 
     settings = TuneSettings(population=4, iterations=2, stop=5.0, step=0.02, output_interval=0.02, seed=3)
-    tunes = [run_tune(settings, tmp_path / f"tune-{folder.name}", fmu_dir=folder,
-                      progress=Progress(settings, io.StringIO())) for folder in (fmu_dir, native_dir)]
+    tunes = [
+        run_tune(settings, tmp_path / f"tune-{folder.name}", fmu_dir=folder, progress=Progress(settings, io.StringIO()))
+        for folder in (fmu_dir, native_dir)
+    ]
     python_tune, native_tune = tunes
     assert native_tune["J"] == pytest.approx(python_tune["J"], rel=1e-9) and math.isfinite(python_tune["J"])
     assert native_tune["best"] == python_tune["best"]  # the same designs chosen
@@ -724,7 +929,7 @@ def test_a_tune_and_a_campaign_on_native_fmus_give_the_pythonfmu_results(fmu_dir
         with open(tmp_path / f"campaign-{folder.name}" / "runs.csv") as f:
             tables.append([{k: v for k, v in row.items() if k != "wall_time_s"} for row in csv.DictReader(f)])
     assert len(tables[0]) >= 3 and all(row["status"] == "ok" for row in tables[0])
-    for python_row, native_row in zip(*tables):
+    for python_row, native_row in zip(*tables, strict=True):
         for key, value in python_row.items():
             try:
                 assert float(native_row[key]) == pytest.approx(float(value), rel=1e-9, abs=1e-12), key

@@ -4,6 +4,7 @@ Accuracy figures are measured on shifted functions (GWO is biased toward the ori
 seeds; the thresholds are the measured medians with a margin of about 2x, so they are
 deterministic and still fail on a real regression.
 """
+
 from __future__ import annotations
 
 import json
@@ -51,14 +52,17 @@ def test_unknown_method_names_it_and_the_known_ones():
         make_optimizer("nelder", [(0, 1)], 10, 5, 0)
 
 
-@pytest.mark.parametrize("bounds, where", [
-    ([(0, 1), (2, 1)], r"bounds\[1\].*low > high"),
-    ([(0, math.inf)], r"bounds\[0\].*not finite"),
-    ([(0, 1), (math.nan, 1)], r"bounds\[1\].*not finite"),
-    ([(0, 1), (0, 1, 2)], r"bounds\[1\].*pair"),
-    ([(0, 1), 3.0], r"bounds\[1\].*pair"),
-    ([], r"at least one"),
-])
+@pytest.mark.parametrize(
+    "bounds, where",
+    [
+        ([(0, 1), (2, 1)], r"bounds\[1\].*low > high"),
+        ([(0, math.inf)], r"bounds\[0\].*not finite"),
+        ([(0, 1), (math.nan, 1)], r"bounds\[1\].*not finite"),
+        ([(0, 1), (0, 1, 2)], r"bounds\[1\].*pair"),
+        ([(0, 1), 3.0], r"bounds\[1\].*pair"),
+        ([], r"at least one"),
+    ],
+)
 @pytest.mark.parametrize("method", METHODS)
 def test_bounds_are_validated_naming_the_index(method, bounds, where):
     with pytest.raises(ValueError, match=where):
@@ -87,7 +91,7 @@ def test_budget_and_round_protocol(method):
         opt.tell(np.zeros(7))
     first = opt.ask()
     np.testing.assert_array_equal(first, opt.ask())  # asking again: the same candidates
-    first[0, 0] = 1e9                                  # the caller's copy, not the optimizer's
+    first[0, 0] = 1e9  # the caller's copy, not the optimizer's
     assert opt.ask()[0, 0] != 1e9
     with pytest.raises(ValueError, match="expected 7 scores"):
         opt.tell(np.zeros(6))
@@ -136,15 +140,15 @@ def test_gwo_displaced_alpha_becomes_beta_and_beta_delta():
     first = opt.ask()
     opt.tell([1.0, 2.0, 3.0, 4.0])
     np.testing.assert_array_equal(opt.leaders_x, first[:3])
-    np.testing.assert_array_equal(opt.prune_bounds(), [3.0] * 4)   # GWO: the delta score
+    np.testing.assert_array_equal(opt.prune_bounds(), [3.0] * 4)  # GWO: the delta score
 
     second = opt.ask()
-    opt.tell([math.inf, 0.5, math.inf, 9.0])                       # one new alpha
+    opt.tell([math.inf, 0.5, math.inf, 9.0])  # one new alpha
     np.testing.assert_array_equal(opt.leaders_f, [0.5, 1.0, 2.0])
     np.testing.assert_array_equal(opt.leaders_x, [second[1], first[0], first[1]])
 
     third = opt.ask()
-    opt.tell([0.7, math.inf, math.inf, math.inf])                  # between alpha and beta
+    opt.tell([0.7, math.inf, math.inf, math.inf])  # between alpha and beta
     np.testing.assert_array_equal(opt.leaders_f, [0.5, 0.7, 1.0])
     np.testing.assert_array_equal(opt.leaders_x, [second[1], third[0], first[0]])
 
@@ -184,8 +188,7 @@ def test_gwo_a_schedule_and_move_equations():
     r2 = opt.rng.random((3, 5, 3))
     opt.rng.bit_generator.state = state
     x = opt.wolves
-    expected = sum(L - (2 * 2.0 * r1[k] - 2.0) * np.abs(2 * r2[k] * L - x)
-                   for k, L in enumerate(opt.leaders_x)) / 3
+    expected = sum(L - (2 * 2.0 * r1[k] - 2.0) * np.abs(2 * r2[k] * L - x) for k, L in enumerate(opt.leaders_x)) / 3
     np.testing.assert_allclose(opt.ask(), np.clip(expected, -10, 10), rtol=1e-15)
     opt.tell(np.arange(5.0))
     assert opt.a == 2.0 - 2.0 * 1 / 4  # a = 2 - 2 t / T, T = iterations
@@ -323,9 +326,15 @@ def _drive(method: str, fun, told, bound_of=None) -> tuple[Optimizer, int]:
 
 def _same_decisions(a: Optimizer, b: Optimizer) -> bool:
     """Identical trajectories: every population, best, and the method's own state."""
-    return (all(np.array_equal(ra.population, rb.population) and ra.best_f == rb.best_f
-                and np.array_equal(ra.best_x, rb.best_x) for ra, rb in zip(a.history, b.history, strict=True))
-            and a.get_state()["fields"] == b.get_state()["fields"])
+    return (
+        all(
+            np.array_equal(ra.population, rb.population)
+            and ra.best_f == rb.best_f
+            and np.array_equal(ra.best_x, rb.best_x)
+            for ra, rb in zip(a.history, b.history, strict=True)
+        )
+        and a.get_state()["fields"] == b.get_state()["fields"]
+    )
 
 
 TOLD = {
@@ -348,10 +357,13 @@ def test_pruning_leaves_the_trajectory_identical(method, told):
         assert count > 100  # many of the 12 * 24 candidates after the first round were pruned
 
 
-@pytest.mark.parametrize("method, wrong_bound", [
-    ("gwo", lambda opt: np.full(opt.population, opt.leaders_f[0] if opt.nit else math.inf)),  # alpha
-    ("pso", lambda opt: np.full(opt.population, opt.best_scores.min() if opt.nit else math.inf)),  # gbest
-])
+@pytest.mark.parametrize(
+    "method, wrong_bound",
+    [
+        ("gwo", lambda opt: np.full(opt.population, opt.leaders_f[0] if opt.nit else math.inf)),  # alpha
+        ("pso", lambda opt: np.full(opt.population, opt.best_scores.min() if opt.nit else math.inf)),  # gbest
+    ],
+)
 def test_pruning_with_a_too_low_bound_is_detected(method, wrong_bound):
     """The control of the test above: a bound below the true one does change the trajectory."""
     fun = shifted("rastrigin", 3, 5)
@@ -366,15 +378,15 @@ def test_pruning_with_a_too_low_bound_is_detected(method, wrong_bound):
 # about twice the measured medians (in the comments). A random point scores a median of 4.6e4
 # (sphere), 3.6e8 (Rosenbrock) and 222 (Rastrigin).
 ACCURACY = {
-    ("gwo", "sphere"): 3.0,         # measured 1.13 (worst seed 93: the origin bias)
-    ("gwo", "rosenbrock"): 80.0,    # measured 38.0
-    ("gwo", "rastrigin"): 60.0,     # measured 28.5
-    ("pso", "sphere"): 2e-3,        # measured 6.9e-4
-    ("pso", "rosenbrock"): 15.0,    # measured 6.92
-    ("pso", "rastrigin"): 20.0,     # measured 10.1
-    ("ga", "sphere"): 1.1,          # measured 0.525
-    ("ga", "rosenbrock"): 170.0,    # measured 82.0
-    ("ga", "rastrigin"): 5.0,       # measured 2.24
+    ("gwo", "sphere"): 3.0,  # measured 1.13 (worst seed 93: the origin bias)
+    ("gwo", "rosenbrock"): 80.0,  # measured 38.0
+    ("gwo", "rastrigin"): 60.0,  # measured 28.5
+    ("pso", "sphere"): 2e-3,  # measured 6.9e-4
+    ("pso", "rosenbrock"): 15.0,  # measured 6.92
+    ("pso", "rastrigin"): 20.0,  # measured 10.1
+    ("ga", "sphere"): 1.1,  # measured 0.525
+    ("ga", "rosenbrock"): 170.0,  # measured 82.0
+    ("ga", "rastrigin"): 5.0,  # measured 2.24
 }
 
 
@@ -414,9 +426,18 @@ SHORT = {
     ("sphere", "niapy"): "seeds 0-10: ours 40.6 vs niapy 22.1; 200 seeds: a tie (p 0.58)",
     ("rosenbrock", "niapy"): "seeds 0-10: ours 549 vs niapy 440; 200 seeds: a tie (p 0.77)",
 }
-CELLS = [pytest.param(name, other, marks=[pytest.mark.xfail(strict=True, raises=AssertionError, reason=SHORT[name, other])]
-                      if (name, other) in SHORT else [], id=f"{name}-{other}")
-         for name in FUNCTIONS for other in ("mealpy", "niapy")]
+CELLS = [
+    pytest.param(
+        name,
+        other,
+        marks=[pytest.mark.xfail(strict=True, raises=AssertionError, reason=SHORT[name, other])]
+        if (name, other) in SHORT
+        else [],
+        id=f"{name}-{other}",
+    )
+    for name in FUNCTIONS
+    for other in ("mealpy", "niapy")
+]
 
 
 @pytest.mark.parametrize("name, other", CELLS)

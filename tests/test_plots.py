@@ -1,5 +1,6 @@
 """The run and tune figures say what they show: units, the paper's figure names, a readable
 steady error, the search bounds and whole iterations."""
+
 import numpy as np
 import pytest
 
@@ -13,8 +14,13 @@ def figures(monkeypatch):
     save = plots._save
 
     def capture(fig, path):
-        drawn.append((path.name, [(ax.get_xlabel(), ax.get_ylabel(), ax.get_title(), ax.get_ylim(), ax) for ax in
-                                  fig.axes], fig._suptitle.get_text() if fig._suptitle else ""))
+        drawn.append(
+            (
+                path.name,
+                [(ax.get_xlabel(), ax.get_ylabel(), ax.get_title(), ax.get_ylim(), ax) for ax in fig.axes],
+                fig._suptitle.get_text() if fig._suptitle else "",
+            )
+        )
         return save(fig, path)
 
     monkeypatch.setattr(plots, "_save", capture)
@@ -25,8 +31,16 @@ def test_run_figures_have_units_names_and_a_zoom_after_the_transient(figures, tm
     t = np.linspace(0.0, 20.0, 2001)
     yr = 4.0 + 0.5 * np.sin(0.5 * t)
     y = yr - 4.0 * np.exp(-3.0 * t) - 0.03 * np.sin(2.0 * t)  # start-up error 4, steady error 0.03
-    columns = {"time": t, "plant.x1": 0.5 + 0 * t, "plant.x2": y, "plant.y": y, "observer.xhat1": 0.5 + 0 * t,
-               "observer.xhat2": y, "controller.u": 30 + 0 * t, "signals.yr": yr}
+    columns = {
+        "time": t,
+        "plant.x1": 0.5 + 0 * t,
+        "plant.x2": y,
+        "plant.y": y,
+        "observer.xhat1": 0.5 + 0 * t,
+        "observer.xhat2": y,
+        "controller.u": 30 + 0 * t,
+        "signals.yr": yr,
+    }
     samples = np.zeros(t.size, dtype=[(k, float) for k in columns])
     for k, v in columns.items():
         samples[k] = v
@@ -43,8 +57,9 @@ def test_run_figures_have_units_names_and_a_zoom_after_the_transient(figures, tm
 def test_tune_figures_show_the_search_bounds_on_whole_iterations(figures, tmp_path):
     rows = ["iteration,best_J,epsilon,k_e"] + [f"{i},{10.0 / i},{0.1 + 0.01 * i},{5.0 + i}" for i in range(1, 4)]
     (tmp_path / "convergence.csv").write_text("\n".join(rows) + "\n")
-    plots.plot_convergence(tmp_path / "convergence.csv", tmp_path, ["epsilon", "k_e"],
-                           bounds={"epsilon": (0.02, 0.5), "k_e": (0.5, 30.0)})
+    plots.plot_convergence(
+        tmp_path / "convergence.csv", tmp_path, ["epsilon", "k_e"], bounds={"epsilon": (0.02, 0.5), "k_e": (0.5, 30.0)}
+    )
     by_name = {name: axes for name, axes, _ in figures}
     for axes in by_name.values():
         for *_, ax in axes:

@@ -1,4 +1,5 @@
 """The campaign report on a synthetic campaign folder written with the folder contract's schema."""
+
 from __future__ import annotations
 
 import csv
@@ -19,22 +20,80 @@ import pytest  # noqa: E402
 from analysis.metrics import tracking_metrics  # noqa: E402
 from analysis.report import load_campaign, write_report  # noqa: E402
 
-COLUMNS = ["campaign", "controller", "run", "Da", "b", "gamma", "draws", "status", "reason", "rmse", "mae",
-           "max_abs_e", "rmse_after_2s", "max_abs_e_after_2s", "iae", "ise", "itae", "overshoot", "settling_time",
-           "control_energy", "peak_abs_u", "estimation_error", "wall_time_s", "epsilon", "L1", "L2", "k_e",
-           "scaling", "Kp", "Ki", "Kd"]
-TRACE_COLUMNS = ["time", "signals.yr", "plant.y", "controller.u", "plant.x1", "plant.x2", "observer.xhat1",
-                 "observer.xhat2"]
+COLUMNS = [
+    "campaign",
+    "controller",
+    "run",
+    "Da",
+    "b",
+    "gamma",
+    "draws",
+    "status",
+    "reason",
+    "rmse",
+    "mae",
+    "max_abs_e",
+    "rmse_after_2s",
+    "max_abs_e_after_2s",
+    "iae",
+    "ise",
+    "itae",
+    "overshoot",
+    "settling_time",
+    "control_energy",
+    "peak_abs_u",
+    "estimation_error",
+    "wall_time_s",
+    "epsilon",
+    "L1",
+    "L2",
+    "k_e",
+    "scaling",
+    "Kp",
+    "Ki",
+    "Kd",
+]
+TRACE_COLUMNS = [
+    "time",
+    "signals.yr",
+    "plant.y",
+    "controller.u",
+    "plant.x1",
+    "plant.x2",
+    "observer.xhat1",
+    "observer.xhat2",
+]
 RANGES = {"plant.Da": [0.06, 0.08], "plant.b": [7.5, 8.5], "plant.gamma": [18.0, 22.0]}
-FL = {"name": "GWO-HGO", "kind": "fl", "gains": {"epsilon": 0.1, "L1": 10.0, "L2": 199.82, "k_e": 10.0},
-      "tune": "tune/tune.json", "scaling": "paper"}
-PID = {"name": "PID <baseline>", "kind": "pid", "gains": {"Kp": 2.0, "Ki": 1.0, "Kd": 0.1}, "tune": None,
-       "scaling": None}
+FL = {
+    "name": "GWO-HGO",
+    "kind": "fl",
+    "gains": {"epsilon": 0.1, "L1": 10.0, "L2": 199.82, "k_e": 10.0},
+    "tune": "tune/tune.json",
+    "scaling": "paper",
+}
+PID = {
+    "name": "PID <baseline>",
+    "kind": "pid",
+    "gains": {"Kp": 2.0, "Ki": 1.0, "Kd": 0.1},
+    "tune": None,
+    "scaling": None,
+}
 FAILURE = "CVode flag -4 <convergence test failed> at t = 3.2 & step halved"
-HEADINGS = ["Campaign settings", "Inputs", "Runs and failures", "Summary dashboard (Fig. 14)",
-            "Comparison with the paper's reported figures", "Tracking (Figs. 9-11)", "Error statistics (Fig. 12)",
-            "Computational cost (Fig. 13)", "Spread of the metrics over the draws", "Per-controller statistics",
-            "Worst runs", "Tuning convergence", "Robust-stability certificate"]
+HEADINGS = [
+    "Campaign settings",
+    "Inputs",
+    "Runs and failures",
+    "Summary dashboard (Fig. 14)",
+    "Comparison with the paper's reported figures",
+    "Tracking (Figs. 9-11)",
+    "Error statistics (Fig. 12)",
+    "Computational cost (Fig. 13)",
+    "Spread of the metrics over the draws",
+    "Per-controller statistics",
+    "Worst runs",
+    "Tuning convergence",
+    "Robust-stability certificate",
+]
 
 
 def _trace(amplitude: float, tau: float, stop: float = 20.0) -> dict[str, np.ndarray]:
@@ -43,9 +102,16 @@ def _trace(amplitude: float, tau: float, stop: float = 20.0) -> dict[str, np.nda
     yr = 4.0 + 0.5 * np.sin(0.5 * t)
     y = yr - 4.0 * np.exp(-t / tau) - amplitude * np.sin(2.0 * t)
     x1 = 0.5 * (1.0 - np.exp(-t))
-    return {"time": t, "signals.yr": yr, "plant.y": y, "controller.u": 5.0 + np.sin(t) - 3 * np.exp(-t),
-            "plant.x1": x1, "plant.x2": y, "observer.xhat1": x1 + 0.1 * np.exp(-5 * t),
-            "observer.xhat2": y + 0.2 * np.exp(-5 * t)}
+    return {
+        "time": t,
+        "signals.yr": yr,
+        "plant.y": y,
+        "controller.u": 5.0 + np.sin(t) - 3 * np.exp(-t),
+        "plant.x1": x1,
+        "plant.x2": y,
+        "observer.xhat1": x1 + 0.1 * np.exp(-5 * t),
+        "observer.xhat2": y + 0.2 * np.exp(-5 * t),
+    }
 
 
 def _write_trace(path: Path, trace: dict[str, np.ndarray]) -> None:
@@ -55,22 +121,45 @@ def _write_trace(path: Path, trace: dict[str, np.ndarray]) -> None:
         np.savetxt(f, np.column_stack([trace[c] for c in TRACE_COLUMNS]), delimiter=",", fmt="%.10g")
 
 
-def make_campaign(folder: Path, controllers: list[dict], runs: int = 5, failed: set = frozenset(),
-                  traces: bool = True, summary: bool = True, tune: dict | None = None) -> list[dict]:
+def make_campaign(
+    folder: Path,
+    controllers: list[dict],
+    runs: int = 5,
+    failed: set = frozenset(),
+    traces: bool = True,
+    summary: bool = True,
+    tune: dict | None = None,
+) -> list[dict]:
     """Write campaign.sqlite, runs.csv, (summary.json, traces/, tune/) into folder; return the rows."""
     folder.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(7)
-    settings = {"runs": runs, "sampler": "lhs", "seed": 7, "ranges": RANGES, "stop": 20.0, "step": 0.001,
-                "controllers": controllers}
+    settings = {
+        "runs": runs,
+        "sampler": "lhs",
+        "seed": 7,
+        "ranges": RANGES,
+        "stop": 20.0,
+        "step": 0.001,
+        "controllers": controllers,
+    }
     rows = []
     all_draws = [{p: float(rng.uniform(*r)) for p, r in RANGES.items()} for _ in range(runs)]  # shared by all
     for k, ctrl in enumerate(controllers):
         slug = re.sub(r"[^0-9A-Za-z]", "_", ctrl["name"])
         for run, draws in enumerate(all_draws):
             row = dict.fromkeys(COLUMNS)
-            row.update(campaign="c-test", controller=ctrl["name"], run=run, Da=draws["plant.Da"], b=draws["plant.b"],
-                       gamma=draws["plant.gamma"], draws=json.dumps(draws), wall_time_s=float(rng.uniform(0.2, 0.6)),
-                       scaling=ctrl["scaling"], **{g: v for g, v in ctrl["gains"].items()})
+            row.update(
+                campaign="c-test",
+                controller=ctrl["name"],
+                run=run,
+                Da=draws["plant.Da"],
+                b=draws["plant.b"],
+                gamma=draws["plant.gamma"],
+                draws=json.dumps(draws),
+                wall_time_s=float(rng.uniform(0.2, 0.6)),
+                scaling=ctrl["scaling"],
+                **{g: v for g, v in ctrl["gains"].items()},
+            )
             trace = _trace(amplitude=0.02 + 0.03 * k + 0.01 * run, tau=0.5 + 0.2 * k)
             if (ctrl["name"], run) in failed:
                 row.update(status="failed", reason=FAILURE)
@@ -84,11 +173,13 @@ def make_campaign(folder: Path, controllers: list[dict], runs: int = 5, failed: 
             rows.append(row)
     con = sqlite3.connect(folder / "campaign.sqlite")
     con.execute("CREATE TABLE campaign(key TEXT PRIMARY KEY, value TEXT)")
-    con.executemany("INSERT INTO campaign VALUES (?, ?)",
-                    [("settings", json.dumps(settings)), ("campaign_id", "c-test")])
+    con.executemany(
+        "INSERT INTO campaign VALUES (?, ?)", [("settings", json.dumps(settings)), ("campaign_id", "c-test")]
+    )
     con.execute(f"CREATE TABLE runs({', '.join(COLUMNS)})")
-    con.executemany(f"INSERT INTO runs VALUES ({', '.join('?' * len(COLUMNS))})",
-                    [[r[c] for c in COLUMNS] for r in rows])
+    con.executemany(
+        f"INSERT INTO runs VALUES ({', '.join('?' * len(COLUMNS))})", [[r[c] for c in COLUMNS] for r in rows]
+    )
     con.commit()
     con.close()
     with open(folder / "runs.csv", "w", newline="") as f:
@@ -100,11 +191,15 @@ def make_campaign(folder: Path, controllers: list[dict], runs: int = 5, failed: 
         for ctrl in controllers:
             mine = [r for r in rows if r["controller"] == ctrl["name"]]
             ok = [r for r in mine if r["status"] == "ok"]
-            stats[ctrl["name"]] = {"runs": len(mine), "failed": len(mine) - len(ok),
-                                   "failed_share": (len(mine) - len(ok)) / len(mine),
-                                   "metrics": {"rmse": {"mean": float(np.mean([r["rmse"] for r in ok]))}}}
-        (folder / "summary.json").write_text(json.dumps({"controllers": stats, "campaign_id": "c-test",
-                                                         "settings": settings}))
+            stats[ctrl["name"]] = {
+                "runs": len(mine),
+                "failed": len(mine) - len(ok),
+                "failed_share": (len(mine) - len(ok)) / len(mine),
+                "metrics": {"rmse": {"mean": float(np.mean([r["rmse"] for r in ok]))}},
+            }
+        (folder / "summary.json").write_text(
+            json.dumps({"controllers": stats, "campaign_id": "c-test", "settings": settings})
+        )
     if tune is not None:
         (folder / "tune").mkdir()
         (folder / "tune" / "tune.json").write_text(json.dumps(tune))
@@ -127,8 +222,15 @@ def certificate() -> dict:
 @pytest.fixture(scope="module")
 def campaign(tmp_path_factory, certificate) -> tuple[Path, list[dict], str]:
     folder = tmp_path_factory.mktemp("campaign")
-    tune = {"best": FL["gains"], "J": 1.234, "terms": {"itae": 1.0, "estimation": 0.2, "effort": 0.034},
-            "evaluations": 300, "iterations": 10, "wall_time_s": 42.0, "certificate": certificate}
+    tune = {
+        "best": FL["gains"],
+        "J": 1.234,
+        "terms": {"itae": 1.0, "estimation": 0.2, "effort": 0.034},
+        "evaluations": 300,
+        "iterations": 10,
+        "wall_time_s": 42.0,
+        "certificate": certificate,
+    }
     rows = make_campaign(folder, [FL, PID], failed={(PID["name"], 3)}, tune=tune)
     return folder, rows, write_report(folder).read_text(encoding="utf-8")
 
@@ -145,7 +247,7 @@ def _stats_row(values: list[float], label: str = "RMSE") -> str:
     v = np.array(values)
     numbers = [v.mean(), v.std(ddof=1), v.min(), v.max(), *np.percentile(v, [5, 50, 95])]
     cells = "".join(f'<td class="n">{x:.4g}</td>' for x in numbers)
-    return f"<tr><td>{label}</td>{cells}<td class=\"n\">{v.size}</td></tr>"
+    return f'<tr><td>{label}</td>{cells}<td class="n">{v.size}</td></tr>'
 
 
 def test_synthetic_schema_is_the_stores():
@@ -167,9 +269,17 @@ def test_report_has_every_section_and_valid_figures(campaign):
         png = folder / src
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", src
         assert min(plt.imread(png).shape[:2]) > 200, src
-    for expected in ("dashboard.png", "error_statistics.png", "wall_time.png", "metric_boxes.png",
-                     "tracking_overlay.png", "tracking_0_GWO_HGO.png", "worst_1_PID__baseline_.png",
-                     "tune_0_GWO_HGO/convergence.png", "tune_0_GWO_HGO/gains.png"):
+    for expected in (
+        "dashboard.png",
+        "error_statistics.png",
+        "wall_time.png",
+        "metric_boxes.png",
+        "tracking_overlay.png",
+        "tracking_0_GWO_HGO.png",
+        "worst_1_PID__baseline_.png",
+        "tune_0_GWO_HGO/convergence.png",
+        "tune_0_GWO_HGO/gains.png",
+    ):
         assert f"figures/{expected}" in sources, expected
 
 
@@ -189,8 +299,11 @@ def test_failures_are_counted_listed_and_excluded(campaign):
 def test_statistics_equal_numpy_on_the_rows(campaign):
     _, rows, page = campaign
     stats = _section(page, "Per-controller statistics")
-    for name, label, metric in ((FL["name"], "RMSE", "rmse"), (FL["name"], "max |e|", "max_abs_e"),
-                                (FL["name"], "wall time per run [s]", "wall_time_s")):
+    for name, label, metric in (
+        (FL["name"], "RMSE", "rmse"),
+        (FL["name"], "max |e|", "max_abs_e"),
+        (FL["name"], "wall time per run [s]", "wall_time_s"),
+    ):
         values = [r[metric] for r in rows if r["controller"] == name and r["status"] == "ok"]
         part = stats.split(f"<h3>{name}</h3>")[1].split("<h3>")[0]
         assert _stats_row(values, html.escape(label)) in part, metric

@@ -1,5 +1,6 @@
 """Robust-stability certificates, checked against independent computations (numpy roots and
 eigenvalues, finite differences of the equations module, dense sampling)."""
+
 import itertools
 import json
 import math
@@ -82,13 +83,16 @@ def test_routh_zero_in_first_column_uses_epsilon_rule():
     assert result.rhp_roots == _numpy_rhp(coeffs)[0] == 2
 
 
-@pytest.mark.parametrize("roots, rhp", [
-    ([1j, -1j, 2j, -2j], 0),  # s^4 + 5s^2 + 4
-    ([1j, -1j, -1], 0),  # (s^2 + 1)(s + 1)
-    ([1j, -1j, 1], 1),  # (s^2 + 1)(s - 1)
-    ([2j, -2j, -1, -3], 0),
-    ([1, -1, -2], 1),  # roots symmetric about the origin on the real axis
-])
+@pytest.mark.parametrize(
+    "roots, rhp",
+    [
+        ([1j, -1j, 2j, -2j], 0),  # s^4 + 5s^2 + 4
+        ([1j, -1j, -1], 0),  # (s^2 + 1)(s + 1)
+        ([1j, -1j, 1], 1),  # (s^2 + 1)(s - 1)
+        ([2j, -2j, -1, -3], 0),
+        ([1, -1, -2], 1),  # roots symmetric about the origin on the real axis
+    ],
+)
 def test_routh_row_of_zeros_is_marginal_not_stable(roots, rhp):
     coeffs = np.real(np.poly(roots))[::-1]
     result = routh_hurwitz(coeffs)
@@ -125,8 +129,12 @@ def _sample_family(lower, upper, n_random=3000, seed=0):
     """Every vertex of the coefficient box plus uniform random members: (stable flags, max real part)."""
     lower, upper = np.asarray(lower, float), np.asarray(upper, float)
     rng = np.random.default_rng(seed)
-    members = np.vstack([np.array(list(itertools.product(*zip(lower, upper, strict=True)))),
-                         lower + rng.random((n_random, lower.size)) * (upper - lower)])
+    members = np.vstack(
+        [
+            np.array(list(itertools.product(*zip(lower, upper, strict=True)))),
+            lower + rng.random((n_random, lower.size)) * (upper - lower),
+        ]
+    )
     worst = np.array([_numpy_rhp(c)[1] for c in members])
     return worst < 0, worst
 
@@ -152,8 +160,12 @@ def test_kharitonov_cubic_families_against_closed_form_and_sampling():
 def test_kharitonov_polynomials_follow_the_patterns():
     lower, upper = [1, 2, 3, 4, 5, 6], [11, 12, 13, 14, 15, 16]
     got = {p.name: p.coefficients for p in kharitonov(lower, upper).polynomials}
-    assert got == {"K1": (1, 2, 13, 14, 5, 6), "K2": (11, 12, 3, 4, 15, 16),
-                   "K3": (1, 12, 13, 4, 5, 16), "K4": (11, 2, 3, 14, 15, 6)}
+    assert got == {
+        "K1": (1, 2, 13, 14, 5, 6),
+        "K2": (11, 12, 3, 4, 15, 16),
+        "K3": (1, 12, 13, 4, 5, 16),
+        "K4": (11, 2, 3, 14, 15, 6),
+    }
 
 
 def test_kharitonov_random_interval_families_agree_with_sampling():
@@ -274,8 +286,7 @@ def test_linearization_matches_finite_differences_and_numpy_poly(certified):
 
         def delta(e, z=z, q=q, x1=x1):
             x2 = z[1] - e
-            return (q[1] * q[0] * (1 - x1) * arrhenius(x2, q[2])
-                    - NOM[1] * NOM[0] * (1 - x1) * arrhenius(x2, NOM[2]))
+            return q[1] * q[0] * (1 - x1) * arrhenius(x2, q[2]) - NOM[1] * NOM[0] * (1 - x1) * arrhenius(x2, NOM[2])
 
         dk_fd = -(delta(1e-6) - delta(-1e-6)) / 2e-6
         assert abs(error_gain_perturbation(z, q[:3]) - dk_fd) < 1e-6
@@ -315,8 +326,10 @@ def test_certificate_record_is_plain_json(certified):
     assert [p["name"] for p in polys] == ["K1", "K2", "K3", "K4"]
     for p in polys:
         assert len(p["roots"]) == 4 and all(len(r) == 2 for r in p["roots"]) and p["stable"] is True
-    assert record["first_order"]["a0"] == [design["k_e"] + record["first_order"]["dk"][0],
-                                           design["k_e"] + record["first_order"]["dk"][1]]
+    assert record["first_order"]["a0"] == [
+        design["k_e"] + record["first_order"]["dk"][0],
+        design["k_e"] + record["first_order"]["dk"][1],
+    ]
     assert record["sampling"]["n_samples"] == 516 and record["sampling"]["all_stable"] is True
     assert record["settings"]["box"] == {k: list(v) for k, v in DEFAULT_BOX.items()}
     assert record["operating_points"] == [3.5, 3.75, 4.0, 4.25, 4.5]
@@ -336,10 +349,13 @@ def test_table2_certificate_figures_are_the_readmes():
     assert (round(dk_min + 0.05 * width, 2), round(dk_max - 0.05 * width, 2)) == (-1.32, 1.13)
 
 
-@pytest.mark.parametrize("design, first_order_robust", [
-    (dict(TABLE2, k_e=-1.0), False),  # the FL tracking pole at -k_e = +1
-    (dict(TABLE2, L1=-300.0), True),  # an unstable observer: invisible to the first-order model
-])
+@pytest.mark.parametrize(
+    "design, first_order_robust",
+    [
+        (dict(TABLE2, k_e=-1.0), False),  # the FL tracking pole at -k_e = +1
+        (dict(TABLE2, L1=-300.0), True),  # an unstable observer: invisible to the first-order model
+    ],
+)
 def test_destabilizing_designs_are_not_robust(design, first_order_robust):
     cert = certify(**design)
     assert not cert.robust and not cert.interval.robust

@@ -12,6 +12,7 @@ fmpy.simulate_ssp differs in two documented ways, both handled here rather than 
   dropped), and the first-step disturbance is bounded and shown to decay and to shrink with the step.
 Each external master runs in a fresh interpreter (this file as a script), as in test_libcosim.py.
 """
+
 import csv
 import json
 import subprocess
@@ -35,11 +36,18 @@ NS = 1_000_000_000
 STOP = 5.0
 OUTPUTS = ("plant.y", "controller.u", "observer.xhat1", "observer.xhat2")
 # A design other than the FMUs' defaults, so a master that drops the parameter sets is caught.
-DESIGN = {"observer.epsilon": 0.3, "observer.L2": 150.0, "controller.k_e": 8.0, "plant.Da": 0.075,
-          "plant.x2_0": 0.2, "signals.yr_amplitude": 0.4}
+DESIGN = {
+    "observer.epsilon": 0.3,
+    "observer.L2": 150.0,
+    "controller.k_e": 8.0,
+    "plant.Da": 0.075,
+    "plant.x2_0": 0.2,
+    "signals.yr_amplitude": 0.4,
+}
 
 
 # --- the other masters (each called in its own interpreter) -----------------------------------
+
 
 def _libcosim_run(ssp, step, stop):
     """The archive in libcosim: outputs at every step from step 1 (t = step) to the end."""
@@ -95,8 +103,12 @@ MASTERS = {"libcosim": _libcosim_run, "fmpy": _fmpy_run}
 
 def _run_isolated(master, ssp, step, stop, out_dir):
     out = Path(out_dir) / f"{master}-{step}.json"
-    proc = subprocess.run([sys.executable, __file__, master, str(ssp), repr(step), repr(stop), str(out)],
-                          capture_output=True, text=True, timeout=300)
+    proc = subprocess.run(
+        [sys.executable, __file__, master, str(ssp), repr(step), repr(stop), str(out)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 0, f"{master} run of {ssp} failed:\n{proc.stderr[-3000:]}"
     return json.loads(out.read_text())
 
@@ -119,6 +131,7 @@ def _max_difference(theirs, ours, t_from=0.0):
 
 # --- fixtures ---------------------------------------------------------------------------------
 
+
 @pytest.fixture(scope="module")
 def archive(fmu_dir, tmp_path_factory):
     return export_ssp(builtin_system("fl", fmu_dir), tmp_path_factory.mktemp("ssp") / "loop.ssp", DESIGN)
@@ -133,6 +146,7 @@ def jacobi(fmu_dir):
 
 # --- the archive ------------------------------------------------------------------------------
 
+
 def test_archive_is_schema_valid_and_carries_fmus_parameters_and_experiment(archive, fmu_dir):
     from fmpy.ssp.ssd import read_ssd, read_ssv
 
@@ -144,8 +158,11 @@ def test_archive_is_schema_valid_and_carries_fmus_parameters_and_experiment(arch
     ssd = read_ssd(str(archive), validate=True)  # fmpy's own schema check raises when invalid
     assert ssd.version == "1.0"
     assert {c.name: c.source for c in ssd.system.elements} == {
-        "signals": "resources/Signals.fmu", "controller": "resources/FLController.fmu",
-        "plant": "resources/CSTRPlant.fmu", "observer": "resources/HighGainObserver.fmu"}
+        "signals": "resources/Signals.fmu",
+        "controller": "resources/FLController.fmu",
+        "plant": "resources/CSTRPlant.fmu",
+        "observer": "resources/HighGainObserver.fmu",
+    }
     for component in ssd.system.elements:
         assert files.read(component.source) == (fmu_dir / Path(component.source).name).read_bytes()
     connections = {(c.startElement, c.startConnector, c.endElement, c.endConnector) for c in ssd.system.connections}
@@ -184,6 +201,7 @@ def test_round_trip_gives_the_same_results(archive, fmu_dir):
 
 # --- other masters ----------------------------------------------------------------------------
 
+
 @pytest.fixture(scope="module")
 def libcosim(archive, tmp_path_factory):
     out_dir = tmp_path_factory.mktemp("libcosim")
@@ -202,8 +220,10 @@ def test_libcosim_and_our_gauss_seidel_differ_by_the_coupling_only(libcosim, fmu
     """Gauss-Seidel (ours by default) vs Jacobi (libcosim): the difference is the coupling's,
     first order in the step: about 1e-3 on y at step 0.001, and half that at half the step."""
     system = builtin_system("fl", fmu_dir).with_parameters(DESIGN)
-    difference = {step: _max_difference(theirs, _ours(system, step, STOP, "gauss-seidel"), t_from=1.0)
-                  for step, theirs in libcosim.items()}
+    difference = {
+        step: _max_difference(theirs, _ours(system, step, STOP, "gauss-seidel"), t_from=1.0)
+        for step, theirs in libcosim.items()
+    }
     assert 1e-4 < difference[0.001]["plant.y"] < 5e-3, difference
     assert 1.6 < difference[0.001]["plant.y"] / difference[0.0005]["plant.y"] < 2.5, difference
 
@@ -224,23 +244,37 @@ def test_fmpy_simulate_ssp_matches_after_its_zero_input_first_step(archive, jaco
 
 # --- reading archives written elsewhere, and refusing bad ones ----------------------------------
 
+
 def _hand_written_ssd(sources):
     """A minimal SSD as another tool might write it: no annotations, an inline parameter set with
     a prefix on the system, one on a component, typed connectors, no units."""
     elements = "\n".join(
         f'<ssd:Component name="{name}" source="{source}">'
         f'<ssd:Connectors><ssd:Connector name="y" kind="output"><ssc:Real/></ssd:Connector></ssd:Connectors>'
-        + ('<ssd:ParameterBindings><ssd:ParameterBinding prefix="x."><ssd:ParameterValues>'
-           '<ssv:ParameterSet version="1.0" name="p"><ssv:Parameters><ssv:Parameter name="x.Da">'
-           '<ssv:Real value="0.08"/></ssv:Parameter></ssv:Parameters></ssv:ParameterSet>'
-           '</ssd:ParameterValues></ssd:ParameterBinding></ssd:ParameterBindings>' if name == "plant" else "")
-        + "</ssd:Component>" for name, source in sources.items())
+        + (
+            '<ssd:ParameterBindings><ssd:ParameterBinding prefix="x."><ssd:ParameterValues>'
+            '<ssv:ParameterSet version="1.0" name="p"><ssv:Parameters><ssv:Parameter name="x.Da">'
+            '<ssv:Real value="0.08"/></ssv:Parameter></ssv:Parameters></ssv:ParameterSet>'
+            "</ssd:ParameterValues></ssd:ParameterBinding></ssd:ParameterBindings>"
+            if name == "plant"
+            else ""
+        )
+        + "</ssd:Component>"
+        for name, source in sources.items()
+    )
     connections = "".join(
         f'<ssd:Connection startElement="{a}" startConnector="{b}" endElement="{c}" endConnector="{d}"/>'
-        for a, b, c, d in [("signals", "yr", "controller", "yr"), ("signals", "dyr", "controller", "dyr"),
-                           ("signals", "d", "plant", "d"), ("observer", "xhat1", "controller", "xhat1"),
-                           ("observer", "xhat2", "controller", "xhat2"), ("controller", "u", "plant", "u"),
-                           ("controller", "u", "observer", "u"), ("plant", "y", "observer", "y")])
+        for a, b, c, d in [
+            ("signals", "yr", "controller", "yr"),
+            ("signals", "dyr", "controller", "dyr"),
+            ("signals", "d", "plant", "d"),
+            ("observer", "xhat1", "controller", "xhat1"),
+            ("observer", "xhat2", "controller", "xhat2"),
+            ("controller", "u", "plant", "u"),
+            ("controller", "u", "observer", "u"),
+            ("plant", "y", "observer", "y"),
+        ]
+    )
     return f"""<?xml version="1.0" encoding="UTF-8"?>
 <ssd:SystemStructureDescription xmlns:ssd="http://ssp-standard.org/SSP1/SystemStructureDescription"
     xmlns:ssc="http://ssp-standard.org/SSP1/SystemStructureCommon"
@@ -280,36 +314,88 @@ def test_a_hand_written_ssp_runs_with_its_parameters(fmu_dir, tmp_path):
     np.testing.assert_array_equal(_ours(system, 0.001, 2.0, "gauss-seidel")["plant.y"], expected["plant.y"])
 
 
-@pytest.mark.parametrize("change, words", [
-    (lambda e: {**e, "../evil.txt": b"x"}, ["'../evil.txt'", "escapes"]),
-    (lambda e: {k: v for k, v in e.items() if k != "SystemStructure.ssd"}, ["no SystemStructure.ssd"]),
-    (lambda e: {k: v for k, v in e.items() if k != "resources/CSTRPlant.fmu"},
-     ["component plant", "'resources/CSTRPlant.fmu' is not in the archive"]),
-    (lambda e: {**e, "SystemStructure.ssd": e["SystemStructure.ssd"].replace(b'version="1.0" name="CSTR',
-                                                                             b'name="CSTR', 1)},
-     ["SystemStructure.ssd is not valid SSP 1.0", "version"]),
-    (lambda e: {**e, "resources/plant.ssv": e["resources/plant.ssv"].replace(b'<ssv:Real value="0.075"',
-                                                                             b'<ssv:Real value="fast"', 1)},
-     ["resources/plant.ssv is not valid SSP 1.0", "fast"]),
-    (lambda e: {**e, "SystemStructure.ssd": e["SystemStructure.ssd"].replace(
-        b'endConnector="yr" />', b'endConnector="yr"><ssc:LinearTransformation factor="2"/></ssd:Connection>', 1)},
-     ["signals.yr -> controller.yr", "transformations"]),
-    (lambda e: {**e, "SystemStructure.ssd": e["SystemStructure.ssd"].replace(
-        b"<ssd:Elements>", b'<ssd:Elements><ssd:System name="inner" />', 1)},
-     ["element 'inner' is a System", "only a flat system"]),
-    (lambda e: {**e, "SystemStructure.ssd": e["SystemStructure.ssd"].replace(
-        b"<ssd:Elements>", b'<ssd:Elements><ssd:SignalDictionaryReference name="bus" dictionary="signals" />', 1)},
-     ["element 'bus' is a SignalDictionaryReference"]),
-    (lambda e: {**e, "SystemStructure.ssd": e["SystemStructure.ssd"].replace(
-        b"</ssd:Connections>", b'</ssd:Connections><ssd:SignalDictionaries><ssd:SignalDictionary name="signals" />'
-                               b'</ssd:SignalDictionaries>', 1)},
-     ["signal dictionaries are not supported"]),
-    (lambda e: {**e, "SystemStructure.ssd": e["SystemStructure.ssd"].replace(
-        b'source="resources/signals.ssv" />',
-        b'source="resources/signals.ssv"><ssd:ParameterMapping source="resources/signals.ssm" /></ssd:ParameterBinding>',
-        1)},
-     ["component signals", "parameter mappings are not supported"]),
-])
+@pytest.mark.parametrize(
+    "change, words",
+    [
+        (lambda e: {**e, "../evil.txt": b"x"}, ["'../evil.txt'", "escapes"]),
+        (lambda e: {k: v for k, v in e.items() if k != "SystemStructure.ssd"}, ["no SystemStructure.ssd"]),
+        (
+            lambda e: {k: v for k, v in e.items() if k != "resources/CSTRPlant.fmu"},
+            ["component plant", "'resources/CSTRPlant.fmu' is not in the archive"],
+        ),
+        (
+            lambda e: {
+                **e,
+                "SystemStructure.ssd": e["SystemStructure.ssd"].replace(b'version="1.0" name="CSTR', b'name="CSTR', 1),
+            },
+            ["SystemStructure.ssd is not valid SSP 1.0", "version"],
+        ),
+        (
+            lambda e: {
+                **e,
+                "resources/plant.ssv": e["resources/plant.ssv"].replace(
+                    b'<ssv:Real value="0.075"', b'<ssv:Real value="fast"', 1
+                ),
+            },
+            ["resources/plant.ssv is not valid SSP 1.0", "fast"],
+        ),
+        (
+            lambda e: {
+                **e,
+                "SystemStructure.ssd": e["SystemStructure.ssd"].replace(
+                    b'endConnector="yr" />',
+                    b'endConnector="yr"><ssc:LinearTransformation factor="2"/></ssd:Connection>',
+                    1,
+                ),
+            },
+            ["signals.yr -> controller.yr", "transformations"],
+        ),
+        (
+            lambda e: {
+                **e,
+                "SystemStructure.ssd": e["SystemStructure.ssd"].replace(
+                    b"<ssd:Elements>", b'<ssd:Elements><ssd:System name="inner" />', 1
+                ),
+            },
+            ["element 'inner' is a System", "only a flat system"],
+        ),
+        (
+            lambda e: {
+                **e,
+                "SystemStructure.ssd": e["SystemStructure.ssd"].replace(
+                    b"<ssd:Elements>",
+                    b'<ssd:Elements><ssd:SignalDictionaryReference name="bus" dictionary="signals" />',
+                    1,
+                ),
+            },
+            ["element 'bus' is a SignalDictionaryReference"],
+        ),
+        (
+            lambda e: {
+                **e,
+                "SystemStructure.ssd": e["SystemStructure.ssd"].replace(
+                    b"</ssd:Connections>",
+                    b'</ssd:Connections><ssd:SignalDictionaries><ssd:SignalDictionary name="signals" />'
+                    b"</ssd:SignalDictionaries>",
+                    1,
+                ),
+            },
+            ["signal dictionaries are not supported"],
+        ),
+        (
+            lambda e: {
+                **e,
+                "SystemStructure.ssd": e["SystemStructure.ssd"].replace(
+                    b'source="resources/signals.ssv" />',
+                    b'source="resources/signals.ssv">'
+                    b'<ssd:ParameterMapping source="resources/signals.ssm" /></ssd:ParameterBinding>',
+                    1,
+                ),
+            },
+            ["component signals", "parameter mappings are not supported"],
+        ),
+    ],
+)
 def test_bad_archives_are_refused_naming_the_problem(archive, tmp_path, change, words):
     entries = {info.filename: zipfile.ZipFile(archive).read(info) for info in zipfile.ZipFile(archive).infolist()}
     broken = _write_ssp(tmp_path / "broken.ssp", change(entries))
@@ -328,10 +414,13 @@ def test_not_a_zip_is_refused(tmp_path):
 
 # --- the command line ---------------------------------------------------------------------------
 
+
 def test_cli_exports_and_simulates_an_archive(fmu_dir, tmp_path, capsys):
     out = tmp_path / "loop.ssp"
-    assert main(["export-ssp", "--fmu-dir", str(fmu_dir), "--set", "controller.k_e=9", "--stop", "2",
-                 "--out", str(out)]) == 0
+    assert (
+        main(["export-ssp", "--fmu-dir", str(fmu_dir), "--set", "controller.k_e=9", "--stop", "2", "--out", str(out)])
+        == 0
+    )
     assert "4 components, 8 connections" in capsys.readouterr().out
     assert main(["simulate", "--config", str(out), "--out", str(tmp_path / "run")]) == 0
     with open(tmp_path / "run" / "result.csv") as table:
@@ -339,8 +428,9 @@ def test_cli_exports_and_simulates_an_archive(fmu_dir, tmp_path, capsys):
     assert float(last["time"]) == pytest.approx(2.0)
     expected = _ours(builtin_system("fl", fmu_dir).with_parameters({"controller.k_e": 9}), 0.001, 2.0, "gauss-seidel")
     assert float(last["controller.u"]) == pytest.approx(expected["controller.u"][-1], rel=1e-9)  # CSV: 10 digits
-    assert float(last["controller.u"]) != pytest.approx(_ours(builtin_system("fl", fmu_dir), 0.001, 2.0,
-                                                              "gauss-seidel")["controller.u"][-1], rel=1e-6)
+    assert float(last["controller.u"]) != pytest.approx(
+        _ours(builtin_system("fl", fmu_dir), 0.001, 2.0, "gauss-seidel")["controller.u"][-1], rel=1e-6
+    )
 
 
 def test_cli_refuses_bad_export_arguments(fmu_dir, tmp_path, capsys):

@@ -1,4 +1,5 @@
 """The compiled stepping core gives the Python loop's samples bit for bit, failures and stops included."""
+
 import subprocess
 import sys
 from dataclasses import replace
@@ -11,8 +12,9 @@ from orchestrator.cosim.errors import ConfigError
 from orchestrator.cosim.master import CoSimulation, compiled_stepper_available, resolve_stepper
 from orchestrator.systems import builtin_system
 
-pytestmark = pytest.mark.skipif(not compiled_stepper_available(), reason="the compiled stepping core is not built "
-                                "(no C compiler at install time)")
+pytestmark = pytest.mark.skipif(
+    not compiled_stepper_available(), reason="the compiled stepping core is not built (no C compiler at install time)"
+)
 
 
 @pytest.fixture(scope="module", params=["fl", "pid"])
@@ -35,8 +37,12 @@ def _identical(a, b):
     assert a.samples.shape == b.samples.shape
     for name in a.samples.dtype.names:
         assert np.array_equal(a.samples[name], b.samples[name]), name  # bit for bit, not approximately
-    assert (a.status, a.failure_time, a.failure_component, a.message) == \
-        (b.status, b.failure_time, b.failure_component, b.message)
+    assert (a.status, a.failure_time, a.failure_component, a.message) == (
+        b.status,
+        b.failure_time,
+        b.failure_component,
+        b.message,
+    )
 
 
 @pytest.mark.parametrize("algorithm", ["gauss-seidel", "jacobi"])
@@ -72,6 +78,7 @@ def test_a_monitor_stops_both_at_the_same_row(loops):
         def monitor(samples):
             seen[name].append(len(samples))
             return "enough" if samples["time"][-1] >= 1.0 else None
+
         return monitor
 
     slow, fast = loops

@@ -1,4 +1,5 @@
 """The tuning objective and `orchestrator tune` on the real FMUs."""
+
 import csv
 import json
 import math
@@ -37,10 +38,13 @@ def test_J_through_the_fmus_matches_the_monolithic_loop(objective):
     times = np.linspace(0.0, 20.0, 2001)
     ref = solve_reference(times)
     e = (4 + 0.5 * np.sin(0.5 * times)) - ref["plant.y"]
-    expected = {"itae": np.trapezoid(times * np.abs(e), times),
-                "estimation": np.trapezoid(np.hypot(ref["plant.x1"] - ref["observer.xhat1"],
-                                                    ref["plant.x2"] - ref["observer.xhat2"]), times),
-                "effort": np.trapezoid(ref["controller.u"] ** 2, times)}
+    expected = {
+        "itae": np.trapezoid(times * np.abs(e), times),
+        "estimation": np.trapezoid(
+            np.hypot(ref["plant.x1"] - ref["observer.xhat1"], ref["plant.x2"] - ref["observer.xhat2"]), times
+        ),
+        "effort": np.trapezoid(ref["controller.u"] ** 2, times),
+    }
     # The estimation error is ~4e-3 and the co-simulation's zero-order hold moves it by ~1e-4.
     tolerance = {"itae": 0.01, "estimation": 0.05, "effort": 0.01}
     for term, value in expected.items():
@@ -56,7 +60,9 @@ def test_a_run_past_the_bound_is_pruned_with_a_lower_bound(objective):
     assert 0.5 * full.J <= pruned.J <= full.J
     # Work, not seconds: it stopped at the first check (every 100 recorded rows) at which the
     # full run's partial J exceeds the bound, and simulated only that far.
-    run = objective.cosim.run({objective.spec.gains[n]: v for n, v in zip(GAINS["fl"], TABLE2, strict=True)}, objective.experiment)
+    run = objective.cosim.run(
+        {objective.spec.gains[n]: v for n, v in zip(GAINS["fl"], TABLE2, strict=True)}, objective.experiment
+    )
     checks = range(objective.monitor_every, len(run.samples) + 1, objective.monitor_every)
     first = next(n for n in checks if objective.weighted(cost_terms(run.samples[:n])) > 0.5 * full.J)
     assert full.simulated_s == 20.0 and first < len(run.samples)
@@ -153,8 +159,18 @@ STOPPED_TUNE = "[tune]\npopulation = 6\niterations = 20\nstop = 5.0\nstep = 0.02
 
 
 def _tune_command(fmu_dir):
-    return [sys.executable, "-m", "orchestrator.cli", "tune", "--fmu-dir", str(fmu_dir), "--config", "t.toml",
-            "--workers", "1"]
+    return [
+        sys.executable,
+        "-m",
+        "orchestrator.cli",
+        "tune",
+        "--fmu-dir",
+        str(fmu_dir),
+        "--config",
+        "t.toml",
+        "--workers",
+        "1",
+    ]
 
 
 @pytest.fixture(scope="module")
@@ -186,10 +202,16 @@ def test_a_stopped_tune_resumes_without_redoing_finished_iterations(fmu_dir, tmp
         except (OSError, ValueError):  # not written yet, or being replaced
             return 0
 
-    process = subprocess.Popen(_tune_command(fmu_dir) + ["--out", "cut"], cwd=tmp_path, stdout=subprocess.DEVNULL,
-                               stderr=subprocess.PIPE, text=True)
-    at_signal = signal_when(process, lambda: iterations_stored() >= 2 and iterations_stored(), signum,
-                            "two checkpointed iterations")
+    process = subprocess.Popen(
+        _tune_command(fmu_dir) + ["--out", "cut"],
+        cwd=tmp_path,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    at_signal = signal_when(
+        process, lambda: iterations_stored() >= 2 and iterations_stored(), signum, "two checkpointed iterations"
+    )
     _, stderr = process.communicate(timeout=DEADLINE_S)
     if signum == signal.SIGINT:  # stops after the iteration in flight, checkpointed, with one line
         assert process.returncode == 130 and "interrupted" in stderr and "Traceback" not in stderr, stderr
@@ -198,16 +220,18 @@ def test_a_stopped_tune_resumes_without_redoing_finished_iterations(fmu_dir, tmp
     assert not (tmp_path / "cut" / "tune.json").exists()
     stored = json.loads(checkpoint.read_text())["evaluations"]
     assert at_signal <= len(stored) <= at_signal + 1 < 20
-    resumed = subprocess.run(_tune_command(fmu_dir) + ["--out", "cut", "--resume"], cwd=tmp_path,
-                             capture_output=True, text=True)
+    resumed = subprocess.run(
+        _tune_command(fmu_dir) + ["--out", "cut", "--resume"], cwd=tmp_path, capture_output=True, text=True
+    )
     assert resumed.returncode == 0, resumed.stderr
     assert re.search(r"^resuming at iteration \d+ of 20 \(\d+ done\)$", resumed.stderr, re.M), resumed.stderr
     assert not list((tmp_path / "cut").glob("*.part"))
     done = [int(m) for m in re.findall(r"iteration (\d+)/20", resumed.stderr)]
     assert done == list(range(len(stored) + 1, 21)), resumed.stderr  # nothing scored twice
     evaluations = _csv_rows(tmp_path / "cut" / "evaluations.csv")
-    assert [float(r["wall_time_s"]) for r in evaluations[:6 * len(stored)]] == \
-        [e["wall_time_s"] for iteration in stored for e in iteration]  # the stored runs, not recomputed
+    assert [float(r["wall_time_s"]) for r in evaluations[: 6 * len(stored)]] == [
+        e["wall_time_s"] for iteration in stored for e in iteration
+    ]  # the stored runs, not recomputed
     a, b = (json.loads((d / "tune.json").read_text()) for d in (whole_tune, tmp_path / "cut"))
     assert a["best"] == b["best"] and a["J"] == b["J"] and a["evaluations"] == b["evaluations"] == 120
     assert (whole_tune / "convergence.csv").read_text() == (tmp_path / "cut" / "convergence.csv").read_text()
@@ -224,21 +248,29 @@ def test_resume_with_other_settings_is_refused(fmu_dir, tmp_path):
     with pytest.raises(ConfigError, match="already holds a tune"):
         run_tune(TuneSettings(**{**SMALL, "iterations": 1}), tmp_path / "r", fmu_dir=fmu_dir)
     # On the command line the refusal is the only line: no header before it.
-    run = subprocess.run([sys.executable, "-m", "orchestrator.cli", "tune", "--fmu-dir", str(fmu_dir), "--out", "r"],
-                         cwd=tmp_path, capture_output=True, text=True)
+    run = subprocess.run(
+        [sys.executable, "-m", "orchestrator.cli", "tune", "--fmu-dir", str(fmu_dir), "--out", "r"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+    )
     assert run.returncode == 2 and run.stderr.strip().splitlines() == [
-        "orchestrator tune: error: r already holds a tune; pass --resume to continue it or choose another --out"]
+        "orchestrator tune: error: r already holds a tune; pass --resume to continue it or choose another --out"
+    ]
 
 
-@pytest.mark.parametrize("changes, words", [
-    ({"bounds": {"k_e": (5.0, 1.0)}}, ["tune.bounds.k_e", "low 5.0 > high 1.0"]),
-    ({"bounds": {"epsilon": (0.0, 0.5)}}, ["tune.bounds.epsilon", "> 0"]),
-    ({"bounds": {"epsilon": (0.01, math.inf)}}, ["tune.bounds.epsilon", "finite"]),
-    ({"bounds": {"Kp": (1.0, 2.0)}}, ["tune.bounds.Kp", "not a gain"]),
-    ({"optimizer": "sa"}, ["tune.optimizer", "gwo, pso, ga"]),
-    ({"iterations": 0}, ["tune.iterations", ">= 1"]),
-    ({"weights": {"ise": 1.0}}, ["tune.weights.ise"]),
-])
+@pytest.mark.parametrize(
+    "changes, words",
+    [
+        ({"bounds": {"k_e": (5.0, 1.0)}}, ["tune.bounds.k_e", "low 5.0 > high 1.0"]),
+        ({"bounds": {"epsilon": (0.0, 0.5)}}, ["tune.bounds.epsilon", "> 0"]),
+        ({"bounds": {"epsilon": (0.01, math.inf)}}, ["tune.bounds.epsilon", "finite"]),
+        ({"bounds": {"Kp": (1.0, 2.0)}}, ["tune.bounds.Kp", "not a gain"]),
+        ({"optimizer": "sa"}, ["tune.optimizer", "gwo, pso, ga"]),
+        ({"iterations": 0}, ["tune.iterations", ">= 1"]),
+        ({"weights": {"ise": 1.0}}, ["tune.weights.ise"]),
+    ],
+)
 def test_bad_settings_are_refused_naming_the_key(changes, words):
     with pytest.raises(ConfigError) as error:
         TuneSettings(**changes)
@@ -247,8 +279,23 @@ def test_bad_settings_are_refused_naming_the_key(changes, words):
 
 def test_cli_bad_config_is_one_line_exit_2(fmu_dir, tmp_path):
     (tmp_path / "bad.toml").write_text("[tune]\nwolfs = 5\n")
-    run = subprocess.run([sys.executable, "-m", "orchestrator.cli", "tune", "--fmu-dir", str(fmu_dir),
-                          "--config", "bad.toml", "--out", "o"], cwd=tmp_path, capture_output=True, text=True)
+    run = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "orchestrator.cli",
+            "tune",
+            "--fmu-dir",
+            str(fmu_dir),
+            "--config",
+            "bad.toml",
+            "--out",
+            "o",
+        ],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+    )
     assert run.returncode == 2 and "wolfs" in run.stderr and "bad.toml" in run.stderr
     assert len(run.stderr.strip().splitlines()) == 1 and not (tmp_path / "o").exists()
 
@@ -301,19 +348,32 @@ def test_robust_mean_and_fixed_from_a_config(fmu_dir, tmp_path):
     set in every run: J is the mean of the scenarios' weighted terms from plain co-simulations."""
     (tmp_path / "t.toml").write_text(
         '[tune]\nrobust = "mean"\nstop = 5.0\nstep = 0.02\noutput_interval = 0.02\n'
-        'scenarios = [{Da = 0.06, b = 7.5, gamma = 18.0}, {Da = 0.08, b = 8.5, gamma = 22.0}]\n'
-        'fixed = {"observer.scaling" = "khalil"}\n')
+        "scenarios = [{Da = 0.06, b = 7.5, gamma = 18.0}, {Da = 0.08, b = 8.5, gamma = 22.0}]\n"
+        'fixed = {"observer.scaling" = "khalil"}\n'
+    )
     settings = TuneSettings.from_toml(tmp_path / "t.toml")
     spec = objective_spec(settings, fmu_dir)
     with Objective(spec) as o:
         J = o.evaluate(TABLE2).J
-        gains = {spec.gains[n]: v for n, v in zip(GAINS["fl"], TABLE2)}
+        gains = {spec.gains[n]: v for n, v in zip(GAINS["fl"], TABLE2, strict=True)}
         scores = {}
         for scaling in ("khalil", "paper"):
-            runs = [o.cosim.run({**gains, "observer.scaling": scaling, "plant.Da": s["Da"], "plant.b": s["b"],
-                                 "plant.gamma": s["gamma"]}, spec.experiment) for s in settings.scenarios]
-            scores[scaling] = [sum(settings.weights[t] * cost_terms(r.samples)[t] for t in settings.weights)
-                               for r in runs]
-    assert J == pytest.approx(np.mean(scores["khalil"]), rel=1e-12)
+            runs = [
+                o.cosim.run(
+                    {
+                        **gains,
+                        "observer.scaling": scaling,
+                        "plant.Da": s["Da"],
+                        "plant.b": s["b"],
+                        "plant.gamma": s["gamma"],
+                    },
+                    spec.experiment,
+                )
+                for s in settings.scenarios
+            ]
+            scores[scaling] = [
+                sum(settings.weights[t] * cost_terms(r.samples)[t] for t in settings.weights) for r in runs
+            ]
+    assert pytest.approx(np.mean(scores["khalil"]), rel=1e-12) == J
     assert abs(J - np.mean(scores["paper"])) > 1e-3 * J  # the fixed scaling took effect
     assert scores["khalil"][0] != scores["khalil"][1]

@@ -6,6 +6,7 @@ The optimizers: GWO and its PSO/GA baselines behind one ask/tell interface.
 ask/tell object a tuning orchestrator drives; `tuning.benchmarks` holds shifted test functions
 and the comparison with mealpy's and niapy's GWO.
 """
+
 from tuning.optimizer import IterationRecord, Optimizer, OptimizeResult, make_optimizer, minimize
 
 __all__ = ["IterationRecord", "OptimizeResult", "Optimizer", "make_optimizer", "minimize"]

@@ -8,6 +8,7 @@ clipping would help), with the optimum value known (0).
 `compare_gwo` runs our GWO, mealpy's `OriginalGWO` and niapy's `GreyWolfOptimizer` on the same
 instances with the same number of evaluations, and reports medians over the seeds.
 """
+
 from __future__ import annotations
 
 import math
@@ -75,8 +76,12 @@ class ShiftedFunction:
         return value - self.optimum_f
 
 
-def shifted(name: str, dim: int = 10, seed: int | Sequence[int] | np.random.Generator | None = 0,
-            box: tuple[float, float] | None = None) -> ShiftedFunction:
+def shifted(
+    name: str,
+    dim: int = 10,
+    seed: int | Sequence[int] | np.random.Generator | None = 0,
+    box: tuple[float, float] | None = None,
+) -> ShiftedFunction:
     """The benchmark `name` in `dim` dimensions, its optimum moved to a seeded point of the box."""
     if name not in FUNCTIONS:
         raise ValueError(f"unknown function {name!r}; known functions: {', '.join(FUNCTIONS)}")
@@ -119,8 +124,12 @@ def run_mealpy(fun: ShiftedFunction, population: int, iterations: int, seed: int
     from mealpy import GWO, FloatVar
 
     counted = _Counted(fun)
-    problem = {"bounds": FloatVar(lb=[fun.low] * fun.dim, ub=[fun.high] * fun.dim), "minmax": "min",
-               "obj_func": counted, "log_to": None}
+    problem = {
+        "bounds": FloatVar(lb=[fun.low] * fun.dim, ub=[fun.high] * fun.dim),
+        "minmax": "min",
+        "obj_func": counted,
+        "log_to": None,
+    }
     best = GWO.OriginalGWO(epoch=iterations - 1, pop_size=population).solve(problem, seed=seed)
     return float(best.target.fitness), counted.calls
 
@@ -145,8 +154,13 @@ def run_niapy(fun: ShiftedFunction, population: int, iterations: int, seed: int)
 RUNNERS = {"ours": run_ours, "mealpy": run_mealpy, "niapy": run_niapy}
 
 
-def compare_gwo(functions: Sequence[str] = ("sphere", "rosenbrock", "rastrigin"), dim: int = 10,
-                population: int = 30, iterations: int = 50, seeds: int | Sequence[int] = 11) -> dict:
+def compare_gwo(
+    functions: Sequence[str] = ("sphere", "rosenbrock", "rastrigin"),
+    dim: int = 10,
+    population: int = 30,
+    iterations: int = 50,
+    seeds: int | Sequence[int] = 11,
+) -> dict:
     """Median best value of our GWO, mealpy's OriginalGWO and niapy's GWO per shifted function.
 
     Seed s (0..seeds-1 for an int) draws the instance `shifted(name, dim, (INSTANCE_SALT, s))` and
@@ -160,8 +174,14 @@ def compare_gwo(functions: Sequence[str] = ("sphere", "rosenbrock", "rastrigin")
     if iterations < 2:
         raise ValueError("iterations must be >= 2 (mealpy needs at least one epoch)")
     started = time.perf_counter()
-    report: dict = {"dim": dim, "population": population, "iterations": iterations,
-                    "evaluations": population * iterations, "seeds": seed_list, "functions": {}}
+    report: dict = {
+        "dim": dim,
+        "population": population,
+        "iterations": iterations,
+        "evaluations": population * iterations,
+        "seeds": seed_list,
+        "functions": {},
+    }
     seconds = dict.fromkeys(RUNNERS, 0.0)
     for name in functions:
         runs: dict[str, list[float]] = {who: [] for who in RUNNERS}
@@ -177,7 +197,8 @@ def compare_gwo(functions: Sequence[str] = ("sphere", "rosenbrock", "rastrigin")
         entry: dict[str, object] = {who: statistics.median(values) for who, values in runs.items()}
         entry["runs"] = runs
         entry["ours_at_least_as_good"] = {  # seeds (paired instances) where ours <= theirs
-            who: sum(o <= t for o, t in zip(runs["ours"], runs[who], strict=True)) for who in RUNNERS if who != "ours"}
+            who: sum(o <= t for o, t in zip(runs["ours"], runs[who], strict=True)) for who in RUNNERS if who != "ours"
+        }
         entry["nfev"] = {who: sorted(calls) for who, calls in nfev.items()}
         report["functions"][name] = entry
     report["seconds"] = time.perf_counter() - started

@@ -13,6 +13,7 @@ A generational GA with the common real-coded operators and pymoo's default rates
 Each generation evaluates `population` new children, as every method here spends exactly
 `population` evaluations per iteration.
 """
+
 from __future__ import annotations
 
 import numpy as np

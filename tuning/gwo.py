@@ -15,6 +15,7 @@ three distinct points found so far. A better point pushes the leaders down: a ne
 old alpha the beta and the old beta the delta. The reference code and several libraries (niapy,
 for one) let a new alpha overwrite the old one, which is then lost; this one keeps it.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -56,7 +57,7 @@ class GreyWolfOptimizer(Optimizer):
 
     def __init__(self, bounds, population: int = 30, iterations: int = 50, seed=None) -> None:
         super().__init__(bounds, population, iterations, seed)
-        self.wolves: np.ndarray | None = None     # positions last evaluated, (population, dim)
+        self.wolves: np.ndarray | None = None  # positions last evaluated, (population, dim)
         self.leaders_x: np.ndarray | None = None  # alpha, beta, delta, (3, dim)
         self.leaders_f: np.ndarray | None = None  # their scores, (3,)
 
@@ -79,8 +80,9 @@ class GreyWolfOptimizer(Optimizer):
         if self.leaders_x is None:
             self.leaders_x, self.leaders_f = best_three(candidates, scores)
         else:
-            self.leaders_x, self.leaders_f = best_three(np.vstack([self.leaders_x, candidates]),
-                                                        np.concatenate([self.leaders_f, scores]))
+            self.leaders_x, self.leaders_f = best_three(
+                np.vstack([self.leaders_x, candidates]), np.concatenate([self.leaders_f, scores])
+            )
 
     def _prune_bounds(self) -> np.ndarray:
         assert self.leaders_f is not None, "bounds follow the first scores"

@@ -17,6 +17,7 @@ algorithms only say how they start, how they move and what they learn from score
 `minimize(fun, bounds, method=...)` is the scipy-style front: a thin loop over ask/evaluate/tell,
 where `workers` changes how the population is evaluated and never the result.
 """
+
 from __future__ import annotations
 
 import importlib
@@ -257,8 +258,15 @@ class Optimizer(ABC):
             if not math.isfinite(self.best_f):
                 message += "; no finite score found"
         return OptimizeResult(
-            x=None if self.best_x is None else self.best_x.copy(), fun=self.best_f, nfev=self.nfev,
-            nit=self.nit, success=success, message=message, method=self.name, history=list(self.history))
+            x=None if self.best_x is None else self.best_x.copy(),
+            fun=self.best_f,
+            nfev=self.nfev,
+            nit=self.nit,
+            success=success,
+            message=message,
+            method=self.name,
+            history=list(self.history),
+        )
 
     # --------------------------------------------------------------------------- checkpointing
     def get_state(self) -> dict:
@@ -274,8 +282,7 @@ class Optimizer(ABC):
             "best_f": float(self.best_f),
             "asked": None if self._asked is None else self._asked.tolist(),
             "rng": _jsonable(self.rng.bit_generator.state),
-            "history": [[r.best_f, r.best_x.tolist(), r.population.tolist(), r.scores.tolist()]
-                        for r in self.history],
+            "history": [[r.best_f, r.best_x.tolist(), r.population.tolist(), r.scores.tolist()] for r in self.history],
             "fields": {name: _jsonable(getattr(self, name)) for name in self._state_fields},
         }
         return state
@@ -290,23 +297,34 @@ class Optimizer(ABC):
         klass = _method_class(state["method"])
         if cls is not Optimizer and not issubclass(klass, cls):
             raise ValueError(f"state of method {state['method']!r} cannot resume a {cls.__name__}")
-        opt = klass(state["bounds"], state["population"], state["iterations"],
-                    seed=_generator_from_state(state["rng"]))
+        opt = klass(state["bounds"], state["population"], state["iterations"], seed=_generator_from_state(state["rng"]))
         opt.nit, opt.nfev = int(state["nit"]), int(state["nfev"])
         opt.best_x = None if state["best_x"] is None else np.asarray(state["best_x"], dtype=float)
         opt.best_f = float(state["best_f"])
         opt._asked = None if state["asked"] is None else np.asarray(state["asked"], dtype=float)
-        opt.history = [IterationRecord(float(f), np.asarray(x, dtype=float), np.asarray(p, dtype=float),
-                                       np.asarray(s, dtype=float)) for f, x, p, s in state["history"]]
+        opt.history = [
+            IterationRecord(
+                float(f), np.asarray(x, dtype=float), np.asarray(p, dtype=float), np.asarray(s, dtype=float)
+            )
+            for f, x, p, s in state["history"]
+        ]
         for name in klass._state_fields:
             value = state["fields"][name]
-            setattr(opt, name, None if value is None else
-                    float(value) if isinstance(value, (int, float)) else np.asarray(value, dtype=float))
+            setattr(
+                opt,
+                name,
+                None
+                if value is None
+                else float(value)
+                if isinstance(value, (int, float))
+                else np.asarray(value, dtype=float),
+            )
         return opt
 
 
-def make_optimizer(method: str, bounds: Any, population: int = 30, iterations: int = 50,
-                   seed: Seed = None) -> Optimizer:
+def make_optimizer(
+    method: str, bounds: Any, population: int = 30, iterations: int = 50, seed: Seed = None
+) -> Optimizer:
     """A new optimizer of `method` ("gwo", "pso" or "ga"); ValueError for an unknown method."""
     return _method_class(method)(bounds, population, iterations, seed)
 
@@ -335,10 +353,16 @@ def _mapper(workers: int | Callable | None) -> Iterator[Callable]:
         yield lambda f, xs: pool.map(f, xs, chunksize=max(1, math.ceil(len(xs) / count)))
 
 
-def minimize(fun: Callable[[np.ndarray], float], bounds: Sequence[tuple[float, float]] | Any,
-             method: str = "gwo", population: int = 30, iterations: int = 50, seed: Seed = None,
-             workers: int | Callable | None = None,
-             callback: Callable[[OptimizeResult], Any] | None = None) -> OptimizeResult:
+def minimize(
+    fun: Callable[[np.ndarray], float],
+    bounds: Sequence[tuple[float, float]] | Any,
+    method: str = "gwo",
+    population: int = 30,
+    iterations: int = 50,
+    seed: Seed = None,
+    workers: int | Callable | None = None,
+    callback: Callable[[OptimizeResult], Any] | None = None,
+) -> OptimizeResult:
     """Minimize `fun` over the box `bounds` with a population method, in the manner of scipy.
 
     `fun` maps a 1-D array to a float (NaN or +inf for a failed run). `workers` is None or 1

@@ -10,6 +10,7 @@ dimension. The swarm is updated synchronously (the whole population is evaluated
 are updated), as a batch ask/tell needs. A particle that reaches a wall stops there: its position
 is clipped and that velocity component zeroed.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -38,7 +39,7 @@ class ParticleSwarmOptimizer(Optimizer):
 
     def __init__(self, bounds, population: int = 30, iterations: int = 50, seed=None) -> None:
         super().__init__(bounds, population, iterations, seed)
-        self.positions: np.ndarray | None = None       # last evaluated, (population, dim)
+        self.positions: np.ndarray | None = None  # last evaluated, (population, dim)
         self.velocities = np.zeros((self.population, self.dim))
         self.best_positions: np.ndarray | None = None  # personal bests p
         self.best_scores = np.full(self.population, np.inf)
@@ -55,8 +56,11 @@ class ParticleSwarmOptimizer(Optimizer):
         r2 = self.rng.random((self.population, self.dim))
         g = self.best_positions[int(np.argmin(self.best_scores))]
         vmax = self.vmax_fraction * (self.high - self.low)
-        v = (self.inertia * self.velocities + self.c1 * r1 * (self.best_positions - self.positions)
-             + self.c2 * r2 * (g - self.positions))
+        v = (
+            self.inertia * self.velocities
+            + self.c1 * r1 * (self.best_positions - self.positions)
+            + self.c2 * r2 * (g - self.positions)
+        )
         v = np.clip(v, -vmax, vmax)
         moved = self.positions + v
         inside = self.clip(moved)

@@ -20,6 +20,7 @@ good as the search (the widening margin and the sampling check are the evidence)
 statement about the linearizations at frozen operating points, not a proof for the nonlinear
 loop with a time-varying reference, disturbance or saturation.
 """
+
 from __future__ import annotations
 
 import itertools
@@ -173,9 +174,14 @@ class PolynomialVerdict:
         return float(max(r.real for r in self.roots))
 
     def to_dict(self) -> dict:
-        return {"name": self.name, "coefficients": list(self.coefficients), "stable": self.stable,
-                "roots": _pairs(np.array(self.roots)), "worst_real_part": self.worst_real_part,
-                "routh": self.routh.reason}
+        return {
+            "name": self.name,
+            "coefficients": list(self.coefficients),
+            "stable": self.stable,
+            "roots": _pairs(np.array(self.roots)),
+            "worst_real_part": self.worst_real_part,
+            "routh": self.routh.reason,
+        }
 
 
 @dataclass(frozen=True)
@@ -198,9 +204,14 @@ class KharitonovResult:
         return max(p.worst_real_part for p in self.polynomials)
 
     def to_dict(self) -> dict:
-        return {"robust": self.robust, "lower": list(self.lower), "upper": list(self.upper),
-                "sign_normalized": self.sign_normalized, "worst_real_part": self.worst_real_part,
-                "polynomials": [p.to_dict() for p in self.polynomials]}
+        return {
+            "robust": self.robust,
+            "lower": list(self.lower),
+            "upper": list(self.upper),
+            "sign_normalized": self.sign_normalized,
+            "worst_real_part": self.worst_real_part,
+            "polynomials": [p.to_dict() for p in self.polynomials],
+        }
 
 
 def kharitonov(lower: Vector, upper: Vector, rtol: float = RTOL) -> KharitonovResult:
@@ -219,16 +230,19 @@ def kharitonov(lower: Vector, upper: Vector, rtol: float = RTOL) -> KharitonovRe
     if lo[-1] <= 0.0 <= hi[-1]:
         raise ValueError(
             f"leading coefficient interval a{lo.size - 1} in [{lo[-1]}, {hi[-1]}] contains 0: the degree "
-            "is not invariant over the family and Kharitonov's theorem does not apply")
+            "is not invariant over the family and Kharitonov's theorem does not apply"
+        )
     negated = hi[-1] < 0.0
     if negated:
         lo, hi = -hi, -lo
     bounds = {"L": lo, "U": hi}
     polynomials = tuple(
         PolynomialVerdict.of(name, [bounds[pattern[i % 4]][i] for i in range(lo.size)], rtol)
-        for name, pattern in _PATTERNS.items())
-    return KharitonovResult(all(p.stable for p in polynomials), tuple(map(float, lo)), tuple(map(float, hi)),
-                            polynomials, bool(negated))
+        for name, pattern in _PATTERNS.items()
+    )
+    return KharitonovResult(
+        all(p.stable for p in polynomials), tuple(map(float, lo)), tuple(map(float, hi)), polynomials, bool(negated)
+    )
 
 
 # ----------------------------------------------------------------------------- the closed loop
@@ -266,8 +280,9 @@ def closed_loop_rhs(z: Vector, yr: float, plant: Vector, gains: LoopGains) -> np
     x1, x2, xh1, xh2 = z
     Da_n, b_n, g_n = gains.nominal
     u = fl_control(xh1, xh2, yr, 0.0, Da_n, b_n, g_n, gains.k_e, -math.inf, math.inf)
-    return np.array(plant_rhs(x1, x2, u, 0.0, *plant)
-                    + observer_rhs(xh1, xh2, x2, u, Da_n, b_n, g_n, gains.l1, gains.l2))
+    return np.array(
+        plant_rhs(x1, x2, u, 0.0, *plant) + observer_rhs(xh1, xh2, x2, u, Da_n, b_n, g_n, gains.l1, gains.l2)
+    )
 
 
 def _rate_partials(c1: float, c2: float, Da: float, gamma: float) -> tuple[float, float]:
@@ -285,12 +300,14 @@ def closed_loop_jacobian(z: Vector, yr: float, plant: Vector, gains: LoopGains) 
     n1, n2 = _rate_partials(xh1, xh2, Da_n, g_n)  # its nominal copy in the observer and the FL law
     u1, u2 = b_n * n1, 1.0 + b_n * n2 - gains.k_e  # du/dxhat1, du/dxhat2
     l1, l2 = gains.l1, gains.l2
-    return np.array([
-        [-1.0 + r1, r2, 0.0, 0.0],
-        [-b * r1, -1.0 - b * r2, u1, u2],
-        [0.0, l1, -1.0 + n1, n2 - l1],
-        [0.0, l2, -b_n * n1 + u1, -1.0 - b_n * n2 + u2 - l2],
-    ])
+    return np.array(
+        [
+            [-1.0 + r1, r2, 0.0, 0.0],
+            [-b * r1, -1.0 - b * r2, u1, u2],
+            [0.0, l1, -1.0 + n1, n2 - l1],
+            [0.0, l2, -b_n * n1 + u1, -1.0 - b_n * n2 + u2 - l2],
+        ]
+    )
 
 
 def nominal_equilibrium(yr: float, gains: LoopGains) -> np.ndarray:
@@ -301,21 +318,25 @@ def nominal_equilibrium(yr: float, gains: LoopGains) -> np.ndarray:
     return np.array([x1, yr, x1, yr])
 
 
-def closed_loop_equilibrium(yr: float, plant: Sequence[float], gains: LoopGains,
-                            guess: Sequence[float] | None = None, atol: float = 1e-9) -> np.ndarray:
+def closed_loop_equilibrium(
+    yr: float, plant: Sequence[float], gains: LoopGains, guess: Sequence[float] | None = None, atol: float = 1e-9
+) -> np.ndarray:
     """The closed-loop equilibrium at (plant, yr) continued from the nominal one (scipy root, hybr).
 
     With model mismatch x2 != yr; the solver starts from the nominal equilibrium, so it finds the
     branch the nominal design operates on. EquilibriumError when the residual stays above atol.
     """
     z0 = nominal_equilibrium(yr, gains) if guess is None else np.asarray(guess, dtype=float)
-    sol = optimize.root(closed_loop_rhs, z0, args=(yr, plant, gains), jac=closed_loop_jacobian,
-                        method="hybr", tol=1e-13)
+    sol = optimize.root(
+        closed_loop_rhs, z0, args=(yr, plant, gains), jac=closed_loop_jacobian, method="hybr", tol=1e-13
+    )
     finite = np.all(np.isfinite(sol.x))
     residual = float(np.max(np.abs(closed_loop_rhs(sol.x, yr, plant, gains)))) if finite else math.inf
     if not residual <= atol:
-        raise EquilibriumError(f"no closed-loop equilibrium at Da, b, gamma = {tuple(plant)}, yr = {yr}: "
-                               f"residual {residual:.3g} ({sol.message})")
+        raise EquilibriumError(
+            f"no closed-loop equilibrium at Da, b, gamma = {tuple(plant)}, yr = {yr}: "
+            f"residual {residual:.3g} ({sol.message})"
+        )
     return sol.x
 
 
@@ -336,8 +357,7 @@ def characteristic_polynomial(jacobians: np.ndarray) -> np.ndarray:
     return coeffs
 
 
-def error_gain_perturbation(z: Vector, plant: Vector,
-                            nominal: Vector = NOMINAL_PLANT) -> float:
+def error_gain_perturbation(z: Vector, plant: Vector, nominal: Vector = NOMINAL_PLANT) -> float:
     """dk of the first-order error dynamics e' = -(k_e + dk) e (paper Section 4.3), at state z.
 
     Derivation. With the FL law on the states and nominal parameters,
@@ -375,9 +395,13 @@ class FirstOrderResult:
         return self.interval.robust
 
     def to_dict(self) -> dict:
-        return {"robust": self.robust, "k_e": self.k_e, "dk": [self.dk_min, self.dk_max],
-                "a0": [self.k_e + self.dk_min, self.k_e + self.dk_max],
-                "polynomials": [p.to_dict() for p in self.interval.polynomials]}
+        return {
+            "robust": self.robust,
+            "k_e": self.k_e,
+            "dk": [self.dk_min, self.dk_max],
+            "a0": [self.k_e + self.dk_min, self.k_e + self.dk_max],
+            "polynomials": [p.to_dict() for p in self.interval.polynomials],
+        }
 
 
 @dataclass(frozen=True)
@@ -390,8 +414,12 @@ class SamplingCheck:
     n_outside_hull: int  # coefficient vectors (with dk) outside the widened hull: 0 if the search held
 
     def to_dict(self) -> dict:
-        return {"n_samples": self.n_samples, "worst_real_part": self.worst_real_part,
-                "all_stable": self.all_stable, "n_outside_hull": self.n_outside_hull}
+        return {
+            "n_samples": self.n_samples,
+            "worst_real_part": self.worst_real_part,
+            "all_stable": self.all_stable,
+            "n_outside_hull": self.n_outside_hull,
+        }
 
 
 @dataclass(frozen=True)
@@ -428,8 +456,13 @@ class Certificate:
             "design": self.design,
             "settings": self.settings,
             "operating_points": list(self.operating_points),
-            "hull": {"lower": list(self.hull_lower), "upper": list(self.hull_upper), "method": self.hull_method,
-                     "rigorous": self.hull_rigorous, "n_evaluations": self.n_evaluations},
+            "hull": {
+                "lower": list(self.hull_lower),
+                "upper": list(self.hull_upper),
+                "method": self.hull_method,
+                "rigorous": self.hull_rigorous,
+                "n_evaluations": self.n_evaluations,
+            },
             "kharitonov": self.interval.to_dict(),
             "first_order": self.first_order.to_dict(),
             "sampling": self.sampling.to_dict(),
@@ -461,8 +494,9 @@ class _LoopFeatures:
         return np.append(characteristic_polynomial(J)[:-1], error_gain_perturbation(z, q[:3], self.gains.nominal))
 
 
-def _search_hull(features: Callable[[np.ndarray], np.ndarray], bounds: np.ndarray, grid: np.ndarray,
-                 margin: float) -> tuple[np.ndarray, np.ndarray]:
+def _search_hull(
+    features: Callable[[np.ndarray], np.ndarray], bounds: np.ndarray, grid: np.ndarray, margin: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Interval hull of features over the box `bounds` (rows lo, hi) by search, then widened.
 
     Every grid point is evaluated; then, for each feature's min and max, L-BFGS-B (bounded, on
@@ -486,8 +520,14 @@ def _search_hull(features: Callable[[np.ndarray], np.ndarray], bounds: np.ndarra
 
     for i, sign in itertools.product(range(values.shape[1]), (1.0, -1.0)):
         start = grid[np.argmin(sign * values[:, i])]
-        optimize.minimize(objective, ((start - bounds[:, 0]) / span)[free], args=(i, sign), method="L-BFGS-B",
-                          bounds=[(0.0, 1.0)] * int(free.sum()), options={"eps": 1e-7, "maxiter": 50})
+        optimize.minimize(
+            objective,
+            ((start - bounds[:, 0]) / span)[free],
+            args=(i, sign),
+            method="L-BFGS-B",
+            bounds=[(0.0, 1.0)] * int(free.sum()),
+            options={"eps": 1e-7, "maxiter": 50},
+        )
     pad = margin * (hi - lo)
     return lo - pad, hi + pad
 
@@ -511,10 +551,21 @@ def _validated_bounds(box: Mapping[str, tuple[float, float]], yr_range: tuple[fl
     return np.array(rows)
 
 
-def certify(epsilon: float, L1: float, L2: float, k_e: float, scaling: str = "paper",
-            box: Mapping[str, tuple[float, float]] = DEFAULT_BOX, yr_range: tuple[float, float] = (3.5, 4.5),
-            n_operating_points: int = 5, n_grid: int = 5, margin: float = 0.05, n_samples: int = 500,
-            seed: int = 0, rtol: float = RTOL) -> Certificate:
+def certify(
+    epsilon: float,
+    L1: float,
+    L2: float,
+    k_e: float,
+    scaling: str = "paper",
+    box: Mapping[str, tuple[float, float]] = DEFAULT_BOX,
+    yr_range: tuple[float, float] = (3.5, 4.5),
+    n_operating_points: int = 5,
+    n_grid: int = 5,
+    margin: float = 0.05,
+    n_samples: int = 500,
+    seed: int = 0,
+    rtol: float = RTOL,
+) -> Certificate:
     """Robust-stability certificate of the design (epsilon, L1, L2, k_e) over box x yr_range.
 
     The hull is searched on a grid of n_grid values per plant parameter times n_operating_points
@@ -533,8 +584,9 @@ def certify(epsilon: float, L1: float, L2: float, k_e: float, scaling: str = "pa
     lo, hi = _search_hull(features, bounds, grid, margin)
     hull_lo, hull_hi = np.append(lo[:4], 1.0), np.append(hi[:4], 1.0)  # monic quartic
     interval = kharitonov(hull_lo, hull_hi, rtol)
-    first = FirstOrderResult(float(k_e), float(lo[4]), float(hi[4]),
-                             kharitonov([k_e + lo[4], 1.0], [k_e + hi[4], 1.0], rtol))
+    first = FirstOrderResult(
+        float(k_e), float(lo[4]), float(hi[4]), kharitonov([k_e + lo[4], 1.0], [k_e + hi[4], 1.0], rtol)
+    )
 
     rng = np.random.default_rng(seed)
     corners = np.array(list(itertools.product(*bounds)))
@@ -547,19 +599,44 @@ def certify(epsilon: float, L1: float, L2: float, k_e: float, scaling: str = "pa
     mid_yr = 0.5 * (bounds[3, 0] + bounds[3, 1])
     nominal_poles = tuple(np.linalg.eigvals(features.linearize(gains.nominal + (mid_yr,))[1]))
     grid_text = "x".join(str(a.size) for a in axes[:3])
-    method = (f"grid {grid_text} (Da, b, gamma) x {axes[3].size} operating points (yr) + bounded local search "
-              f"(L-BFGS-B over Da, b, gamma, yr from the best grid point of each bound), widened by "
-              f"{100 * margin:g}% of each interval's width on each side; not a rigorous bound")
-    design = {"epsilon": float(epsilon), "L1": float(L1), "L2": float(L2), "k_e": float(k_e), "scaling": scaling,
-              "l1": gains.l1, "l2": gains.l2}
-    settings = {"box": {p: list(map(float, bounds[i])) for i, p in enumerate(PARAMETERS)},
-                "yr_range": list(map(float, bounds[3])), "n_operating_points": int(n_operating_points),
-                "n_grid": int(n_grid), "margin": float(margin), "n_samples": int(n_samples), "seed": int(seed),
-                "rtol": float(rtol), "nominal": dict(zip(PARAMETERS, gains.nominal, strict=True))}
+    method = (
+        f"grid {grid_text} (Da, b, gamma) x {axes[3].size} operating points (yr) + bounded local search "
+        f"(L-BFGS-B over Da, b, gamma, yr from the best grid point of each bound), widened by "
+        f"{100 * margin:g}% of each interval's width on each side; not a rigorous bound"
+    )
+    design = {
+        "epsilon": float(epsilon),
+        "L1": float(L1),
+        "L2": float(L2),
+        "k_e": float(k_e),
+        "scaling": scaling,
+        "l1": gains.l1,
+        "l2": gains.l2,
+    }
+    settings = {
+        "box": {p: list(map(float, bounds[i])) for i, p in enumerate(PARAMETERS)},
+        "yr_range": list(map(float, bounds[3])),
+        "n_operating_points": int(n_operating_points),
+        "n_grid": int(n_grid),
+        "margin": float(margin),
+        "n_samples": int(n_samples),
+        "seed": int(seed),
+        "rtol": float(rtol),
+        "nominal": dict(zip(PARAMETERS, gains.nominal, strict=True)),
+    }
     return Certificate(
         robust=bool(interval.robust and first.robust and outside == 0),
-        design=design, settings=settings, operating_points=tuple(map(float, axes[3])),
-        hull_lower=tuple(map(float, hull_lo)), hull_upper=tuple(map(float, hull_hi)), hull_method=method,
-        interval=interval, first_order=first, sampling=sampling, nominal_poles=nominal_poles,
-        max_equilibrium_residual=features.max_residual, n_evaluations=features.n_evaluations,
-        elapsed_s=time.perf_counter() - start)
+        design=design,
+        settings=settings,
+        operating_points=tuple(map(float, axes[3])),
+        hull_lower=tuple(map(float, hull_lo)),
+        hull_upper=tuple(map(float, hull_hi)),
+        hull_method=method,
+        interval=interval,
+        first_order=first,
+        sampling=sampling,
+        nominal_poles=nominal_poles,
+        max_equilibrium_residual=features.max_residual,
+        n_evaluations=features.n_evaluations,
+        elapsed_s=time.perf_counter() - start,
+    )

@@ -7,6 +7,7 @@ the tests all import these functions, so an equation is written exactly once.
 Dimensionless CSTR of the paper (eqs. 4-5), temperature y = x2 measured, disturbance d on the
 energy balance; high-gain observer (eqs. 29-30) and feedback-linearizing law (eqs. 26-28).
 """
+
 import functools
 import math
 
@@ -242,8 +243,10 @@ def etdrk4_observer(xh1, xh2, y, u, Da, b, gamma, l1, l2, coefficients, n):
         r = rate(c_a1, c_a2, Da, gamma)
         nc1, nc2 = r + c_1, c_2 - b * r
         m1, m2 = 2.0 * (na1 + nb1), 2.0 * (na2 + nb2)
-        xh1, xh2 = (E1 * xh1 + E2 * xh2 + a1 * nu1 + a2 * nu2 + b1 * m1 + b2 * m2 + c1 * nc1 + c2 * nc2,
-                    E3 * xh2 + a3 * nu2 + b3 * m2 + c3 * nc2)
+        xh1, xh2 = (
+            E1 * xh1 + E2 * xh2 + a1 * nu1 + a2 * nu2 + b1 * m1 + b2 * m2 + c1 * nc1 + c2 * nc2,
+            E3 * xh2 + a3 * nu2 + b3 * m2 + c3 * nc2,
+        )
     return xh1, xh2
 
 

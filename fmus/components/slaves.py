@@ -9,6 +9,7 @@ exception becomes fmi2Fatal, so nothing here raises. A bad value is logged at Er
 it is set or checked, and the next fmi2DoStep refuses with fmi2Discard and a message naming the
 component, the variable and the time; so does a step whose state turns non-finite.
 """
+
 import ctypes
 import math
 import random
@@ -30,7 +31,7 @@ class Var(NamedTuple):
 
     name: str
     causality: str
-    start: object
+    start: bool | int | float | str
     unit: str
     description: str
     fixed: bool = False  # a parameter that only takes effect at initialization
@@ -75,14 +76,27 @@ class _HostLogger:
 
     @classmethod
     def attach(cls, address, instance_name):
-        if not isinstance(address, int) or not address or sys.platform != "linux" or ctypes.sizeof(ctypes.c_void_p) != 8:
+        if (
+            not isinstance(address, int)
+            or not address
+            or sys.platform != "linux"
+            or ctypes.sizeof(ctypes.c_void_p) != 8
+        ):
             return None
         pointer = ctypes.c_void_p.from_address(address + 72)
         known = cls._copies.get(address)
         if known is None or pointer.value != ctypes.addressof(known[0]):  # a new instance (a reset keeps it)
             name = instance_name.encode()
-            text, size = ctypes.c_void_p.from_address(address + 16).value, ctypes.c_size_t.from_address(address + 24).value
-            if size != len(name) or not text or (size < 16 and text != address + 32) or ctypes.string_at(text, size) != name:
+            text, size = (
+                ctypes.c_void_p.from_address(address + 16).value,
+                ctypes.c_size_t.from_address(address + 24).value,
+            )
+            if (
+                size != len(name)
+                or not text
+                or (size < 16 and text != address + 32)
+                or ctypes.string_at(text, size) != name
+            ):
                 return None
             if not pointer.value:
                 return None
@@ -117,8 +131,11 @@ class CstrComponent(Fmi2Slave):
             setattr(self, var.name, var.start)
             fmi_type = _fmi_type(var.start)
             if var.causality == OUTPUT:
-                options = dict(causality=Fmi2Causality.output, variability=Fmi2Variability.continuous,
-                               initial=Fmi2Initial.calculated)
+                options = dict(
+                    causality=Fmi2Causality.output,
+                    variability=Fmi2Variability.continuous,
+                    initial=Fmi2Initial.calculated,
+                )
             elif var.causality == INPUT:
                 options = dict(causality=Fmi2Causality.input, variability=Fmi2Variability.continuous)
             else:
@@ -179,8 +196,13 @@ class CstrComponent(Fmi2Slave):
             return
         _, function, environment = self.host_logger
         # The host formats the message as printf does: a literal % must be doubled.
-        function(environment, self.instance_name.encode(), int(Fmi2Status.error), b"logStatusError",
-                 message.replace("%", "%%").encode())
+        function(
+            environment,
+            self.instance_name.encode(),
+            int(Fmi2Status.error),
+            b"logStatusError",
+            message.replace("%", "%%").encode(),
+        )
 
     # --- life cycle ---------------------------------------------------------------------------
 
@@ -215,7 +237,9 @@ class CstrComponent(Fmi2Slave):
                 if not math.isfinite(value):
                     self.reject(f"parameter {var.name} = {value!r} is not finite")
                 elif (var.min is not None and value < var.min) or (var.max is not None and value > var.max):
-                    self.reject(f"parameter {var.name} = {value!r} is outside its range {value_range(var.min, var.max)}")
+                    self.reject(
+                        f"parameter {var.name} = {value!r} is outside its range {value_range(var.min, var.max)}"
+                    )
             if self.problem is None:
                 message = self.validate()
                 if message:
@@ -225,8 +249,10 @@ class CstrComponent(Fmi2Slave):
         if self.params_changed:
             self.check_parameters()
         if self.problem is not None:
-            self.error(f"{type(self).__name__} '{self.instance_name}' refuses the step at "
-                       f"t = {current_time:.9g}: {self.problem}")
+            self.error(
+                f"{type(self).__name__} '{self.instance_name}' refuses the step at "
+                f"t = {current_time:.9g}: {self.problem}"
+            )
             return False
         try:
             message = self.advance(current_time, step_size)
@@ -281,8 +307,15 @@ class CSTRPlant(CstrComponent):
         Var("x1_0", PARAMETER, 0.0, "1", "initial dimensionless concentration", fixed=True, min=0.0, max=1.0),
         Var("x2_0", PARAMETER, 0.0, "1", "initial dimensionless temperature", fixed=True),
         Var("nsub", PARAMETER, 1, "", "RK4 substeps per communication step", min=1),
-        Var("noise_std", PARAMETER, 0.0, "1", "standard deviation of the sensor noise on y (0: none)", fixed=True,
-            min=0.0),
+        Var(
+            "noise_std",
+            PARAMETER,
+            0.0,
+            "1",
+            "standard deviation of the sensor noise on y (0: none)",
+            fixed=True,
+            min=0.0,
+        ),
         Var("noise_seed", PARAMETER, 0, "", "seed of the sensor noise (the same seed, the same noise)", min=0),
         Var("u", INPUT, 0.0, "1", "dimensionless heat input (control)"),
         Var("d", INPUT, 0.0, "1", "disturbance on the energy balance"),
@@ -326,9 +359,21 @@ class HighGainObserver(CstrComponent):
         Var("L2", PARAMETER, eq.TABLE2["L2"], "1", "observer gain coefficient for x2", min=0.0),
         Var("xhat1_0", PARAMETER, 0.0, "1", "initial estimate of x1", fixed=True),
         Var("xhat2_0", PARAMETER, 0.0, "1", "initial estimate of x2", fixed=True),
-        Var("nsub", PARAMETER, 0, "", "RK4 substeps per communication step; 0 = automatic (RK4, or ETDRK4 when stiff)",
-            min=0),
-        Var("scaling", PARAMETER, "paper", "", "gain scaling: paper (l_i = L_i/eps) or khalil (l1 = L1/eps^2, l2 = L2/eps)"),
+        Var(
+            "nsub",
+            PARAMETER,
+            0,
+            "",
+            "RK4 substeps per communication step; 0 = automatic (RK4, or ETDRK4 when stiff)",
+            min=0,
+        ),
+        Var(
+            "scaling",
+            PARAMETER,
+            "paper",
+            "",
+            "gain scaling: paper (l_i = L_i/eps) or khalil (l1 = L1/eps^2, l2 = L2/eps)",
+        ),
         Var("y", INPUT, 0.0, "1", "measured plant output"),
         Var("u", INPUT, 0.0, "1", "control input applied to the plant"),
         Var("xhat1", OUTPUT, 0.0, "1", "estimate of x1 (state)"),
@@ -353,8 +398,20 @@ class HighGainObserver(CstrComponent):
     def advance(self, t, h):
         if h != self.plan_step:
             self.plan_step, self.plan = h, eq.observer_plan(h, self.l1, self.l2, self.nsub)
-        xh1, xh2 = eq.advance_observer(self.xhat1, self.xhat2, self.y, self.u, self.Da, self.b, self.gamma,
-                                       self.l1, self.l2, h, self.nsub, self.plan)
+        xh1, xh2 = eq.advance_observer(
+            self.xhat1,
+            self.xhat2,
+            self.y,
+            self.u,
+            self.Da,
+            self.b,
+            self.gamma,
+            self.l1,
+            self.l2,
+            h,
+            self.nsub,
+            self.plan,
+        )
         if xh1 - xh1 != 0.0 or xh2 - xh2 != 0.0:  # NaN or infinite
             return _non_finite(xhat1=xh1, xhat2=xh2)
         self.xhat1, self.xhat2 = xh1, xh2
@@ -388,8 +445,18 @@ class FLController(CstrComponent):
     def update_outputs(self):
         if self.problem is None:
             try:
-                self.u = eq.fl_control(self.xhat1, self.xhat2, self.yr, self.dyr, self.Da, self.b, self.gamma,
-                                       self.k_e, self.u_min, self.u_max)
+                self.u = eq.fl_control(
+                    self.xhat1,
+                    self.xhat2,
+                    self.yr,
+                    self.dyr,
+                    self.Da,
+                    self.b,
+                    self.gamma,
+                    self.k_e,
+                    self.u_min,
+                    self.u_max,
+                )
             except (ArithmeticError, ValueError) as error:
                 self.reject(f"control law failed at xhat = ({self.xhat1!r}, {self.xhat2!r}): {error}")
 
@@ -429,12 +496,22 @@ class PIDController(CstrComponent):
 
     def update_outputs(self):
         if self.problem is None:
-            self.u, self.saturation = eq.pid_output(self.yr - self.y, self.integral, self.e_filtered, self.Kp,
-                                                    self.Ki, self.Kd, self.Tf, self.u_min, self.u_max)
+            self.u, self.saturation = eq.pid_output(
+                self.yr - self.y,
+                self.integral,
+                self.e_filtered,
+                self.Kp,
+                self.Ki,
+                self.Kd,
+                self.Tf,
+                self.u_min,
+                self.u_max,
+            )
 
     def advance(self, t, h):
-        self.integral, self.e_filtered = eq.pid_advance(self.yr - self.y, self.integral, self.e_filtered,
-                                                        self.saturation, self.Ki, self.Tf, h, self.anti_windup)
+        self.integral, self.e_filtered = eq.pid_advance(
+            self.yr - self.y, self.integral, self.e_filtered, self.saturation, self.Ki, self.Tf, h, self.anti_windup
+        )
         message = _non_finite(integral=self.integral)
         if message:
             return message

@@ -4,11 +4,20 @@ master that builds and steps a system, and its results.
 It imports nothing of the application above it (`orchestrator`'s CLI, tune, campaigns) nor of the
 bridges to other tools (`orchestrator.interop`); only the FMU layer (`fmus`) below it.
 """
+
 from orchestrator.cosim.errors import ConfigError
 from orchestrator.cosim.loader import load_system
 from orchestrator.cosim.master import CoSimulation, simulate
 from orchestrator.cosim.result import SimulationResult
 from orchestrator.cosim.system import Connection, Experiment, SystemDescription
 
-__all__ = ["CoSimulation", "ConfigError", "Connection", "Experiment", "SimulationResult", "SystemDescription",
-           "load_system", "simulate"]
+__all__ = [
+    "CoSimulation",
+    "ConfigError",
+    "Connection",
+    "Experiment",
+    "SimulationResult",
+    "SystemDescription",
+    "load_system",
+    "simulate",
+]

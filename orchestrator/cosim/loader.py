@@ -1,4 +1,5 @@
 """Reading a system from a file: TOML system descriptions and SSP archives alike."""
+
 from __future__ import annotations
 
 from pathlib import Path

@@ -16,6 +16,7 @@ without the GIL) and the Python loop it replaces. The default is the compiled on
 built, else the Python loop (said once); `CoSimulation(stepper=...)` or the environment variable
 CSTR_COSIM_STEPPER ("compiled" or "python", inherited by worker processes) choose.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -74,15 +75,21 @@ def resolve_stepper(stepper: str | None = None) -> str:
         where = "stepper" if stepper else f"${STEPPER_VARIABLE}"
         raise ConfigError(f"{where} = {asked!r} must be one of {', '.join(STEPPERS)}")
     if asked == "compiled" and _stepper is None:
-        raise ConfigError(f"the compiled stepping core is not built ({_STEPPER_MISSING}); reinstall with a C "
-                          f"compiler (pip install -e .) or use the Python loop (--stepper python)")
+        raise ConfigError(
+            f"the compiled stepping core is not built ({_STEPPER_MISSING}); reinstall with a C "
+            f"compiler (pip install -e .) or use the Python loop (--stepper python)"
+        )
     if asked is None and _stepper is None:
         if not _said_python_loop:
-            print(f"note: the compiled stepping core is not built ({_STEPPER_MISSING}); stepping with the Python "
-                  f"loop", file=sys.stderr)
+            print(
+                f"note: the compiled stepping core is not built ({_STEPPER_MISSING}); stepping with the Python loop",
+                file=sys.stderr,
+            )
             _said_python_loop = True
         return "python"
     return asked or "compiled"
+
+
 _SETTERS = {"Real": "setReal", "Integer": "setInteger", "Boolean": "setBoolean", "String": "setString"}
 
 
@@ -98,8 +105,10 @@ class Component:
         except Exception as error:  # fmpy raises several kinds for a broken archive
             raise ConfigError(f"component {name}: cannot read {path}: {type(error).__name__}: {error}") from None
         if self.md.coSimulation is None:
-            raise ConfigError(f"component {name}: {path} has no co-simulation interface; only FMI 2.0 "
-                              f"co-simulation FMUs are supported")
+            raise ConfigError(
+                f"component {name}: {path} has no co-simulation interface; only FMI 2.0 "
+                f"co-simulation FMUs are supported"
+            )
         from fmpy import platform, sharedLibraryExtension
 
         binary = f"binaries/{platform}/{self.md.coSimulation.modelIdentifier}{sharedLibraryExtension}"
@@ -112,8 +121,12 @@ class Component:
             self.unzip_dir = extract(path, unzip_root / name)
         except ArchiveError as error:
             raise ConfigError(f"component {name}: {error}") from None
-        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip_dir,
-                             modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=name)
+        self.fmu = FMU2Slave(
+            guid=self.md.guid,
+            unzipDirectory=self.unzip_dir,
+            modelIdentifier=self.md.coSimulation.modelIdentifier,
+            instanceName=name,
+        )
         self.callbacks = _callbacks(self.messages)
         self.fmu.instantiate(callbacks=self.callbacks, loggingOn=True)
         functions = self.fmu._functions  # fmpy's ctypes functions, without its Python wrappers
@@ -180,8 +193,7 @@ def _check_archive(name: str, path: Path) -> list[str]:
     except ElementTree.ParseError as error:
         raise ConfigError(f"component {name}: cannot read {path}: malformed modelDescription.xml: {error}") from None
     if version != "2.0":
-        raise ConfigError(f"component {name}: {path} is FMI {version}; only FMI 2.0 co-simulation FMUs are "
-                          f"supported")
+        raise ConfigError(f"component {name}: {path} is FMI {version}; only FMI 2.0 co-simulation FMUs are supported")
     return entries
 
 
@@ -191,8 +203,9 @@ class _LoggerTarget(ctypes.Structure):
     _fields_ = [("target", ctypes.c_void_p), ("environment", ctypes.c_void_p)]
 
 
-_FormattedLogger = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p,
-                                    ctypes.c_char_p)
+_FormattedLogger = ctypes.CFUNCTYPE(
+    None, ctypes.c_void_p, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_char_p
+)
 
 # One logger for the process, never freed, and a key per instance (its componentEnvironment) that
 # routes the instance's messages to its own list. Not fmpy's addLoggerProxy: that proxy keeps one
@@ -233,7 +246,7 @@ def _callbacks(messages: list) -> fmi2CallbackFunctions:
         _TARGETS[key] = target = _LoggerTarget(ctypes.cast(_FORMATTED, ctypes.c_void_p), key)
         callbacks.logger = ctypes.cast(ctypes.c_void_p(_stepper.logger_proxy_address()), fmi2CallbackLoggerTYPE)
         callbacks.componentEnvironment = ctypes.addressof(target)
-    callbacks.key = key  # type: ignore[attr-defined]  # which list Component.free unregisters
+    callbacks.key = key  # which list Component.free unregisters
     return callbacks
 
 
@@ -290,16 +303,21 @@ class CoSimulation:
         for connection in self.system.connections:
             for who in (connection.src, connection.dst):
                 if who not in self.components:
-                    raise ConfigError(f"connection {connection}: no component named {who!r} "
-                                      f"(components: {', '.join(self.components)})")
+                    raise ConfigError(
+                        f"connection {connection}: no component named {who!r} "
+                        f"(components: {', '.join(self.components)})"
+                    )
             out = self.components[connection.src].variable(connection.output, f"source of {connection}")
             inp = self.components[connection.dst].variable(connection.input, f"target of {connection}")
             if out.causality != "output":
-                raise ConfigError(f"connection {connection}: {connection.src}.{connection.output} is a "
-                                  f"{out.causality}, not an output")
+                raise ConfigError(
+                    f"connection {connection}: {connection.src}.{connection.output} is a {out.causality}, not an output"
+                )
             if inp.causality != "input":
-                raise ConfigError(f"connection {connection}: {connection.dst}.{connection.input} is "
-                                  f"{'an' if inp.causality == 'output' else 'a'} {inp.causality}, not an input")
+                raise ConfigError(
+                    f"connection {connection}: {connection.dst}.{connection.input} is "
+                    f"{'an' if inp.causality == 'output' else 'a'} {inp.causality}, not an input"
+                )
             if out.type != "Real" or inp.type != "Real":
                 raise ConfigError(f"connection {connection}: only Real connections are supported")
             key = (connection.dst, connection.input)
@@ -342,8 +360,9 @@ class CoSimulation:
                     stack.extend(successors[n])
             return False
 
-        feedthrough = [c for c in self.system.connections
-                       if self.components[c.src].feedthrough.get(c.output) and c.src != c.dst]
+        feedthrough = [
+            c for c in self.system.connections if self.components[c.src].feedthrough.get(c.output) and c.src != c.dst
+        ]
         delayed = [c for c in self.system.connections if c not in feedthrough and c.src != c.dst]
         for c in feedthrough:
             successors[c.src].add(c.dst)
@@ -362,25 +381,35 @@ class CoSimulation:
     def _build_plans(self) -> None:
         outputs = {}
         self.plans: list[_Plan] = []
-        real_outputs = {name: [v for v in self.components[name].md.modelVariables
-                               if v.causality == "output" and v.type == "Real"] for name in self.order}
+        real_outputs = {
+            name: [v for v in self.components[name].md.modelVariables if v.causality == "output" and v.type == "Real"]
+            for name in self.order
+        }
         # Every component's output buffer is a ctypes view into one numpy array, so that a
         # recorded row is a single numpy take, not a Python loop.
-        real_inputs = {name: [v for v in self.components[name].md.modelVariables
-                              if v.causality == "input" and v.type == "Real" and (name, v.name) in self.fed]
-                       for name in self.order}
+        real_inputs = {
+            name: [
+                v
+                for v in self.components[name].md.modelVariables
+                if v.causality == "input" and v.type == "Real" and (name, v.name) in self.fed
+            ]
+            for name in self.order
+        }
         self.values = np.zeros(sum(len(outs) for outs in real_outputs.values()))
         self.input_values = np.zeros(sum(len(ins) for ins in real_inputs.values()))
         offset, in_offset = 0, 0
         for name in self.order:
             component = self.components[name]
             outs, ins = real_outputs[name], real_inputs[name]
-            plan = _Plan(component,
-                         (ctypes.c_uint * len(ins))(*[v.valueReference for v in ins]),
-                         (ctypes.c_double * len(ins)).from_buffer(self.input_values, in_offset * 8),  # type: ignore[arg-type]  # numpy arrays are buffers
-                         (ctypes.c_uint * len(outs))(*[v.valueReference for v in outs]),
-                         (ctypes.c_double * len(outs)).from_buffer(self.values, offset * 8),  # type: ignore[arg-type]
-                         inputs=[v.name for v in ins], outputs=[v.name for v in outs])
+            plan = _Plan(
+                component,
+                (ctypes.c_uint * len(ins))(*[v.valueReference for v in ins]),
+                (ctypes.c_double * len(ins)).from_buffer(self.input_values, in_offset * 8),  # type: ignore[arg-type]  # numpy arrays are buffers
+                (ctypes.c_uint * len(outs))(*[v.valueReference for v in outs]),
+                (ctypes.c_double * len(outs)).from_buffer(self.values, offset * 8),  # type: ignore[arg-type]
+                inputs=[v.name for v in ins],
+                outputs=[v.name for v in outs],
+            )
             for position, v in enumerate(outs):
                 outputs[(name, v.name)] = (plan, position, offset + position)
             offset += len(outs)
@@ -395,14 +424,23 @@ class CoSimulation:
             plan.transfers.append((plan.inputs.index(c.input), source.out_val, position))
             in_source[in_start[self.plans.index(plan)] + plan.inputs.index(c.input)] = index
         self._packed = _Packed(
-            functions=np.array([[ctypes.cast(f, ctypes.c_void_p).value for f in
-                                 (p.component.c_set_real, p.component.c_get_real, p.component.c_do_step)]
-                                for p in self.plans], dtype=np.uint64).reshape(len(self.plans), 3),
-            in_start=in_start.astype(np.int64), in_vr=np.array([vr for p in self.plans for vr in p.in_vr],
-                                                               dtype=np.uint32),
-            in_source=in_source, out_start=np.cumsum([0] + [len(p.outputs) for p in self.plans]).astype(np.int64),
+            functions=np.array(
+                [
+                    [
+                        ctypes.cast(f, ctypes.c_void_p).value
+                        for f in (p.component.c_set_real, p.component.c_get_real, p.component.c_do_step)
+                    ]
+                    for p in self.plans
+                ],
+                dtype=np.uint64,
+            ).reshape(len(self.plans), 3),
+            in_start=in_start.astype(np.int64),
+            in_vr=np.array([vr for p in self.plans for vr in p.in_vr], dtype=np.uint32),
+            in_source=in_source,
+            out_start=np.cumsum([0] + [len(p.outputs) for p in self.plans]).astype(np.int64),
             out_vr=np.array([vr for p in self.plans for vr in p.out_vr], dtype=np.uint32),
-            snapshot=np.zeros_like(self.values))
+            snapshot=np.zeros_like(self.values),
+        )
         record = self.system.record or [f"{p.component.name}.{o}" for p in self.plans for o in p.outputs]
         self.recorded = []
         for text in record:
@@ -425,16 +463,19 @@ class CoSimulation:
         resolved = []
         for component_name, values in parameters.items():
             if component_name not in self.components:
-                raise ConfigError(f"parameters for {component_name!r}: no such component "
-                                  f"(components: {', '.join(self.components)})")
+                raise ConfigError(
+                    f"parameters for {component_name!r}: no such component (components: {', '.join(self.components)})"
+                )
             component = self.components[component_name]
             for name, value in values.items():
                 v = component.variable(name, "parameter")
                 if v.causality == "input" and (component_name, name) in self.fed:
                     raise ConfigError(f"{component_name}.{name} is a connected input; it cannot be set")
                 if v.causality not in ("parameter", "input"):
-                    raise ConfigError(f"{component_name}.{name} is {'an' if v.causality == 'output' else 'a'} "
-                                      f"{v.causality}, not a parameter")
+                    raise ConfigError(
+                        f"{component_name}.{name} is {'an' if v.causality == 'output' else 'a'} "
+                        f"{v.causality}, not a parameter"
+                    )
                 value = _coerce(component_name, v, value)
                 if ranges:
                     _check_range(component, v, value)
@@ -450,22 +491,29 @@ class CoSimulation:
         except ConfigError as error:
             raise ConfigError(f"{where} = [{low:g}, {high:g}]: {error}") from None
 
-    def check_initialization(self, parameters: dict[str, object] | None = None,
-                             experiment: Experiment | None = None) -> None:
+    def check_initialization(
+        self, parameters: dict[str, object] | None = None, experiment: Experiment | None = None
+    ) -> None:
         """Run the FMUs' initialization with the system's and these "component.parameter"
         values, and raise ConfigError with the reason when one refuses it: the checks an FMU
         makes that FMI's min/max cannot state (epsilon > 0, u_min <= u_max, a step schedule's
         syntax), before any step and before anything is written."""
         experiment = experiment or self.system.experiment
-        failure = self._initialize(self.check_parameters(self.system.with_parameters(parameters or {}).parameters),
-                                   experiment)
+        failure = self._initialize(
+            self.check_parameters(self.system.with_parameters(parameters or {}).parameters), experiment
+        )
         if failure is not None:
             raise ConfigError(f"{failure['component']}: {failure['message']}")
 
     # --- running ---------------------------------------------------------------------------
 
-    def run(self, parameters: dict[str, object] | None = None, experiment: Experiment | None = None,
-            monitor: Callable[[np.ndarray], str | None] | None = None, monitor_every: int = 100) -> SimulationResult:
+    def run(
+        self,
+        parameters: dict[str, object] | None = None,
+        experiment: Experiment | None = None,
+        monitor: Callable[[np.ndarray], str | None] | None = None,
+        monitor_every: int = 100,
+    ) -> SimulationResult:
         """Reset, apply the system's and these "component.parameter" values, and simulate.
 
         Bad parameter names or types raise ConfigError before anything runs; a failure of an
@@ -488,14 +536,18 @@ class CoSimulation:
             failure = self._step_loop(rows, table, experiment, monitor, monitor_every)
             n = self._fill(table, rows, 0)
         return SimulationResult.from_array(
-            table[:n], self.columns,
-            failure=failure, wall_time_s=time.perf_counter() - started,
-            experiment=experiment, guids={n: c.md.guid for n, c in self.components.items()})
+            table[:n],
+            self.columns,
+            failure=failure,
+            wall_time_s=time.perf_counter() - started,
+            experiment=experiment,
+            guids={n: c.md.guid for n, c in self.components.items()},
+        )
 
     def _fill(self, table: np.ndarray, rows: list, start: int) -> int:
         """Copy the recorded columns of rows[start:] into the table; return the rows filled."""
         if len(rows) > start:
-            table[start:len(rows)] = np.array(rows[start:])[:, self.column_index]
+            table[start : len(rows)] = np.array(rows[start:])[:, self.column_index]
         return len(rows)
 
     def _initialize(self, settings: list, experiment: Experiment):
@@ -553,8 +605,7 @@ class CoSimulation:
             status = c.c_set_real(c.handle, plan.in_vr, len(plan.in_val), plan.in_val)
         return max(status, c.c_get_real(c.handle, plan.out_vr, len(plan.out_val), plan.out_val))
 
-    def _step_loop(self, rows: list, table: np.ndarray, experiment: Experiment, monitor=None,
-                   monitor_every: int = 100):
+    def _step_loop(self, rows: list, table: np.ndarray, experiment: Experiment, monitor=None, monitor_every: int = 100):
         """The hot loop. Gauss-Seidel: each component takes the newest values; Jacobi: all
         take the values of the previous communication point. Returns a failure or None."""
         h, t0, every = experiment.step, experiment.start, experiment.record_every
@@ -562,17 +613,43 @@ class CoSimulation:
         # Jacobi reads every input from a copy of the outputs taken at the communication point.
         snapshot = [(p.out_val, (ctypes.c_double * len(p.out_val))()) for p in self.plans] if jacobi else []
         source_of = {id(live): copy for live, copy in snapshot}
-        steps = [(p.component.c_set_real, p.component.c_get_real, p.component.c_do_step, p.component.handle,
-                  p.in_vr, p.in_val, len(p.in_val), p.out_vr, p.out_val, len(p.out_val),
-                  tuple((i, source_of.get(id(src), src), j) for i, src, j in p.transfers), p)
-                 for p in self.plans]
+        steps = [
+            (
+                p.component.c_set_real,
+                p.component.c_get_real,
+                p.component.c_do_step,
+                p.component.handle,
+                p.in_vr,
+                p.in_val,
+                len(p.in_val),
+                p.out_vr,
+                p.out_val,
+                len(p.out_val),
+                tuple((i, source_of.get(id(src), src), j) for i, src, j in p.transfers),
+                p,
+            )
+            for p in self.plans
+        ]
         snapshot_of_values, append, filled = self.values.tolist, rows.append, 0
         for k in range(experiment.n_steps):
             t = t0 + k * h
             if jacobi:
                 for live, copy in snapshot:
                     ctypes.memmove(copy, live, ctypes.sizeof(live))
-            for set_real, get_real, do_step, handle, in_vr, in_val, n_in, out_vr, out_val, n_out, transfers, plan in steps:
+            for (
+                set_real,
+                get_real,
+                do_step,
+                handle,
+                in_vr,
+                in_val,
+                n_in,
+                out_vr,
+                out_val,
+                n_out,
+                transfers,
+                plan,
+            ) in steps:
                 for position, source, source_position in transfers:
                     in_val[position] = source[source_position]
                 if n_in and set_real(handle, in_vr, n_in, in_val) > 1:
@@ -598,8 +675,9 @@ class CoSimulation:
                         return {"status": "stopped", "time": rows[-1][0], "component": None, "message": reason}
         return None
 
-    def _step_compiled(self, table: np.ndarray, experiment: Experiment, monitor=None,
-                       monitor_every: int = 100) -> tuple[int, dict | None]:
+    def _step_compiled(
+        self, table: np.ndarray, experiment: Experiment, monitor=None, monitor_every: int = 100
+    ) -> tuple[int, dict | None]:
         """The hot loop in C (_stepper.c): the same steps, rows and failures as _step_loop.
         With a monitor it runs in chunks of monitor_every rows and calls the monitor between
         them, where the Python loop calls it. Returns the rows filled and a failure or None."""
@@ -612,9 +690,26 @@ class CoSimulation:
         while True:
             stop = len(rows) if monitor is None else min(len(rows), (row // monitor_every + 1) * monitor_every)
             k, row, code, failed, index = _stepper.run(
-                p.functions, handles, p.in_start, p.in_vr, p.in_source, self.input_values, p.out_start, p.out_vr,
-                self.values, p.snapshot, rows, t0, h, k, n_steps, experiment.record_every,
-                experiment.algorithm == "jacobi", row, stop)
+                p.functions,
+                handles,
+                p.in_start,
+                p.in_vr,
+                p.in_source,
+                self.input_values,
+                p.out_start,
+                p.out_vr,
+                self.values,
+                p.snapshot,
+                rows,
+                t0,
+                h,
+                k,
+                n_steps,
+                experiment.record_every,
+                experiment.algorithm == "jacobi",
+                row,
+                stop,
+            )
             table[filled:row] = rows[filled:row][:, self.column_index]
             filled = row
             if code:
@@ -631,15 +726,18 @@ class CoSimulation:
             if monitor is not None and row == stop and row % monitor_every == 0:
                 reason = monitor(table[:row].view(self.dtype).reshape(row))
                 if reason:
-                    return row, {"status": "stopped", "time": float(rows[row - 1, 0]), "component": None,
-                                 "message": reason}
+                    return row, {
+                        "status": "stopped",
+                        "time": float(rows[row - 1, 0]),
+                        "component": None,
+                        "message": reason,
+                    }
             if k >= n_steps:
                 return row, None
 
     def _failure(self, component: Component, t: float, what: str) -> dict:
         message = component.last_message()
-        return {"time": float(t), "component": component.name,
-                "message": f"{what}: {message}" if message else what}
+        return {"time": float(t), "component": component.name, "message": f"{what}: {message}" if message else what}
 
     # --- life cycle ----------------------------------------------------------------------
 
@@ -704,4 +802,3 @@ def simulate(system: SystemDescription, parameters: dict[str, object] | None = N
     """Load, run once and close: the convenience path for a single run."""
     with CoSimulation(system) as cosim:
         return cosim.run(parameters)
-

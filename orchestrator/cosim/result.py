@@ -1,4 +1,5 @@
 """The record of one co-simulation run: samples, status, and where and why it failed."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -30,8 +31,14 @@ class SimulationResult:
         samples = np.ascontiguousarray(data).view(dtype).reshape(len(data))
         if failure is None:
             return cls(samples=samples, **kwargs)
-        return cls(samples=samples, status=failure.get("status", "failed"), failure_time=failure["time"],
-                   failure_component=failure["component"], message=failure["message"], **kwargs)
+        return cls(
+            samples=samples,
+            status=failure.get("status", "failed"),
+            failure_time=failure["time"],
+            failure_component=failure["component"],
+            message=failure["message"],
+            **kwargs,
+        )
 
     @property
     def ok(self) -> bool:

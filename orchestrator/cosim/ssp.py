@@ -8,6 +8,7 @@ files are checked against the SSP 1.0 schemas that fmpy ships. An archive and th
 are checked against the archive limits of fmus.archive before anything is unpacked; its FMUs are
 written once into a folder named after the archive's content hash under the temporary directory.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -88,8 +89,9 @@ def _load(path: Path) -> SystemDescription:
     for unsupported in ("System", "SignalDictionaryReference"):
         found = system.find(f"{tag(SSD, 'Elements')}/{tag(SSD, unsupported)}")
         if found is not None:
-            raise ConfigError(f"element {found.get('name')!r} is a {unsupported}; only a flat system of FMU "
-                              f"components is supported")
+            raise ConfigError(
+                f"element {found.get('name')!r} is a {unsupported}; only a flat system of FMU components is supported"
+            )
     if system.find(tag(SSD, "SignalDictionaries")) is not None:
         raise ConfigError("signal dictionaries are not supported")
     folder = _extraction_folder(path)
@@ -99,20 +101,25 @@ def _load(path: Path) -> SystemDescription:
         instance = _required(element, "name", "a component")
         if element.get("type", FMU_TYPE) != FMU_TYPE:
             raise ConfigError(f"component {instance}: type {element.get('type')!r} is not an FMU")
-        components[instance] = _extract(files, _required(element, "source", f"component {instance}"), instance,
-                                        folder)
+        components[instance] = _extract(files, _required(element, "source", f"component {instance}"), instance, folder)
         for name, value in _bindings(element, files, f"component {instance}"):
             parameters.setdefault(instance, {})[name] = value
     for name, value in _bindings(system, files, "the system"):
         instance, dot, variable = name.partition(".")
         if not dot or instance not in components:
-            raise ConfigError(f"the system's parameter {name!r} names no component (components: "
-                              f"{', '.join(components)})")
+            raise ConfigError(
+                f"the system's parameter {name!r} names no component (components: {', '.join(components)})"
+            )
         parameters.setdefault(instance, {})[variable] = value
     if not components:
         raise ConfigError("the system has no components")
-    return SystemDescription(components=components, connections=_connections(system), parameters=parameters,
-                             experiment=_experiment(root), source=str(path))
+    return SystemDescription(
+        components=components,
+        connections=_connections(system),
+        parameters=parameters,
+        experiment=_experiment(root),
+        source=str(path),
+    )
 
 
 def _required(element: ElementTree.Element, attribute: str, where: str) -> str:
@@ -169,7 +176,7 @@ def _bindings(element: ElementTree.Element, files: dict[str, bytes], where: str)
                 name = _required(parameter, "name", where)
                 if not name.startswith(prefix):
                     raise ConfigError(f"{where}: parameter {name!r} lacks its binding's prefix {prefix!r}")
-                yield name[len(prefix):], _value(parameter, f"{where}: parameter {name!r}")
+                yield name[len(prefix) :], _value(parameter, f"{where}: parameter {name!r}")
 
 
 def _value(parameter: ElementTree.Element, where: str) -> object:
@@ -198,14 +205,22 @@ def _value(parameter: ElementTree.Element, where: str) -> object:
 def _connections(system: ElementTree.Element) -> list[Connection]:
     connections = []
     for element in system.iterfind(f"{tag(SSD, 'Connections')}/{tag(SSD, 'Connection')}"):
-        text = (f"{element.get('startElement')}.{element.get('startConnector')} -> "
-                f"{element.get('endElement')}.{element.get('endConnector')}")
+        text = (
+            f"{element.get('startElement')}.{element.get('startConnector')} -> "
+            f"{element.get('endElement')}.{element.get('endConnector')}"
+        )
         if element.get("startElement") is None or element.get("endElement") is None:
             raise ConfigError(f"connection {text}: connections to the system's own connectors are not supported")
         if len(element):
             raise ConfigError(f"connection {text}: transformations on connections are not supported")
-        connections.append(Connection(*(_required(element, key, f"connection {text}") for key in
-                                        ("startElement", "startConnector", "endElement", "endConnector"))))
+        connections.append(
+            Connection(
+                *(
+                    _required(element, key, f"connection {text}")
+                    for key in ("startElement", "startConnector", "endElement", "endConnector")
+                )
+            )
+        )
     return connections
 
 
@@ -226,5 +241,6 @@ def _experiment(root: ElementTree.Element) -> Experiment:
     algorithm = ours.get("algorithm")
     if algorithm not in ALGORITHMS:
         raise ConfigError(f"experiment annotation: algorithm {algorithm!r} must be one of {', '.join(ALGORITHMS)}")
-    return Experiment(start=start, stop=stop, step=step, output_interval=float(ours.get("outputInterval", step)),
-                      algorithm=algorithm)
+    return Experiment(
+        start=start, stop=stop, step=step, output_interval=float(ours.get("outputInterval", step)), algorithm=algorithm
+    )

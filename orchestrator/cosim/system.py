@@ -11,6 +11,7 @@ the master checks names, causalities and algebraic loops against the FMUs when i
     [experiment]                 # start, stop, step, output_interval, algorithm
     step = 0.001
 """
+
 from __future__ import annotations
 
 import math
@@ -61,12 +62,15 @@ class Experiment:
             raise ConfigError(f"experiment.algorithm = {self.algorithm!r} must be one of {', '.join(ALGORITHMS)}")
         steps = (self.stop - self.start) / self.step
         if abs(steps - round(steps)) > 1e-6 * max(1.0, steps):
-            raise ConfigError(f"experiment: the horizon {self.stop - self.start!r} is not a whole number of steps "
-                              f"of {self.step!r}")
+            raise ConfigError(
+                f"experiment: the horizon {self.stop - self.start!r} is not a whole number of steps of {self.step!r}"
+            )
         every = self.output_interval / self.step
         if self.output_interval < self.step or abs(every - round(every)) > 1e-6 * every:
-            raise ConfigError(f"experiment.output_interval = {self.output_interval!r} must be a whole multiple "
-                              f"of step = {self.step!r}")
+            raise ConfigError(
+                f"experiment.output_interval = {self.output_interval!r} must be a whole multiple "
+                f"of step = {self.step!r}"
+            )
 
     @property
     def n_steps(self) -> int:
@@ -129,17 +133,20 @@ def read_settings_table(path: Path | str, name: str, keys: set[str]) -> dict:
     """The [name] table of a settings file that holds only that table, its keys checked."""
     data = read_toml(path)
     if set(data) - {name}:
-        raise ConfigError(f"{path}: unknown table or key {sorted(set(data) - {name})[0]!r} "
-                          f"(this file holds one [{name}] table)")
+        raise ConfigError(
+            f"{path}: unknown table or key {sorted(set(data) - {name})[0]!r} (this file holds one [{name}] table)"
+        )
     table = dict(data.get(name, {}))
     if set(table) - keys:
-        raise ConfigError(f"{path}: unknown key {name}.{sorted(set(table) - keys)[0]} "
-                          f"(known: {', '.join(sorted(keys))})")
+        raise ConfigError(
+            f"{path}: unknown key {name}.{sorted(set(table) - keys)[0]} (known: {', '.join(sorted(keys))})"
+        )
     return table
 
 
-def system_from_dict(data: dict, base: Path, fmu_dir: Path | str | None = None,
-                     source: str = "<dict>") -> SystemDescription:
+def system_from_dict(
+    data: dict, base: Path, fmu_dir: Path | str | None = None, source: str = "<dict>"
+) -> SystemDescription:
     """Build a SystemDescription from parsed TOML, checking keys and shapes."""
     unknown = set(data) - _TOP_KEYS
     if unknown:
@@ -164,8 +171,7 @@ def system_from_dict(data: dict, base: Path, fmu_dir: Path | str | None = None,
     experiment = data.get("experiment", {})
     unknown = set(experiment) - _EXPERIMENT_KEYS
     if unknown:
-        raise ConfigError(f"unknown key experiment.{sorted(unknown)[0]} "
-                          f"(known: {', '.join(sorted(_EXPERIMENT_KEYS))})")
+        raise ConfigError(f"unknown key experiment.{sorted(unknown)[0]} (known: {', '.join(sorted(_EXPERIMENT_KEYS))})")
     record = data.get("record")
     if record is not None and not (isinstance(record, list) and all(isinstance(r, str) for r in record)):
         raise ConfigError("record must be a list of 'component.variable' strings")

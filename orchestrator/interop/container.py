@@ -36,6 +36,7 @@ model); a bare `Da` would hide which one a value changes. The names are also the
 parameter keys (`--set observer.epsilon=0.3`, tune.json gains), so a tuned design carries over
 unchanged. The start values are the system's values merged with `parameters`.
 """
+
 from __future__ import annotations
 
 import graphlib
@@ -75,14 +76,21 @@ _OUTPUT_DESCRIPTIONS = {
 # FMI 2 type of a variable -> the container's type name (container.json uses FMI 3's names).
 _CONTAINER_TYPES = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean", "String": "String"}
 # fmpy's container binaries: fmpy folder -> FMI 2 platform folder, file.
-_BINARIES = {"x86_64-linux": ("linux64", "container_fmu.so"),
-             "x86_64-windows": ("win64", "container_fmu.dll"),
-             "x86_64-darwin": ("darwin64", "container_fmu.dylib")}
+_BINARIES = {
+    "x86_64-linux": ("linux64", "container_fmu.so"),
+    "x86_64-windows": ("win64", "container_fmu.dll"),
+    "x86_64-darwin": ("darwin64", "container_fmu.dylib"),
+}
 MODEL_IDENTIFIER = "container_fmu"
 
 
-def export_closed_loop_fmu(system: SystemDescription, out: Path | str, parameters: dict[str, object] | None = None,
-                           outputs: dict[str, str] | None = None, model_name: str = "ClosedLoop") -> Path:
+def export_closed_loop_fmu(
+    system: SystemDescription,
+    out: Path | str,
+    parameters: dict[str, object] | None = None,
+    outputs: dict[str, str] | None = None,
+    model_name: str = "ClosedLoop",
+) -> Path:
     """Write the system (default: the whole FL or PID loop) as one co-simulation FMU at `out`.
 
     `parameters` ("component.parameter" -> value, e.g. a tuned {"observer.epsilon": 0.3}) are
@@ -118,13 +126,17 @@ def export_closed_loop_fmu(system: SystemDescription, out: Path | str, parameter
     if outputs is None:  # the loop's signals this system has
         outputs = {name: source for name, source in OUTPUTS.items() if _real_output(descriptions, source)}
         if not outputs:
-            raise ConfigError(f"the system has none of the loop's outputs ({', '.join(OUTPUTS.values())}); "
-                              f"name the container's outputs")
+            raise ConfigError(
+                f"the system has none of the loop's outputs ({', '.join(OUTPUTS.values())}); "
+                f"name the container's outputs"
+            )
     for name, source in outputs.items():
         component, variable = split_name(source, f"container output {name}")
         if component not in descriptions:
-            raise ConfigError(f"container output {name} = {source}: no component named {component!r} "
-                              f"(components: {', '.join(descriptions)})")
+            raise ConfigError(
+                f"container output {name} = {source}: no component named {component!r} "
+                f"(components: {', '.join(descriptions)})"
+            )
         if not _real_output(descriptions, source):
             raise ConfigError(f"container output {name} = {source}: {component} has no Real output {variable!r}")
 
@@ -165,16 +177,25 @@ def order_connections(connections: list[Connection], feedthrough: dict[str, dict
 
 # --- writing -------------------------------------------------------------------------------
 
+
 def _real_output(descriptions: dict, source: str) -> bool:
     component, _, variable = source.partition(".")
     md = descriptions.get(component)
-    return md is not None and any(v.name == variable and v.causality == "output" and v.type == "Real"
-                                  for v in md.modelVariables)
+    return md is not None and any(
+        v.name == variable and v.causality == "output" and v.type == "Real" for v in md.modelVariables
+    )
 
 
-def _container_entries(system: SystemDescription, descriptions: dict, values: dict, fed: set,
-                       outputs: dict[str, str], connections: list[Connection], model_name: str,
-                       tmp: Path) -> dict[str, bytes]:
+def _container_entries(
+    system: SystemDescription,
+    descriptions: dict,
+    values: dict,
+    fed: set,
+    outputs: dict[str, str],
+    connections: list[Connection],
+    model_name: str,
+    tmp: Path,
+) -> dict[str, bytes]:
     """The files of the container FMU: modelDescription.xml, resources/container.json, the
     nested FMUs extracted under resources/<instance>/, the container binaries."""
     from fmpy import container_fmu
@@ -206,9 +227,16 @@ def _container_entries(system: SystemDescription, descriptions: dict, values: di
     for name, source in outputs.items():
         component, variable = split_name(source, "output")
         v = inner[component][variable]
-        container_variable = ModelVariable(name=name, type="Real", causality="output", variability="continuous",
-                                           initial="calculated", unit=v.unit, canHandleMultipleSetPerTimeInstant=False,
-                                           description=_OUTPUT_DESCRIPTIONS.get(name, source))
+        container_variable = ModelVariable(
+            name=name,
+            type="Real",
+            causality="output",
+            variability="continuous",
+            initial="calculated",
+            unit=v.unit,
+            canHandleMultipleSetPerTimeInstant=False,
+            description=_OUTPUT_DESCRIPTIONS.get(name, source),
+        )
         variables.append(container_variable)
         mappings[container_variable] = [(components[component], v)]
     inputs = []
@@ -218,11 +246,17 @@ def _container_entries(system: SystemDescription, descriptions: dict, values: di
             if v.causality != "parameter" and not (v.causality == "input" and (component, v.name) not in fed):
                 continue
             value = values.get((component, v.name), _start(v))
-            container_variable = ModelVariable(name=f"{component}.{v.name}", type=v.type, causality=v.causality,
-                                               variability=v.variability, unit=v.unit,
-                                               initial="exact" if v.causality == "parameter" else None,
-                                               start=_literal(value), description=v.description,
-                                               canHandleMultipleSetPerTimeInstant=False)
+            container_variable = ModelVariable(
+                name=f"{component}.{v.name}",
+                type=v.type,
+                causality=v.causality,
+                variability=v.variability,
+                unit=v.unit,
+                initial="exact" if v.causality == "parameter" else None,
+                start=_literal(value),
+                description=v.description,
+                canHandleMultipleSetPerTimeInstant=False,
+            )
             variables.append(container_variable)
             mappings[container_variable] = [(components[component], v)]
             if v.causality == "input":
@@ -236,35 +270,50 @@ def _container_entries(system: SystemDescription, descriptions: dict, values: di
         variable.valueReference = index
 
     units = distinct_units(descriptions.values())
-    output_variables = variables[:len(outputs)]
+    output_variables = variables[: len(outputs)]
     description = ModelDescription(
-        fmiVersion="2.0", modelName=model_name,
+        fmiVersion="2.0",
+        modelName=model_name,
         description=f"Closed loop {', '.join(system.components)} as one FMU (fmpy container FMU); "
-                    f"connections: {'; '.join(str(c) for c in connections)}",
+        f"connections: {'; '.join(str(c) for c in connections)}",
         generationTool="cstr-cosim orchestrator.container (fmpy container FMU)",
         variableNamingConvention="structured",
-        defaultExperiment=DefaultExperiment(startTime=repr(float(experiment.start)),
-                                            stopTime=repr(float(experiment.stop)),
-                                            stepSize=repr(float(experiment.step))),
+        defaultExperiment=DefaultExperiment(
+            startTime=repr(float(experiment.start)),
+            stopTime=repr(float(experiment.stop)),
+            stepSize=repr(float(experiment.step)),
+        ),
         coSimulation=CoSimulation(modelIdentifier=MODEL_IDENTIFIER, fixedInternalStepSize=float(experiment.step)),
-        unitDefinitions=units, modelVariables=variables,
+        unitDefinitions=units,
+        modelVariables=variables,
         # Without container inputs no output depends on one; with some, any may (not derived).
         outputs=[Unknown(variable=v, dependencies=None if inputs else []) for v in output_variables],
         initialUnknowns=[Unknown(variable=v) for v in output_variables],
     )
     container_connections = [
         ContainerConnection(components[c.src], [inner[c.src][c.output]], components[c.dst], [inner[c.dst][c.input]])
-        for c in connections]
-    configuration = Configuration(parallelDoStep=False, modelDescription=description,
-                                  components=list(components.values()), connections=container_connections,
-                                  variableMappings=mappings)
+        for c in connections
+    ]
+    configuration = Configuration(
+        parallelDoStep=False,
+        modelDescription=description,
+        components=list(components.values()),
+        connections=container_connections,
+        variableMappings=mappings,
+    )
     # The token ties container.json to the modelDescription: derived from what the FMU holds.
-    digest = hashlib.sha256(json.dumps({
-        "guids": {n: md.guid for n, md in descriptions.items()},
-        "variables": [(v.name, v.type, v.start) for v in variables],
-        "connections": [str(c) for c in connections], "step": experiment.step,
-        "experiment": [experiment.start, experiment.stop],
-    }, sort_keys=True).encode()).hexdigest()
+    digest = hashlib.sha256(
+        json.dumps(
+            {
+                "guids": {n: md.guid for n, md in descriptions.items()},
+                "variables": [(v.name, v.type, v.start) for v in variables],
+                "connections": [str(c) for c in connections],
+                "step": experiment.step,
+                "experiment": [experiment.start, experiment.stop],
+            },
+            sort_keys=True,
+        ).encode()
+    ).hexdigest()
     description.guid = "{" + str(uuid.UUID(digest[:32])) + "}"
 
     write_model_description(description, tmp / "modelDescription.xml")
@@ -274,8 +323,10 @@ def _container_entries(system: SystemDescription, descriptions: dict, values: di
     # "Float64" (and refuses to instantiate otherwise), "Int32" for Integer.
     for connection in config["connections"]:
         connection["variableType"] = _CONTAINER_TYPES.get(connection["variableType"], connection["variableType"])
-    entries = {"modelDescription.xml": (tmp / "modelDescription.xml").read_bytes(),
-               "resources/container.json": json.dumps(config, indent=2).encode()}
+    entries = {
+        "modelDescription.xml": (tmp / "modelDescription.xml").read_bytes(),
+        "resources/container.json": json.dumps(config, indent=2).encode(),
+    }
     nested_platforms = None
     for name, component in components.items():
         try:
@@ -310,4 +361,3 @@ def _literal(value) -> str:
     if isinstance(value, float):
         return repr(value)
     return str(value)
-

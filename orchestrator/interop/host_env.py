@@ -23,6 +23,7 @@ the standard library. The embedded interpreter does not see this virtual environ
 These variables also reach every program the shell starts afterwards (another Python would read
 PYTHONHOME and get this libpython preloaded), so set them for the host command only.
 """
+
 from __future__ import annotations
 
 import os
@@ -43,17 +44,25 @@ def shared_libpython() -> Path:
     multiarch = sysconfig.get_config_var("MULTIARCH") or ""
     names = [sysconfig.get_config_var(name) for name in ("INSTSONAME", "LDLIBRARY")]
     names = [name for name in names if name and ".so" in name]
-    for directory in (libdir, os.path.join(libdir, multiarch) if multiarch else "",
-                      sysconfig.get_config_var("LIBPL") or ""):
+    for directory in (
+        libdir,
+        os.path.join(libdir, multiarch) if multiarch else "",
+        sysconfig.get_config_var("LIBPL") or "",
+    ):
         for name in names:
             path = Path(directory, name)
             if directory and path.is_file():
                 return path
-    shared = "built with --enable-shared" if sysconfig.get_config_var("Py_ENABLE_SHARED") else \
-        "built without --enable-shared"
-    raise ConfigError(f"no shared libpython for {sys.executable} (Python {sys.version.split()[0]}, {shared}, "
-                      f"none of {names or ['libpython*.so']} in {libdir or 'LIBDIR'}): C hosts need a Python "
-                      "built with --enable-shared")
+    shared = (
+        "built with --enable-shared"
+        if sysconfig.get_config_var("Py_ENABLE_SHARED")
+        else "built without --enable-shared"
+    )
+    raise ConfigError(
+        f"no shared libpython for {sys.executable} (Python {sys.version.split()[0]}, {shared}, "
+        f"none of {names or ['libpython*.so']} in {libdir or 'LIBDIR'}): C hosts need a Python "
+        "built with --enable-shared"
+    )
 
 
 def host_environment(environ: Mapping[str, str] | None = None) -> dict[str, str]:
@@ -65,9 +74,14 @@ def host_environment(environ: Mapping[str, str] | None = None) -> dict[str, str]
     environ = os.environ if environ is None else environ
     library = str(shared_libpython())
     if any(c.isspace() or c == ":" for c in library):
-        raise ConfigError(f"the shared libpython path {library!r} contains a space or colon, which LD_PRELOAD cannot hold")
-    others = [entry for entry in environ.get("LD_PRELOAD", "").replace(":", " ").split()
-              if not os.path.basename(entry).startswith("libpython")]
+        raise ConfigError(
+            f"the shared libpython path {library!r} contains a space or colon, which LD_PRELOAD cannot hold"
+        )
+    others = [
+        entry
+        for entry in environ.get("LD_PRELOAD", "").replace(":", " ").split()
+        if not os.path.basename(entry).startswith("libpython")
+    ]
     home = sys.base_prefix if sys.base_exec_prefix == sys.base_prefix else f"{sys.base_prefix}:{sys.base_exec_prefix}"
     return {"LD_PRELOAD": " ".join([library, *others]), "PYTHONHOME": home}
 

@@ -13,6 +13,7 @@ An exported .ssp holds
 
 `orchestrator.cosim.ssp` reads such archives back.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -25,8 +26,12 @@ from orchestrator.cosim.ssp import FMU_TYPE, OSP, OSP_TYPE, OUR_TYPE, OURS, SSC,
 from orchestrator.cosim.system import SystemDescription
 
 
-def export_ssp(system: SystemDescription, out: Path | str, parameters: dict[str, object] | None = None,
-               name: str = "CSTRClosedLoop") -> Path:
+def export_ssp(
+    system: SystemDescription,
+    out: Path | str,
+    parameters: dict[str, object] | None = None,
+    name: str = "CSTRClosedLoop",
+) -> Path:
     """Write `system` (with "component.parameter" overrides) as an SSP 1.0 archive at `out`.
 
     The system is first built by the master, so an archive is only written for a system that
@@ -49,13 +54,20 @@ def export_ssp(system: SystemDescription, out: Path | str, parameters: dict[str,
             entries[target] = Path(path).read_bytes()
             sources[key] = target
         source_of[instance] = sources[key]
-    root = ElementTree.Element(tag(SSD, "SystemStructureDescription"), version="1.0", name=name,
-                               generationTool="cstr-cosim")
+    root = ElementTree.Element(
+        tag(SSD, "SystemStructureDescription"), version="1.0", name=name, generationTool="cstr-cosim"
+    )
     ssd_system = ElementTree.SubElement(root, tag(SSD, "System"), name=name)
     elements = ElementTree.SubElement(ssd_system, tag(SSD, "Elements"))
     for instance, md in models.items():
-        component = ElementTree.SubElement(elements, tag(SSD, "Component"), name=instance, type=FMU_TYPE,
-                                           source=source_of[instance], implementation="CoSimulation")
+        component = ElementTree.SubElement(
+            elements,
+            tag(SSD, "Component"),
+            name=instance,
+            type=FMU_TYPE,
+            source=source_of[instance],
+            implementation="CoSimulation",
+        )
         connectors = ElementTree.SubElement(component, tag(SSD, "Connectors"))
         given, values = system.parameters.get(instance, {}), {}
         for v in md.modelVariables:
@@ -68,23 +80,39 @@ def export_ssp(system: SystemDescription, out: Path | str, parameters: dict[str,
         ssv = f"resources/{instance}.ssv"
         entries[ssv] = _parameter_set(PARAMETER_SET, values)
         bindings = ElementTree.SubElement(component, tag(SSD, "ParameterBindings"))
-        ElementTree.SubElement(bindings, tag(SSD, "ParameterBinding"), type="application/x-ssp-parameter-set",
-                               source=ssv)
+        ElementTree.SubElement(
+            bindings, tag(SSD, "ParameterBinding"), type="application/x-ssp-parameter-set", source=ssv
+        )
     connections = ElementTree.SubElement(ssd_system, tag(SSD, "Connections"))
     for c in system.connections:
-        ElementTree.SubElement(connections, tag(SSD, "Connection"), startElement=c.src, startConnector=c.output,
-                               endElement=c.dst, endConnector=c.input)
+        ElementTree.SubElement(
+            connections,
+            tag(SSD, "Connection"),
+            startElement=c.src,
+            startConnector=c.output,
+            endElement=c.dst,
+            endConnector=c.input,
+        )
     _units(root, models)
     experiment = system.experiment
-    default = ElementTree.SubElement(root, tag(SSD, "DefaultExperiment"), startTime=repr(float(experiment.start)),
-                                     stopTime=repr(float(experiment.stop)))
+    default = ElementTree.SubElement(
+        root,
+        tag(SSD, "DefaultExperiment"),
+        startTime=repr(float(experiment.start)),
+        stopTime=repr(float(experiment.stop)),
+    )
     annotations = ElementTree.SubElement(default, tag(SSD, "Annotations"))
     osp = ElementTree.SubElement(annotations, tag(SSC, "Annotation"), type=OSP_TYPE)
     algorithm = ElementTree.SubElement(osp, tag(OSP, "Algorithm"))
     ElementTree.SubElement(algorithm, tag(OSP, "FixedStepAlgorithm"), baseStepSize=repr(float(experiment.step)))
     ours = ElementTree.SubElement(annotations, tag(SSC, "Annotation"), type=OUR_TYPE)
-    ElementTree.SubElement(ours, tag(OURS, "Experiment"), step=repr(float(experiment.step)),
-                           outputInterval=repr(float(experiment.output_interval)), algorithm=experiment.algorithm)
+    ElementTree.SubElement(
+        ours,
+        tag(OURS, "Experiment"),
+        step=repr(float(experiment.step)),
+        outputInterval=repr(float(experiment.output_interval)),
+        algorithm=experiment.algorithm,
+    )
     entries[SSD_NAME] = _xml(root)
     out.parent.mkdir(parents=True, exist_ok=True)
     return write_zip(out, entries)

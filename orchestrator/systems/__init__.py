@@ -3,6 +3,7 @@
 The TOML files beside this module are system descriptions like any other (see
 `orchestrator.cosim.system`); `builtin_system` reads one, its FMUs from the given folder.
 """
+
 from __future__ import annotations
 
 import tomllib
