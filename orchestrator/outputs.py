@@ -50,13 +50,18 @@ def write_json(path: Path, data: dict, exact: bool = False) -> Path:
     return path
 
 
-def read_json(path: Path):
-    """Read a JSON file written by write_json, restoring tagged non-finite numbers."""
+def loads(text: str):
+    """Parse JSON written by dumps, restoring tagged non-finite numbers."""
 
     def restore(obj: dict):
         return float(obj[_TAG]) if len(obj) == 1 and _TAG in obj else obj
 
-    return json.loads(Path(path).read_text(), object_hook=restore)
+    return json.loads(text, object_hook=restore)
+
+
+def read_json(path: Path):
+    """Read a JSON file written by write_json, restoring tagged non-finite numbers."""
+    return loads(Path(path).read_text())
 
 
 def write_run(

@@ -24,7 +24,7 @@ from orchestrator.cosim.errors import ConfigError
 from orchestrator.cosim.system import read_settings_table
 from orchestrator.interrupt import deferred_interrupts, ignore_interrupts
 from orchestrator.objective import DEFAULT_WEIGHTS, GAINS, TERMS, Evaluation, Objective, ObjectiveSpec, box_vertices
-from orchestrator.outputs import read_json, write_json, write_run
+from orchestrator.outputs import dumps, loads, read_json, write_json, write_run
 from orchestrator.systems import builtin_system
 
 OPTIMIZERS = ("gwo", "pso", "ga")
@@ -52,6 +52,7 @@ _KEYS = {
     "fixed",
     "fine_step",
 }
+CHECKPOINT, ITERATIONS = "checkpoint.json", "iterations.jsonl"  # the tune's journal in its folder
 _NOT_COMPARED = {"workers"}  # settings that may change between an interrupted tune and its resume
 
 
@@ -257,9 +258,10 @@ def run_tune(
     """Tune, checkpointing every iteration into out_dir; write tune.json, convergence.csv,
     the convergence figures and the best design's fine-step run. Returns tune.json's content."""
     from tuning import make_optimizer
+    from tuning.optimizer import record_state
 
     out_dir = Path(out_dir)
-    checkpoint_path = out_dir / "checkpoint.json"
+    checkpoint_path = out_dir / CHECKPOINT
     spec = objective_spec(settings, fmu_dir)
     names = list(spec.gains)
     bounds = [settings.bounds[n] for n in names]
@@ -269,7 +271,7 @@ def run_tune(
     if resume:
         if not checkpoint_path.exists():
             raise ConfigError(f"--resume: {checkpoint_path} does not exist")
-        checkpoint = read_json(checkpoint_path)
+        checkpoint = read_checkpoint(out_dir, truncate=True)
         _check_compatible(checkpoint["settings"], settings.comparable(), checkpoint_path)
         optimizer = type(optimizer).from_state(checkpoint["optimizer"])
         log, elapsed_before = checkpoint["evaluations"], checkpoint["wall_time_s"]
@@ -279,6 +281,8 @@ def run_tune(
         for name, (low, high) in settings.bounds.items():
             objective.cosim.check_interval(spec.gains[name], low, high, f"tune.bounds.{name}")
     out_dir.mkdir(parents=True, exist_ok=True)
+    if not resume:  # a journal without a checkpoint: a tune killed in its first iteration
+        (out_dir / ITERATIONS).unlink(missing_ok=True)
     progress = progress or Progress(settings)
     progress.begin(optimizer.nit)
     started = time.perf_counter()
@@ -300,14 +304,10 @@ def run_tune(
                 optimizer.tell(np.array([e.J for e in evaluations]))
                 log.append([e.to_dict() for e in evaluations])
                 new_evaluations += len(evaluations)
-                state = optimizer.get_state()  # before the next ask: a resume asks the same population again
+                state = optimizer.get_state(history=False)  # before the next ask: a resume asks the same again
                 scores = submit()  # the workers score the next iteration while this one is written
                 wall = elapsed_before + time.perf_counter() - started
-                write_json(
-                    checkpoint_path,
-                    {"settings": settings.comparable(), "optimizer": state, "evaluations": log, "wall_time_s": wall},
-                    exact=True,
-                )
+                _checkpoint(out_dir, settings, state, record_state(optimizer.history[-1]), log[-1], wall)
                 progress(
                     optimizer.nit,
                     optimizer.best_f,
@@ -320,6 +320,40 @@ def run_tune(
         evaluator.close()
     wall_time = elapsed_before + time.perf_counter() - started
     return _finish(settings, spec, optimizer, log, wall_time, out_dir, names)
+
+
+def _checkpoint(out_dir: Path, settings: TuneSettings, state: dict, record: list, evaluations: list, wall: float):
+    """Journal a finished iteration: its record and evaluations appended to iterations.jsonl,
+    then checkpoint.json (the optimizer's state without its history, and how many journal lines
+    it covers) replaced atomically. Each iteration writes only its own data, so the cost does not
+    grow with the tune (rewriting every evaluation each time cost more than the native FMUs' runs)."""
+    with open(out_dir / ITERATIONS, "a") as journal:
+        journal.write(dumps({"record": record, "evaluations": evaluations}, exact=True) + "\n")
+    write_json(out_dir / CHECKPOINT, {"settings": settings.comparable(), "optimizer": state,
+                                      "iterations": state["nit"], "wall_time_s": wall}, exact=True)
+
+
+def read_checkpoint(out_dir: Path, truncate: bool = False) -> dict:
+    """The checkpoint of the tune in out_dir, its history and evaluations read back from the
+    journal: {"settings", "optimizer" (a get_state()), "evaluations" (per iteration), "wall_time_s"}.
+    Journal lines past the checkpoint (an iteration written when the process was killed before
+    its checkpoint) are ignored, and with `truncate` removed, so that the resumed tune appends
+    after the last checkpointed iteration."""
+    path = Path(out_dir) / CHECKPOINT
+    checkpoint = read_json(path)
+    if "evaluations" in checkpoint:  # a checkpoint of an earlier version: everything in one file
+        return checkpoint
+    count = checkpoint["iterations"]
+    journal = Path(out_dir) / ITERATIONS
+    lines = journal.read_text().splitlines(keepends=True) if journal.exists() else []
+    if len(lines) < count or not all(line.endswith("\n") for line in lines[:count]):
+        raise ConfigError(f"--resume: {journal} holds {len(lines)} iterations, {path} expects {count}")
+    entries = [loads(line) for line in lines[:count]]
+    if truncate and len(lines) > count:
+        journal.write_text("".join(lines[:count]))
+    checkpoint["optimizer"]["history"] = [entry["record"] for entry in entries]
+    checkpoint["evaluations"] = [entry["evaluations"] for entry in entries]
+    return checkpoint
 
 
 def _check_compatible(stored: dict, current: dict, path: Path) -> None:

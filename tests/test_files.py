@@ -4,7 +4,7 @@ import json
 import math
 
 from orchestrator.outputs import read_json, write_json
-from orchestrator.tune import TuneSettings, run_tune
+from orchestrator.tune import TuneSettings, read_checkpoint, run_tune
 
 
 def strict_load(text: str):
@@ -44,7 +44,7 @@ def test_a_tune_whose_runs_all_fail_writes_strict_json_and_a_restorable_checkpoi
     for path in (tmp_path / "t").rglob("*.json"):
         strict_load(path.read_text())
     assert strict_load((tmp_path / "t" / "tune.json").read_text())["J"] is None
-    checkpoint = read_json(tmp_path / "t" / "checkpoint.json")
+    checkpoint = read_checkpoint(tmp_path / "t")
     assert all(e["J"] == math.inf and "non-finite" in e["reason"] for it in checkpoint["evaluations"] for e in it)
     assert not list((tmp_path / "t").glob("*.part"))
 

@@ -3,7 +3,7 @@
 Nothing here imports fmus.components.equations or orchestrator.reference: the plant (eqs. 4-5),
 the high-gain observer (eqs. 29-30) with both gain scalings, the FL law (eqs. 26-28) and the PID
 (derivative filter, conditional-integration anti-windup) are written out below from the paper,
-DESIGN.md and the README's table of the FMUs, and integrated by scipy's solve_ivp.
+docs/model.md and the README's table of the FMUs, and integrated by scipy's solve_ivp.
 
 Two references:
 

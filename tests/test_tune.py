@@ -18,7 +18,7 @@ from orchestrator.cosim.errors import ConfigError
 from orchestrator.objective import GAINS, Objective, ObjectiveSpec, box_vertices, cost_terms
 from orchestrator.reference import solve_reference
 from orchestrator.systems import builtin_system
-from orchestrator.tune import TuneSettings, objective_spec, run_tune
+from orchestrator.tune import ITERATIONS, TuneSettings, objective_spec, read_checkpoint, run_tune
 
 TABLE2 = [0.1, 10.0, 199.82, 10.0]
 
@@ -198,7 +198,7 @@ def test_a_stopped_tune_resumes_without_redoing_finished_iterations(fmu_dir, tmp
 
     def iterations_stored():
         try:
-            return len(json.loads(checkpoint.read_text())["evaluations"])
+            return len(read_checkpoint(checkpoint.parent)["evaluations"])
         except (OSError, ValueError):  # not written yet, or being replaced
             return 0
 
@@ -218,7 +218,7 @@ def test_a_stopped_tune_resumes_without_redoing_finished_iterations(fmu_dir, tmp
     else:
         assert process.returncode == -signal.SIGKILL
     assert not (tmp_path / "cut" / "tune.json").exists()
-    stored = json.loads(checkpoint.read_text())["evaluations"]
+    stored = read_checkpoint(checkpoint.parent)["evaluations"]
     assert at_signal <= len(stored) <= at_signal + 1 < 20
     resumed = subprocess.run(
         _tune_command(fmu_dir) + ["--out", "cut", "--resume"], cwd=tmp_path, capture_output=True, text=True
@@ -377,3 +377,35 @@ def test_robust_mean_and_fixed_from_a_config(fmu_dir, tmp_path):
     assert pytest.approx(np.mean(scores["khalil"]), rel=1e-12) == J
     assert abs(J - np.mean(scores["paper"])) > 1e-3 * J  # the fixed scaling took effect
     assert scores["khalil"][0] != scores["khalil"][1]
+
+
+def test_the_journal_writes_one_line_an_iteration_and_a_resume_drops_a_line_past_the_checkpoint(fmu_dir, tmp_path):
+    """Each iteration appends its record to iterations.jsonl and rewrites only the small
+    checkpoint.json; a line journaled after the last checkpoint (a kill between the two writes)
+    is dropped on --resume, which then ends as the uninterrupted tune does."""
+    from orchestrator.tune import Progress
+
+    whole = _tune(tmp_path, fmu_dir, "whole")
+
+    class Stop(Exception):
+        pass
+
+    class StopAfterTwo(Progress):
+        def __call__(self, iteration, *args):
+            super().__call__(iteration, *args)
+            if iteration == 2:
+                raise Stop
+
+    settings = TuneSettings(**SMALL)
+    with pytest.raises(Stop):
+        run_tune(settings, tmp_path / "cut", fmu_dir=fmu_dir, progress=StopAfterTwo(settings))
+    journal = tmp_path / "cut" / ITERATIONS
+    lines = journal.read_text().splitlines(keepends=True)
+    assert len(lines) == 2 and read_checkpoint(tmp_path / "cut")["optimizer"]["nit"] == 2
+    size = (tmp_path / "cut" / "checkpoint.json").stat().st_size
+    assert size < 20_000  # the optimizer's state only: no evaluations, no history
+    journal.write_text("".join(lines) + lines[-1])  # an iteration journaled, then killed before its checkpoint
+    resumed = run_tune(settings, tmp_path / "cut", fmu_dir=fmu_dir, resume=True)
+    assert len(journal.read_text().splitlines()) == 3
+    assert resumed["best"] == whole["best"] and resumed["J"] == whole["J"]
+    assert (tmp_path / "cut" / "convergence.csv").read_text() == (tmp_path / "whole" / "convergence.csv").read_text()

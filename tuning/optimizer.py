@@ -269,8 +269,11 @@ class Optimizer(ABC):
         )
 
     # --------------------------------------------------------------------------- checkpointing
-    def get_state(self) -> dict:
-        """Everything needed to resume, as JSON-ready lists, floats, ints and str (inf stays inf)."""
+    def get_state(self, history: bool = True) -> dict:
+        """Everything needed to resume, as JSON-ready lists, floats, ints and str (inf stays inf).
+
+        `history=False` leaves the per-iteration records out (an empty list), for a caller that
+        journals them itself, one per iteration (`record_state`), instead of rewriting them all."""
         state = {
             "method": self.name,
             "bounds": np.column_stack([self.low, self.high]).tolist(),
@@ -282,7 +285,7 @@ class Optimizer(ABC):
             "best_f": float(self.best_f),
             "asked": None if self._asked is None else self._asked.tolist(),
             "rng": _jsonable(self.rng.bit_generator.state),
-            "history": [[r.best_f, r.best_x.tolist(), r.population.tolist(), r.scores.tolist()] for r in self.history],
+            "history": [record_state(r) for r in self.history] if history else [],
             "fields": {name: _jsonable(getattr(self, name)) for name in self._state_fields},
         }
         return state
@@ -320,6 +323,11 @@ class Optimizer(ABC):
                 else np.asarray(value, dtype=float),
             )
         return opt
+
+
+def record_state(record: IterationRecord) -> list:
+    """One iteration's record as get_state writes it: [best_f, best_x, population, scores]."""
+    return [record.best_f, record.best_x.tolist(), record.population.tolist(), record.scores.tolist()]
 
 
 def make_optimizer(
