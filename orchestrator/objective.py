@@ -30,6 +30,11 @@ TERMS = ("itae", "estimation", "effort")
 DEFAULT_WEIGHTS = {"itae": 1.0, "estimation": 1.0, "effort": 1e-3}
 DIVERGENCE_LIMIT = 50.0  # |y| beyond this (the reference is about 4) counts as a divergence
 AGGREGATES = ("worst", "mean")
+# Simulated seconds between the pruning monitor's looks at a run. Each look returns from the
+# stepping loop and integrates the new samples (about 60 us); with native FMUs a second of the
+# tuning run costs about that much, so looking every second cost a third of each evaluation,
+# while J, growing to the horizon, seldom passes the bound much earlier.
+PRUNE_CHECK_S = 5.0
 
 
 def cost_terms(samples: np.ndarray) -> dict[str, float]:
@@ -108,7 +113,7 @@ class Objective:
         # One check of every name and value, and of the FMUs' initialization, before any run
         # (raises ConfigError).
         self.cosim.check_initialization({**spec.fixed, **self.scenarios[0]}, self.experiment)
-        self.monitor_every = max(1, round(1.0 / self.experiment.output_interval))  # every simulated second
+        self.monitor_every = max(1, round(PRUNE_CHECK_S / self.experiment.output_interval))
 
     def weighted(self, terms: dict[str, float]) -> float:
         return sum(self.weights[term] * terms[term] for term in TERMS)
