@@ -10,7 +10,6 @@ from pathlib import Path
 import numpy as np
 
 from analysis.metrics import TrackingMetrics, tracking_metrics
-from analysis.plots import plot_run
 from orchestrator.cosim.result import SimulationResult
 from orchestrator.cosim.system import SystemDescription
 
@@ -90,6 +89,8 @@ def write_run(
     if result.ok:
         metrics = tracking_metrics(result.samples)
         summary["metrics"] = metrics.as_dict()
+        from analysis.plots import plot_run  # matplotlib: imported by the runs that draw, not by every worker
+
         written += plot_run(result.samples, out_dir)
     written.insert(1, write_json(out_dir / "metrics.json", summary))
     return summary, metrics, written
