@@ -20,7 +20,6 @@ that a drift of the shared machine's speed hits every figure alike:
 from __future__ import annotations
 
 import io
-import json
 import platform
 import statistics
 import time
@@ -37,6 +36,8 @@ TARGETS = {
     "native_speedup": 2.0,
     "python_loop_over_compiled": 1.0,
     "monolithic_over_compiled_native": 10.0,
+    "native_tune_paper_budget_s": 5.0,
+    "native_campaign_runs_per_s_2": 20.0,
     "master_over_floor": 1.15,
     "cosim_over_monolithic": 7.0,
     "tune_paper_budget_s": 90.0,
@@ -180,7 +181,7 @@ def run_tune_bench(fmu_dir: Path, iterations: int = 50, naive_evaluations: int =
     import os
     import tempfile
 
-    from orchestrator.tune import Progress, TuneSettings, objective_spec, run_tune
+    from orchestrator.tune import Progress, TuneSettings, objective_spec, read_checkpoint, run_tune
 
     workers = len(os.sched_getaffinity(0))
     settings = TuneSettings(workers=workers, iterations=iterations)
@@ -188,11 +189,7 @@ def run_tune_bench(fmu_dir: Path, iterations: int = 50, naive_evaluations: int =
         started = time.perf_counter()
         result = run_tune(settings, Path(tmp) / "tune", fmu_dir=fmu_dir, progress=Progress(settings, io.StringIO()))
         total = time.perf_counter() - started
-        flat = [
-            e
-            for iteration in json.loads((Path(tmp) / "tune" / "checkpoint.json").read_text())["evaluations"]
-            for e in iteration
-        ]
+        flat = [e for iteration in read_checkpoint(Path(tmp) / "tune")["evaluations"] for e in iteration]
     scale = 50 / iterations
     tune_s = result["wall_time_s"] * scale
     spec = objective_spec(settings, fmu_dir)
@@ -214,6 +211,51 @@ def run_tune_bench(fmu_dir: Path, iterations: int = 50, naive_evaluations: int =
         "tune_speedup_vs_naive": naive_s / tune_s,
         "tune_runs_pruned": result["pruning"]["runs_pruned"],
         "tune_best_J": result["J"],
+    }
+
+
+def run_native_bench(fmu_dir: Path, native_dir: Path, campaign_runs: int = 500) -> dict:
+    """The paper's tune budget (30 x 50, all cores) and a campaign of `campaign_runs` HGO-FL runs
+    (20 s at step 0.001, 2 workers) on the native FMUs with the compiled stepping core, and how
+    far their results are from the pythonfmu FMUs' (the same seeded tune; the same first runs)."""
+    import os
+    import tempfile
+
+    from orchestrator.campaign import CampaignSettings, run_campaign
+    from orchestrator.controllers import DEFAULT_CONTROLLERS
+    from orchestrator.store import METRICS
+    from orchestrator.tune import Progress, TuneSettings, run_tune
+
+    workers = len(os.sched_getaffinity(0))
+    settings = TuneSettings(workers=workers)
+    with tempfile.TemporaryDirectory(prefix="cstr_bench_native_") as tmp:
+        native = run_tune(
+            settings, Path(tmp) / "native", fmu_dir=native_dir, progress=Progress(settings, io.StringIO())
+        )
+        python = run_tune(settings, Path(tmp) / "python", fmu_dir=fmu_dir, progress=Progress(settings, io.StringIO()))
+        campaign = CampaignSettings(runs=campaign_runs, controllers=DEFAULT_CONTROLLERS[:1])
+        started = time.perf_counter()
+        run_campaign(campaign, Path(tmp) / "c_native", fmu_dir=native_dir, workers=2, stream=io.StringIO())
+        rate = campaign_runs / (time.perf_counter() - started)
+        few = replace(campaign, runs=10)
+        summaries = [
+            run_campaign(few, Path(tmp) / f"c_{kind}", fmu_dir=folder, workers=2, stream=io.StringIO())
+            for kind, folder in (("native_few", native_dir), ("python_few", fmu_dir))
+        ]
+    name = DEFAULT_CONTROLLERS[0].name
+    native_metrics, python_metrics = (s["controllers"][name]["metrics"] for s in summaries)
+    differences = [
+        abs(native_metrics[m]["mean"] - python_metrics[m]["mean"]) / max(abs(python_metrics[m]["mean"]), 1e-300)
+        for m in METRICS
+        if m in python_metrics
+    ]
+    return {
+        "native_tune_paper_budget_s": native["wall_time_s"],
+        "native_tune_same_design": native["best"] == python["best"],
+        "native_tune_J_relative_difference": abs(native["J"] - python["J"]) / python["J"],
+        "native_campaign_runs_per_s_2": rate,
+        "native_campaign_runs": campaign_runs,
+        "native_campaign_metrics_max_relative_difference": max(differences),
     }
 
 
@@ -393,6 +435,16 @@ def extra_table(r: dict) -> str:
             f"target >= {TARGETS['campaign_parallel_efficiency']}), {r['campaign_dask_runs_per_s']:.2f} on a "
             f"local Dask cluster ({r['campaign_dask_over_pool']:.2f} of the pool, target >= "
             f"{TARGETS['campaign_dask_over_pool']})"
+        ]
+    if "native_tune_paper_budget_s" in r:
+        lines += [
+            f"  native FMUs, compiled core: the paper's tune budget  {r['native_tune_paper_budget_s']:.1f} s "
+            f"(target < {TARGETS['native_tune_paper_budget_s']:g} s); the pythonfmu tune's design: "
+            f"{'the same' if r['native_tune_same_design'] else 'another'}, J within "
+            f"{r['native_tune_J_relative_difference']:.1e}",
+            f"  native FMUs, compiled core: campaign of {r['native_campaign_runs']} runs on 2 workers  "
+            f"{r['native_campaign_runs_per_s_2']:.1f} runs/s (target >= {TARGETS['native_campaign_runs_per_s_2']:g}); "
+            f"metrics within {r['native_campaign_metrics_max_relative_difference']:.1e} of the pythonfmu runs",
         ]
     if "gwo_comparison_skipped" in r:
         lines.append("  " + r["gwo_comparison_skipped"])

@@ -154,8 +154,9 @@ def _parser() -> argparse.ArgumentParser:
         "--skip",
         action="append",
         default=[],
-        choices=("tune", "optimizers", "campaign"),
-        help="leave out the tuning, optimizer or campaign rows (repeatable: --skip tune --skip campaign)",
+        choices=("tune", "optimizers", "campaign", "native"),
+        help="leave out the tuning, optimizer, campaign or native tune-and-campaign rows (repeatable: --skip tune "
+        "--skip campaign)",
     )
     _stepper_argument(bench)
     bench.set_defaults(command=_bench, name="bench")
@@ -558,7 +559,15 @@ def _host_env(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from orchestrator.bench import extra_table, run_bench, run_campaign_bench, run_optimizer_bench, run_tune_bench
+    from fmus import native_build
+    from orchestrator.bench import (
+        extra_table,
+        run_bench,
+        run_campaign_bench,
+        run_native_bench,
+        run_optimizer_bench,
+        run_tune_bench,
+    )
 
     report = run_bench(fmu_dir=args.fmu_dir, repeats=args.repeats, stop=args.stop, native_dir=args.native_dir)
     if not args.json:
@@ -569,6 +578,8 @@ def _bench(args: argparse.Namespace) -> int:
         )
     if "campaign" not in args.skip:
         report.update(run_campaign_bench(args.fmu_dir))
+    if "native" not in args.skip:
+        report.update(run_native_bench(args.fmu_dir, args.native_dir or native_build.DEFAULT_OUT))
     if "optimizers" not in args.skip:
         report.update(run_optimizer_bench())
     extra = extra_table(report)

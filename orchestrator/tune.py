@@ -329,8 +329,11 @@ def _checkpoint(out_dir: Path, settings: TuneSettings, state: dict, record: list
     grow with the tune (rewriting every evaluation each time cost more than the native FMUs' runs)."""
     with open(out_dir / ITERATIONS, "a") as journal:
         journal.write(dumps({"record": record, "evaluations": evaluations}, exact=True) + "\n")
-    write_json(out_dir / CHECKPOINT, {"settings": settings.comparable(), "optimizer": state,
-                                      "iterations": state["nit"], "wall_time_s": wall}, exact=True)
+    write_json(
+        out_dir / CHECKPOINT,
+        {"settings": settings.comparable(), "optimizer": state, "iterations": state["nit"], "wall_time_s": wall},
+        exact=True,
+    )
 
 
 def read_checkpoint(out_dir: Path, truncate: bool = False) -> dict:

@@ -240,7 +240,7 @@ def test_the_dask_worker_plugin_refuses_a_hostile_fmu(fmu_dir, tmp_path, monkeyp
     and the error reaches the client as the one-line ConfigError."""
     from distributed import LocalCluster
 
-    from orchestrator.cluster import run_on_dask
+    from orchestrator.cluster import connect, run_on_dask
     from orchestrator.cosim.errors import ConfigError
 
     hostile = tmp_path / "fmus"
@@ -253,7 +253,8 @@ def test_the_dask_worker_plugin_refuses_a_hostile_fmu(fmu_dir, tmp_path, monkeyp
         LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster,
         pytest.raises(ConfigError) as error,
     ):
-        next(run_on_dask(cluster.scheduler_address, str(hostile), [[{}]], worker_wait=5.0))
+        address = cluster.scheduler_address
+        next(run_on_dask(connect(address, timeout=30.0), address, str(hostile), [[{}]], worker_wait=5.0))
     message = str(error.value)
     assert "\n" not in message and "component plant" in message and "'resources/zeros.bin'" in message, message
     assert f"limit of {DEFAULT_MAX_BYTES}" in message

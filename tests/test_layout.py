@@ -4,7 +4,7 @@ The rooms, from the bottom (README, Layout):
 - the model, `fmus.components.equations`: standard library only;
 - `fmus`: the FMU sources, their build and the archive helpers; the model;
 - `tuning`: optimizers and the robust-stability analysis; the model only (no FMU, master or file);
-- `analysis`: metrics, plots, the report; the model only;
+- `analysis`: metrics, plots, the report; the model and `tuning` (the report certifies designs);
 - `orchestrator.cosim`: the engine (system descriptions and readers, master, results); fmus;
 - `orchestrator.interop`: the bridges to other tools; the engine and fmus;
 - the application, the other `orchestrator` modules: anything.
@@ -27,7 +27,7 @@ ALLOWED = {
     "model": {"model"},
     "fmus": {"model", "fmus"},
     "tuning": {"model", "tuning"},
-    "analysis": {"model", "analysis"},
+    "analysis": {"model", "tuning", "analysis"},
     "cosim": {"model", "fmus", "cosim"},
     "interop": {"model", "fmus", "cosim", "interop"},
     "app": {"model", "fmus", "tuning", "analysis", "cosim", "interop", "app"},
@@ -57,7 +57,7 @@ def modules(root: Path, packages=PACKAGES) -> dict[str, Path]:
 def extensions(root: Path) -> set[str]:
     """The compiled extension modules setup.py builds (they have no .py file to walk)."""
     setup = root / "setup.py"
-    return set(re.findall(r'Extension\("([\w.]+)"', setup.read_text())) if setup.exists() else set()
+    return set(re.findall(r'Extension\(\s*"([\w.]+)"', setup.read_text())) if setup.exists() else set()
 
 
 def imports(root: Path, packages=PACKAGES) -> dict[str, set[str]]:
@@ -116,6 +116,7 @@ def test_the_project_imports_only_go_down_and_have_no_cycle():
 def test_the_rooms_hold_what_the_readme_says():
     graph = imports(ROOT)
     assert {room(m) for m in graph} == set(ALLOWED)
+    assert extensions(ROOT) == {"orchestrator.cosim._stepper"}  # the compiled core, seen by the walk
     assert not any(m.startswith("tuning.objective") for m in graph)  # the FMU objective is the application's
     assert (
         graph["orchestrator.cluster"] >= {"orchestrator.runs"}

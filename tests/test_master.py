@@ -145,24 +145,48 @@ def test_inputs_are_connected_before_the_fmus_leave_initialization(fmu_dir):
     assert result["controller.u"][0] == 6.0 * (4.0 - 0.5)  # a kick would add Kd*e/Tf = 17.5
 
 
-def test_a_bad_value_is_logged_at_error_level_naming_component_variable_and_time(fmu_dir):
-    """README: bad values are logged at Error level (fmi2Error = 3) and the next fmi2DoStep
-    refuses with a message naming the component, the variable and the time."""
+def test_a_bad_value_is_logged_at_error_level_naming_component_variable_and_time(fmu_dir, tmp_path):
+    """README: bad values are logged at Error level (fmi2Error = 3) in Initialization Mode at the
+    latest, and the next fmi2DoStep refuses with a message naming the component, the variable and
+    the time. epsilon = 0 is inside the declared range [0, inf), so the FMU's own check refuses it."""
+    from orchestrator.cosim.master import Component
+
     system = builtin_system("fl", fmu_dir=fmu_dir)
     with CoSimulation(system) as cosim:
-        result = cosim.run({"observer.epsilon": -1.0}, experiment=replace(system.experiment, stop=0.1))
+        result = cosim.run({"observer.epsilon": 0.0}, experiment=replace(system.experiment, stop=0.1))
         logged = list(cosim.components["observer"].messages)
-    assert not result.ok and result.failure_component == "observer"
-    errors = [message for status, message in logged if status == 3]
-    assert errors and all(status in (0, 3) for status, _ in logged), logged
-    assert any("epsilon = -1.0" in m for m in errors), errors
-    assert any("HighGainObserver 'observer' refuses the step at t = 0" in m for m in errors), errors
+    assert not result.ok and result.failure_component == "observer" and result.failure_time == 0.0
+    assert "epsilon = 0.0 must be > 0" in result.message
+    assert logged and all(status == 3 for status, _ in logged), logged
+    # The FMU itself, stepped after it initialized with the bad value: fmi2Discard, naming the time.
+    observer = Component("observer", fmu_dir / "HighGainObserver.fmu", tmp_path)
+    try:
+        observer.fmu.setupExperiment(startTime=0.0)
+        observer.fmu.setReal([observer.variables["epsilon"].valueReference], [0.0])
+        observer.fmu.enterInitializationMode()
+        observer.fmu.exitInitializationMode()
+        assert observer.c_do_step(observer.handle, 0.0, 0.001, 1) == 2  # fmi2Discard
+        errors = [message for status, message in observer.messages if status == 3]
+        assert any(
+            "HighGainObserver 'observer' refuses the step at t = 0: parameter epsilon = 0.0" in m for m in errors
+        ), errors
+    finally:
+        observer.free()
 
 
-def test_one_set_dostep_and_get_per_component_per_step(fmu_dir):
+@pytest.mark.parametrize("stepper", ["python", "compiled"])
+def test_one_set_dostep_and_get_per_component_per_step(fmu_dir, stepper):
     """README: the hot loop makes one fmi2SetReal (components with inputs), one fmi2DoStep and
     one fmi2GetReal per component per step; initialization adds one set per component with
-    inputs and three gets per component. Counted on the real FMUs' ctypes functions."""
+    inputs and three gets per component. Counted on the real FMUs' functions: the Python loop
+    calls fmpy's ctypes functions, the compiled core the function pointers of its plan, so both
+    are replaced by counting wrappers."""
+    import ctypes
+
+    from orchestrator.cosim.master import compiled_stepper_available
+
+    if stepper == "compiled" and not compiled_stepper_available():
+        pytest.skip("the compiled stepping core is not built")
     calls = {"set": 0, "step": 0, "get": 0}
 
     def counting(function, kind):
@@ -172,12 +196,22 @@ def test_one_set_dostep_and_get_per_component_per_step(fmu_dir):
 
         return call
 
+    values = ctypes.CFUNCTYPE(
+        ctypes.c_int, ctypes.c_void_p, ctypes.POINTER(ctypes.c_uint), ctypes.c_size_t, ctypes.POINTER(ctypes.c_double)
+    )
+    step = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int)
     system = builtin_system("fl", fmu_dir=fmu_dir)
-    with CoSimulation(system) as cosim:
+    with CoSimulation(system, stepper=stepper) as cosim:
         for component in cosim.components.values():
             component.c_set_real = counting(component.c_set_real, "set")
             component.c_do_step = counting(component.c_do_step, "step")
             component.c_get_real = counting(component.c_get_real, "get")
+        wrappers = [
+            (values(p.component.c_set_real), values(p.component.c_get_real), step(p.component.c_do_step))
+            for p in cosim.plans
+        ]
+        for row, functions in zip(cosim._packed.functions, wrappers, strict=True):
+            row[:] = [ctypes.cast(f, ctypes.c_void_p).value for f in functions]
         n = 250
         assert cosim.run(experiment=replace(system.experiment, stop=n * system.experiment.step)).ok
     with_inputs = 3  # controller, plant, observer; the signals have none
@@ -194,11 +228,11 @@ def test_messages_reach_their_component_after_another_cosimulation_is_freed(pape
         assert other.run(experiment=replace(other.system.experiment, stop=0.01)).ok
     del other
     gc.collect()
-    result = paper.run({"plant.nsub": 0}, experiment=replace(paper.system.experiment, stop=0.1))
-    assert result.failure_component == "plant" and "nsub = 0" in result.message, result.message
-    assert any("nsub = 0" in m for _, m in paper.components["plant"].messages)
+    result = paper.run({"plant.gamma": 0.0}, experiment=replace(paper.system.experiment, stop=0.1))
+    assert result.failure_component == "plant" and "gamma = 0.0" in result.message, result.message
+    assert any("gamma = 0.0" in m for _, m in paper.components["plant"].messages)
     assert not any(
-        "nsub = 0" in m for c in ("signals", "controller", "observer") for _, m in paper.components[c].messages
+        "gamma = 0.0" in m for c in ("signals", "controller", "observer") for _, m in paper.components[c].messages
     )
 
 

@@ -15,18 +15,9 @@ MODEL_DEFINITIONS
 int model_validate(Instance *inst, char *message, size_t size)
 {
     char text[64];
-    if (I(nsub) < 1) {
-        snprintf(message, size, "parameter nsub = %d must be >= 1", I(nsub));
-        return 1;
-    }
     if (R(gamma) <= 0.0) {
         cstr_repr_double(R(gamma), text, sizeof text);
         snprintf(message, size, "parameter gamma = %s must be > 0", text);
-        return 1;
-    }
-    if (R(noise_std) < 0.0) {
-        cstr_repr_double(R(noise_std), text, sizeof text);
-        snprintf(message, size, "parameter noise_std = %s must be >= 0", text);
         return 1;
     }
     return 0;

@@ -32,10 +32,6 @@ int model_validate(Instance *inst, char *message, size_t size)
         snprintf(message, size, "parameter scaling = %s must be one of paper, khalil", text);
         return 1;
     }
-    if (I(nsub) < 0) {
-        snprintf(message, size, "parameter nsub = %d must be >= 0 (0 = automatic)", I(nsub));
-        return 1;
-    }
     if (R(gamma) <= 0.0) {
         cstr_repr_double(R(gamma), text, sizeof text);
         snprintf(message, size, "parameter gamma = %s must be > 0", text);

@@ -15,15 +15,7 @@ MODEL_DEFINITIONS
 
 int model_validate(Instance *inst, char *message, size_t size)
 {
-    char a[64];
-    if (cosim_crossed_limits(R(u_min), R(u_max), message, size))
-        return 1;
-    if (R(Tf) < 0.0) {
-        cstr_repr_double(R(Tf), a, sizeof a);
-        snprintf(message, size, "parameter Tf = %s must be >= 0", a);
-        return 1;
-    }
-    return 0;
+    return cosim_crossed_limits(R(u_min), R(u_max), message, size);
 }
 
 int model_initialize(Instance *inst, double start_time, char *message, size_t size)

@@ -20,6 +20,8 @@ typedef struct {
     Causality causality;
     double start;
     const char *string_start;
+    double min, max;   /* the declared range (-INFINITY, INFINITY when none) */
+    const char *range; /* as the pythonfmu slave writes it, e.g. "[0, inf)"; NULL when none */
 } Variable;
 
 typedef enum { STATE_INSTANTIATED, STATE_INITIALIZATION_MODE, STATE_STEP_COMPLETE, STATE_TERMINATED } State;

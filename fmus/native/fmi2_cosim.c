@@ -84,7 +84,7 @@ int cosim_crossed_limits(double u_min, double u_max, char *message, size_t size)
     char low[64], high[64];
     cstr_repr_double(u_min, low, sizeof low);
     cstr_repr_double(u_max, high, sizeof high);
-    snprintf(message, size, "parameters u_min = %s > u_max = %s", low, high);
+    snprintf(message, size, "parameters u_min = %s > u_max = %s (u_min <= u_max required)", low, high);
     return 1;
 }
 
@@ -148,9 +148,18 @@ static void check_parameters(Instance *inst)
     char message[MESSAGE_SIZE], value[64];
     for (size_t vr = 0; vr < MODEL_N_VARIABLES; vr++) {
         const Variable *v = &MODEL_VARIABLES[vr];
-        if (v->causality == CAUSALITY_PARAMETER && v->type == TYPE_REAL && !isfinite(inst->real[vr])) {
-            cstr_repr_double(inst->real[vr], value, sizeof value);
+        if (v->causality != CAUSALITY_PARAMETER || (v->type != TYPE_REAL && v->type != TYPE_INTEGER))
+            continue;
+        const double number = v->type == TYPE_REAL ? inst->real[vr] : (double)inst->integer[vr];
+        if (v->type == TYPE_REAL)
+            cstr_repr_double(number, value, sizeof value);
+        else
+            snprintf(value, sizeof value, "%d", inst->integer[vr]);
+        if (!isfinite(number)) {
             snprintf(message, sizeof message, "parameter %s = %s is not finite", v->name, value);
+            cosim_reject(inst, message);
+        } else if (v->range && (number < v->min || number > v->max)) {
+            snprintf(message, sizeof message, "parameter %s = %s is outside its range %s", v->name, value, v->range);
             cosim_reject(inst, message);
         }
     }
