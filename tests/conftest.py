@@ -15,6 +15,17 @@ def fmu_dir(tmp_path_factory):
     return out
 
 
+@pytest.fixture(scope="session")
+def native_dir(tmp_path_factory):
+    """The native FMUs, built once per test session (linux64 and the zig-built win64 at least)."""
+    from fmus import native_build
+
+    out = tmp_path_factory.mktemp("native")
+    build = native_build.build_all(out)
+    assert set(build.platforms) >= {"linux64", "win64"}, build.summary()
+    return out
+
+
 _exit_status = {"code": 0}
 
 

@@ -47,14 +47,6 @@ def need(tool_ok: bool, reason: str) -> None:
         pytest.skip(reason)
 
 
-@pytest.fixture(scope="session")
-def native_dir(tmp_path_factory):
-    out = tmp_path_factory.mktemp("native")
-    build = native_build.build_all(out)
-    assert set(build.platforms) >= {"linux64", "win64"}, build.summary()
-    return out
-
-
 # --- the C equations against the Python ones -----------------------------------------------
 
 

@@ -1,4 +1,5 @@
-"""The compiled stepping core gives the Python loop's samples bit for bit, failures and stops included."""
+"""The compiled stepping core gives the Python loop's samples bit for bit, failures and stops included,
+on the FL and PID loops of pythonfmu and of native FMUs."""
 
 import subprocess
 import sys
@@ -17,9 +18,10 @@ pytestmark = pytest.mark.skipif(
 )
 
 
-@pytest.fixture(scope="module", params=["fl", "pid"])
-def loops(request, fmu_dir):
-    system = builtin_system(request.param, fmu_dir=fmu_dir)
+@pytest.fixture(scope="module", params=["fl", "pid", "fl-native", "pid-native"])
+def loops(request, fmu_dir, native_dir):
+    controller, _, kind = request.param.partition("-")
+    system = builtin_system(controller, fmu_dir=native_dir if kind else fmu_dir)
     with CoSimulation(system, stepper="python") as slow, CoSimulation(system, stepper="compiled") as fast:
         yield slow, fast
 
