@@ -22,6 +22,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import graphlib
+import itertools
 import math
 import os
 import shutil
@@ -214,6 +215,7 @@ _FormattedLogger = ctypes.CFUNCTYPE(
 # CoSimulation crashed the process when another instance logged.
 _MESSAGES: dict[int, list] = {}
 _TARGETS: dict[int, _LoggerTarget] = {}  # kept for the life of the process: an FMU holds their address
+_KEYS = itertools.count(1)
 
 
 def _log(env, instance, status, category, message) -> None:
@@ -234,7 +236,7 @@ def _callbacks(messages: list) -> fmi2CallbackFunctions:
     instance's key. Without it the logger reads the fixed arguments only: the format, which for
     pythonfmu FMUs is the message itself (pythonfmu passes its text with no arguments).
     """
-    key = max(_MESSAGES, default=0) + 1
+    key = next(_KEYS)  # never reused: an FMU may hold its target's address for as long as it lives
     _MESSAGES[key] = messages
     callbacks = fmi2CallbackFunctions()
     callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
