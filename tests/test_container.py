@@ -6,7 +6,7 @@ What the container computes is established three ways:
   connections, then leaves initialization; doFixedStep steps every nested FMU, then copies
   every connection in container.json's order), written here in Python on the container's own
   container.json and nested FMUs, gives the container's samples bit for bit;
-- against the master: neither of its modes is that coupling (see orchestrator/container.py),
+- against the master: neither of its modes is that coupling (see orchestrator/interop/container.py),
   so the differences are first order in the step: measured at h and h/2 they halve;
 - against libcosim: the same container FMU in OSP libcosim gives fmpy's samples.
 
@@ -291,7 +291,7 @@ def test_export_is_deterministic_and_orders_feedthrough_connections(fl_system, t
 
 def test_container_is_exactly_the_documented_coupling(exported, runs, tmp_path):
     """A Python replay of the container algorithm on its own container.json gives its samples
-    bit for bit: the coupling is the one orchestrator/container.py describes."""
+    bit for bit: the coupling is the one orchestrator/interop/container.py describes."""
     container = runs(STEP)
     replay = replay_container(exported(STEP), {}, STOP, tmp_path)
     for name in ("time", *COMPARED):
