@@ -170,6 +170,8 @@ def test_build_and_bench_json(tmp_path):
         "optimizers",
         "--skip",
         "campaign",
+        "--skip",
+        "native",  # two paper-budget tunes and 500 runs: the bench's, not the suite's (tests/test_native.py)
         cwd=tmp_path,
     )
     assert run.returncode == 0, run.stderr
@@ -216,6 +218,8 @@ def test_bench_without_the_test_extras_skips_the_gwo_rows_and_prints_json(fmu_di
             "tune",
             "--skip",
             "campaign",
+            "--skip",
+            "native",
         ],
         cwd=tmp_path,
         capture_output=True,
