@@ -39,6 +39,7 @@ N = 10_000
 RTOL = 1e-13
 IN_CI = os.environ.get("CI", "").lower() == "true"
 HOST_SOURCE = Path(__file__).parent / "c_host" / "fmi2_host.c"
+DEBIAN_WINE64 = "/usr/lib/wine/wine64"
 
 
 def need(tool_ok: bool, reason: str) -> None:
@@ -726,17 +727,40 @@ def test_c_host_runs_native_fmus_without_any_environment(linux_host, extracted_n
         np.testing.assert_array_equal(rows[:, column], reference[name], err_msg=f"{model}.{name}")
 
 
+def wine_loader() -> str | None:
+    """Wine's loader: `wine` or `wine64` on PATH, else where Debian's wine64 package puts it
+    (/usr/lib/wine/wine64, with nothing on PATH unless the `wine` package is installed too)."""
+    found = shutil.which("wine") or shutil.which("wine64")
+    if found is None and os.access(DEBIAN_WINE64, os.X_OK):
+        found = DEBIAN_WINE64
+    return found
+
+
 @pytest.fixture(scope="module")
 def wine(tmp_path_factory):
-    """(wine command, the C host cross-compiled for win64 by zig, environment with a fresh prefix)."""
-    wine = shutil.which("wine64") or shutil.which("wine")
-    need(wine is not None, "no wine on PATH (Debian: apt-get install wine64)")
+    """(wine command, the C host cross-compiled for win64 by zig, environment with a fresh prefix).
+    The prefix's wineserver stays up for the module (each Wine start then skips starting it) and
+    is shut down at the end."""
+    wine = wine_loader()
+    need(wine is not None, "no wine on PATH nor in /usr/lib/wine (Debian: apt-get install wine)")
     zig = toolchain.zig_command()
     need(zig is not None, "the ziglang package is not installed")
     root = tmp_path_factory.mktemp("wine")
     exe = _compile_host([*zig, "cc", "-target", "x86_64-windows-gnu"], root / "fmi2_host.exe")
-    env = {**_clean_environment(), "HOME": str(root), "WINEPREFIX": str(root / "prefix"), "WINEDEBUG": "-all"}
-    return wine, exe, env
+    env = {
+        **_clean_environment(),
+        "HOME": str(root),
+        "WINEPREFIX": str(root / "prefix"),
+        "WINEDEBUG": "-all",
+        "WINEDLLOVERRIDES": "mscoree,mshtml=",  # no offer to install Mono or Gecko into the new prefix
+    }
+    server = shutil.which("wineserver") or str(Path(wine).parent / "wineserver64")
+    (root / "prefix").mkdir()
+    quiet = {"env": env, "stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}  # the server forks, keeping pipes
+    subprocess.run([server, "--persistent"], **quiet, timeout=60, check=True)
+    subprocess.run([wine, "wineboot", "--init"], **quiet, timeout=300)  # the prefix, once
+    yield wine, exe, env
+    subprocess.run([server, "--kill"], **quiet, timeout=60)
 
 
 def _windows_path(path: Path) -> str:
