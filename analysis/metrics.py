@@ -44,6 +44,8 @@ class TrackingMetrics:
 
 
 METRIC_NAMES = tuple(f.name for f in fields(TrackingMetrics))  # the per-run metrics, in one place
+# the recorded outputs tracking_metrics and the run figures read: reference, measured output, control
+TRACKED_SIGNALS = ("signals.yr", "plant.y", "controller.u")
 
 
 def tracking_metrics(samples, after: float = 2.0) -> TrackingMetrics:

@@ -319,6 +319,7 @@ def _simulate(args: argparse.Namespace) -> int:
 
     system = load_system_from_args(args)
     with CoSimulation(system) as cosim:
+        _require_tracked_signals(cosim.columns, system)
         result = cosim.run()
         verification = _verify(cosim, system, result) if args.verify and result.ok else None
     extra = {"verification": verification} if verification is not None else None
@@ -342,6 +343,20 @@ def _simulate(args: argparse.Namespace) -> int:
         )
     print(f"wrote {', '.join(str(p) for p in written)}")
     return 0
+
+
+def _require_tracked_signals(columns: list[str], system: SystemDescription) -> None:
+    """Refuse, before anything runs or is written, a system whose recorded outputs lack the
+    reference, output and control that the metrics and figures read (analysis.metrics)."""
+    from analysis.metrics import TRACKED_SIGNALS
+
+    missing = [name for name in TRACKED_SIGNALS if name not in columns]
+    if missing:
+        raise ConfigError(
+            f"{system.source}: simulate reads the reference, output and control from "
+            f"{', '.join(TRACKED_SIGNALS)}; this system records no {', '.join(missing)} "
+            f"(instances named signals, plant and controller with outputs yr, y and u)"
+        )
 
 
 def _verify(cosim, system: SystemDescription, result) -> dict:

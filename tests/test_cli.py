@@ -6,6 +6,7 @@ import os
 import re
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -292,3 +293,18 @@ def test_report_command_writes_the_report_again(fmu_dir, tmp_path):
     missing = orchestrator("report", "nowhere", cwd=tmp_path)
     assert missing.returncode == 2 and "nowhere" in missing.stderr and "campaign.sqlite" in missing.stderr
     assert len(missing.stderr.strip().splitlines()) == 1
+
+
+def test_simulate_of_a_loop_with_other_names_is_refused_before_anything_is_written(fmu_dir, tmp_path):
+    """A system whose plant instance is `reactor` (as an FMU from another tool names it): the
+    metrics read plant.y, so simulate says what it needs in one line, exit 2, and writes nothing."""
+    from orchestrator import systems
+
+    text = (Path(systems.__file__).parent / "paper_loop.toml").read_text()
+    text = text.replace("plant.", "reactor.").replace("plant =", "reactor =")
+    (tmp_path / "loop.toml").write_text(text)
+    run = orchestrator("simulate", "--fmu-dir", str(fmu_dir), "--config", "loop.toml", "--out", "o", cwd=tmp_path)
+    assert run.returncode == 2, run.stderr
+    assert len(run.stderr.strip().splitlines()) == 1 and "Traceback" not in run.stderr
+    assert "loop.toml" in run.stderr and "plant.y" in run.stderr
+    assert not (tmp_path / "o").exists()
