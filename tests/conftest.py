@@ -1,5 +1,8 @@
-"""Shared fixtures: the FMUs are built once per test session, for real."""
+"""Shared fixtures: the FMUs are built once per test run, for real, and shared by pytest-xdist's workers."""
 
+import contextlib
+import fcntl
+import hashlib
 import os
 import sys
 
@@ -8,21 +11,45 @@ import pytest
 from fmus.build import build_all
 
 
+@contextlib.contextmanager
+def _shared_folder(tmp_path_factory, name: str):
+    """A folder shared by every worker of this pytest run (pytest-xdist's workers have basetemps
+    side by side), named by the sources' hash so it never serves FMUs built from other sources:
+    yields (folder, whether it still needs building) with the folder locked, so one worker builds
+    and the others wait for it."""
+    root = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        root = root.parent
+    folder = root / name
+    with open(root / f"{name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes, or the process dies
+        done = folder / ".built"
+        yield folder, not done.exists()
+        done.touch()
+
+
 @pytest.fixture(scope="session")
 def fmu_dir(tmp_path_factory):
-    out = tmp_path_factory.mktemp("fmus")
-    build_all(out)
+    """The pythonfmu FMUs, built once per test run."""
+    from fmus.build import source_digest
+
+    with _shared_folder(tmp_path_factory, f"fmus-{source_digest()[:16]}") as (out, needed):
+        if needed:
+            build_all(out)
     return out
 
 
 @pytest.fixture(scope="session")
 def native_dir(tmp_path_factory):
-    """The native FMUs, built once per test session (linux64 and the zig-built win64 at least)."""
+    """The native FMUs, built once per test run (linux64 and the zig-built win64 at least)."""
     from fmus import native_build
+    from fmus.build import FMU_NAMES
 
-    out = tmp_path_factory.mktemp("native")
-    build = native_build.build_all(out)
-    assert set(build.platforms) >= {"linux64", "win64"}, build.summary()
+    digest = hashlib.sha256("".join(native_build.source_digest(name) for name in FMU_NAMES).encode()).hexdigest()
+    with _shared_folder(tmp_path_factory, f"native-{digest[:16]}") as (out, needed):
+        if needed:
+            build = native_build.build_all(out)
+            assert set(build.platforms) >= {"linux64", "win64"}, build.summary()
     return out
 
 

@@ -195,7 +195,7 @@ def test_build_and_bench_json(tmp_path):
     assert (tmp_path / "build" / "native" / "CSTRPlant.fmu").is_file()  # the native FMUs, built when missing
 
 
-def test_bench_without_the_test_extras_skips_the_gwo_rows_and_prints_json(fmu_dir, tmp_path):
+def test_bench_without_the_test_extras_skips_the_gwo_rows_and_prints_json(fmu_dir, native_dir, tmp_path):
     # The main install has no mealpy or niapy: shadow both with packages that fail to import.
     for name in ("mealpy", "niapy"):
         (tmp_path / "shadow" / name).mkdir(parents=True)
@@ -215,6 +215,8 @@ def test_bench_without_the_test_extras_skips_the_gwo_rows_and_prints_json(fmu_di
             "0.2",
             "--fmu-dir",
             str(fmu_dir),
+            "--native-dir",
+            str(native_dir),  # built once for the suite (test_build_and_bench_json builds them when missing)
             "--skip",
             "tune",
             "--skip",
