@@ -61,6 +61,11 @@ class Experiment:
         if self.algorithm not in ALGORITHMS:
             raise ConfigError(f"experiment.algorithm = {self.algorithm!r} must be one of {', '.join(ALGORITHMS)}")
         steps = (self.stop - self.start) / self.step
+        if round(steps) < 1:  # the relative check below passes a horizon of zero steps
+            raise ConfigError(
+                f"experiment.step = {self.step!r} is longer than the horizon {self.stop - self.start!r} "
+                f"(start {self.start!r}, stop {self.stop!r}): a run takes at least one whole step"
+            )
         if abs(steps - round(steps)) > 1e-6 * max(1.0, steps):
             raise ConfigError(
                 f"experiment: the horizon {self.stop - self.start!r} is not a whole number of steps of {self.step!r}"
@@ -79,6 +84,19 @@ class Experiment:
     @property
     def record_every(self) -> int:
         return round(self.output_interval / self.step)
+
+
+def check_experiment(table: str, keys: dict[str, str] | None = None, **values: object) -> Experiment:
+    """The Experiment of these values from a settings table, or its ConfigError naming the
+    table's keys (`tune.step = 0 ...`, with keys={"step": "fine_step"} `tune.fine_step = 0 ...`)
+    instead of experiment.*: the one horizon-and-step check for simulate, tune and campaign."""
+    try:
+        return Experiment(**values)  # type: ignore[arg-type]
+    except ConfigError as error:
+        text = str(error)
+        for name in values:
+            text = text.replace(f"experiment.{name} ", f"{table}.{(keys or {}).get(name, name)} ")
+        raise ConfigError(text.replace("experiment:", f"{table}:", 1)) from None
 
 
 @dataclass
