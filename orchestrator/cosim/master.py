@@ -49,6 +49,7 @@ from fmus.archive import ArchiveError, check_archive, extract
 from fmus.components.slaves import value_range
 from orchestrator.cosim.errors import ConfigError
 from orchestrator.cosim.result import Failure, RunStatus, SimulationResult, Stop
+from orchestrator.cosim.substeps import check_substeps
 from orchestrator.cosim.system import Experiment, SystemDescription, split_name
 
 try:
@@ -527,6 +528,19 @@ class CoSimulation:
         )
         if failure is not None:
             raise ConfigError(f"{failure.component}: {failure.message}")
+        self.check_substeps(parameters, experiment)
+
+    def check_substeps(
+        self, parameters: dict[str, object] | None = None, experiment: Experiment | None = None, where: str = ""
+    ) -> None:
+        """Refuse (ConfigError, after `where` when given) a design whose observer FMU would take
+        more substeps per communication step than orchestrator.cosim.substeps allows."""
+        experiment = experiment or self.system.experiment
+        merged = self.system.with_parameters(parameters or {}).parameters
+        for name, component in self.components.items():
+            values = {v.name: v.start for v in component.md.modelVariables if v.causality == "parameter"}
+            model = component.md.coSimulation.modelIdentifier
+            check_substeps(model, {**values, **merged.get(name, {})}, experiment.step, f"{where}component {name}")
 
     # --- running ---------------------------------------------------------------------------
 
