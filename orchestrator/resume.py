@@ -1,10 +1,57 @@
-"""The one check that a `--resume` continues the work its folder holds, not other work."""
+"""One folder holds one piece of work: the lock that keeps a second campaign or tune out of a
+folder in use, and the check that a `--resume` continues the work its folder holds, not other work."""
 
 from __future__ import annotations
 
+import fcntl
+import os
 from pathlib import Path
 
 from orchestrator.cosim.errors import ConfigError
+
+LOCK = ".lock"  # the lock file inside a campaign or tune folder (empty but for the holder's pid)
+
+
+class FolderLock:
+    """An exclusive OS lock (flock) on `folder`/.lock, taken by `acquire()` and held until
+    `release()` or the end of a `with` block: a second campaign or tune into the folder is refused
+    (ConfigError) before it writes anything. The kernel releases the lock when its process ends,
+    killed or not, so a killed run never leaves a folder locked; the file itself stays, empty but
+    for the holder's pid."""
+
+    def __init__(self, folder: Path | str, what: str):
+        self.folder, self.what = Path(folder), what
+        self.fd: int | None = None
+
+    def acquire(self) -> None:
+        """Take the lock (the folder must exist), or refuse naming the process that holds it."""
+        if self.fd is not None:
+            return
+        path = self.folder / LOCK
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)  # never truncates: the holder's pid stays
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.read(fd, 32).decode(errors="replace").strip() or "unknown"
+            os.close(fd)
+            raise ConfigError(
+                f"{self.folder} is in use by another campaign or tune (process {holder} holds {path}): wait "
+                f"for it to end, or choose another --out for this {self.what}"
+            ) from None
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        self.fd = fd
+
+    def release(self) -> None:
+        if self.fd is not None:
+            os.close(self.fd)  # closing the descriptor releases the lock
+            self.fd = None
+
+    def __enter__(self) -> FolderLock:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.release()
 
 
 def check_resume(stored: dict, current: dict, path: Path, what: str) -> None:
