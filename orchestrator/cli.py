@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import json
 import os
 import sys
 from dataclasses import replace
@@ -524,14 +523,11 @@ def _campaign(args: argparse.Namespace) -> int:
         if value is not None
     }
     if args.tune:
-        from orchestrator.controllers import DEFAULT_CONTROLLERS, ControllerSpec
+        from orchestrator.controllers import DEFAULT_CONTROLLERS, ControllerSpec, read_tune_json
 
         tuned = []
         for k, path in enumerate(args.tune):
-            try:
-                optimizer = json.loads(path.read_text()).get("settings", {}).get("optimizer", "tuned")
-            except (OSError, json.JSONDecodeError):
-                optimizer = "tuned"  # from_dict names the file and the problem
+            optimizer = str(read_tune_json(path)["settings"].get("optimizer", "tuned"))
             tuned.append(
                 ControllerSpec.from_dict(
                     {"name": f"{optimizer.upper()}-HGO", "tune": str(path.resolve())}, Path.cwd(), k
@@ -592,15 +588,15 @@ def _campaign(args: argparse.Namespace) -> int:
 
 def tune_requirements(paths: list[Path]) -> dict[str, float]:
     """The requirements (metric -> limit) of the tunes in `paths`, the first tune's limit where
-    two name the same metric; a file that cannot be read adds none (the controller spec names it)."""
+    two name the same metric; a record without a limit adds none (the campaign checks the limits)."""
+    from orchestrator.controllers import read_tune_json
+
     limits: dict[str, float] = {}
     for path in paths:
-        try:
-            records = json.loads(Path(path).read_text()).get("requirements") or {}
-            for metric, record in records.items():
+        records = read_tune_json(path).get("requirements") or {}
+        for metric, record in records.items() if isinstance(records, dict) else ():
+            if isinstance(record, dict) and "limit" in record:
                 limits.setdefault(metric, record["limit"])
-        except (OSError, json.JSONDecodeError, AttributeError, KeyError, TypeError):
-            continue
     return limits
 
 

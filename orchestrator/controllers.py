@@ -37,14 +37,9 @@ class ControllerSpec:
         tune = data.get("tune")
         if tune is not None:
             path = Path(tune) if Path(tune).is_absolute() else base / tune
-            try:
-                tuned = json.loads(path.read_text())
-            except FileNotFoundError:
-                raise ConfigError(f"{where}.tune: {path} not found") from None
-            except json.JSONDecodeError as error:
-                raise ConfigError(f"{where}.tune: {path} is not JSON: {error}") from None
+            tuned = read_tune_json(path, f"{where}.tune")
             gains = {**tuned["best"], **gains}
-            kind = tuned.get("settings", {}).get("controller", kind)
+            kind = tuned["settings"]["controller"]
             tune = str(path)
         definition = controller_kind(kind, f"{where}.kind")  # a tune.json of another kind
         expected, defaults = tuple(definition.gains), definition.design
@@ -77,6 +72,44 @@ class ControllerSpec:
     def parameters(self) -> dict[str, object]:
         """The FMU parameter values of this controller ("component.parameter")."""
         return self.definition.parameters(self.gains, self.settings)
+
+
+def read_tune_json(path: Path | str, where: str = "--tune") -> dict:
+    """The content of a tune.json, checked where the suite reads one (a campaign's or an export's
+    --tune, a controller's `tune`): a JSON object whose settings.controller is a controller kind
+    (fl when absent) and whose `best` gives every gain of that kind as a finite number. A design
+    with a gain missing would otherwise run the kind's default for it under the tuned name;
+    ConfigError names the file and the key (`best.k_e`)."""
+    path = Path(path)
+    try:
+        tuned = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{where}: {path} not found") from None
+    except (OSError, UnicodeDecodeError) as error:
+        raise ConfigError(f"{where}: cannot read {path}: {error}") from None
+    except json.JSONDecodeError as error:
+        raise ConfigError(f"{where}: {path} is not JSON: {error}") from None
+    if not isinstance(tuned, dict):
+        raise ConfigError(f"{where}: {path} must hold a JSON object (a tune.json), not {type(tuned).__name__}")
+    settings = tuned.get("settings", {})
+    if not isinstance(settings, dict):
+        raise ConfigError(f"{where}: {path}: settings must be an object")
+    try:
+        kind = controller_kind(str(settings.get("controller", "fl")), f"{path}: settings.controller")
+    except ValueError as error:
+        raise ConfigError(f"{where}: {error}") from None
+    best = tuned.get("best")
+    if not isinstance(best, dict):
+        raise ConfigError(f"{where}: {path}: best must be an object of the design's gains ({', '.join(kind.gains)})")
+    for name in kind.gains:
+        if name not in best:
+            raise ConfigError(
+                f"{where}: {path}: best.{name} is missing (a {kind.name} design has {', '.join(kind.gains)})"
+            )
+        value = best[name]
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ConfigError(f"{where}: {path}: best.{name} = {value!r} must be a finite number")
+    return {**tuned, "settings": {**settings, "controller": kind.name}}
 
 
 DEFAULT_CONTROLLERS = tuple(
