@@ -11,6 +11,7 @@ from __future__ import annotations
 import csv
 import json
 import sqlite3
+from collections.abc import Collection
 from pathlib import Path
 
 from analysis.metrics import METRIC_NAMES
@@ -37,6 +38,7 @@ COLUMNS = (
     "wall_time_s",
     *GAIN_COLUMNS,
 )
+STATUSES = ("ok", "failed")  # a run's status: finished, or failed (its reason says how)
 _TYPES = {
     "campaign": "TEXT",
     "controller": "TEXT",
@@ -87,6 +89,33 @@ class ResultStore:
     def done(self, campaign_id: str) -> set[tuple[str, int]]:
         """(controller, run) pairs already stored."""
         return set(self.db.execute("SELECT controller, run FROM runs WHERE campaign = ?", (campaign_id,)))
+
+    def check_rows(self, campaign_id: str, controllers: Collection[str], runs: int, stop: float) -> None:
+        """Refuse (ConfigError naming the file and the row) stored rows that this campaign's
+        settings cannot have given, so that a changed store never enters a summary: a controller
+        it does not compare, a run index outside its `runs` draws, an unknown status, a metric
+        that is not a number, or NULL in an ok row where the run always has a value (the
+        after-2 s metrics of a horizon up to 2 s and the estimation figures of a loop without an
+        observer are NaN, stored as NULL)."""
+        undefined = {"estimation_error", "estimation_rmse"} | (
+            {name for name in METRIC_NAMES if name.endswith("_after_2s")} if stop <= 2.0 else set()
+        )
+        for row in self.rows(campaign_id):
+            where = f"{self.path}: the row of controller {row['controller']!r}, run {row['run']!r}"
+            if row["controller"] not in controllers:
+                raise ConfigError(f"{where}: not a controller of this campaign ({', '.join(controllers)})")
+            if isinstance(row["run"], bool) or not isinstance(row["run"], int) or not 0 <= row["run"] < runs:
+                raise ConfigError(f"{where}: run must be a whole number from 0 to {runs - 1} (the campaign's draws)")
+            if row["status"] not in STATUSES:
+                raise ConfigError(f"{where}: status = {row['status']!r} must be one of {', '.join(STATUSES)}")
+            for metric in (*METRIC_NAMES, "wall_time_s"):
+                value = row[metric]
+                if value is None and (row["status"] != "ok" or metric in undefined):
+                    continue
+                if isinstance(value, bool) or not isinstance(value, (int, float)):
+                    raise ConfigError(
+                        f"{where}: {metric} = {value!r} must be a number (the row is marked {row['status']})"
+                    )
 
     def add(self, rows: list[dict]) -> int:
         """Store finished runs in one transaction; return how many were new."""
