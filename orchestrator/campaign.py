@@ -26,10 +26,11 @@ from analysis.metrics import METRIC_NAMES
 from fmus.components.problem import CONTROLLER_KINDS, PLANT_BOX, interval
 from orchestrator.controllers import DEFAULT_CONTROLLERS, ControllerSpec
 from orchestrator.cosim.errors import ConfigError
-from orchestrator.cosim.system import default_fmu_dir, read_settings_table
+from orchestrator.cosim.system import check_experiment, default_fmu_dir, read_settings_table
 from orchestrator.interrupt import deferred_interrupts
-from orchestrator.pool import worker_pool
+from orchestrator.pool import check_workers, worker_pool
 from orchestrator.requirements import requirements_from_table
+from orchestrator.resume import FolderLock
 from orchestrator.runs import TRACE_COLUMNS, run_batch, run_one, worker_state
 from orchestrator.store import ResultStore
 from orchestrator.systems import builtin_system
@@ -89,6 +90,7 @@ class CampaignSettings:
             or not math.isfinite(self.noise_std)
         ):
             raise ConfigError(f"campaign.noise_std = {self.noise_std!r} must be a finite number >= 0")
+        check_experiment("campaign", stop=self.stop, step=self.step, output_interval=self.output_interval)
         requirements = requirements_from_table(self.requirements, "campaign.requirements")
         object.__setattr__(self, "requirements", {r.metric: r.limit for r in requirements})
         if self.sampler == "cases" and not self.cases:
@@ -199,6 +201,8 @@ def run_campaign(
     workers for worker_wait seconds stops it (RunError; the stored runs stay for --resume).
     `header` is printed to `stream` once the settings have been checked against the FMUs."""
     out_dir = Path(out_dir)
+    if not scheduler:
+        check_workers(workers, "--workers")
     draws = draw(settings)
     if not draws:
         raise ConfigError("the campaign draws no runs")
@@ -206,9 +210,12 @@ def run_campaign(
     sims = {kind: builtin_system(kind, fmu_dir=fmu_dir) for kind in CONTROLLER_KINDS}
     from orchestrator.cosim.master import CoSimulation
 
+    experiment = check_experiment(
+        "campaign", stop=settings.stop, step=settings.step, output_interval=settings.output_interval
+    )
     for controller in settings.controllers:
         with CoSimulation(sims[controller.kind]) as cosim:
-            cosim.check_initialization(controller.parameters())  # the design's gains: ranges, FMU checks
+            cosim.check_initialization(controller.parameters(), experiment)  # the gains: ranges, FMU checks, substeps
             cosim.check_parameters(sims[controller.kind].with_parameters(dict(draws[0])).parameters, ranges=False)
             for name, (low, high) in settings.ranges.items():  # a range must stay inside the declared one
                 cosim.check_interval(name, low, high, f"campaign.ranges.{name}")
@@ -217,12 +224,20 @@ def run_campaign(
         from orchestrator.cluster import connect
 
         client = connect(scheduler, timeout=worker_wait)
-    if header:
-        print(header, file=stream, flush=True)
     out_dir.mkdir(parents=True, exist_ok=True)
+    lock = FolderLock(out_dir, "campaign")
+    try:
+        lock.acquire()  # before the store is opened: one campaign per folder
+    except ConfigError:
+        if client is not None:
+            client.close()
+        raise
     store = ResultStore(out_dir / "campaign.sqlite")
     try:
         store.begin(settings.campaign_id, settings.comparable(), resume)
+        store.check_rows(settings.campaign_id, [c.name for c in settings.controllers], len(draws), settings.stop)
+        if header:
+            print(header, file=stream, flush=True)
         done = store.done(settings.campaign_id)
         tasks = tasks_for(settings, draws, done)
         total = len(settings.controllers) * len(draws)
@@ -247,13 +262,14 @@ def run_campaign(
                 interrupt.check()
         store.export_csv(settings.campaign_id, out_dir / "runs.csv")
         summary = summarize(store.rows(settings.campaign_id), settings)
+        from orchestrator.outputs import write_json
+
+        write_json(out_dir / "summary.json", summary)
     finally:
         store.close()
+        lock.release()
         if client is not None:
             client.close()
-    from orchestrator.outputs import write_json
-
-    write_json(out_dir / "summary.json", summary)
     return summary
 
 

@@ -543,7 +543,7 @@ def _campaign(args: argparse.Namespace) -> int:
     if not 0.0 < args.worker_wait < float("inf"):
         raise ConfigError(f"--worker-wait {args.worker_wait:g} must be a positive number of seconds")
     prepare_fmus(args.fmu_dir)
-    workers = args.workers or len(os.sched_getaffinity(0))
+    workers = len(os.sched_getaffinity(0)) if args.workers is None else args.workers  # run_campaign checks it
     engine = f"Dask at {args.scheduler}" if args.scheduler else f"{workers} local worker(s)"
     header = (
         f"campaign {settings.campaign_id}: {settings.runs} {settings.sampler} draws of "

@@ -30,13 +30,13 @@ from fmus.components.problem import (
     search_space,
 )
 from orchestrator.cosim.errors import ConfigError
-from orchestrator.cosim.system import read_settings_table
+from orchestrator.cosim.system import check_experiment, read_settings_table
 from orchestrator.interrupt import deferred_interrupts
 from orchestrator.objective import DEFAULT_WEIGHTS, TERMS, Evaluation, Objective, ObjectiveSpec, box_vertices
 from orchestrator.outputs import dumps, loads, read_json, write_json, write_run
-from orchestrator.pool import worker_pool
+from orchestrator.pool import check_workers, worker_pool
 from orchestrator.requirements import Requirement, requirements_from_table
-from orchestrator.resume import check_resume
+from orchestrator.resume import FolderLock, check_resume
 from orchestrator.systems import builtin_system
 from tuning.optimizer import METHODS, OptimizeResult
 
@@ -106,9 +106,16 @@ class TuneSettings:
             raise ConfigError(str(error)) from None
         if self.step is None:
             object.__setattr__(self, "step", kind.tuning_step)
+        # The horizon and the steps, each at least one whole step; a step given is never replaced
+        # by a default (a step of 0 is refused, not tuned at 0.02).
+        check_experiment("tune", stop=self.stop, step=self.step, output_interval=self.step)
+        check_experiment(
+            "tune", {"step": "fine_step"}, stop=self.stop, step=self.fine_step, output_interval=self.fine_step
+        )
         if self.optimizer not in OPTIMIZERS:
             raise ConfigError(f"tune.optimizer = {self.optimizer!r} must be one of {', '.join(OPTIMIZERS)}")
-        for key, low in (("population", 4), ("iterations", 1), ("workers", 1)):
+        check_workers(self.workers, "tune.workers")
+        for key, low in (("population", 4), ("iterations", 1)):
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise ConfigError(f"tune.{key} = {value!r} must be a whole number >= {low}")
@@ -157,9 +164,15 @@ class TuneSettings:
         object.__setattr__(self, "noise_seeds", seeds)
         if isinstance(self.scenarios, str) and self.scenarios != "sample":
             raise ConfigError(f'tune.scenarios = {self.scenarios!r} must be a list of plant tables or "sample"')
-        for term in self.weights:
+        for term, weight in self.weights.items():
             if term not in TERMS:
                 raise ConfigError(f"tune.weights.{term}: unknown term (terms: {', '.join(TERMS)})")
+            if (
+                isinstance(weight, bool)
+                or not isinstance(weight, (int, float))
+                or not (math.isfinite(weight) and weight >= 0)
+            ):  # a negative weight rewards the term, nan or inf make every J alike: J means nothing
+                raise ConfigError(f"tune.weights.{term} = {weight!r} must be a finite number >= 0")
         object.__setattr__(self, "weights", {t: float(self.weights.get(t, 0.0)) for t in TERMS})
 
     @classmethod
@@ -396,7 +409,20 @@ def run_tune(
 ) -> TuneResult:
     """Tune, checkpointing every iteration into out_dir; write tune.json, convergence.csv,
     the convergence figures and the best design's fine-step run. Returns the TuneResult that
-    tune.json holds."""
+    tune.json holds. The folder is locked from before anything in it is read for --resume or
+    written until the tune ends (orchestrator.resume.FolderLock)."""
+    with FolderLock(out_dir, "tune") as lock:
+        return _run_tune(settings, Path(out_dir), fmu_dir, resume, progress, lock)
+
+
+def _run_tune(
+    settings: TuneSettings,
+    out_dir: Path,
+    fmu_dir: Path | None,
+    resume: bool,
+    progress: Progress | None,
+    lock: FolderLock,
+) -> TuneResult:
     from tuning import make_optimizer
     from tuning.optimizer import record_state
 
@@ -411,6 +437,7 @@ def run_tune(
     if resume:
         if not checkpoint_path.exists():
             raise ConfigError(f"--resume: {checkpoint_path} does not exist")
+        lock.acquire()  # before the journal is read (and truncated)
         checkpoint = read_checkpoint(out_dir, truncate=True)
         check_resume(checkpoint["settings"], settings.comparable(), checkpoint_path, "tune")
         optimizer = type(optimizer).from_state(checkpoint["optimizer"])
@@ -421,7 +448,15 @@ def run_tune(
         for name, (low, high) in space.gain_bounds().items():
             where = f"tune.bounds.{name}" if space.name == "paper" else f"tune.bounds (the {space.name} box's {name})"
             objective.cosim.check_interval(spec.gains[name], low, high, where)
+        for corner in box_vertices(space.gain_bounds()):  # the substeps grow toward a corner of the box
+            design = ", ".join(f"{name} = {value:g}" for name, value in corner.items())
+            objective.cosim.check_substeps(
+                {**spec.fixed, **{spec.gains[n]: v for n, v in corner.items()}},
+                objective.experiment,
+                f"tune.bounds: at the corner {design}, ",
+            )
     out_dir.mkdir(parents=True, exist_ok=True)
+    lock.acquire()
     if not resume:  # a journal without a checkpoint: a tune killed in its first iteration
         (out_dir / ITERATIONS).unlink(missing_ok=True)
     progress = progress or Progress(settings)
@@ -496,7 +531,22 @@ def read_checkpoint(out_dir: Path, truncate: bool = False) -> dict:
     checkpoint = read_json(path)
     if "evaluations" in checkpoint:  # a checkpoint of an earlier version: everything in one file
         return checkpoint
-    count = checkpoint["iterations"]
+    # What is read back is checked against the settings stored beside it: a count out of range
+    # would drop (or invent) iterations on resume.
+    count, planned = checkpoint.get("iterations"), (checkpoint.get("settings") or {}).get("iterations")
+    if (
+        isinstance(count, bool)
+        or not isinstance(count, int)
+        or not isinstance(planned, int)
+        or not 0 <= count <= planned
+    ):
+        raise ConfigError(
+            f"--resume: {path}: iterations = {count!r} must be a whole number from 0 to settings.iterations = "
+            f"{planned!r}"
+        )
+    nit = (checkpoint.get("optimizer") or {}).get("nit")
+    if nit != count:
+        raise ConfigError(f"--resume: {path}: iterations = {count!r} but optimizer.nit = {nit!r}: they must agree")
     journal = Path(out_dir) / ITERATIONS
     lines = journal.read_text().splitlines(keepends=True) if journal.exists() else []
     if len(lines) < count or not all(line.endswith("\n") for line in lines[:count]):
