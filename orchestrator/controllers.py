@@ -35,11 +35,13 @@ class ControllerSpec:
             raise ConfigError(str(error)) from None
         gains = dict(data.get("gains", {}))
         tune = data.get("tune")
+        fixed: object = {}
         if tune is not None:
             path = Path(tune) if Path(tune).is_absolute() else base / tune
             tuned = read_tune_json(path, f"{where}.tune")
             gains = {**tuned["best"], **gains}
             kind = tuned["settings"]["controller"]
+            fixed = tuned["settings"].get("fixed") or {}  # the tune's design settings (observer.scaling)
             tune = str(path)
         definition = controller_kind(kind, f"{where}.kind")  # a tune.json of another kind
         expected, defaults = tuple(definition.gains), definition.design
@@ -50,15 +52,11 @@ class ControllerSpec:
                 raise ConfigError(f"{where}.gains.{name} = {value!r} must be a finite number")
         gains = {name: float(gains.get(name, defaults[name])) for name in expected}
         name = data.get("name") or f"{kind}-{index}"
-        return cls(
-            name=str(name),
-            kind=kind,
-            gains=gains,
-            tune=tune,
-            scaling=data.get("scaling", definition.settings["scaling"][1])
-            if "scaling" in definition.settings
-            else None,
-        )
+        scaling = None
+        if "scaling" in definition.settings:  # as given, else as the tune ran it, else the kind's default
+            parameter, default = definition.settings["scaling"]
+            scaling = data.get("scaling", fixed.get(parameter, default) if isinstance(fixed, dict) else default)
+        return cls(name=str(name), kind=kind, gains=gains, tune=tune, scaling=scaling)
 
     @property
     def definition(self) -> ControllerKind:

@@ -19,6 +19,7 @@ from waiting import DEADLINE_S, wait_until
 
 from orchestrator.campaign import CampaignSettings, run_campaign
 from orchestrator.cli import main
+from orchestrator.controllers import ControllerSpec
 from orchestrator.cosim.errors import ConfigError
 from orchestrator.cosim.substeps import MAX_SUBSTEPS
 from orchestrator.resume import FolderLock
@@ -157,6 +158,17 @@ def test_a_tune_json_of_the_wrong_shape_is_refused(fmu_dir, tmp_path, cli, conte
     (tmp_path / "it.json").write_text(json.dumps(content))
     refused(cli("export-ssp", "--fmu-dir", fmu_dir, "--tune", "it.json", "--out", "x.ssp"), ["it.json", *words])
     assert not (tmp_path / "x.ssp").exists()
+
+
+def test_a_tuned_design_keeps_the_gain_scaling_it_was_tuned_with(tmp_path):
+    """A tune with observer.scaling = khalil gives a design of khalil gains: run with the paper
+    scaling they would be another design under the tuned name."""
+    _tune_json(tmp_path / "k.json", TABLE2, fixed={"observer.scaling": "khalil"})
+    _tune_json(tmp_path / "p.json", TABLE2)
+    assert ControllerSpec.from_dict({"tune": "k.json"}, tmp_path, 0).parameters()["observer.scaling"] == "khalil"
+    assert ControllerSpec.from_dict({"tune": "p.json"}, tmp_path, 0).parameters()["observer.scaling"] == "paper"
+    spec = ControllerSpec.from_dict({"tune": "k.json", "scaling": "paper"}, tmp_path, 0)
+    assert spec.parameters()["observer.scaling"] == "paper"  # a controller table's own choice stands
 
 
 def test_a_whole_tune_json_is_taken(fmu_dir, tmp_path, cli):
