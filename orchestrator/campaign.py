@@ -235,7 +235,7 @@ def run_campaign(
     store = ResultStore(out_dir / "campaign.sqlite")
     try:
         store.begin(settings.campaign_id, settings.comparable(), resume)
-        store.check_rows(settings.campaign_id, [c.name for c in settings.controllers], len(draws), settings.stop)
+        store.check_rows(settings.campaign_id, [c.name for c in settings.controllers], len(draws))
         if header:
             print(header, file=stream, flush=True)
         done = store.done(settings.campaign_id)

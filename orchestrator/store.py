@@ -90,17 +90,18 @@ class ResultStore:
         """(controller, run) pairs already stored."""
         return set(self.db.execute("SELECT controller, run FROM runs WHERE campaign = ?", (campaign_id,)))
 
-    def check_rows(self, campaign_id: str, controllers: Collection[str], runs: int, stop: float) -> None:
+    def check_rows(self, campaign_id: str, controllers: Collection[str], runs: int) -> None:
         """Refuse (ConfigError naming the file and the row) stored rows that this campaign's
         settings cannot have given, so that a changed store never enters a summary: a controller
         it does not compare, a run index outside its `runs` draws, an unknown status, a metric
-        that is not a number, or NULL in an ok row where the run always has a value (the
-        after-2 s metrics of a horizon up to 2 s and the estimation figures of a loop without an
-        observer are NaN, stored as NULL)."""
-        undefined = {"estimation_error", "estimation_rmse"} | (
-            {name for name in METRIC_NAMES if name.endswith("_after_2s")} if stop <= 2.0 else set()
-        )
-        for row in self.rows(campaign_id):
+        that is not a number, or NULL in an ok row where the controller's other ok rows have a
+        value. (A metric a run leaves undefined is NaN, stored as NULL, in every run alike: the
+        after-2 s figures of a shorter horizon, the estimation figures of a loop without an
+        observer, a column added to the store after its first runs.)"""
+        rows = self.rows(campaign_id)
+        metrics = (*METRIC_NAMES, "wall_time_s")
+        valued = {(r["controller"], m) for r in rows if r["status"] == "ok" for m in metrics if r[m] is not None}
+        for row in rows:
             where = f"{self.path}: the row of controller {row['controller']!r}, run {row['run']!r}"
             if row["controller"] not in controllers:
                 raise ConfigError(f"{where}: not a controller of this campaign ({', '.join(controllers)})")
@@ -108,13 +109,14 @@ class ResultStore:
                 raise ConfigError(f"{where}: run must be a whole number from 0 to {runs - 1} (the campaign's draws)")
             if row["status"] not in STATUSES:
                 raise ConfigError(f"{where}: status = {row['status']!r} must be one of {', '.join(STATUSES)}")
-            for metric in (*METRIC_NAMES, "wall_time_s"):
+            for metric in metrics:
                 value = row[metric]
-                if value is None and (row["status"] != "ok" or metric in undefined):
+                if value is None and not (row["status"] == "ok" and (row["controller"], metric) in valued):
                     continue
                 if isinstance(value, bool) or not isinstance(value, (int, float)):
                     raise ConfigError(
-                        f"{where}: {metric} = {value!r} must be a number (the row is marked {row['status']})"
+                        f"{where}: {metric} = {value!r} must be a number (the row is marked {row['status']}"
+                        + (", and the controller's other finished runs have one)" if value is None else ")")
                     )
 
     def add(self, rows: list[dict]) -> int:

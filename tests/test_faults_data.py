@@ -233,7 +233,10 @@ FIRST_ROW = "WHERE rowid = (SELECT MIN(rowid) FROM runs)"
     "change, words",
     [
         (f"UPDATE runs SET run = 99 {FIRST_ROW}", ["run 99: run must be a whole number from 0 to 1"]),
-        (f"UPDATE runs SET rmse = NULL {FIRST_ROW}", ["rmse = None must be a number (the row is marked ok)"]),
+        (
+            f"UPDATE runs SET rmse = NULL {FIRST_ROW}",
+            ["rmse = None must be a number (the row is marked ok, and the controller's other finished runs have one)"],
+        ),
         (f"UPDATE runs SET peak_abs_u = 'abc' {FIRST_ROW}", ["peak_abs_u = 'abc' must be a number"]),
     ],
 )
@@ -255,6 +258,7 @@ def test_a_tampered_campaign_store_is_refused_on_resume(fmu_dir, stores, tmp_pat
         (f"UPDATE runs SET run = -1 {FIRST_ROW}", ["run -1"]),
         (f"UPDATE runs SET run = 'x' {FIRST_ROW}", ["run 'x'"]),
         ("", []),  # what the suite wrote passes (a 0.5 s horizon leaves the after-2 s metrics NULL)
+        ("UPDATE runs SET estimation_rmse = NULL", []),  # a column NULL in every row: undefined, or added later
     ],
 )
 def test_the_store_checks_its_rows_against_the_settings(stores, tmp_path, change, words):
@@ -265,7 +269,7 @@ def test_the_store_checks_its_rows_against_the_settings(stores, tmp_path, change
         if change:
             with store.db:
                 store.db.execute(change)
-        check = (settings.campaign_id, [c.name for c in settings.controllers], settings.runs, settings.stop)
+        check = (settings.campaign_id, [c.name for c in settings.controllers], settings.runs)
         if not words:
             store.check_rows(*check)
             return
