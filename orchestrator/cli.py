@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import os
 import sys
 from dataclasses import replace
@@ -588,15 +589,15 @@ def _campaign(args: argparse.Namespace) -> int:
 
 def tune_requirements(paths: list[Path]) -> dict[str, float]:
     """The requirements (metric -> limit) of the tunes in `paths`, the first tune's limit where
-    two name the same metric; a record without a limit adds none (the campaign checks the limits)."""
-    from orchestrator.controllers import read_tune_json
-
+    two name the same metric; a file that cannot be read adds none (the controller spec names it)."""
     limits: dict[str, float] = {}
     for path in paths:
-        records = read_tune_json(path).get("requirements") or {}
-        for metric, record in records.items() if isinstance(records, dict) else ():
-            if isinstance(record, dict) and "limit" in record:
+        try:
+            records = json.loads(Path(path).read_text()).get("requirements") or {}
+            for metric, record in records.items():
                 limits.setdefault(metric, record["limit"])
+        except (OSError, json.JSONDecodeError, AttributeError, KeyError, TypeError):
+            continue
     return limits
 
 
