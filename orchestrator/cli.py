@@ -539,14 +539,11 @@ def _campaign(args: argparse.Namespace) -> int:
         if value is not None
     }
     if args.tune:
-        from orchestrator.controllers import DEFAULT_CONTROLLERS, ControllerSpec
+        from orchestrator.controllers import DEFAULT_CONTROLLERS, ControllerSpec, read_tune_json
 
         tuned = []
         for k, path in enumerate(args.tune):
-            try:
-                optimizer = json.loads(path.read_text()).get("settings", {}).get("optimizer", "tuned")
-            except (OSError, json.JSONDecodeError):
-                optimizer = "tuned"  # from_dict names the file and the problem
+            optimizer = str(read_tune_json(path)["settings"].get("optimizer", "tuned"))
             tuned.append(
                 ControllerSpec.from_dict(
                     {"name": f"{optimizer.upper()}-HGO", "tune": str(path.resolve())}, Path.cwd(), k
@@ -562,7 +559,7 @@ def _campaign(args: argparse.Namespace) -> int:
     if not 0.0 < args.worker_wait < float("inf"):
         raise ConfigError(f"--worker-wait {args.worker_wait:g} must be a positive number of seconds")
     prepare_fmus(args.fmu_dir)
-    workers = args.workers or len(os.sched_getaffinity(0))
+    workers = len(os.sched_getaffinity(0)) if args.workers is None else args.workers  # run_campaign checks it
     engine = f"Dask at {args.scheduler}" if args.scheduler else f"{workers} local worker(s)"
     header = (
         f"campaign {settings.campaign_id}: {settings.runs} {settings.sampler} draws of "
