@@ -17,6 +17,10 @@
  *   a raise becomes fmi2Fatal after which fmi2Reset crashes; so the slaves log their refusal
  *   at Error level during the call instead, and the shim turns it into the status. The
  *   instance stays usable: fmi2Reset (forwarded) brings back the start values.
+ * - Resource location: pythonfmu 0.7.0 strips "file://" from fmuResourceLocation and uses the
+ *   rest as a path, without decoding the URI's %XX escapes; a folder whose path has a space or a
+ *   non-ASCII letter (TMPDIR=/tmp/tmp_ü) then names no folder and its instantiation segfaults.
+ *   The shim hands it "file://" plus the decoded path (file:/p, file:///p, file://localhost/p).
  *
  * pythonfmu's library is loaded once per process, on the first fmi2Instantiate, from the shim's
  * own folder (dladdr), and never unloaded: it embeds Python state in the host's interpreter.
@@ -141,6 +145,41 @@ static char *copy_string(const char *text)
     return copy;
 }
 
+static int hex_digit(char c)
+{
+    return c >= '0' && c <= '9' ? c - '0' : c >= 'a' && c <= 'f' ? c - 'a' + 10 : c >= 'A' && c <= 'F' ? c - 'A' + 10 : -1;
+}
+
+/* "file://" and the path of a file URI with its %XX escapes decoded (malloc'ed), or a copy of
+ * `uri` when it is no file URI; NULL when out of memory. */
+static char *resource_path_uri(const char *uri)
+{
+    const char *path = uri;
+    if (strncmp(uri, "file://localhost/", 17) == 0)
+        path = uri + 16;
+    else if (strncmp(uri, "file:///", 8) == 0)
+        path = uri + 7;
+    else if (strncmp(uri, "file:/", 6) == 0)
+        path = uri + 5;
+    if (path == uri)
+        return copy_string(uri);
+    char *out = malloc(strlen("file://") + strlen(path) + 1);
+    if (!out)
+        return NULL;
+    char *end = out + strlen(strcpy(out, "file://"));
+    for (const char *p = path; *p; p++) {
+        int high = p[1] ? hex_digit(p[1]) : -1, low = high >= 0 && p[2] ? hex_digit(p[2]) : -1;
+        if (*p == '%' && low >= 0) {
+            *end++ = (char)(high * 16 + low);
+            p += 2;
+        } else {
+            *end++ = *p;
+        }
+    }
+    *end = '\0';
+    return out;
+}
+
 static void free_categories(Instance *inst)
 {
     for (size_t i = 0; i < inst->n_categories; i++)
@@ -189,8 +228,14 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     inst->own.logger = shim_logger;
     inst->own.componentEnvironment = inst;
     inst->logging_on = loggingOn == fmi2True;
-    inst->component = inner.Instantiate(instanceName, fmuType, fmuGUID, fmuResourceLocation, &inst->own, visible,
-                                        fmi2True);
+    char *resources = fmuResourceLocation ? resource_path_uri(fmuResourceLocation) : NULL;
+    if (fmuResourceLocation && !resources) {
+        free_instance(inst);
+        log_error(functions, name, "out of memory");
+        return NULL;
+    }
+    inst->component = inner.Instantiate(instanceName, fmuType, fmuGUID, resources, &inst->own, visible, fmi2True);
+    free(resources); /* pythonfmu keeps a copy */
     if (!inst->component) {
         free_instance(inst);
         return NULL;
