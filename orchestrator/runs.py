@@ -46,6 +46,12 @@ def worker_state(fmu_dir: str | None) -> dict:
     return loaded[fmu_dir]
 
 
+def release_worker_state(fmu_dir: str | None) -> None:
+    """Close this thread's CoSimulations of worker_state(fmu_dir), removing their unpacked FMUs."""
+    for cosim in getattr(_workers, "loaded", {}).pop(fmu_dir, {}).values():
+        cosim.close()
+
+
 def run_batch(fmu_dir: str | None, tasks: list[dict]) -> list[dict]:
     """Run a batch of (controller, run) tasks; return one row per run (and its trace)."""
     return [run_one(worker_state(fmu_dir), task) for task in tasks]
