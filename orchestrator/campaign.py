@@ -26,15 +26,16 @@ from analysis.metrics import METRIC_NAMES
 from fmus.components.problem import CONTROLLER_KINDS, PLANT_BOX, interval
 from orchestrator.controllers import DEFAULT_CONTROLLERS, ControllerSpec
 from orchestrator.cosim.errors import ConfigError
-from orchestrator.cosim.system import default_fmu_dir, read_settings_table
+from orchestrator.cosim.system import check_seed, default_fmu_dir, read_settings_table
 from orchestrator.interrupt import deferred_interrupts
 from orchestrator.pool import worker_pool
 from orchestrator.requirements import requirements_from_table
-from orchestrator.runs import TRACE_COLUMNS, run_batch, run_one, worker_state
+from orchestrator.runs import TRACE_COLUMNS, release_worker_state, run_batch, run_one, worker_state
 from orchestrator.store import ResultStore
 from orchestrator.systems import builtin_system
 
 SAMPLERS = ("random", "lhs", "sobol", "vertices", "cases")
+MAX_RUNS = 1_000_000  # draws per campaign: each is held in memory as a task per controller, then a row
 _KEYS = {
     "runs",
     "sampler",
@@ -77,6 +78,13 @@ class CampaignSettings:
                 continue
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ConfigError(f"campaign.{key} = {value!r} must be a whole number >= 1")
+        if self.runs > MAX_RUNS:
+            raise ConfigError(f"campaign.runs = {self.runs!r}: at most {MAX_RUNS:,} (the draws are held in memory)")
+        check_seed(self.seed, "campaign.seed")
+        for key in ("stop", "step", "output_interval"):
+            value = getattr(self, key)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 < value < math.inf:
+                raise ConfigError(f"campaign.{key} = {value!r} must be a finite number > 0")
         for name, pair in self.ranges.items():
             if "." not in name:
                 raise ConfigError(f"campaign.ranges.{name}: write component.parameter (e.g. plant.Da)")
@@ -91,6 +99,11 @@ class CampaignSettings:
             raise ConfigError(f"campaign.noise_std = {self.noise_std!r} must be a finite number >= 0")
         requirements = requirements_from_table(self.requirements, "campaign.requirements")
         object.__setattr__(self, "requirements", {r.metric: r.limit for r in requirements})
+        for k, case in enumerate(self.cases):
+            if not isinstance(case, dict) or not all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) for v in case.values()
+            ):
+                raise ConfigError(f"campaign.cases[{k}] = {case!r} must be a table of component.parameter = number")
         if self.sampler == "cases" and not self.cases:
             raise ConfigError("campaign.cases: the cases sampler needs a list of cases")
         names = [c.name for c in self.controllers]
@@ -102,17 +115,27 @@ class CampaignSettings:
     @classmethod
     def from_toml(cls, path: Path, **overrides) -> CampaignSettings:
         """Read the [campaign] table of a TOML file; command-line values override it."""
-        table = read_settings_table(path, "campaign", _KEYS)
+        table = read_settings_table(path, "campaign", _KEYS, tables=("ranges", "requirements"))
+        for key, what in (("controllers", "[[campaign.controllers]] tables"), ("cases", "tables of parameter values")):
+            if not isinstance(table.get(key, []), list):
+                raise ConfigError(f"{path}: campaign.{key} = {table[key]!r} must be a list of {what}")
         try:
             if "controllers" in table:
                 table["controllers"] = tuple(
                     ControllerSpec.from_dict(c, Path(path).parent, i) for i, c in enumerate(table["controllers"])
                 )
             if "cases" in table:
-                table["cases"] = tuple(dict(c) for c in table["cases"])
+                table["cases"] = tuple(table["cases"])
             return cls(**{**table, **overrides})
         except (ConfigError, TypeError) as error:
             raise ConfigError(f"{path}: {error}") from None
+
+    @property
+    def n_draws(self) -> int:
+        """How many draws the sampler makes: the cases (at most runs), the box's corners, else runs."""
+        if self.sampler == "cases":
+            return min(self.runs, len(self.cases))
+        return 2 ** len(self.ranges) if self.sampler == "vertices" else self.runs
 
     def comparable(self) -> dict:
         """The settings that define the table (JSON-shaped); batch size and requirements do not."""
@@ -191,14 +214,14 @@ def run_campaign(
     workers: int = 1,
     scheduler: str | None = None,
     resume: bool = False,
-    stream=sys.stderr,
+    stream=None,
     worker_wait: float = 60.0,
     header: str | None = None,
 ) -> dict:
     """Run (or complete) a campaign in out_dir; return its summary. On Dask, a cluster without
     workers for worker_wait seconds stops it (RunError; the stored runs stay for --resume).
     `header` is printed to `stream` once the settings have been checked against the FMUs."""
-    out_dir = Path(out_dir)
+    out_dir, stream = Path(out_dir), stream or sys.stderr  # sys.stderr when called, not when imported
     draws = draw(settings)
     if not draws:
         raise ConfigError("the campaign draws no runs")
@@ -217,13 +240,14 @@ def run_campaign(
         from orchestrator.cluster import connect
 
         client = connect(scheduler, timeout=worker_wait)
-    if header:
-        print(header, file=stream, flush=True)
     out_dir.mkdir(parents=True, exist_ok=True)
     store = ResultStore(out_dir / "campaign.sqlite")
+    results = None
     try:
         store.begin(settings.campaign_id, settings.comparable(), resume)
         done = store.done(settings.campaign_id)
+        if header:  # once the store is open and read: a refused campaign prints only its refusal
+            print(header, file=stream, flush=True)
         tasks = tasks_for(settings, draws, done)
         total = len(settings.controllers) * len(draws)
         progress = _Progress(total, len(done), stream)
@@ -248,6 +272,9 @@ def run_campaign(
         store.export_csv(settings.campaign_id, out_dir / "runs.csv")
         summary = summarize(store.rows(settings.campaign_id), settings)
     finally:
+        close = getattr(results, "close", None)
+        if close is not None:  # a generator: its pool and FMUs go now, on every exit path
+            close()
         store.close()
         if client is not None:
             client.close()
@@ -260,8 +287,11 @@ def run_campaign(
 def _run_local(fmu_dir: str | None, batches: list, workers: int):
     if workers <= 1:
         state = worker_state(fmu_dir)
-        for batch in batches:
-            yield [run_one(state, task) for task in batch]
+        try:
+            for batch in batches:
+                yield [run_one(state, task) for task in batch]
+        finally:
+            release_worker_state(fmu_dir)
         return
     with worker_pool(workers, worker_state, fmu_dir) as pool:
         yield from pool.imap_unordered(_run_batch_task, [(fmu_dir, b) for b in batches])

@@ -8,9 +8,12 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import errno
 import json
+import math
 import os
 import sys
+from collections.abc import Iterator
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -27,9 +30,10 @@ def main(argv: list[str] | None = None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
     try:
-        if getattr(args, "stepper", None):  # for this process and the workers it starts
-            os.environ[STEPPER_VARIABLE] = resolve_stepper(args.stepper)
-        return args.command(args)
+        with _writing(args):
+            if getattr(args, "stepper", None):  # for this process and the workers it starts
+                os.environ[STEPPER_VARIABLE] = resolve_stepper(args.stepper)
+            return args.command(args)
     except ConfigError as error:  # the input: the user's to fix
         print(f"orchestrator {args.name}: error: {error}", file=sys.stderr)
         return 2
@@ -41,8 +45,97 @@ def main(argv: list[str] | None = None) -> int:
         return 130
 
 
+_FAULTS = {errno.ENOSPC: "no space left on the device", errno.EDQUOT: "disk quota exceeded", errno.EIO: "I/O error"}
+
+
+@contextlib.contextmanager
+def _writing(args: argparse.Namespace) -> Iterator[None]:
+    """The one guard around what a command writes: its output folder is checked before anything
+    runs; a file that cannot be written becomes one line (ConfigError, exit 2: the path given;
+    RunError, exit 1: a full disk or an I/O fault, with how to go on); a folder this command
+    created and left empty is removed, so a refused or failed command leaves nothing behind."""
+    out = _output_folder(args)
+    created = [] if out is None else [p for p in (out, *out.parents) if not _exists(p)]
+    try:
+        if out is not None:
+            check_writable(out)
+        try:
+            yield
+        except BrokenPipeError:  # `orchestrator simulate | head -1`: the reader left; files are written
+            with contextlib.suppress(OSError, ValueError):  # no second error when Python flushes stdout
+                os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            raise RunError("standard output was closed before the command finished printing") from None
+        except OSError as error:
+            where = f"{error.filename or _output_folder(args) or 'a file'}: "
+            if error.errno in _FAULTS:
+                again = "continue with --resume" if args.name in ("tune", "campaign") else "run the command again"
+                raise RunError(f"{where}{_FAULTS[error.errno]}; free some space, then {again}") from None
+            raise ConfigError(f"{where}{error.strerror or error}") from None
+    except BaseException:
+        for folder in created:  # the deepest first
+            with contextlib.suppress(OSError):
+                folder.rmdir()  # only when empty
+        raise
+
+
+def _output_folder(args: argparse.Namespace) -> Path | None:
+    """The folder a command writes into: --out, the folder of an exported file, report's DIR."""
+    if args.name == "report":
+        return args.dir
+    out = getattr(args, "out", None)
+    return out.parent if out is not None and args.name.startswith("export-") else out
+
+
+def _exists(path: Path) -> bool:
+    try:
+        return path.exists()
+    except OSError:  # a name too long: check_writable names it
+        return False
+
+
+def check_writable(folder: Path) -> None:
+    """Refuse (ConfigError) an output folder that cannot be made or written: a name longer than
+    the file system allows, a file in its place or on its path, a folder this user cannot write."""
+    limit = os.pathconf("/", "PC_NAME_MAX")
+    long = next((part for part in folder.parts if len(os.fsencode(part)) > limit), None)
+    if long is not None:
+        raise ConfigError(
+            f"output folder {long[:24]}...: a name of {len(os.fsencode(long))} bytes, longer than the {limit} a "
+            f"file name may have"
+        )
+    existing = next(p for p in (folder, *folder.absolute().parents) if _exists(p))
+    if not existing.is_dir():
+        raise ConfigError(f"output folder {folder}: {existing} is a file, not a folder")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise ConfigError(f"output folder {folder}: {existing} is not writable")
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse's parser whose refusals are one line (exit 2) like the suite's, without the usage."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (--help lists the options)\n")
+
+
+def _at_least(low: float, kind: type = int):
+    """An argparse type: a number of `kind` (int or float), finite and >= low (> 0 for low = 0.0)."""
+
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            value = None
+        if value is None or not math.isfinite(value) or value < low or (kind is float and low == 0.0 and value == 0):
+            raise argparse.ArgumentTypeError(
+                f"{text!r} must be a {'whole number >= ' + str(low) if kind is int else 'finite number > 0'}"
+            )
+        return value
+
+    return parse
+
+
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="orchestrator", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="orchestrator", description=__doc__.splitlines()[0])
     commands = parser.add_subparsers(required=True, metavar="COMMAND")
 
     build = commands.add_parser("build", help="build the FMUs")
@@ -148,8 +241,8 @@ def _parser() -> argparse.ArgumentParser:
 
     bench = commands.add_parser("bench", help="measure the master against the FMI-call floor and a monolithic RK4")
     bench.add_argument("--json", action="store_true", help="print one JSON object")
-    bench.add_argument("--repeats", type=int, default=5, help="runs per figure; the median is reported")
-    bench.add_argument("--stop", type=float, default=4.0, help="horizon of each timed run (step 0.001)")
+    bench.add_argument("--repeats", type=_at_least(1), default=5, help="runs per figure; the median is reported")
+    bench.add_argument("--stop", type=_at_least(0.0, float), default=4.0, help="horizon of each timed run (step 0.001)")
     bench.add_argument(
         "--fmu-dir", type=Path, default=default_fmu_dir(), help="folder of the FMUs to time (default build/fmus)"
     )
@@ -158,12 +251,12 @@ def _parser() -> argparse.ArgumentParser:
     )
     bench.add_argument(
         "--tune-iterations",
-        type=int,
+        type=_at_least(1),
         default=50,
         help="iterations of the timed tune (the paper's 50; fewer are scaled)",
     )
     bench.add_argument(
-        "--naive-evaluations", type=int, default=20, help="designs timed the naive way (spread over the tune)"
+        "--naive-evaluations", type=_at_least(1), default=20, help="designs timed the naive way (spread over the tune)"
     )
     bench.add_argument(
         "--skip",
@@ -216,8 +309,9 @@ def load_system_from_args(args: argparse.Namespace) -> SystemDescription:
     """The system the arguments describe, with --set and experiment overrides applied."""
     fmu_dir, controller, tuned = args.fmu_dir, args.controller, {}
     if getattr(args, "tune", None) is not None:  # a tuned design: its controller kind and gains
-        from orchestrator.controllers import ControllerSpec
+        from orchestrator.controllers import ControllerSpec, read_tune
 
+        read_tune(args.tune, f"--tune {args.tune}")  # its shape, named as the flag
         spec = ControllerSpec.from_dict({"tune": str(args.tune)}, base=Path.cwd(), index=0)
         controller, tuned = spec.kind, spec.parameters()
     if args.config is not None:
@@ -262,7 +356,7 @@ def prepare_fmus(fmu_dir: Path | None) -> None:
     stale = [
         name
         for name in stale_fmus(fmu_dir)
-        if (Path(fmu_dir) / f"{name}.fmu").exists() and not is_native(Path(fmu_dir) / f"{name}.fmu", name)
+        if (Path(fmu_dir) / f"{name}.fmu").is_file() and not is_native(Path(fmu_dir) / f"{name}.fmu", name)
     ]  # native FMUs of these sources are current
     if stale:
         print(
@@ -394,7 +488,8 @@ def _tune(args: argparse.Namespace) -> int:
         )
         if value is not None
     }
-    flags = {"population": "--wolves", **{k: f"--{k}" for k in overrides if k not in ("population", "requirements")}}
+    # the flags given (a config's own population = "30" is named as the config's)
+    flags = {k: "--wolves" if k == "population" else f"--{k}" for k in overrides if k != "requirements"}
     overrides.setdefault("workers", len(os.sched_getaffinity(0)))
     with _flag_names("tune", flags):
         settings = TuneSettings.from_toml(args.config, **overrides) if args.config else TuneSettings(**overrides)
@@ -412,12 +507,7 @@ def _tune(args: argparse.Namespace) -> int:
             settings, args.out, fmu_dir=args.fmu_dir, resume=args.resume, progress=Progress(settings, header=header)
         )
     except KeyboardInterrupt:
-        print(
-            f"orchestrator tune: interrupted; the last finished iteration is checkpointed in {args.out}, "
-            f"continue with --resume",
-            file=sys.stderr,
-        )
-        return 130
+        return _interrupted(args, "checkpoint.json", "the last finished iteration is checkpointed in")
     for line in tune_summary(result, settings):
         print(line)
     print(
@@ -524,14 +614,11 @@ def _campaign(args: argparse.Namespace) -> int:
         if value is not None
     }
     if args.tune:
-        from orchestrator.controllers import DEFAULT_CONTROLLERS, ControllerSpec
+        from orchestrator.controllers import DEFAULT_CONTROLLERS, ControllerSpec, read_tune
 
         tuned = []
         for k, path in enumerate(args.tune):
-            try:
-                optimizer = json.loads(path.read_text()).get("settings", {}).get("optimizer", "tuned")
-            except (OSError, json.JSONDecodeError):
-                optimizer = "tuned"  # from_dict names the file and the problem
+            optimizer = str(read_tune(path, f"--tune {path}").get("settings", {}).get("optimizer", "tuned"))
             tuned.append(
                 ControllerSpec.from_dict(
                     {"name": f"{optimizer.upper()}-HGO", "tune": str(path.resolve())}, Path.cwd(), k
@@ -550,7 +637,8 @@ def _campaign(args: argparse.Namespace) -> int:
     workers = args.workers or len(os.sched_getaffinity(0))
     engine = f"Dask at {args.scheduler}" if args.scheduler else f"{workers} local worker(s)"
     header = (
-        f"campaign {settings.campaign_id}: {settings.runs} {settings.sampler} draws of "
+        f"campaign {settings.campaign_id}: {settings.n_draws} {settings.sampler} draw"
+        f"{'s' if settings.n_draws != 1 else ''} of "
         f"{', '.join(settings.ranges)} x {len(settings.controllers)} controllers "
         f"({', '.join(c.name for c in settings.controllers)}), {settings.stop:g} s at step {settings.step:g}, "
         f"on {engine}"
@@ -567,12 +655,7 @@ def _campaign(args: argparse.Namespace) -> int:
             header=header,
         )
     except KeyboardInterrupt:
-        print(
-            f"orchestrator campaign: interrupted; finished runs are stored in {args.out / 'campaign.sqlite'}, "
-            f"complete them with --resume",
-            file=sys.stderr,
-        )
-        return 130
+        return _interrupted(args, "campaign.sqlite", "finished runs are stored in")
     for name, entry in summary["controllers"].items():
         m = entry["metrics"]
         # The figures that tell controllers apart (max |e| over the whole horizon is the start-up error).
@@ -588,6 +671,17 @@ def _campaign(args: argparse.Namespace) -> int:
     report = _write_report(args.out)
     print(f"wrote {args.out / 'campaign.sqlite'}, runs.csv, summary.json" + (f", {report}" if report else ""))
     return 0
+
+
+def _interrupted(args: argparse.Namespace, store: str, stored: str) -> int:
+    """Ctrl-C in a tune or campaign: where its finished work is, and how to go on; or that
+    nothing was stored yet (interrupted before its first result)."""
+    path = args.out / store
+    if path.exists():
+        print(f"orchestrator {args.name}: interrupted; {stored} {path}, continue with --resume", file=sys.stderr)
+    else:
+        print(f"orchestrator {args.name}: interrupted before anything was stored; nothing to resume", file=sys.stderr)
+    return 130
 
 
 def tune_requirements(paths: list[Path]) -> dict[str, float]:
@@ -617,8 +711,14 @@ def _report(args: argparse.Namespace) -> int:
 
     if not (args.dir / "campaign.sqlite").exists():
         raise ConfigError(f"{args.dir}: no campaign.sqlite (run `orchestrator campaign --out {args.dir}` first)")
-    if not load_campaign(args.dir).runs:
-        raise ConfigError(f"{args.dir}: the campaign holds no runs yet: nothing to report")
+    campaign = load_campaign(args.dir)
+    if not campaign.runs:
+        unreadable = [note for note in campaign.notes if note.startswith("campaign.sqlite could not be read")]
+        raise ConfigError(
+            f"{args.dir}: {unreadable[0].partition(';')[0]} and there is no runs.csv: nothing to report"
+            if unreadable
+            else f"{args.dir}: the campaign holds no runs yet: nothing to report"
+        )
     print(f"wrote {_write_report(args.dir)}")
     return 0
 
@@ -673,6 +773,10 @@ def _bench(args: argparse.Namespace) -> int:
         run_tune_bench,
     )
 
+    if args.fmu_dir != default_fmu_dir() and not args.fmu_dir.is_dir():  # the default folder is built when missing
+        raise ConfigError(
+            f"--fmu-dir {args.fmu_dir}: no such folder (`orchestrator build --out {args.fmu_dir}` builds FMUs there)"
+        )
     report = run_bench(fmu_dir=args.fmu_dir, repeats=args.repeats, stop=args.stop, native_dir=args.native_dir)
     if not args.json:
         print(report["table"], flush=True)

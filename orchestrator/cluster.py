@@ -13,7 +13,7 @@ from collections.abc import Iterator
 
 from distributed import Client, KilledWorker, WorkerPlugin, wait
 
-from orchestrator.cosim.errors import RunError
+from orchestrator.cosim.errors import ConfigError, RunError
 from orchestrator.runs import failed_row, run_batch, worker_state
 
 
@@ -36,6 +36,10 @@ def connect(address: str, timeout: float) -> Client:
         return Client(address, timeout=timeout)
     except (OSError, TimeoutError) as error:
         raise RunError(f"--scheduler {address}: cannot connect within {timeout:g} s (--worker-wait): {error}") from None
+    except (ValueError, TypeError) as error:  # no address at all: "nonsense", "tcp://host"
+        raise ConfigError(
+            f"--scheduler {address!r} is not a scheduler address like tcp://127.0.0.1:8786: {error}"
+        ) from None
 
 
 def run_on_dask(

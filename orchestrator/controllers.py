@@ -12,6 +12,32 @@ from fmus.components.problem import CONTROLLER_KINDS, ControllerKind, controller
 from orchestrator.cosim.errors import ConfigError
 
 
+def read_tune(path: Path, where: str) -> dict:
+    """A tune.json read and checked for the shape its design is taken from: an object whose
+    "best" is a table of gains and whose "settings", when there, name a known controller kind."""
+    try:
+        tuned = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{where}: {path} not found") from None
+    except (OSError, UnicodeDecodeError) as error:
+        raise ConfigError(f"{where}: cannot read {path}: {error}") from None
+    except json.JSONDecodeError as error:
+        raise ConfigError(f"{where}: {path} is not JSON: {error}") from None
+    if not isinstance(tuned, dict):
+        raise ConfigError(f"{where}: {path} holds a JSON {type(tuned).__name__}, not a tune's result (an object)")
+    if not isinstance(tuned.get("best"), dict):
+        raise ConfigError(f"{where}: {path}: best = {tuned.get('best')!r} must be an object of the tuned gains")
+    settings = tuned.get("settings", {})
+    kind = settings.get("controller", "fl") if isinstance(settings, dict) else None
+    if not isinstance(kind, str) or kind not in CONTROLLER_KINDS:
+        raise ConfigError(
+            f"{where}: {path}: settings.controller = {kind!r} must be one of {', '.join(CONTROLLER_KINDS)}"
+            if isinstance(settings, dict)
+            else f"{where}: {path}: settings = {settings!r} must be an object"
+        )
+    return tuned
+
+
 @dataclass(frozen=True)
 class ControllerSpec:
     """One controller of the comparison: a design of a controller kind (fl, pid, ...)."""
@@ -25,6 +51,8 @@ class ControllerSpec:
     @classmethod
     def from_dict(cls, data: dict, base: Path, index: int) -> ControllerSpec:
         where = f"campaign.controllers[{index}]"
+        if not isinstance(data, dict):
+            raise ConfigError(f"{where} = {data!r} must be a table (name, kind, gains, tune, scaling)")
         unknown = set(data) - {"name", "kind", "gains", "tune", "scaling"}
         if unknown:
             raise ConfigError(f"{where}: unknown key {sorted(unknown)[0]!r}")
@@ -33,16 +61,13 @@ class ControllerSpec:
             controller_kind(kind, f"{where}.kind")
         except ValueError as error:
             raise ConfigError(str(error)) from None
-        gains = dict(data.get("gains", {}))
+        gains = data.get("gains", {})
+        if not isinstance(gains, dict):
+            raise ConfigError(f"{where}.gains = {gains!r} must be a table of gain = value")
         tune = data.get("tune")
         if tune is not None:
             path = Path(tune) if Path(tune).is_absolute() else base / tune
-            try:
-                tuned = json.loads(path.read_text())
-            except FileNotFoundError:
-                raise ConfigError(f"{where}.tune: {path} not found") from None
-            except json.JSONDecodeError as error:
-                raise ConfigError(f"{where}.tune: {path} is not JSON: {error}") from None
+            tuned = read_tune(path, f"{where}.tune")
             gains = {**tuned["best"], **gains}
             kind = tuned.get("settings", {}).get("controller", kind)
             tune = str(path)

@@ -9,9 +9,14 @@ controller and run index and inserted with INSERT OR IGNORE, so a run that is de
 from __future__ import annotations
 
 import csv
+import errno
+import functools
 import json
 import sqlite3
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
+from typing import TypeVar
 
 from analysis.metrics import METRIC_NAMES
 from fmus.components.problem import CONTROLLER_KINDS
@@ -48,12 +53,50 @@ _TYPES = {
 }
 
 
+@contextmanager
+def _database_errors(path: Path) -> Iterator[None]:
+    """SQLite's errors as the suite's: a full disk as the OSError it is (the command line says how
+    to resume), a file that cannot be opened or read as a ConfigError naming it."""
+    try:
+        yield
+    except sqlite3.OperationalError as error:
+        if "full" in str(error):
+            raise OSError(errno.ENOSPC, "No space left on device", str(path)) from None
+        length = len(str(path.absolute()).encode())
+        why = f" (its path is {length} bytes long; SQLite opens none over 512: choose a shorter --out)"
+        raise ConfigError(f"{path}: cannot use the campaign database: {error}{why if length > 512 else ''}") from None
+    except sqlite3.DatabaseError as error:
+        raise ConfigError(f"{path}: not a readable campaign database: {error}") from None
+
+
+_Method = TypeVar("_Method", bound=Callable)
+
+
+def _guarded(method: _Method) -> _Method:
+    """A ResultStore method whose SQLite errors are the suite's (_database_errors)."""
+
+    @functools.wraps(method)
+    def guarded(self, *args, **kwargs):
+        with _database_errors(self.path):
+            return method(self, *args, **kwargs)
+
+    return guarded  # type: ignore[return-value]
+
+
+_NUMBERS = [c for c in COLUMNS if _TYPES.get(c, "REAL") == "REAL"]
+
+
 class ResultStore:
     """campaign.sqlite in a campaign folder."""
 
     def __init__(self, path: Path | str):
         self.path = Path(path)
-        self.db = sqlite3.connect(self.path)
+        with _database_errors(self.path):
+            self.db = sqlite3.connect(self.path)
+        self._create()
+
+    @_guarded
+    def _create(self) -> None:
         columns = ", ".join(f"{c} {_TYPES.get(c, 'REAL')}" for c in COLUMNS)
         with self.db:
             self.db.execute("CREATE TABLE IF NOT EXISTS campaign (key TEXT PRIMARY KEY, value TEXT)")
@@ -63,6 +106,7 @@ class ResultStore:
                 if column not in present:
                     self.db.execute(f"ALTER TABLE runs ADD COLUMN {column} {_TYPES.get(column, 'REAL')}")
 
+    @_guarded
     def begin(self, campaign_id: str, settings: dict, resume: bool) -> None:
         """Record the campaign, or check that a resume continues the same one."""
         stored = dict(self.db.execute("SELECT key, value FROM campaign"))
@@ -84,10 +128,12 @@ class ResultStore:
             check_resume(json.loads(stored["settings"]), settings, self.path, "campaign")
             raise ConfigError(f"--resume: {self.path} holds another campaign")
 
+    @_guarded
     def done(self, campaign_id: str) -> set[tuple[str, int]]:
         """(controller, run) pairs already stored."""
-        return set(self.db.execute("SELECT controller, run FROM runs WHERE campaign = ?", (campaign_id,)))
+        return {(row["controller"], row["run"]) for row in self.rows(campaign_id)}  # read back, so checked
 
+    @_guarded
     def add(self, rows: list[dict]) -> int:
         """Store finished runs in one transaction; return how many were new."""
         placeholders = ", ".join("?" for _ in COLUMNS)
@@ -99,11 +145,19 @@ class ResultStore:
             )
             return self.db.total_changes - before
 
+    @_guarded
     def rows(self, campaign_id: str) -> list[dict]:
         cursor = self.db.execute(
             f"SELECT {', '.join(COLUMNS)} FROM runs WHERE campaign = ? ORDER BY controller, run", (campaign_id,)
         )
-        return [dict(zip(COLUMNS, values, strict=True)) for values in cursor]
+        rows = [dict(zip(COLUMNS, values, strict=True)) for values in cursor]
+        for row in rows:  # REAL columns hold what SQLite was given: text written into the file stays text
+            bad = next((c for c in _NUMBERS if isinstance(row[c], (str, bytes))), None)
+            if bad is not None:
+                raise ConfigError(
+                    f"{self.path}: run {row['run']} of {row['controller']} holds {bad} = {row[bad]!r}, not a number"
+                )
+        return rows
 
     def export_csv(self, campaign_id: str, path: Path) -> Path:
         with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:

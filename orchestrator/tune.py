@@ -30,10 +30,10 @@ from fmus.components.problem import (
     search_space,
 )
 from orchestrator.cosim.errors import ConfigError
-from orchestrator.cosim.system import read_settings_table
+from orchestrator.cosim.system import check_seed, read_settings_table
 from orchestrator.interrupt import deferred_interrupts
 from orchestrator.objective import DEFAULT_WEIGHTS, TERMS, Evaluation, Objective, ObjectiveSpec, box_vertices
-from orchestrator.outputs import dumps, loads, read_json, write_json, write_run
+from orchestrator.outputs import dumps, loads, write_json, write_run
 from orchestrator.pool import worker_pool
 from orchestrator.requirements import Requirement, requirements_from_table
 from orchestrator.resume import check_resume
@@ -112,6 +112,7 @@ class TuneSettings:
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise ConfigError(f"tune.{key} = {value!r} must be a whole number >= {low}")
+        check_seed(self.seed, "tune.seed")
         if self.robust not in ROBUST:
             raise ConfigError(f"tune.robust = {self.robust!r} must be one of {', '.join(ROBUST)}")
         if self.space not in SPACES:
@@ -165,7 +166,7 @@ class TuneSettings:
     @classmethod
     def from_toml(cls, path: Path, **overrides) -> TuneSettings:
         """Read the [tune] table of a TOML file; command-line values override it."""
-        table = read_settings_table(path, "tune", _KEYS)
+        table = read_settings_table(path, "tune", _KEYS, tables=("bounds", "weights", "fixed", "requirements"))
         if isinstance(table.get("noise_seeds"), list):
             table["noise_seeds"] = tuple(table["noise_seeds"])
         if isinstance(table.get("scenarios"), list):
@@ -353,8 +354,8 @@ def objective_spec(settings: TuneSettings, fmu_dir: Path | None) -> ObjectiveSpe
 class Progress:
     """One line per iteration: a bar, iteration, best J, evaluations, rate, pruned runs, ETA."""
 
-    def __init__(self, settings: TuneSettings, stream=sys.stderr, header: str | None = None):
-        self.settings, self.stream, self.header = settings, stream, header
+    def __init__(self, settings: TuneSettings, stream=None, header: str | None = None):
+        self.settings, self.stream, self.header = settings, stream or sys.stderr, header  # stderr when called
         self.first, self.started = 0, time.perf_counter()
 
     def begin(self, done_iterations: int) -> None:
@@ -413,7 +414,12 @@ def run_tune(
             raise ConfigError(f"--resume: {checkpoint_path} does not exist")
         checkpoint = read_checkpoint(out_dir, truncate=True)
         check_resume(checkpoint["settings"], settings.comparable(), checkpoint_path, "tune")
-        optimizer = type(optimizer).from_state(checkpoint["optimizer"])
+        try:
+            optimizer = type(optimizer).from_state(checkpoint["optimizer"])
+        except (KeyError, TypeError, ValueError, IndexError) as error:
+            raise ConfigError(
+                f"--resume: {checkpoint_path}: the optimizer's state is damaged ({type(error).__name__}: {error})"
+            ) from None
         log, elapsed_before = checkpoint["evaluations"], checkpoint["wall_time_s"]
     elif checkpoint_path.exists() or (out_dir / "tune.json").exists():
         raise ConfigError(f"{out_dir} already holds a tune; pass --resume to continue it or choose another --out")
@@ -493,20 +499,52 @@ def read_checkpoint(out_dir: Path, truncate: bool = False) -> dict:
     its checkpoint) are ignored, and with `truncate` removed, so that the resumed tune appends
     after the last checkpointed iteration."""
     path = Path(out_dir) / CHECKPOINT
-    checkpoint = read_json(path)
+    checkpoint = _journal_entry(path, path.read_text(), {"settings", "optimizer", "wall_time_s"})
+    for key in ("settings", "optimizer"):
+        if not isinstance(checkpoint[key], dict):
+            raise ConfigError(
+                f"--resume: {path}: {key} = {checkpoint[key]!r} is not an object: the tune cannot be resumed"
+            )
     if "evaluations" in checkpoint:  # a checkpoint of an earlier version: everything in one file
         return checkpoint
-    count = checkpoint["iterations"]
+    count = checkpoint.get("iterations")
+    if isinstance(count, bool) or not isinstance(count, int):
+        raise ConfigError(f"--resume: {path}: iterations = {count!r} is not a whole number: the tune cannot be resumed")
     journal = Path(out_dir) / ITERATIONS
     lines = journal.read_text().splitlines(keepends=True) if journal.exists() else []
-    if len(lines) < count or not all(line.endswith("\n") for line in lines[:count]):
+    cut = next((k for k, line in enumerate(lines[:count]) if not line.endswith("\n")), None)
+    if cut is not None:
+        raise ConfigError(
+            f"--resume: {journal} ends inside line {cut + 1} (it was cut short); {path} expects {count} whole lines"
+        )
+    if len(lines) < count:
         raise ConfigError(f"--resume: {journal} holds {len(lines)} iterations, {path} expects {count}")
-    entries = [loads(line) for line in lines[:count]]
+    entries = [
+        _journal_entry(journal, line, {"record", "evaluations"}, f" line {k + 1}")
+        for k, line in enumerate(lines[:count])
+    ]
     if truncate and len(lines) > count:
         journal.write_text("".join(lines[:count]))
     checkpoint["optimizer"]["history"] = [entry["record"] for entry in entries]
     checkpoint["evaluations"] = [entry["evaluations"] for entry in entries]
     return checkpoint
+
+
+def _journal_entry(path: Path, text: str, keys: set[str], where: str = "") -> dict:
+    """One object of the tune's journal (the checkpoint, or a line of iterations.jsonl), with
+    `keys`, else ConfigError naming the file and line: a damaged journal cannot be resumed."""
+    try:
+        entry = loads(text)
+    except json.JSONDecodeError as error:
+        raise ConfigError(f"--resume: {path}{where} is not JSON ({error}): the tune cannot be resumed") from None
+    missing = sorted(keys - set(entry)) if isinstance(entry, dict) else None
+    if missing or missing is None:
+        raise ConfigError(
+            f"--resume: {path}{where} is not a tune's checkpoint entry"
+            + (f" (it lacks {missing[0]!r})" if missing else "")
+            + ": the tune cannot be resumed"
+        )
+    return entry
 
 
 def _finish(settings, spec, optimizer, log, wall_time, out_dir: Path) -> TuneResult:

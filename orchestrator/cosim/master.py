@@ -99,6 +99,8 @@ class Component:
     """One FMU instance: its model description, raw FMI functions and value buffers."""
 
     def __init__(self, name: str, path: Path, unzip_root: Path):
+        if path.is_dir():
+            raise ConfigError(f"component {name}: {path} is a folder, not an FMU (a .fmu archive)")
         if not path.is_file():
             raise ConfigError(f"component {name}: FMU {path} not found (run `orchestrator build`?)")
         entries = _check_archive(name, path)
@@ -549,7 +551,14 @@ class CoSimulation:
         merged = self.system.with_parameters(parameters or {}).parameters
         settings = self.check_parameters(merged)
         started = time.perf_counter()
-        table = np.empty((experiment.n_steps // experiment.record_every + 1, len(self.columns)))
+        samples = experiment.n_steps // experiment.record_every + 1
+        try:
+            table = np.empty((samples, len(self.columns)))
+        except MemoryError:
+            raise ConfigError(
+                f"experiment: {samples:,} samples of {len(self.columns)} values (stop {experiment.stop:g} every "
+                f"{experiment.output_interval:g}) do not fit in memory; shorten stop or lengthen output_interval"
+            ) from None
         rows: list[list[float]] = []  # time and every output, appended as recorded
         failure = self._initialize(settings, experiment)
         n = 0
@@ -783,6 +792,8 @@ def _coerce(component: str, variable, value):
     if variable.type == "Integer":
         if isinstance(value, bool) or not (isinstance(value, int) or (isinstance(value, float) and value.is_integer())):
             raise ConfigError(f"{where} = {value!r} must be a whole number")
+        if not -(2**31) <= value < 2**31:  # an fmi2Integer is a C int: a larger value would wrap around
+            raise ConfigError(f"{where} = {value!r} is outside an FMI Integer's range [-2147483648, 2147483647]")
         return int(value)
     if variable.type == "Boolean":
         if not isinstance(value, bool):

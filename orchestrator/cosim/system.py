@@ -129,19 +129,31 @@ def read_toml(path: Path | str) -> dict:
         raise ConfigError(f"{path}: not valid TOML: {error}") from None
 
 
-def read_settings_table(path: Path | str, name: str, keys: set[str]) -> dict:
-    """The [name] table of a settings file that holds only that table, its keys checked."""
+def read_settings_table(path: Path | str, name: str, keys: set[str], tables: tuple[str, ...] = ()) -> dict:
+    """The [name] table of a settings file that holds only that table, its keys checked, and
+    those of its keys in `tables` tables themselves."""
     data = read_toml(path)
     if set(data) - {name}:
         raise ConfigError(
             f"{path}: unknown table or key {sorted(set(data) - {name})[0]!r} (this file holds one [{name}] table)"
         )
-    table = dict(data.get(name, {}))
+    table = data.get(name, {})
+    if not isinstance(table, dict):
+        raise ConfigError(f"{path}: {name} = {table!r} must be a table ([{name}])")
     if set(table) - keys:
         raise ConfigError(
             f"{path}: unknown key {name}.{sorted(set(table) - keys)[0]} (known: {', '.join(sorted(keys))})"
         )
-    return table
+    for key in sorted(set(tables) & set(table)):
+        if not isinstance(table[key], dict):
+            raise ConfigError(f"{path}: {name}.{key} = {table[key]!r} must be a table ([{name}.{key}])")
+    return dict(table)
+
+
+def check_seed(value: object, where: str) -> None:
+    """Refuse a random seed numpy cannot take (it takes whole numbers >= 0), naming `where`."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise ConfigError(f"{where} = {value!r} must be a whole number >= 0")
 
 
 def system_from_dict(
@@ -151,6 +163,8 @@ def system_from_dict(
     unknown = set(data) - _TOP_KEYS
     if unknown:
         raise ConfigError(f"unknown key {sorted(unknown)[0]!r} (known: {', '.join(sorted(_TOP_KEYS))})")
+    if not isinstance(data.get("fmu_dir", ""), str):
+        raise ConfigError(f"fmu_dir = {data['fmu_dir']!r} must be a folder name (a string)")
     if fmu_dir is None:
         fmu_dir = base / data["fmu_dir"] if "fmu_dir" in data else default_fmu_dir()
     fmu_dir = Path(fmu_dir)
@@ -169,6 +183,8 @@ def system_from_dict(
     if not isinstance(parameters, dict) or not all(isinstance(v, dict) for v in parameters.values()):
         raise ConfigError("[parameters] must hold one table per component")
     experiment = data.get("experiment", {})
+    if not isinstance(experiment, dict):
+        raise ConfigError(f"experiment = {experiment!r} must be a table ([experiment])")
     unknown = set(experiment) - _EXPERIMENT_KEYS
     if unknown:
         raise ConfigError(f"unknown key experiment.{sorted(unknown)[0]} (known: {', '.join(sorted(_EXPERIMENT_KEYS))})")
