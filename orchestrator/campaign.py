@@ -221,7 +221,7 @@ def run_campaign(
     """Run (or complete) a campaign in out_dir; return its summary. On Dask, a cluster without
     workers for worker_wait seconds stops it (RunError; the stored runs stay for --resume).
     `header` is printed to `stream` once the settings have been checked against the FMUs."""
-    out_dir, stream = Path(out_dir), stream or sys.stderr  # sys.stderr when called, not when imported
+    out_dir, stream = Path(out_dir), stream if stream is not None else sys.stderr  # when called, not imported
     draws = draw(settings)
     if not draws:
         raise ConfigError("the campaign draws no runs")

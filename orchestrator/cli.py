@@ -68,7 +68,10 @@ def _writing(args: argparse.Namespace) -> Iterator[None]:
         except OSError as error:
             where = f"{error.filename or _output_folder(args) or 'a file'}: "
             if error.errno in _FAULTS:
-                again = "continue with --resume" if args.name in ("tune", "campaign") else "run the command again"
+                stored = args.name in ("tune", "campaign") and any(
+                    (args.out / name).exists() for name in ("checkpoint.json", "campaign.sqlite")
+                )  # a tune's last iteration, a campaign's finished runs
+                again = "continue with --resume" if stored else "run the command again"
                 raise RunError(f"{where}{_FAULTS[error.errno]}; free some space, then {again}") from None
             raise ConfigError(f"{where}{error.strerror or error}") from None
     except BaseException:
@@ -117,21 +120,26 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (--help lists the options)\n")
 
 
-def _at_least(low: float, kind: type = int):
-    """An argparse type: a number of `kind` (int or float), finite and >= low (> 0 for low = 0.0)."""
+def _count(text: str) -> int:
+    """An argparse type: a whole number >= 1 (repeats, iterations, designs)."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} must be a whole number >= 1")
+    return value
 
-    def parse(text: str):
-        try:
-            value = kind(text)
-        except ValueError:
-            value = None
-        if value is None or not math.isfinite(value) or value < low or (kind is float and low == 0.0 and value == 0):
-            raise argparse.ArgumentTypeError(
-                f"{text!r} must be a {'whole number >= ' + str(low) if kind is int else 'finite number > 0'}"
-            )
-        return value
 
-    return parse
+def _seconds(text: str) -> float:
+    """An argparse type: a finite number > 0 (a horizon, a wait)."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not 0.0 < value < math.inf:
+        raise argparse.ArgumentTypeError(f"{text!r} must be a finite number > 0")
+    return value
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -198,7 +206,7 @@ def _parser() -> argparse.ArgumentParser:
     engine.add_argument("--scheduler", help="a Dask scheduler address, e.g. tcp://127.0.0.1:8786")
     campaign.add_argument(
         "--worker-wait",
-        type=float,
+        type=_seconds,
         default=60.0,
         metavar="S",
         help="with --scheduler: stop (resumable) after S seconds without any worker (default 60)",
@@ -241,8 +249,8 @@ def _parser() -> argparse.ArgumentParser:
 
     bench = commands.add_parser("bench", help="measure the master against the FMI-call floor and a monolithic RK4")
     bench.add_argument("--json", action="store_true", help="print one JSON object")
-    bench.add_argument("--repeats", type=_at_least(1), default=5, help="runs per figure; the median is reported")
-    bench.add_argument("--stop", type=_at_least(0.0, float), default=4.0, help="horizon of each timed run (step 0.001)")
+    bench.add_argument("--repeats", type=_count, default=5, help="runs per figure; the median is reported")
+    bench.add_argument("--stop", type=_seconds, default=4.0, help="horizon of each timed run (step 0.001)")
     bench.add_argument(
         "--fmu-dir", type=Path, default=default_fmu_dir(), help="folder of the FMUs to time (default build/fmus)"
     )
@@ -251,12 +259,12 @@ def _parser() -> argparse.ArgumentParser:
     )
     bench.add_argument(
         "--tune-iterations",
-        type=_at_least(1),
+        type=_count,
         default=50,
         help="iterations of the timed tune (the paper's 50; fewer are scaled)",
     )
     bench.add_argument(
-        "--naive-evaluations", type=_at_least(1), default=20, help="designs timed the naive way (spread over the tune)"
+        "--naive-evaluations", type=_count, default=20, help="designs timed the naive way (spread over the tune)"
     )
     bench.add_argument(
         "--skip",
@@ -631,8 +639,6 @@ def _campaign(args: argparse.Namespace) -> int:
         )
     if args.tune and not settings.requirements:  # the tunes' requirements, by default
         settings = replace(settings, requirements=tune_requirements(args.tune))
-    if not 0.0 < args.worker_wait < float("inf"):
-        raise ConfigError(f"--worker-wait {args.worker_wait:g} must be a positive number of seconds")
     prepare_fmus(args.fmu_dir)
     workers = args.workers or len(os.sched_getaffinity(0))
     engine = f"Dask at {args.scheduler}" if args.scheduler else f"{workers} local worker(s)"

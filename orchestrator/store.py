@@ -93,9 +93,8 @@ class ResultStore:
         self.path = Path(path)
         with _database_errors(self.path):
             self.db = sqlite3.connect(self.path)
-        self._create()
+            self._create()
 
-    @_guarded
     def _create(self) -> None:
         columns = ", ".join(f"{c} {_TYPES.get(c, 'REAL')}" for c in COLUMNS)
         with self.db:

@@ -355,7 +355,8 @@ class Progress:
     """One line per iteration: a bar, iteration, best J, evaluations, rate, pruned runs, ETA."""
 
     def __init__(self, settings: TuneSettings, stream=None, header: str | None = None):
-        self.settings, self.stream, self.header = settings, stream or sys.stderr, header  # stderr when called
+        self.settings, self.header = settings, header
+        self.stream = stream if stream is not None else sys.stderr  # sys.stderr when called, not when imported
         self.first, self.started = 0, time.perf_counter()
 
     def begin(self, done_iterations: int) -> None:

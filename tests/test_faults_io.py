@@ -359,3 +359,16 @@ def test_ctrl_c_before_anything_is_stored_says_so(fmu_dir, tmp_path, monkeypatch
     assert code == 130
     assert "interrupted before anything was stored; nothing to resume" in one_line(err)
     assert listing(tmp_path) == set()
+
+
+def test_a_full_disk_before_a_tune_checkpointed_says_run_again(fmu_dir, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    Path("t.toml").write_text("[tune]\nstop = 0.1\n")
+    Path("o").mkdir()
+    Path("o/checkpoint.json.part").symlink_to("/dev/full")  # the first checkpoint fails as on a full disk
+    args = ["tune", "--config", "t.toml", "--wolves", "4", "--iterations", "1", "--workers", "1", "--fmu-dir", fmu_dir]
+    code, _, err = cli(capsys, *args, "--out", "o")
+    assert code == 1
+    last = err.strip().splitlines()[-1]
+    assert "no space left" in last and "run the command again" in last and "Traceback" not in err
+    assert not Path("o/checkpoint.json").exists()

@@ -19,6 +19,9 @@ import pytest
 
 from orchestrator.campaign import CampaignSettings, run_campaign
 from orchestrator.cli import main
+from orchestrator.controllers import ControllerSpec
+from orchestrator.cosim.loader import load_system
+from orchestrator.tune import TuneSettings
 
 SEED, CASES = 20261217, 40
 
@@ -47,7 +50,7 @@ TUNE = {
         "population": 4,
         "iterations": 1,
         "seed": 0,
-        "stop": 0.05,
+        "stop": 0.1,
         "optimizer": "igwo",
         "bounds": {"k_e": [1.0, 20.0]},
         "weights": {"itae": 1.0},
@@ -193,6 +196,17 @@ def stores(fmu_dir, tmp_path_factory):
     (folder / "short.toml").write_text("[campaign]\nstop = 0.05\n")
     run_campaign(CampaignSettings(runs=1, stop=0.05), folder / "c", fmu_dir=fmu_dir, workers=1)
     return folder
+
+
+def test_the_unchanged_inputs_are_valid(fmu_dir, tmp_path):
+    """So that each case's refusal is its change's."""
+    for name, base in (("system", SYSTEM), ("tune", TUNE), ("campaign", CAMPAIGN)):
+        (tmp_path / f"{name}.toml").write_text(toml(base))
+    load_system(tmp_path / "system.toml", fmu_dir=fmu_dir)
+    TuneSettings.from_toml(tmp_path / "tune.toml")
+    CampaignSettings.from_toml(tmp_path / "campaign.toml")
+    (tmp_path / "t.json").write_text(json.dumps(TUNED))
+    ControllerSpec.from_dict({"tune": str(tmp_path / "t.json")}, tmp_path, 0)
 
 
 def test_malformed_input_is_refused_in_one_line_and_writes_nothing(fmu_dir, stores, tmp_path, capsys):
