@@ -66,14 +66,14 @@ def _writing(args: argparse.Namespace) -> Iterator[None]:
                 os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
             raise RunError("standard output was closed before the command finished printing") from None
         except OSError as error:
-            where = f"{error.filename or _output_folder(args) or 'a file'}: "
-            if error.errno in _FAULTS:
+            if error.errno in _FAULTS:  # writing: the file, else the folder written into
                 stored = args.name in ("tune", "campaign") and any(
                     (args.out / name).exists() for name in ("checkpoint.json", "campaign.sqlite")
                 )  # a tune's last iteration, a campaign's finished runs
                 again = "continue with --resume" if stored else "run the command again"
-                raise RunError(f"{where}{_FAULTS[error.errno]}; free some space, then {again}") from None
-            raise ConfigError(f"{where}{error.strerror or error}") from None
+                where = error.filename or _output_folder(args) or "writing"
+                raise RunError(f"{where}: {_FAULTS[error.errno]}; free some space, then {again}") from None
+            raise ConfigError(f"{error.filename}: {error.strerror}" if error.filename else str(error)) from None
     except BaseException:
         for folder in created:  # the deepest first
             with contextlib.suppress(OSError):
