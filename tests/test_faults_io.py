@@ -79,9 +79,8 @@ def campaign(fmu_dir, tmp_path_factory):
     return folder
 
 
-def _unwritable() -> Path:
-    """A folder this user cannot write into: a read-only one, or (root writes anywhere) /sys."""
-    return Path("/sys/cstr-cosim-test")
+# Where no user may create a folder: /sys refuses even root, whom a read-only mode does not stop.
+UNWRITABLE = Path("/sys/cstr-cosim-test")
 
 
 COMMANDS = {
@@ -94,19 +93,19 @@ COMMANDS = {
 }
 
 
-@pytest.mark.parametrize("where", ["read-only", "parent is a file", "name too long"])
+@pytest.mark.parametrize("where", ["not writable", "parent is a file", "name too long"])
 @pytest.mark.parametrize("command", COMMANDS)
 def test_an_unwritable_output_is_one_line_exit_2_and_nothing_is_written(
     fmu_dir, tmp_path, monkeypatch, capsys, command, where
 ):
     monkeypatch.chdir(tmp_path)
     (tmp_path / "afile").write_text("")
-    out = {"read-only": _unwritable() / "o", "parent is a file": Path("afile/o"), "name too long": Path("x" * 300)}
+    out = {"not writable": UNWRITABLE / "o", "parent is a file": Path("afile/o"), "name too long": Path("x" * 300)}
     args = [a.format(out=out[where]) for a in COMMANDS[command]]
     code, _, err = cli(capsys, *args, *(["--fmu-dir", fmu_dir] if command != "build" else []))
     assert code == 2
     assert str(out[where])[:20] in one_line(err)
-    assert listing(tmp_path) == {"afile"} and not _unwritable().exists()
+    assert listing(tmp_path) == {"afile"} and not UNWRITABLE.exists()
 
 
 def test_a_campaign_path_too_long_for_sqlite_is_refused_and_leaves_no_folder(fmu_dir, tmp_path, monkeypatch, capsys):
@@ -198,11 +197,13 @@ def test_report_on_an_unreadable_store_says_so(campaign, tmp_path, capsys):
     assert "no runs yet" not in err
 
 
-def test_pool_workers_leave_nothing_in_the_temp_folder(fmu_dir, tmp_path, monkeypatch):
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_campaign_leaves_nothing_in_the_temp_folder(fmu_dir, tmp_path, monkeypatch, workers):
+    # Pool workers (and the serial engine's FMUs in this process) unpacked into it and never removed.
     tmp = tmp_path / "tmp"
     tmp.mkdir()
     monkeypatch.setattr(tempfile, "tempdir", str(tmp))  # this process's, and the pool's folder in it
-    run_campaign(SHORT, tmp_path / "c", fmu_dir=fmu_dir, workers=2)
+    run_campaign(SHORT, tmp_path / "c", fmu_dir=fmu_dir, workers=workers)
     assert list(tmp.iterdir()) == []
 
 
