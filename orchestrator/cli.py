@@ -13,6 +13,7 @@ import json
 import math
 import os
 import sys
+import tempfile
 from collections.abc import Iterator
 from dataclasses import replace
 from pathlib import Path
@@ -98,7 +99,7 @@ def _exists(path: Path) -> bool:
 
 def check_writable(folder: Path) -> None:
     """Refuse (ConfigError) an output folder that cannot be made or written: a name longer than
-    the file system allows, a file in its place or on its path, a folder this user cannot write."""
+    the file system allows, a file in its place or on its path, a folder where nothing can be made."""
     limit = os.pathconf("/", "PC_NAME_MAX")
     long = next((part for part in folder.parts if len(os.fsencode(part)) > limit), None)
     if long is not None:
@@ -109,8 +110,10 @@ def check_writable(folder: Path) -> None:
     existing = next(p for p in (folder, *folder.absolute().parents) if _exists(p))
     if not existing.is_dir():
         raise ConfigError(f"output folder {folder}: {existing} is a file, not a folder")
-    if not os.access(existing, os.W_OK | os.X_OK):
-        raise ConfigError(f"output folder {folder}: {existing} is not writable")
+    try:  # a folder made and removed: the one test that a read-only mount, /sys or an ACL passes too
+        os.rmdir(tempfile.mkdtemp(prefix=".cstr-writable-", dir=existing))
+    except OSError as error:
+        raise ConfigError(f"output folder {folder}: cannot write in {existing} ({error.strerror})") from None
 
 
 class _Parser(argparse.ArgumentParser):
