@@ -202,8 +202,10 @@ def test_a_campaign_leaves_nothing_in_the_temp_folder(fmu_dir, tmp_path, monkeyp
     # Pool workers (and the serial engine's FMUs in this process) unpacked into it and never removed.
     tmp = tmp_path / "tmp"
     tmp.mkdir()
-    monkeypatch.setattr(tempfile, "tempdir", str(tmp))  # this process's, and the pool's folder in it
-    run_campaign(SHORT, tmp_path / "c", fmu_dir=fmu_dir, workers=workers)
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp))  # this process's temp folder
+    monkeypatch.setenv("TMPDIR", str(tmp))  # the spawned workers'
+    fmus = shutil.copytree(fmu_dir, tmp_path / "fmus")  # FMUs no earlier test of this process loaded
+    run_campaign(SHORT, tmp_path / "c", fmu_dir=fmus, workers=workers)
     assert list(tmp.iterdir()) == []
 
 
