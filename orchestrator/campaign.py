@@ -26,16 +26,17 @@ from analysis.metrics import METRIC_NAMES
 from fmus.components.problem import CONTROLLER_KINDS, PLANT_BOX, interval
 from orchestrator.controllers import DEFAULT_CONTROLLERS, ControllerSpec
 from orchestrator.cosim.errors import ConfigError
-from orchestrator.cosim.system import check_experiment, default_fmu_dir, read_settings_table
+from orchestrator.cosim.system import check_experiment, check_seed, default_fmu_dir, read_settings_table
 from orchestrator.interrupt import deferred_interrupts
 from orchestrator.pool import check_workers, worker_pool
 from orchestrator.requirements import requirements_from_table
 from orchestrator.resume import FolderLock
-from orchestrator.runs import TRACE_COLUMNS, run_batch, run_one, worker_state
+from orchestrator.runs import TRACE_COLUMNS, release_worker_state, run_batch, run_one, worker_state
 from orchestrator.store import ResultStore
 from orchestrator.systems import builtin_system
 
 SAMPLERS = ("random", "lhs", "sobol", "vertices", "cases")
+MAX_RUNS = 1_000_000  # draws per campaign: each is held in memory as a task per controller, then a row
 _KEYS = {
     "runs",
     "sampler",
@@ -78,6 +79,13 @@ class CampaignSettings:
                 continue
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ConfigError(f"campaign.{key} = {value!r} must be a whole number >= 1")
+        if self.runs > MAX_RUNS:
+            raise ConfigError(f"campaign.runs = {self.runs!r}: at most {MAX_RUNS:,} (the draws are held in memory)")
+        check_seed(self.seed, "campaign.seed")
+        for key in ("stop", "step", "output_interval"):
+            value = getattr(self, key)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 < value < math.inf:
+                raise ConfigError(f"campaign.{key} = {value!r} must be a finite number > 0")
         for name, pair in self.ranges.items():
             if "." not in name:
                 raise ConfigError(f"campaign.ranges.{name}: write component.parameter (e.g. plant.Da)")
@@ -93,6 +101,11 @@ class CampaignSettings:
         check_experiment("campaign", stop=self.stop, step=self.step, output_interval=self.output_interval)
         requirements = requirements_from_table(self.requirements, "campaign.requirements")
         object.__setattr__(self, "requirements", {r.metric: r.limit for r in requirements})
+        for k, case in enumerate(self.cases):
+            if not isinstance(case, dict) or not all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) for v in case.values()
+            ):
+                raise ConfigError(f"campaign.cases[{k}] = {case!r} must be a table of component.parameter = number")
         if self.sampler == "cases" and not self.cases:
             raise ConfigError("campaign.cases: the cases sampler needs a list of cases")
         names = [c.name for c in self.controllers]
@@ -104,17 +117,27 @@ class CampaignSettings:
     @classmethod
     def from_toml(cls, path: Path, **overrides) -> CampaignSettings:
         """Read the [campaign] table of a TOML file; command-line values override it."""
-        table = read_settings_table(path, "campaign", _KEYS)
+        table = read_settings_table(path, "campaign", _KEYS, tables=("ranges", "requirements"))
+        for key, what in (("controllers", "[[campaign.controllers]] tables"), ("cases", "tables of parameter values")):
+            if not isinstance(table.get(key, []), list):
+                raise ConfigError(f"{path}: campaign.{key} = {table[key]!r} must be a list of {what}")
         try:
             if "controllers" in table:
                 table["controllers"] = tuple(
                     ControllerSpec.from_dict(c, Path(path).parent, i) for i, c in enumerate(table["controllers"])
                 )
             if "cases" in table:
-                table["cases"] = tuple(dict(c) for c in table["cases"])
+                table["cases"] = tuple(table["cases"])
             return cls(**{**table, **overrides})
         except (ConfigError, TypeError) as error:
             raise ConfigError(f"{path}: {error}") from None
+
+    @property
+    def n_draws(self) -> int:
+        """How many draws the sampler makes: the cases (at most runs), the box's corners, else runs."""
+        if self.sampler == "cases":
+            return min(self.runs, len(self.cases))
+        return 2 ** len(self.ranges) if self.sampler == "vertices" else self.runs
 
     def comparable(self) -> dict:
         """The settings that define the table (JSON-shaped); batch size and requirements do not."""
@@ -193,14 +216,14 @@ def run_campaign(
     workers: int = 1,
     scheduler: str | None = None,
     resume: bool = False,
-    stream=sys.stderr,
+    stream=None,
     worker_wait: float = 60.0,
     header: str | None = None,
 ) -> dict:
     """Run (or complete) a campaign in out_dir; return its summary. On Dask, a cluster without
     workers for worker_wait seconds stops it (RunError; the stored runs stay for --resume).
     `header` is printed to `stream` once the settings have been checked against the FMUs."""
-    out_dir = Path(out_dir)
+    out_dir, stream = Path(out_dir), stream if stream is not None else sys.stderr  # when called, not imported
     if not scheduler:
         check_workers(workers, "--workers")
     draws = draw(settings)
@@ -232,13 +255,14 @@ def run_campaign(
         if client is not None:
             client.close()
         raise
-    store = ResultStore(out_dir / "campaign.sqlite")
+    store, results = None, None
     try:
+        store = ResultStore(out_dir / "campaign.sqlite")
         store.begin(settings.campaign_id, settings.comparable(), resume)
         store.check_rows(settings.campaign_id, [c.name for c in settings.controllers], len(draws))
-        if header:
-            print(header, file=stream, flush=True)
         done = store.done(settings.campaign_id)
+        if header:  # once the store is open and read: a refused campaign prints only its refusal
+            print(header, file=stream, flush=True)
         tasks = tasks_for(settings, draws, done)
         total = len(settings.controllers) * len(draws)
         progress = _Progress(total, len(done), stream)
@@ -266,7 +290,11 @@ def run_campaign(
 
         write_json(out_dir / "summary.json", summary)
     finally:
-        store.close()
+        close = getattr(results, "close", None)
+        if close is not None:  # a generator: its pool and FMUs go now, on every exit path
+            close()
+        if store is not None:
+            store.close()
         lock.release()
         if client is not None:
             client.close()
@@ -276,8 +304,11 @@ def run_campaign(
 def _run_local(fmu_dir: str | None, batches: list, workers: int):
     if workers <= 1:
         state = worker_state(fmu_dir)
-        for batch in batches:
-            yield [run_one(state, task) for task in batch]
+        try:
+            for batch in batches:
+                yield [run_one(state, task) for task in batch]
+        finally:
+            release_worker_state(fmu_dir)
         return
     with worker_pool(workers, worker_state, fmu_dir) as pool:
         yield from pool.imap_unordered(_run_batch_task, [(fmu_dir, b) for b in batches])

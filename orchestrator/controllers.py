@@ -25,6 +25,8 @@ class ControllerSpec:
     @classmethod
     def from_dict(cls, data: dict, base: Path, index: int) -> ControllerSpec:
         where = f"campaign.controllers[{index}]"
+        if not isinstance(data, dict):
+            raise ConfigError(f"{where} = {data!r} must be a table (name, kind, gains, tune, scaling)")
         unknown = set(data) - {"name", "kind", "gains", "tune", "scaling"}
         if unknown:
             raise ConfigError(f"{where}: unknown key {sorted(unknown)[0]!r}")
@@ -33,7 +35,9 @@ class ControllerSpec:
             controller_kind(kind, f"{where}.kind")
         except ValueError as error:
             raise ConfigError(str(error)) from None
-        gains = dict(data.get("gains", {}))
+        gains = data.get("gains", {})
+        if not isinstance(gains, dict):
+            raise ConfigError(f"{where}.gains = {gains!r} must be a table of gain = value")
         tune = data.get("tune")
         fixed: object = {}
         if tune is not None:
@@ -88,7 +92,9 @@ def read_tune_json(path: Path | str, where: str = "--tune") -> dict:
     except json.JSONDecodeError as error:
         raise ConfigError(f"{where}: {path} is not JSON: {error}") from None
     if not isinstance(tuned, dict):
-        raise ConfigError(f"{where}: {path} must hold a JSON object (a tune.json), not {type(tuned).__name__}")
+        raise ConfigError(
+            f"{where}: {path} holds a JSON {type(tuned).__name__}, not a tune's result: it must hold a JSON object"
+        )
     settings = tuned.get("settings", {})
     if not isinstance(settings, dict):
         raise ConfigError(f"{where}: {path}: settings must be an object")
@@ -98,7 +104,9 @@ def read_tune_json(path: Path | str, where: str = "--tune") -> dict:
         raise ConfigError(f"{where}: {error}") from None
     best = tuned.get("best")
     if not isinstance(best, dict):
-        raise ConfigError(f"{where}: {path}: best must be an object of the design's gains ({', '.join(kind.gains)})")
+        raise ConfigError(
+            f"{where}: {path}: best = {best!r} must be an object of the design's gains ({', '.join(kind.gains)})"
+        )
     for name in kind.gains:
         if name not in best:
             raise ConfigError(

@@ -6,12 +6,14 @@ refused in one line (exit 2, no traceback) before anything is written.
 Most commands run in this process (orchestrator.cli.main, as the console script runs it): every
 refusal here comes before a run, and a fresh interpreter per case would cost most of the time."""
 
+import fcntl
 import json
 import shutil
 import signal
 import sqlite3
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 from test_tune import Stop, StopAfterTwo
@@ -42,6 +44,19 @@ def cli(capsys, monkeypatch, tmp_path):
         return code, capsys.readouterr().err
 
     return run
+
+
+def _locked(path: Path) -> bool:
+    """Whether another process holds the flock on `path` (this process cannot take it)."""
+    if not path.exists():
+        return False
+    with open(path) as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return True
+        fcntl.flock(f, fcntl.LOCK_UN)
+        return False
 
 
 def refused(result, words, status=2):
@@ -96,7 +111,7 @@ def test_a_second_campaign_or_tune_into_a_folder_in_use_is_refused_and_a_killed_
 
         def started():
             assert first.poll() is None, f"the first {command} ended (status {first.returncode})"
-            return stored.exists() and (out / ".lock").read_text().strip() == str(first.pid)
+            return stored.exists() and _locked(out / ".lock")
 
         wait_until(started, f"the first {command} to hold the folder and store something")
         journal = out / "iterations.jsonl"
@@ -104,7 +119,7 @@ def test_a_second_campaign_or_tune_into_a_folder_in_use_is_refused_and_a_killed_
         resume = ["--resume"] if command == "tune" else []  # a tune's resume would read (and cut) the journal
         second = cli(command, *fmu, "--config", "other.toml", "--workers", "1", *resume, "--out", "X")
         assert first.poll() is None, "the first ended before the second was refused: the test proves nothing"
-        refused(second, ["X is in use by another campaign or tune", f"process {first.pid}", "another --out"])
+        refused(second, ["X is in use by another campaign or tune", "X/.lock", "another --out"])
         if command == "campaign":
             with sqlite3.connect(stored) as db:
                 assert db.execute("SELECT COUNT(DISTINCT campaign) FROM runs").fetchone()[0] <= 1
@@ -149,7 +164,7 @@ def test_a_tune_json_missing_a_gain_is_refused_wherever_it_is_read(fmu_dir, tmp_
     "content, words",
     [
         ({"best": {**TABLE2, "k_e": None}, "settings": {}}, ["best.k_e = None", "finite number"]),
-        ({"best": [1, 2], "settings": {}}, ["best must be an object"]),
+        ({"best": [1, 2], "settings": {}}, ["best = [1, 2] must be an object"]),
         ({"best": TABLE2, "settings": {"controller": "mpc"}}, ["settings.controller = 'mpc'", "must be one of"]),
         ([TABLE2], ["must hold a JSON object"]),
     ],
