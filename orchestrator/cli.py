@@ -53,7 +53,7 @@ _FAULTS = {errno.ENOSPC: "no space left on the device", errno.EDQUOT: "disk quot
 def _writing(args: argparse.Namespace) -> Iterator[None]:
     """The one guard around what a command writes: its output folder is checked before anything
     runs; a file that cannot be written becomes one line (ConfigError, exit 2: the path given;
-    RunError, exit 1: a full disk or an I/O fault, with how to go on); a folder this command
+    RunError, exit 1: a full disk, an I/O fault or an OSError naming no file, with how to go on); a folder this command
     created and left empty is removed, so a refused or failed command leaves nothing behind."""
     out = _output_folder(args)
     created = [] if out is None else [p for p in (out, *out.parents) if not _exists(p)]
@@ -74,7 +74,9 @@ def _writing(args: argparse.Namespace) -> Iterator[None]:
                 again = "continue with --resume" if stored else "run the command again"
                 where = error.filename or _output_folder(args) or "writing"
                 raise RunError(f"{where}: {_FAULTS[error.errno]}; free some space, then {again}") from None
-            raise ConfigError(f"{error.filename}: {error.strerror}" if error.filename else str(error)) from None
+            if error.filename:  # a path the user gave, or one inside it: theirs to fix
+                raise ConfigError(f"{error.filename}: {error.strerror}") from None
+            raise RunError(str(error) or type(error).__name__) from None  # a fault of the machine or network
     except BaseException:
         for folder in created:  # the deepest first
             with contextlib.suppress(OSError):

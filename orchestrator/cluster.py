@@ -3,13 +3,16 @@
 A WorkerPlugin loads the FMU set once per worker (and again on a restarted worker); batches go
 out with client.map and come back as they finish. When a worker dies, the scheduler reschedules
 its unfinished batches on the others; the store's INSERT OR IGNORE keeps every run once. When
-every worker is gone, the campaign stops after a grace period instead of waiting forever.
+every worker is gone, the campaign stops after a grace period instead of waiting forever; when
+the scheduler itself goes, it stops at once. Either way the finished runs are stored for --resume.
 """
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Iterator
+from concurrent.futures import CancelledError
 
 from distributed import Client, KilledWorker, WorkerPlugin, wait
 
@@ -31,7 +34,11 @@ class FMUPlugin(WorkerPlugin):
 
 def connect(address: str, timeout: float) -> Client:
     """A client of the scheduler at `address`, or RunError after `timeout` seconds. The
-    campaign connects before it creates its folder, so a failed connect leaves nothing behind."""
+    campaign connects before it creates its folder, so a failed connect leaves nothing behind.
+    The client's own log (a lost scheduler is logged with a traceback at every reconnect) is
+    silenced: the campaign reports what happened in one line."""
+    for name in ("distributed", *(n for n in logging.root.manager.loggerDict if n.startswith("distributed."))):
+        logging.getLogger(name).setLevel(logging.CRITICAL)  # each: dask's config gives some a level of their own
     try:
         return Client(address, timeout=timeout)
     except (OSError, TimeoutError) as error:
@@ -88,5 +95,11 @@ def run_on_dask(
                     ]
                 future.release()
                 yield rows
+    except (CancelledError, OSError) as error:  # the scheduler lost: futures cancelled, comms closed
+        reason = (str(error).splitlines() or [type(error).__name__])[0].rstrip(":")
+        raise RunError(
+            f"--scheduler {address}: the connection to the scheduler was lost ({reason}); the runs done so far "
+            f"are stored: start the cluster again and run the campaign again with --resume"
+        ) from None
     finally:
         client.close()

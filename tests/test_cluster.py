@@ -462,3 +462,51 @@ def test_a_cluster_left_without_workers_stops_the_campaign_and_resume_completes_
         CampaignSettings(controllers=TWO, runs=runs, stop=5.0, batch=1), tmp_path / "local", fmu_dir
     )
     _assert_same_rows(_rows(db), want, f"stopped with {kept} runs stored, then resumed on a new worker")
+
+
+def test_a_scheduler_killed_mid_campaign_is_a_fault_in_one_line_and_resume_completes_it(fmu_dir, tmp_path):
+    """The scheduler itself killed while runs are out: one line naming it and --resume, status 1
+    (the cluster's fault, not the input's), no traceback; the runs stored stay, and --resume with
+    the local engine completes the campaign with the local engine's rows."""
+    runs = 4
+    config = tmp_path / "campaign.toml"
+    config.write_text(f"[campaign]\nruns = {runs}\nstop = 5.0\nbatch = 1\n" + TWO_TOML)
+    out, log = tmp_path / "dask", tmp_path / "cli.log"
+    db = out / "campaign.sqlite"
+
+    def stored() -> int:
+        try:
+            with closing(sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=1)) as connection:
+                return connection.execute("SELECT count(*) FROM runs").fetchone()[0]
+        except sqlite3.OperationalError:
+            return 0
+
+    base = [sys.executable, "-m", "orchestrator.cli", "campaign", "--config", str(config), "--fmu-dir", str(fmu_dir)]
+    with _dask_cluster(tmp_path / "cluster", {"solo": 1}) as solo:
+        argv = [*base, "--scheduler", solo.address, "--worker-wait", "3", "--out", str(out)]
+        with open(log, "wb") as handle:
+            cli = subprocess.Popen(
+                argv, stdout=handle, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True
+            )
+        try:
+            _wait_until(lambda: db.exists() and stored() >= 1, "the first stored run", solo, interval=0.05)
+            os.killpg(solo.processes["scheduler"].pid, signal.SIGKILL)
+            code = cli.wait(timeout=DEADLINE_S)
+        finally:
+            if cli.poll() is None:
+                _kill_group(cli)
+    text = log.read_text()
+    lines = [line for line in text.splitlines() if "error" in line]
+    assert code == 1, text
+    assert len(lines) == 1 and solo.address in lines[0] and "--resume" in lines[0], text
+    assert "Traceback" not in text
+    kept = stored()
+    assert 1 <= kept < 2 * runs, kept
+    resumed = subprocess.run(
+        [*base, "--workers", "1", "--out", str(out), "--resume"], capture_output=True, text=True, timeout=DEADLINE_S
+    )
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    want = _local_reference(
+        CampaignSettings(controllers=TWO, runs=runs, stop=5.0, batch=1), tmp_path / "local", fmu_dir
+    )
+    _assert_same_rows(_rows(db), want, f"the scheduler killed with {kept} runs stored, then resumed locally")

@@ -108,9 +108,8 @@ def paths(data, where=()):
         yield from paths(item, (*where, key))
 
 
-# Keys whose wrong values are not this change's: a controller's name is free text, and
-# tune.weights' values are checked by the tune-settings change (issue 30, item 3).
-FREE = {"name", "weights"}
+# Keys whose wrong values are not wrong: a controller's name is free text.
+FREE = {"name"}
 
 
 def mutated(rng: random.Random, base: dict, unknown: bool = True) -> dict:
