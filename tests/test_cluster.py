@@ -370,6 +370,15 @@ def test_campaign_survives_a_worker_killed_for_good_mid_campaign(cluster, fmu_di
     assert all(r[m] is not None for r in got for m in METRIC_NAMES if m not in ("overshoot", "settling_time"))
 
 
+def _stored_runs(db: Path) -> int:
+    """Rows in a campaign store that a campaign may be writing (read-only, 0 before it exists)."""
+    try:
+        with closing(sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=1)) as connection:
+            return connection.execute("SELECT count(*) FROM runs").fetchone()[0]
+    except sqlite3.OperationalError:
+        return 0
+
+
 def test_a_cluster_left_without_workers_stops_the_campaign_and_resume_completes_it(fmu_dir, tmp_path):
     """Every worker gone for good: instead of waiting forever the campaign stops after
     --worker-wait with one line and status 2, the runs done so far stay stored, and --resume on
@@ -381,11 +390,7 @@ def test_a_cluster_left_without_workers_stops_the_campaign_and_resume_completes_
     db = out / "campaign.sqlite"
 
     def stored() -> int:
-        try:
-            with closing(sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=1)) as connection:
-                return connection.execute("SELECT count(*) FROM runs").fetchone()[0]
-        except sqlite3.OperationalError:
-            return 0
+        return _stored_runs(db)
 
     with _dask_cluster(tmp_path / "cluster", {"solo": 1}) as solo:
         argv = [
@@ -475,11 +480,7 @@ def test_a_scheduler_killed_mid_campaign_is_a_fault_in_one_line_and_resume_compl
     db = out / "campaign.sqlite"
 
     def stored() -> int:
-        try:
-            with closing(sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=1)) as connection:
-                return connection.execute("SELECT count(*) FROM runs").fetchone()[0]
-        except sqlite3.OperationalError:
-            return 0
+        return _stored_runs(db)
 
     base = [sys.executable, "-m", "orchestrator.cli", "campaign", "--config", str(config), "--fmu-dir", str(fmu_dir)]
     with _dask_cluster(tmp_path / "cluster", {"solo": 1}) as solo:
