@@ -878,6 +878,7 @@ def test_a_binary_fmpy_compiles_from_the_shipped_sources_gives_the_same_results(
     from fmpy.build import build_platform_binary
 
     need(shutil.which("cmake") is not None, "no cmake on PATH (fmpy's build_platform_binary needs it)")
+    need(shutil.which("c++") is not None, "no C++ compiler on PATH (fmpy's CMake project enables C++)")
     from test_c_host import CASES
 
     for model in ("CSTRPlant", "HighGainObserver"):
