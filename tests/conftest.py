@@ -5,7 +5,6 @@ import fcntl
 import hashlib
 import os
 import sys
-import threading
 
 import pytest
 
@@ -40,8 +39,9 @@ def fmu_dir(tmp_path_factory):
     return out
 
 
-def _build_native(tmp_path_factory):
-    """The native FMUs in the run's shared folder, built there by the first worker to get here."""
+@pytest.fixture(scope="session")
+def native_dir(tmp_path_factory):
+    """The native FMUs, built once per test run (linux64 and the zig-built win64 at least)."""
     from fmus import native_build
     from fmus.build import FMU_NAMES
 
@@ -51,45 +51,6 @@ def _build_native(tmp_path_factory):
             build = native_build.build_all(out)
             assert set(build.platforms) >= {"linux64", "win64"}, build.summary()
     return out
-
-
-def _needs_native(item) -> bool:
-    return "native_dir" in getattr(item, "fixturenames", ()) or item.get_closest_marker("native_build") is not None
-
-
-def pytest_collection_modifyitems(session, config, items):
-    """The tests that need native FMUs (or build them) run last, so that the native build, started
-    in the background at the first test, overlaps the others: on a new machine zig first compiles
-    its Windows runtime, minutes on one core."""
-    items.sort(key=_needs_native)  # stable: otherwise in file order
-
-
-@pytest.fixture(scope="session", autouse=True)
-def _native_in_background(request, tmp_path_factory):
-    """Start building the native FMUs in a thread when any collected test needs them (the
-    compilers are subprocesses, so the tests go on meanwhile); native_dir waits for it."""
-    if not any(_needs_native(item) for item in request.session.items):
-        yield None
-        return
-    failure: list[BaseException] = []
-
-    def build():
-        try:
-            _build_native(tmp_path_factory)
-        except BaseException as error:  # native_dir builds again and reports it
-            failure.append(error)
-
-    thread = threading.Thread(target=build, name="native FMU build", daemon=True)
-    thread.start()
-    yield thread
-
-
-@pytest.fixture(scope="session")
-def native_dir(tmp_path_factory, _native_in_background):
-    """The native FMUs, built once per test run (linux64 and the zig-built win64 at least)."""
-    if _native_in_background is not None:
-        _native_in_background.join()
-    return _build_native(tmp_path_factory)
 
 
 _exit_status = {"code": 0}

@@ -151,7 +151,6 @@ def test_a_campaign_with_bad_values_is_refused_when_read(fmu_dir, tmp_path, tabl
     _refused_before_anything(run, tmp_path, "never", words)
 
 
-@pytest.mark.native_build
 def test_build_and_bench_json(tmp_path):
     run = orchestrator("build", "--out", "fmus", cwd=tmp_path)
     assert run.returncode == 0 and len(list((tmp_path / "fmus").glob("*.fmu"))) == 6
