@@ -270,15 +270,6 @@ def test_campaign_survives_a_worker_killed_for_good_mid_campaign(cluster, fmu_di
         str(out),
     ]
 
-    def stored() -> int:
-        if not db.exists():
-            return 0
-        try:
-            with closing(sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=1)) as connection:
-                return connection.execute("SELECT count(*) FROM runs").fetchone()[0]
-        except sqlite3.OperationalError:  # table not created yet, or locked for a moment
-            return 0
-
     started = time.perf_counter()
     with open(log, "wb") as handle:
         cli = subprocess.Popen(
@@ -295,7 +286,7 @@ def test_campaign_survives_a_worker_killed_for_good_mid_campaign(cluster, fmu_di
 
         def some_stored():
             assert cli.poll() is None, f"the campaign ended before the kill:\n{log.read_text()}"
-            return stored() >= 2
+            return _stored_runs(db) >= 2
 
         _wait_until(some_stored, "the first stored runs", cluster, interval=0.05)
         # The victim: a worker that has a batch running right now (with one thread each, both do).
@@ -306,7 +297,7 @@ def test_campaign_survives_a_worker_killed_for_good_mid_campaign(cluster, fmu_di
         survivor = ({"w1", "w2"} - {victim}).pop()
         addresses = {name: w["address"] for name, w in cluster.workers().items()}
         in_flight = set(processing[addresses[victim]])
-        before_kill = stored()
+        before_kill = _stored_runs(db)
         os.killpg(cluster.processes[victim].pid, signal.SIGKILL)  # the nanny and its worker
         killed_at = time.perf_counter() - started
         cluster.processes[victim].wait(timeout=DEADLINE_S)
@@ -375,7 +366,7 @@ def _stored_runs(db: Path) -> int:
     try:
         with closing(sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=1)) as connection:
             return connection.execute("SELECT count(*) FROM runs").fetchone()[0]
-    except sqlite3.OperationalError:
+    except sqlite3.OperationalError:  # no file or table yet, or locked for a moment
         return 0
 
 
@@ -388,9 +379,6 @@ def test_a_cluster_left_without_workers_stops_the_campaign_and_resume_completes_
     config.write_text(f"[campaign]\nruns = {runs}\nstop = 5.0\nbatch = 1\n" + TWO_TOML)
     out, log = tmp_path / "dask", tmp_path / "cli.log"
     db = out / "campaign.sqlite"
-
-    def stored() -> int:
-        return _stored_runs(db)
 
     with _dask_cluster(tmp_path / "cluster", {"solo": 1}) as solo:
         argv = [
@@ -419,7 +407,7 @@ def test_a_cluster_left_without_workers_stops_the_campaign_and_resume_completes_
                 start_new_session=True,
             )
         try:
-            _wait_until(lambda: db.exists() and stored() >= 1, "the first stored run", solo, interval=0.05)
+            _wait_until(lambda: db.exists() and _stored_runs(db) >= 1, "the first stored run", solo, interval=0.05)
             os.killpg(solo.processes["solo"].pid, signal.SIGKILL)
             killed = time.monotonic()
             code = cli.wait(timeout=DEADLINE_S)
@@ -432,7 +420,7 @@ def test_a_cluster_left_without_workers_stops_the_campaign_and_resume_completes_
         assert len(lines) == 1 and "no worker for 3 s" in lines[0] and "--resume" in lines[0], log.read_text()
         assert "Traceback" not in log.read_text()
         assert stopped_after >= 3.0, stopped_after  # it waited out --worker-wait (how much longer is load)
-        kept = stored()
+        kept = _stored_runs(db)
         assert 1 <= kept < 2 * runs
 
         # A new worker joins the same scheduler; --resume completes what is missing.
@@ -479,9 +467,6 @@ def test_a_scheduler_killed_mid_campaign_is_a_fault_in_one_line_and_resume_compl
     out, log = tmp_path / "dask", tmp_path / "cli.log"
     db = out / "campaign.sqlite"
 
-    def stored() -> int:
-        return _stored_runs(db)
-
     base = [sys.executable, "-m", "orchestrator.cli", "campaign", "--config", str(config), "--fmu-dir", str(fmu_dir)]
     with _dask_cluster(tmp_path / "cluster", {"solo": 1}) as solo:
         argv = [*base, "--scheduler", solo.address, "--worker-wait", "3", "--out", str(out)]
@@ -490,7 +475,7 @@ def test_a_scheduler_killed_mid_campaign_is_a_fault_in_one_line_and_resume_compl
                 argv, stdout=handle, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True
             )
         try:
-            _wait_until(lambda: db.exists() and stored() >= 1, "the first stored run", solo, interval=0.05)
+            _wait_until(lambda: db.exists() and _stored_runs(db) >= 1, "the first stored run", solo, interval=0.05)
             os.killpg(solo.processes["scheduler"].pid, signal.SIGKILL)
             code = cli.wait(timeout=DEADLINE_S)
         finally:
@@ -501,7 +486,7 @@ def test_a_scheduler_killed_mid_campaign_is_a_fault_in_one_line_and_resume_compl
     assert code == 1, text
     assert len(lines) == 1 and solo.address in lines[0] and "--resume" in lines[0], text
     assert "Traceback" not in text
-    kept = stored()
+    kept = _stored_runs(db)
     assert 1 <= kept < 2 * runs, kept
     resumed = subprocess.run(
         [*base, "--workers", "1", "--out", str(out), "--resume"], capture_output=True, text=True, timeout=DEADLINE_S
