@@ -512,8 +512,7 @@ def _scenario(c, parameters, later=None, t=0.0, h=0.001):
         ("CSTRPlant", {"gamma": -1.0}, None, 0.0, 0.001),
         ("CSTRPlant", {"noise_std": -0.1}, None, 0.0, 0.001),
         ("CSTRPlant", {}, {"u": float("inf")}, 0.0, 0.001),
-        ("CSTRPlant", {}, {"y": 1.0}, 0.0, 0.001),  # an output cannot be set
-        ("CSTRPlant", {}, {"u": 1e308}, 1.5, 10.0),  # the state turns non-finite
+        ("CSTRPlant", {}, {"u": 1e308}, 0.0, 10.0),  # the state turns non-finite
         ("CSTRPlant", {"noise_std": 0.1, "noise_seed": -3}, {"u": 9.0}, 0.0, 0.01),  # no problem: the same noise
         ("Signals", {"yr_steps": "2:five"}, None, 0.0, 0.001),
         ("Signals", {"yr_steps": "1:2:3"}, None, 0.0, 0.001),
@@ -644,7 +643,7 @@ def _fmi_headers() -> Path:
     return Path(fmpy.__file__).parent / "c-code"
 
 
-def _compile_host(compiler: list[str], out: Path, extra=()) -> Path:
+def _compile_host(compiler: list[str], out: Path, extra=(), source: Path = HOST_SOURCE) -> Path:
     proc = subprocess.run(
         [
             *compiler,
@@ -656,7 +655,7 @@ def _compile_host(compiler: list[str], out: Path, extra=()) -> Path:
             "-Werror",
             *extra,
             f"-I{_fmi_headers()}",
-            str(HOST_SOURCE),
+            str(source),
             "-o",
             str(out),
             *(["-ldl"] if out.suffix != ".exe" else []),
@@ -673,16 +672,19 @@ def _clean_environment() -> dict:
     return {"PATH": os.environ.get("PATH", "/usr/bin:/bin")}
 
 
-@pytest.fixture(scope="module")
-def extracted_native(native_dir, tmp_path_factory):
+def extract_native(native_dir: Path, root: Path) -> dict[str, Path]:
     """model -> the native FMU extracted to a folder with a space in its name."""
-    root = tmp_path_factory.mktemp("native_extracted")
     folders = {}
     for model in FMU_NAMES:
         folders[model] = root / f"{model} fmu"
         with zipfile.ZipFile(native_dir / f"{model}.fmu") as fmu:
             fmu.extractall(folders[model])
     return folders
+
+
+@pytest.fixture(scope="module")
+def extracted_native(native_dir, tmp_path_factory):
+    return extract_native(native_dir, tmp_path_factory.mktemp("native_extracted"))
 
 
 @pytest.fixture(scope="module")
@@ -784,43 +786,55 @@ def test_c_host_under_wine_runs_the_win64_binaries_as_linux_does(linux_host, win
         np.testing.assert_allclose(windows, linux, rtol=0, atol=1e-12, err_msg=model)
 
 
+SANITIZERS = ("-fsanitize=address,undefined", "-fno-omit-frame-pointer", "-fno-sanitize-recover=undefined", "-g")
+SANITIZED_ENVIRONMENT = {
+    "ASAN_OPTIONS": "detect_leaks=1:abort_on_error=0",
+    "UBSAN_OPTIONS": "print_stacktrace=1:halt_on_error=1",
+}
+
+
+def sanitizing_gcc(tmp: Path) -> str:
+    """gcc, once it has linked a program with ASan and UBSan (Debian's gcc brings libasan and
+    libubsan with it); skips, or fails in CI, where it cannot."""
+    gcc = shutil.which("gcc")
+    need(gcc is not None, "no gcc on PATH")
+    (tmp / "probe.c").write_text("int main(void) { return 0; }\n")
+    proc = subprocess.run(
+        [gcc, *SANITIZERS, str(tmp / "probe.c"), "-o", str(tmp / "probe")], capture_output=True, text=True
+    )
+    need(proc.returncode == 0, f"gcc cannot link with -fsanitize=address,undefined (libasan?): {proc.stderr[-300:]}")
+    return gcc
+
+
+def sanitize_copies(gcc: str, extracted: dict[str, Path], root: Path) -> dict[str, Path]:
+    """model -> a copy of the extracted FMU whose linux64 binary is its shipped sources compiled
+    with ASan and UBSan. The shared sources (the same bytes in every FMU) are compiled once."""
+
+    def compile_c(*args: str) -> None:
+        proc = subprocess.run([gcc, *native_build.CFLAGS, *SANITIZERS, "-fPIC", *args], capture_output=True, text=True)
+        assert proc.returncode == 0, proc.stderr
+
+    folders = {model: root / model for model in extracted}
+    for model, folder in extracted.items():
+        shutil.copytree(folder, folders[model])
+    shared = folders[next(iter(folders))] / "sources"
+    objects = [str(root / f"{Path(f).stem}.o") for f in native_build.SHARED_SOURCES]
+    for source, obj in zip(native_build.SHARED_SOURCES, objects, strict=True):
+        compile_c("-c", f"-I{shared}", str(shared / source), "-o", obj)
+    for model, folder in folders.items():
+        sources = folder / "sources"
+        library = folder / "binaries" / "linux64" / f"{model}.so"
+        compile_c("-shared", f"-I{sources}", str(sources / f"{model}.c"), *objects, "-o", str(library), "-lm")
+    return folders
+
+
 @pytest.fixture(scope="module")
 def sanitized(extracted_native, tmp_path_factory):
     """The C host and every native FMU's shipped sources compiled with ASan and UBSan."""
-    gcc = shutil.which("gcc")
-    need(gcc is not None, "no gcc on PATH")
-    flags = ["-fsanitize=address,undefined", "-fno-omit-frame-pointer", "-fno-sanitize-recover=undefined", "-g"]
     root = tmp_path_factory.mktemp("sanitized")
-    host = _compile_host([gcc], root / "fmi2_host", extra=flags)
-    folders = {}
-    for model, folder in extracted_native.items():
-        copy = root / model
-        shutil.copytree(folder, copy)
-        sources = copy / "sources"
-        proc = subprocess.run(
-            [
-                gcc,
-                *native_build.CFLAGS,
-                *flags,
-                "-shared",
-                "-fPIC",
-                f"-I{sources}",
-                *[str(sources / f) for f in native_build.source_files(model)],
-                "-o",
-                str(copy / "binaries" / "linux64" / f"{model}.so"),
-                "-lm",
-            ],
-            capture_output=True,
-            text=True,
-        )
-        assert proc.returncode == 0, proc.stderr
-        folders[model] = copy
-    env = {
-        **_clean_environment(),
-        "ASAN_OPTIONS": "detect_leaks=1:abort_on_error=0",
-        "UBSAN_OPTIONS": "print_stacktrace=1:halt_on_error=1",
-    }
-    return host, folders, env
+    gcc = sanitizing_gcc(root)
+    host = _compile_host([gcc], root / "fmi2_host", extra=SANITIZERS)
+    return host, sanitize_copies(gcc, extracted_native, root), {**_clean_environment(), **SANITIZED_ENVIRONMENT}
 
 
 def _assert_clean(proc):

@@ -22,6 +22,7 @@ typedef struct {
     const char *string_start;
     double min, max;   /* the declared range (-INFINITY, INFINITY when none) */
     const char *range; /* as the pythonfmu slave writes it, e.g. "[0, inf)"; NULL when none */
+    int fixed;         /* a parameter of variability fixed: not settable once initialized */
 } Variable;
 
 typedef enum { STATE_INSTANTIATED, STATE_INITIALIZATION_MODE, STATE_STEP_COMPLETE, STATE_TERMINATED } State;
@@ -33,6 +34,7 @@ typedef struct {
     char *name;
     State state;
     double start_time;
+    double time;     /* the communication point the next fmi2DoStep must start from */
     double *real;    /* by value reference; unused for other types */
     int *integer;    /* Integer and Boolean values */
     char **string;
@@ -44,6 +46,7 @@ typedef struct {
 
 /* --- provided by each model file (generated config.h declares the variables) ---------------- */
 extern const char MODEL_NAME[];
+extern const char MODEL_GUID[]; /* modelDescription.xml's guid (generated guid.h) */
 extern const Variable MODEL_VARIABLES[];
 extern const size_t MODEL_N_VARIABLES;
 extern const size_t MODEL_STATE_SIZE;
@@ -58,10 +61,11 @@ int model_advance(Instance *inst, double t, double h, char *message, size_t size
 /* Release what the model allocated (called before a reset and by fmi2FreeInstance). */
 void model_release(Instance *inst);
 
-/* What every model file defines the same way: its name and variables from config.h, the size of
+/* What every model file defines the same way: its name, GUID and variables from config.h, the size of
  * its Model struct; and accessors of the values by variable name (R(gamma), I(nsub), S(scaling)). */
 #define MODEL_DEFINITIONS                                                                       \
     const char MODEL_NAME[] = MODEL_IDENTIFIER;                                                 \
+    const char MODEL_GUID[] = MODEL_GUID_TEXT;                                                  \
     const Variable MODEL_VARIABLES[] = MODEL_VARIABLE_TABLE;                                    \
     const size_t MODEL_N_VARIABLES = sizeof MODEL_VARIABLES / sizeof MODEL_VARIABLES[0];        \
     const size_t MODEL_STATE_SIZE = sizeof(Model);

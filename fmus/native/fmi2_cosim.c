@@ -6,7 +6,13 @@
  * that returns fmi2Discard with a message naming component, variable and time; outputs are computed when read in
  * Initialization Mode; fmi2Reset brings back the start values. On top of that every call checks
  * the instance's state and answers fmi2Error, logged, when FMI 2.0 does not allow it there
- * (getters are allowed right after instantiation and reset too, as pythonfmu allows them). */
+ * (getters are allowed right after instantiation and reset too, as pythonfmu allows them).
+ *
+ * No call sequence crashes it: a NULL instance gets fmi2Error (there is no logger to tell), and
+ * every other misuse gets fmi2Error at once with the reason logged: NULL arrays, an unknown value
+ * reference, setting an output or, once initialized, a fixed parameter, a wrong or NULL GUID, a
+ * step size that is not > 0, a communication point that is not the FMU's time. */
+#include <float.h>
 #include <math.h>
 #include <stdarg.h>
 #include <stdio.h>
@@ -113,9 +119,11 @@ int cosim_observer_problem(double epsilon, const char *scaling_name, double gamm
     return 0;
 }
 
-/* fmi2Error, logged, unless the call is allowed in the current state. */
+/* fmi2Error, logged, unless the call is allowed in the current state; a NULL instance never is. */
 static int not_allowed(Instance *inst, const char *call, unsigned allowed)
 {
+    if (!inst)
+        return 1;
     if (allowed & MASK(inst->state))
         return 0;
     log_error(inst, "%s '%s': %s is not allowed in %s", MODEL_NAME, inst->name, call, STATE_NAMES[inst->state]);
@@ -144,7 +152,7 @@ static void release_values(Instance *inst)
 static int start_values(Instance *inst)
 {
     inst->state = STATE_INSTANTIATED;
-    inst->start_time = 0.0;
+    inst->start_time = inst->time = 0.0;
     inst->params_changed = 1;
     inst->running = inst->initializing = 0;
     inst->real = cosim_allocate(inst, MODEL_N_VARIABLES, sizeof(double));
@@ -223,13 +231,20 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
                               fmi2String fmuResourceLocation, const fmi2CallbackFunctions *functions,
                               fmi2Boolean visible, fmi2Boolean loggingOn)
 {
-    (void)fmuGUID, (void)fmuResourceLocation, (void)visible, (void)loggingOn;
+    (void)fmuResourceLocation, (void)visible, (void)loggingOn;
     if (!functions)
         return NULL;
     const char *name = instanceName ? instanceName : "";
-    Instance probe = {*functions, (char *)name, STATE_INSTANTIATED, 0.0, NULL, NULL, NULL, NULL, 0, 0, 0, 0, NULL};
+    Instance probe = {.callbacks = *functions, .name = (char *)name, .state = STATE_INSTANTIATED};
     if (fmuType != fmi2CoSimulation) {
         log_error(&probe, "%s '%s': this FMU supports co-simulation only", MODEL_NAME, name);
+        return NULL;
+    }
+    if (!fmuGUID || strcmp(fmuGUID, MODEL_GUID) != 0) {
+        char guid[256];
+        cstr_repr_string(fmuGUID ? fmuGUID : "", guid, sizeof guid);
+        log_error(&probe, "%s '%s': fmi2Instantiate: GUID %s is not this FMU's %s (another FMU, or another version)",
+                  MODEL_NAME, name, fmuGUID ? guid : "NULL", MODEL_GUID);
         return NULL;
     }
     Instance *inst = calloc(1, sizeof(Instance));
@@ -260,8 +275,8 @@ void fmi2FreeInstance(fmi2Component c)
 fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nCategories,
                                const fmi2String categories[])
 {
-    (void)c, (void)loggingOn, (void)nCategories, (void)categories;
-    return fmi2OK; /* only Error-level messages are logged, always */
+    (void)loggingOn, (void)nCategories, (void)categories;
+    return c ? fmi2OK : fmi2Error; /* only Error-level messages are logged, always */
 }
 
 fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fmi2Real tolerance,
@@ -271,6 +286,12 @@ fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fm
     (void)toleranceDefined, (void)tolerance, (void)stopTimeDefined, (void)stopTime;
     if (not_allowed(inst, "fmi2SetupExperiment", MASK(STATE_INSTANTIATED)))
         return fmi2Error;
+    if (!isfinite(startTime)) {
+        char text[64];
+        cstr_repr_double(startTime, text, sizeof text);
+        log_error(inst, "%s '%s': fmi2SetupExperiment: startTime = %s is not finite", MODEL_NAME, inst->name, text);
+        return fmi2Error;
+    }
     inst->start_time = startTime;
     return fmi2OK;
 }
@@ -294,6 +315,7 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component c)
     inst->initializing = 0;
     fmi2Status status = initial_outputs(inst);
     inst->state = STATE_STEP_COMPLETE; /* a host that steps anyway gets fmi2Discard */
+    inst->time = inst->start_time;
     if (!inst->problem) {
         inst->running = 1;
         return status;
@@ -315,6 +337,8 @@ fmi2Status fmi2Terminate(fmi2Component c)
 fmi2Status fmi2Reset(fmi2Component c)
 {
     Instance *inst = c;
+    if (!inst)
+        return fmi2Error;
     release_values(inst);
     if (!start_values(inst)) {
         log_error(inst, "%s '%s': out of memory", MODEL_NAME, inst->name);
@@ -341,22 +365,46 @@ static const Variable *variable(Instance *inst, fmi2ValueReference vr, VariableT
     return v;
 }
 
-/* fmi2Error, logged, unless the call is allowed now and every vr names a variable of the type. */
+/* A variable the setters may not change now: an output, or a fixed parameter once initialized. */
+static int not_settable(Instance *inst, const Variable *v, fmi2ValueReference vr, const char *call)
+{
+    if (v->causality == CAUSALITY_OUTPUT) {
+        log_error(inst, "%s '%s': %s: variable %s (valueReference %u) is an output and cannot be set", MODEL_NAME,
+                  inst->name, call, v->name, vr);
+        return 1;
+    }
+    if (v->fixed && inst->state == STATE_STEP_COMPLETE) {
+        log_error(inst, "%s '%s': %s: parameter %s (valueReference %u) is fixed and cannot be set in %s", MODEL_NAME,
+                  inst->name, call, v->name, vr, STATE_NAMES[inst->state]);
+        return 1;
+    }
+    return 0;
+}
+
+/* fmi2Error, logged, unless the call is allowed now, the arrays are there and every vr names a
+ * variable of the type (that a setter may change, when `setting`). */
 static int bad_access(Instance *inst, const char *call, unsigned allowed, const fmi2ValueReference vr[], size_t nvr,
-                      VariableType type)
+                      const void *values, VariableType type, int setting)
 {
     if (not_allowed(inst, call, allowed))
         return 1;
-    for (size_t i = 0; i < nvr; i++)
-        if (!variable(inst, vr[i], type, call))
+    if (nvr > 0 && (!vr || !values)) {
+        log_error(inst, "%s '%s': %s: %s is NULL for nvr = %zu", MODEL_NAME, inst->name, call, vr ? "value" : "vr",
+                  nvr);
+        return 1;
+    }
+    for (size_t i = 0; i < nvr; i++) {
+        const Variable *v = variable(inst, vr[i], type, call);
+        if (!v || (setting && not_settable(inst, v, vr[i], call)))
             return 1;
+    }
     return 0;
 }
 
 fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[])
 {
     Instance *inst = c;
-    if (bad_access(inst, "fmi2GetReal", ANY_READABLE, vr, nvr, TYPE_REAL))
+    if (bad_access(inst, "fmi2GetReal", ANY_READABLE, vr, nvr, value, TYPE_REAL, 0))
         return fmi2Error;
     fmi2Status status = inst->initializing ? initial_outputs(inst) : fmi2OK;
     for (size_t i = 0; i < nvr; i++)
@@ -367,7 +415,7 @@ fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
 fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Integer value[])
 {
     Instance *inst = c;
-    if (bad_access(inst, "fmi2GetInteger", ANY_READABLE, vr, nvr, TYPE_INTEGER))
+    if (bad_access(inst, "fmi2GetInteger", ANY_READABLE, vr, nvr, value, TYPE_INTEGER, 0))
         return fmi2Error;
     for (size_t i = 0; i < nvr; i++)
         value[i] = inst->integer[vr[i]];
@@ -377,7 +425,7 @@ fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t
 fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Boolean value[])
 {
     Instance *inst = c;
-    if (bad_access(inst, "fmi2GetBoolean", ANY_READABLE, vr, nvr, TYPE_BOOLEAN))
+    if (bad_access(inst, "fmi2GetBoolean", ANY_READABLE, vr, nvr, value, TYPE_BOOLEAN, 0))
         return fmi2Error;
     for (size_t i = 0; i < nvr; i++)
         value[i] = inst->integer[vr[i]] ? fmi2True : fmi2False;
@@ -387,7 +435,7 @@ fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t
 fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2String value[])
 {
     Instance *inst = c;
-    if (bad_access(inst, "fmi2GetString", ANY_READABLE, vr, nvr, TYPE_STRING))
+    if (bad_access(inst, "fmi2GetString", ANY_READABLE, vr, nvr, value, TYPE_STRING, 0))
         return fmi2Error;
     for (size_t i = 0; i < nvr; i++)
         value[i] = inst->string[vr[i]];
@@ -397,21 +445,12 @@ fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t 
 fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[])
 {
     Instance *inst = c;
-    if (not_allowed(inst, "fmi2SetReal", ANY_SETTABLE))
+    if (bad_access(inst, "fmi2SetReal", ANY_SETTABLE, vr, nvr, value, TYPE_REAL, 1))
         return fmi2Error;
     char message[MESSAGE_SIZE], text[64];
     for (size_t i = 0; i < nvr; i++) {
-        const Variable *v = vr[i] < MODEL_N_VARIABLES ? &MODEL_VARIABLES[vr[i]] : NULL;
-        if (!v || v->causality == CAUSALITY_OUTPUT) {
-            if (v)
-                snprintf(message, sizeof message, "variable %s (valueReference %u) cannot be set", v->name, vr[i]);
-            else
-                snprintf(message, sizeof message, "variable %u (valueReference %u) cannot be set", vr[i], vr[i]);
-            cosim_reject(inst, message);
-        } else if (v->type != TYPE_REAL) {
-            variable(inst, vr[i], TYPE_REAL, "fmi2SetReal");
-            return fmi2Error;
-        } else if (!isfinite(value[i])) {
+        const Variable *v = &MODEL_VARIABLES[vr[i]];
+        if (!isfinite(value[i])) {
             cstr_repr_double(value[i], text, sizeof text);
             snprintf(message, sizeof message, "%s %s = %s is not finite", KIND_NAMES[v->causality], v->name, text);
             cosim_reject(inst, message);
@@ -429,7 +468,7 @@ fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
 fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Integer value[])
 {
     Instance *inst = c;
-    if (bad_access(inst, "fmi2SetInteger", ANY_SETTABLE, vr, nvr, TYPE_INTEGER))
+    if (bad_access(inst, "fmi2SetInteger", ANY_SETTABLE, vr, nvr, value, TYPE_INTEGER, 1))
         return fmi2Error;
     for (size_t i = 0; i < nvr; i++)
         inst->integer[vr[i]] = value[i];
@@ -440,7 +479,7 @@ fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t
 fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Boolean value[])
 {
     Instance *inst = c;
-    if (bad_access(inst, "fmi2SetBoolean", ANY_SETTABLE, vr, nvr, TYPE_BOOLEAN))
+    if (bad_access(inst, "fmi2SetBoolean", ANY_SETTABLE, vr, nvr, value, TYPE_BOOLEAN, 1))
         return fmi2Error;
     for (size_t i = 0; i < nvr; i++)
         inst->integer[vr[i]] = value[i] ? 1 : 0;
@@ -451,7 +490,7 @@ fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t
 fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2String value[])
 {
     Instance *inst = c;
-    if (bad_access(inst, "fmi2SetString", ANY_SETTABLE, vr, nvr, TYPE_STRING))
+    if (bad_access(inst, "fmi2SetString", ANY_SETTABLE, vr, nvr, value, TYPE_STRING, 1))
         return fmi2Error;
     for (size_t i = 0; i < nvr; i++) {
         char *copy = copy_string(inst, value[i] ? value[i] : "");
@@ -476,10 +515,25 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2R
     if (not_allowed(inst, "fmi2DoStep", MASK(STATE_STEP_COMPLETE)))
         return fmi2Error;
     double t = currentCommunicationPoint, h = communicationStepSize;
+    char text[64], expected[64];
+    if (!(h > 0.0) || !isfinite(h)) { /* h <= 0 would integrate backwards or not at all */
+        cstr_repr_double(h, text, sizeof text);
+        log_error(inst, "%s '%s': fmi2DoStep: communicationStepSize = %s must be > 0 and finite", MODEL_NAME,
+                  inst->name, text);
+        return fmi2Error;
+    }
     check_parameters(inst);
     if (inst->problem) {
         log_error(inst, "%s '%s' refuses the step at t = %.9g: %s", MODEL_NAME, inst->name, t, inst->problem);
         return fmi2Discard;
+    }
+    /* The host's time is the FMU's, up to the rounding of a host that computes t0 + k h. */
+    if (!(fabs(t - inst->time) <= 1e-9 * h + 16 * DBL_EPSILON * fabs(inst->time))) {
+        cstr_repr_double(t, text, sizeof text);
+        cstr_repr_double(inst->time, expected, sizeof expected);
+        log_error(inst, "%s '%s': fmi2DoStep: currentCommunicationPoint = %s is not the FMU's time %s", MODEL_NAME,
+                  inst->name, text, expected);
+        return fmi2Error;
     }
     char message[MESSAGE_SIZE], failure[MESSAGE_SIZE + 128];
     if (model_advance(inst, t, h, message, sizeof message)) {
@@ -487,6 +541,7 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2R
         cosim_reject(inst, failure);
         return fmi2Discard;
     }
+    inst->time = t + h;
     return fmi2OK;
 }
 
@@ -495,6 +550,8 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2R
 static fmi2Status unsupported(fmi2Component c, const char *call)
 {
     Instance *inst = c;
+    if (!inst)
+        return fmi2Error;
     log_error(inst, "%s '%s': %s is not supported", MODEL_NAME, inst->name, call);
     return fmi2Error;
 }
