@@ -19,6 +19,7 @@ import os
 import shutil
 import zipfile
 import zlib
+from collections.abc import Callable
 from pathlib import Path
 from typing import BinaryIO
 
@@ -112,15 +113,22 @@ def _copy_entry(archive: zipfile.ZipFile, info: zipfile.ZipInfo, label: str, out
         raise ArchiveError(f"{label}: entry {info.filename!r} cannot be unpacked: {error}; refused") from None
 
 
-def extract(path: Path | str, folder: Path | str, max_bytes: int | None = None, max_entries: int | None = None) -> Path:
+def extract(
+    path: Path | str,
+    folder: Path | str,
+    max_bytes: int | None = None,
+    max_entries: int | None = None,
+    keep: Callable[[str], bool] | None = None,
+) -> Path:
     """Unpack the archive at path into folder (made here; removed again when refused), as
-    fmpy.extract does, but checked (see the module); return the folder."""
+    fmpy.extract does, but checked (see the module); return the folder. With `keep`, only the
+    entries whose names it accepts are unpacked; the limits still hold for the whole archive."""
     path, folder = Path(path), Path(folder)
     with _open(path) as archive:
         infos = check_archive(archive, str(path), max_bytes, max_entries)
         folder.mkdir(parents=True)
         try:
-            for info in infos:
+            for info in infos if keep is None else [i for i in infos if keep(i.filename)]:
                 target = folder / info.filename
                 if info.is_dir():
                     target.mkdir(parents=True, exist_ok=True)

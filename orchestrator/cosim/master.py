@@ -122,8 +122,15 @@ class Component:
         self.name, self.path = name, path
         self.variables = {v.name: v for v in self.md.modelVariables}
         self.messages: list[tuple[int, str]] = []
+        # Only what runs here: the other platforms' binaries, sources/ and documentation/ were
+        # half of a fresh load (the whole folder of this platform: a binary may load a neighbour).
+        runs_here = ("resources/", f"binaries/{platform}/")
         try:
-            self.unzip_dir = extract(path, unzip_root / name)
+            self.unzip_dir = extract(
+                path,
+                unzip_root / name,
+                keep=lambda entry: entry == "modelDescription.xml" or entry.startswith(runs_here),
+            )
         except ArchiveError as error:
             raise ConfigError(f"component {name}: {error}") from None
         self.fmu = FMU2Slave(
