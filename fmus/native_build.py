@@ -6,7 +6,8 @@ What the C must agree on with the pythonfmu FMUs is derived here from the same d
 pythonfmu build reads: each FMU's `config.h` (value references, types, causalities, start values)
 from the slave class's VARIABLES, and modelDescription.xml from pythonfmu's own XML of the slave
 completed by fmus.build.complete_model_description. The FMU differs from the pythonfmu one only
-in GUID (a hash of the C sources), generationTool, needsExecutionTool="false" and <SourceFiles>.
+in GUID (a hash of the C sources), generationTool, needsExecutionTool="false", <SourceFiles> and
+canGetAndSetFMUstate, canSerializeFMUstate="true".
 The GUID is compiled in too (guid.h, the one source file the hash leaves out), so that
 fmi2Instantiate refuses a GUID from another FMU or another version of this one.
 
@@ -37,6 +38,7 @@ DEFAULT_OUT = Path("build/native")
 SHARED_SOURCES = ("fmi2_cosim.c", "cstr_model.c")  # compiled with the model's own file
 SHARED_HEADERS = ("cosim.h", "cstr_model.h")
 GENERATION_TOOL = "cstr-cosim native build"
+STATE_CAPABILITIES = ("canGetAndSetFMUstate", "canSerializeFMUstate")
 _C_TYPES = {bool: "TYPE_BOOLEAN", int: "TYPE_INTEGER", float: "TYPE_REAL", str: "TYPE_STRING"}
 _C_CAUSALITIES = {
     slaves.PARAMETER: "CAUSALITY_PARAMETER",
@@ -131,7 +133,8 @@ def native_guid(name: str) -> str:
 
 def model_description(name: str, guid: str | None = None) -> bytes:
     """modelDescription.xml: pythonfmu's description of the slave, completed as fmus.build does,
-    with the native FMU's GUID, generation tool, needsExecutionTool="false" and SourceFiles."""
+    with the native FMU's GUID, generation tool, needsExecutionTool="false", SourceFiles and FMU
+    state capabilities."""
     slave = slaves.SLAVES[name](instance_name="native-build")
     xml = parseString(ElementTree.tostring(slave.to_xml(), "UTF-8")).toprettyxml(encoding="UTF-8")
     root = ElementTree.fromstring(complete_model_description(xml, slaves.SLAVES[name], guid or native_guid(name)))
@@ -141,6 +144,8 @@ def model_description(name: str, guid: str | None = None) -> bytes:
     root.set("generationTool", GENERATION_TOOL)
     cosim = required_child(root, "CoSimulation")
     cosim.set("needsExecutionTool", "false")
+    for capability in STATE_CAPABILITIES:  # fmi2_cosim.c gets, sets and serializes FMU states
+        cosim.set(capability, "true")
     files = ElementTree.SubElement(cosim, "SourceFiles")
     for filename in source_files(name):
         ElementTree.SubElement(files, "File", name=filename)

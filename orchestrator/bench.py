@@ -10,7 +10,9 @@ that a drift of the shared machine's speed hits every figure alike:
 - monolithic: the same equations as one pure-Python RK4;
 - fresh load vs reset: the setup cost of a run on newly loaded FMUs vs on reset instances;
 - native: cosim, floor, fresh load and reset again on the native (C) FMUs of build/native, in the
-  same interleaved runs, and native_speedup = pythonfmu cosim / native cosim;
+  same interleaved runs, the restore of their FMU states saved after initialization (what the
+  master does for a run that repeats the settings; pythonfmu FMUs cannot save states), and
+  native_speedup = pythonfmu cosim / native cosim;
 - tuning: the paper's budget (30 wolves x 50 iterations, 20 s horizon) through the FMUs on all
   cores, beside the naive way (a fresh load of the four FMUs per evaluation, serial, no pruning)
   timed on the first candidates of the same tune and scaled to the budget;
@@ -96,6 +98,12 @@ def _sample(cosim: CoSimulation, system, settings: list, experiment, samples: di
     started = time.perf_counter()
     cosim._initialize(settings, experiment)
     samples[prefix + "reset"].append(time.perf_counter() - started)
+    if all(c.can_save for c in cosim.components.values()):
+        for _ in range(2):  # the second start repeats the first: it saves the states
+            cosim._start(settings, experiment)
+        started = time.perf_counter()
+        cosim._start(settings, experiment)
+        samples[prefix + "restore"].append(time.perf_counter() - started)
     started = time.perf_counter()
     fresh = CoSimulation(system)
     fresh._initialize(fresh.check_parameters(system.parameters), experiment)
@@ -121,7 +129,7 @@ def run_bench(fmu_dir: Path | None = None, repeats: int = 5, stop: float = 4.0, 
     }
     experiment = replace(systems[""].experiment, stop=stop, step=0.001, output_interval=0.01)
     n_steps = experiment.n_steps
-    figures = ("cosim", "compiled", "floor", "fresh_load", "reset")
+    figures = ("cosim", "compiled", "floor", "fresh_load", "reset", "restore")
     samples: dict[str, list[float]] = {prefix + figure: [] for prefix in systems for figure in figures}
     samples["monolithic"] = []
     cosims = {prefix: CoSimulation(system, stepper="python") for prefix, system in systems.items()}
@@ -152,6 +160,7 @@ def run_bench(fmu_dir: Path | None = None, repeats: int = 5, stop: float = 4.0, 
         "native_floor_us_per_step": median["native_floor"] * 1e6,
         "native_fresh_load_ms": median["native_fresh_load"] * 1e3,
         "native_reset_ms": median["native_reset"] * 1e3,
+        "native_restore_ms": median["native_restore"] * 1e3,
         "native_speedup": median["cosim"] / median["native_cosim"],
         **(
             {
@@ -540,7 +549,10 @@ def _table(r: dict) -> str:
         ("fresh / reset", f"{r['fresh_over_reset']:.0f}x"),
         ("native FMUs: co-simulation (master)", f"{r['native_cosim_us_per_step']:.1f} us/step"),
         ("native FMUs: FMI-call floor", f"{r['native_floor_us_per_step']:.1f} us/step"),
-        ("native FMUs: fresh load / reset", f"{r['native_fresh_load_ms']:.2f} ms / {r['native_reset_ms']:.3f} ms"),
+        (
+            "native FMUs: fresh load / reset / state restore",
+            f"{r['native_fresh_load_ms']:.2f} ms / {r['native_reset_ms']:.3f} ms / {r['native_restore_ms']:.3f} ms",
+        ),
         (
             "native speed-up (pythonfmu / native co-sim)",
             f"{r['native_speedup']:.1f}x (target >= {TARGETS['native_speedup']:g})",

@@ -189,6 +189,7 @@ def test_build_and_bench_json(tmp_path):
         "native_floor_us_per_step",
         "native_fresh_load_ms",
         "native_reset_ms",
+        "native_restore_ms",
         "native_speedup",
     ):
         assert report[key] > 0, key

@@ -437,7 +437,7 @@ def test_native_loop_matches_the_pythonfmu_loop(fmu_dir, native_dir, kind, step)
 
 def test_model_description_equals_the_pythonfmu_one(fmu_dir, native_dir):
     """Every variable, unit, structure and experiment as the pythonfmu FMU says; only the GUID,
-    generationTool, needsExecutionTool and SourceFiles differ."""
+    generationTool, needsExecutionTool, SourceFiles and the FMU state capabilities differ."""
     from xml.etree import ElementTree
 
     for name in FMU_NAMES:
@@ -456,6 +456,9 @@ def test_model_description_equals_the_pythonfmu_one(fmu_dir, native_dir):
         for attribute in ("guid", "generationTool"):
             native_md.set(attribute, python_md.get(attribute))
         cosim.set("needsExecutionTool", "true")
+        for capability in native_build.STATE_CAPABILITIES:
+            assert cosim.get(capability) == "true" and python_md.find("CoSimulation").get(capability) == "false"
+            cosim.set(capability, "false")
         for root in (native_md, python_md):  # compare content, not indentation
             for element in root.iter():
                 element.text = element.tail = None

@@ -1,9 +1,10 @@
 """No call sequence crashes a native FMU: tests/c_host/fmi2_hostile.c, built with AddressSanitizer
 and UBSan like the FMUs' shipped sources, calls every function with a NULL instance, NULL arrays, a
 wrong or NULL GUID, unknown value references, an output and (once initialized) a fixed parameter
-to set, steps <= 0 and steps from the wrong time; each must come back as fmi2Error, with a message
-naming what is wrong through the logger (no message where the instance is NULL), and the instance
-must step on afterwards as if nothing had happened. Skips without gcc or libasan outside CI.
+to set, steps <= 0 and steps from the wrong time, NULL or short FMU state buffers; each must come
+back as fmi2Error, with a message naming what is wrong through the logger (no message where the
+instance is NULL), and the instance must step on afterwards as if nothing had happened; a state
+round trip runs clean. Skips without gcc or libasan outside CI.
 """
 
 from pathlib import Path
@@ -80,6 +81,24 @@ def expected(model: str, guid: str, output: str, fixed: str | None) -> dict[str,
         "fmi2DoStep at t = 0.001": (OK, None),
         "fmi2DoStep at t = 0 again": (ERROR, "currentCommunicationPoint = 0.0 is not the FMU's time 0.002"),
         "fmi2GetReal output": (OK, None),
+        "fmi2GetFMUstate NULL": (ERROR, f"{prefix}fmi2GetFMUstate: FMUstate is NULL"),
+        "fmi2SetFMUstate NULL": (ERROR, f"{prefix}fmi2SetFMUstate: FMUstate is NULL"),
+        "fmi2FreeFMUstate NULL": (ERROR, f"{prefix}fmi2FreeFMUstate: FMUstate is NULL"),
+        "fmi2SerializedFMUstateSize NULL": (ERROR, f"{prefix}fmi2SerializedFMUstateSize: FMUstate is NULL"),
+        "fmi2GetFMUstate": (OK, None),
+        "fmi2GetFMUstate again": (OK, None),
+        "fmi2SerializedFMUstateSize": (OK, None),
+        "fmi2SerializeFMUstate small buffer": (ERROR, "fmi2SerializeFMUstate: a buffer of 16 bytes for a state of "),
+        "fmi2SerializeFMUstate": (OK, None),
+        "fmi2DeSerializeFMUstate truncated": (ERROR, "fmi2DeSerializeFMUstate: "),
+        "fmi2DeSerializeFMUstate NULL bytes": (ERROR, "fmi2DeSerializeFMUstate: "),
+        "fmi2DeSerializeFMUstate": (OK, None),
+        "fmi2SetFMUstate": (OK, None),
+        "fmi2DoStep at t = 0.002 after fmi2SetFMUstate": (OK, None),
+        "fmi2SetFMUstate back": (OK, None),
+        "fmi2DoStep at t = 0.002 again": (OK, None),
+        "fmi2FreeFMUstate": (OK, None),
+        "fmi2FreeFMUstate of the deserialized": (OK, None),
         "fmi2Reset": (OK, None),
         "fmi2DoStep after fmi2Reset": (ERROR, f"{prefix}fmi2DoStep is not allowed in Instantiated"),
     }

@@ -84,3 +84,8 @@ void model_release(Instance *inst)
 {
     (void)inst;
 }
+
+void model_restored(Instance *inst)
+{
+    (void)inst; /* no pointers in the model */
+}

@@ -76,3 +76,13 @@ void model_release(Instance *inst)
         model->n_steps = 0;
     }
 }
+
+void model_restored(Instance *inst)
+{
+    Model *model = inst->model;
+    char message[MESSAGE_SIZE];
+    model->steps = NULL; /* the saved instance's */
+    model->n_steps = 0;
+    if (!inst->params_changed && !inst->problem) /* else the next check parses yr_steps anyway */
+        model_validate(inst, message, sizeof message);
+}

@@ -60,6 +60,9 @@ void model_update_outputs(Instance *inst);
 int model_advance(Instance *inst, double t, double h, char *message, size_t size);
 /* Release what the model allocated (called before a reset and by fmi2FreeInstance). */
 void model_release(Instance *inst);
+/* The model struct was just copied in, byte for byte, from a saved FMU state: make the pointers
+ * it holds its own again (derive them from the values), before anything releases them. */
+void model_restored(Instance *inst);
 
 /* What every model file defines the same way: its name, GUID and variables from config.h, the size of
  * its Model struct; and accessors of the values by variable name (R(gamma), I(nsub), S(scaling)). */

@@ -15,6 +15,7 @@
 #include <float.h>
 #include <math.h>
 #include <stdarg.h>
+#include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -545,7 +546,291 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2R
     return fmi2OK;
 }
 
-/* --- what these FMUs do not support (canGetAndSetFMUstate and the rest are false) ---------- */
+/* --- FMU state (canGetAndSetFMUstate, canSerializeFMUstate) --------------------------------
+ *
+ * A state is everything a step depends on, held as the bytes fmi2SerializeFMUstate hands out:
+ * the life-cycle state, start time and time, the flags, the error latch (problem), every value
+ * (parameters, latched inputs, outputs) and the model file's own struct (states, the sensor
+ * noise's generator, the observers' step plan). A magic word, the total size, the GUID and the
+ * table's sizes head it, so that a state of another FMU, or a truncated one, is refused. Pointers
+ * in a model struct are derived again by model_restored. */
+
+#define STATE_MAGIC "cstrFMU1"
+#define STATE_MAGIC_SIZE 8
+#define STATE_SIZE_AT STATE_MAGIC_SIZE /* where the total size is written */
+
+typedef struct {
+    size_t size;
+    unsigned char bytes[];
+} Snapshot;
+
+typedef struct {
+    unsigned char *at; /* NULL: count only */
+    size_t used;
+} Writer;
+
+static void put(Writer *w, const void *data, size_t n)
+{
+    if (w->at && n)
+        memcpy(w->at + w->used, data, n);
+    w->used += n;
+}
+
+static void put_int(Writer *w, int value)
+{
+    int32_t v = value;
+    put(w, &v, sizeof v);
+}
+
+static void put_string(Writer *w, const char *text)
+{
+    uint32_t n = text ? (uint32_t)strlen(text) + 1 : 0; /* 0: NULL */
+    put(w, &n, sizeof n);
+    if (n > 1)
+        put(w, text, n - 1);
+}
+
+static void encode(const Instance *inst, Writer *w)
+{
+    const uint64_t total = 0; /* written once known */
+    const uint32_t sizes[2] = {(uint32_t)MODEL_N_VARIABLES, (uint32_t)MODEL_STATE_SIZE};
+    put(w, STATE_MAGIC, STATE_MAGIC_SIZE);
+    put(w, &total, sizeof total);
+    put_string(w, MODEL_GUID);
+    put(w, sizes, sizeof sizes);
+    put_int(w, (int)inst->state);
+    put_int(w, inst->params_changed);
+    put_int(w, inst->running);
+    put_int(w, inst->initializing);
+    put(w, &inst->start_time, sizeof inst->start_time);
+    put(w, &inst->time, sizeof inst->time);
+    put_string(w, inst->problem);
+    put(w, inst->real, MODEL_N_VARIABLES * sizeof(double));
+    put(w, inst->integer, MODEL_N_VARIABLES * sizeof(int));
+    for (size_t vr = 0; vr < MODEL_N_VARIABLES; vr++)
+        if (MODEL_VARIABLES[vr].type == TYPE_STRING)
+            put_string(w, inst->string[vr]);
+    put(w, inst->model, MODEL_STATE_SIZE);
+}
+
+typedef struct {
+    const unsigned char *at, *end;
+} Reader;
+
+static int take(Reader *r, void *out, size_t n)
+{
+    if ((size_t)(r->end - r->at) < n)
+        return 0;
+    if (n)
+        memcpy(out, r->at, n);
+    r->at += n;
+    return 1;
+}
+
+static int take_int(Reader *r, int *out)
+{
+    int32_t v;
+    if (!take(r, &v, sizeof v))
+        return 0;
+    *out = v;
+    return 1;
+}
+
+/* A string of the state, copied into *out (NULL where it was NULL); 0 if cut short or out of memory. */
+static int take_string(Instance *inst, Reader *r, char **out)
+{
+    uint32_t n;
+    *out = NULL;
+    if (!take(r, &n, sizeof n))
+        return 0;
+    if (n == 0)
+        return 1;
+    if ((size_t)(r->end - r->at) < (size_t)n - 1 || !(*out = cosim_allocate(inst, n, 1)))
+        return 0;
+    take(r, *out, (size_t)n - 1);
+    return 1;
+}
+
+/* The state in bytes[0:size] into fresh (values allocated here, released by the caller either
+ * way), or 0 with why it is refused. */
+static int decode(Instance *fresh, const unsigned char *bytes, size_t size, char *why, size_t n)
+{
+    Reader r = {bytes, bytes + (bytes ? size : 0)};
+    char magic[STATE_MAGIC_SIZE], *guid = NULL;
+    uint64_t total;
+    uint32_t sizes[2];
+    int state = 0;
+    if (!take(&r, magic, sizeof magic) || memcmp(magic, STATE_MAGIC, sizeof magic) != 0 || !take(&r, &total, 8)) {
+        snprintf(why, n, "%zu bytes that are not a state of a cstr-cosim native FMU", size);
+        return 0;
+    }
+    if (total != size) {
+        snprintf(why, n, "%zu bytes, but the state holds %llu (%s)", size, (unsigned long long)total,
+                 size < total ? "truncated" : "too many");
+        return 0;
+    }
+    int same = take_string(fresh, &r, &guid) && guid && strcmp(guid, MODEL_GUID) == 0;
+    if (!same) {
+        char text[128];
+        cstr_repr_string(guid ? guid : "", text, sizeof text);
+        snprintf(why, n, "a state of another FMU (GUID %s, not %s)", text, MODEL_GUID);
+    }
+    cosim_free(fresh, guid);
+    if (!same)
+        return 0;
+    fresh->real = cosim_allocate(fresh, MODEL_N_VARIABLES, sizeof(double));
+    fresh->integer = cosim_allocate(fresh, MODEL_N_VARIABLES, sizeof(int));
+    fresh->string = cosim_allocate(fresh, MODEL_N_VARIABLES, sizeof(char *));
+    fresh->model = cosim_allocate(fresh, 1, MODEL_STATE_SIZE);
+    int ok = fresh->real && fresh->integer && fresh->string && fresh->model && take(&r, sizes, sizeof sizes)
+             && sizes[0] == MODEL_N_VARIABLES && sizes[1] == MODEL_STATE_SIZE && take_int(&r, &state)
+             && state >= STATE_INSTANTIATED && state <= STATE_TERMINATED && take_int(&r, &fresh->params_changed)
+             && take_int(&r, &fresh->running) && take_int(&r, &fresh->initializing)
+             && take(&r, &fresh->start_time, sizeof fresh->start_time) && take(&r, &fresh->time, sizeof fresh->time)
+             && take_string(fresh, &r, &fresh->problem)
+             && take(&r, fresh->real, MODEL_N_VARIABLES * sizeof(double))
+             && take(&r, fresh->integer, MODEL_N_VARIABLES * sizeof(int));
+    for (size_t vr = 0; ok && vr < MODEL_N_VARIABLES; vr++)
+        if (MODEL_VARIABLES[vr].type == TYPE_STRING)
+            ok = take_string(fresh, &r, &fresh->string[vr]);
+    if (ok && take(&r, fresh->model, MODEL_STATE_SIZE)) {
+        model_restored(fresh); /* before anything can free the saved instance's pointers */
+        fresh->state = (State)state;
+        if (r.at == r.end)
+            return 1;
+    }
+    snprintf(why, n, "%zu bytes of a corrupt state (or out of memory)", size);
+    return 0;
+}
+
+/* Check the state in bytes and, when `apply`, make it the instance's; fmi2Error, logged, if refused. */
+static fmi2Status restore(Instance *inst, const char *call, const unsigned char *bytes, size_t size, int apply)
+{
+    Instance fresh = {.callbacks = inst->callbacks, .name = inst->name, .errors_logged = inst->errors_logged};
+    char why[MESSAGE_SIZE];
+    if (!decode(&fresh, bytes, size, why, sizeof why)) {
+        release_values(&fresh);
+        log_error(inst, "%s '%s': %s: %s", MODEL_NAME, inst->name, call, why);
+        return fmi2Error;
+    }
+    if (!apply) {
+        release_values(&fresh);
+        return fmi2OK;
+    }
+    release_values(inst);
+    *inst = fresh;
+    return fmi2OK;
+}
+
+/* fmi2Error, logged, unless the instance is there and the pointer argument `what` is not NULL. */
+static int bad_state_call(Instance *inst, const char *call, const void *pointer, const char *what)
+{
+    if (not_allowed(inst, call, ANY_READABLE))
+        return 1;
+    if (pointer)
+        return 0;
+    log_error(inst, "%s '%s': %s: %s is NULL", MODEL_NAME, inst->name, call, what);
+    return 1;
+}
+
+/* Room for a state of `size` bytes in *FMUstate: a new one, or the one there (a state this FMU
+ * handed out, which the host passes back for re-use, as FMI 2.0 allows); NULL, logged, if not. */
+static Snapshot *room(Instance *inst, const char *call, fmi2FMUstate *FMUstate, size_t size)
+{
+    Snapshot *old = *FMUstate;
+    if (old && (old->size < STATE_MAGIC_SIZE || memcmp(old->bytes, STATE_MAGIC, STATE_MAGIC_SIZE) != 0)) {
+        log_error(inst, "%s '%s': %s: *FMUstate is not a state of this FMU", MODEL_NAME, inst->name, call);
+        return NULL;
+    }
+    Snapshot *snapshot = realloc(old, sizeof(Snapshot) + size);
+    if (!snapshot) {
+        log_error(inst, "%s '%s': %s: out of memory", MODEL_NAME, inst->name, call);
+        return NULL;
+    }
+    snapshot->size = size;
+    *FMUstate = snapshot;
+    return snapshot;
+}
+
+fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
+{
+    Instance *inst = c;
+    if (bad_state_call(inst, "fmi2GetFMUstate", FMUstate, "FMUstate"))
+        return fmi2Error;
+    Writer count = {NULL, 0};
+    encode(inst, &count);
+    Snapshot *snapshot = room(inst, "fmi2GetFMUstate", FMUstate, count.used);
+    if (!snapshot)
+        return fmi2Error;
+    Writer w = {snapshot->bytes, 0};
+    encode(inst, &w);
+    const uint64_t total = snapshot->size;
+    memcpy(snapshot->bytes + STATE_SIZE_AT, &total, sizeof total);
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate)
+{
+    Instance *inst = c;
+    if (bad_state_call(inst, "fmi2SetFMUstate", FMUstate, "FMUstate"))
+        return fmi2Error;
+    const Snapshot *snapshot = FMUstate;
+    return restore(inst, "fmi2SetFMUstate", snapshot->bytes, snapshot->size, 1);
+}
+
+fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
+{
+    Instance *inst = c;
+    if (bad_state_call(inst, "fmi2FreeFMUstate", FMUstate, "FMUstate"))
+        return fmi2Error;
+    free(*FMUstate);
+    *FMUstate = NULL;
+    return fmi2OK;
+}
+
+fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, size_t *size)
+{
+    Instance *inst = c;
+    if (bad_state_call(inst, "fmi2SerializedFMUstateSize", FMUstate, "FMUstate")
+        || bad_state_call(inst, "fmi2SerializedFMUstateSize", size, "size"))
+        return fmi2Error;
+    *size = ((const Snapshot *)FMUstate)->size;
+    return fmi2OK;
+}
+
+fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byte serializedState[], size_t size)
+{
+    Instance *inst = c;
+    if (bad_state_call(inst, "fmi2SerializeFMUstate", FMUstate, "FMUstate")
+        || bad_state_call(inst, "fmi2SerializeFMUstate", serializedState, "serializedState"))
+        return fmi2Error;
+    const Snapshot *snapshot = FMUstate;
+    if (size < snapshot->size) {
+        log_error(inst, "%s '%s': fmi2SerializeFMUstate: a buffer of %zu bytes for a state of %zu", MODEL_NAME,
+                  inst->name, size, snapshot->size);
+        return fmi2Error;
+    }
+    memcpy(serializedState, snapshot->bytes, snapshot->size);
+    return fmi2OK;
+}
+
+fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedState[], size_t size,
+                                   fmi2FMUstate *FMUstate)
+{
+    Instance *inst = c;
+    if (bad_state_call(inst, "fmi2DeSerializeFMUstate", FMUstate, "FMUstate"))
+        return fmi2Error;
+    const unsigned char *bytes = (const unsigned char *)serializedState;
+    if (restore(inst, "fmi2DeSerializeFMUstate", bytes, size, 0) != fmi2OK)
+        return fmi2Error;
+    Snapshot *snapshot = room(inst, "fmi2DeSerializeFMUstate", FMUstate, size);
+    if (!snapshot)
+        return fmi2Error;
+    memcpy(snapshot->bytes, bytes, size);
+    return fmi2OK;
+}
+
+/* --- what these FMUs do not support -------------------------------------------------------- */
 
 static fmi2Status unsupported(fmi2Component c, const char *call)
 {
@@ -559,43 +844,6 @@ static fmi2Status unsupported(fmi2Component c, const char *call)
 fmi2Status fmi2CancelStep(fmi2Component c)
 {
     return unsupported(c, "fmi2CancelStep");
-}
-
-fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
-{
-    (void)FMUstate;
-    return unsupported(c, "fmi2GetFMUstate");
-}
-
-fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate)
-{
-    (void)FMUstate;
-    return unsupported(c, "fmi2SetFMUstate");
-}
-
-fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
-{
-    (void)FMUstate;
-    return unsupported(c, "fmi2FreeFMUstate");
-}
-
-fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, size_t *size)
-{
-    (void)FMUstate, (void)size;
-    return unsupported(c, "fmi2SerializedFMUstateSize");
-}
-
-fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byte serializedState[], size_t size)
-{
-    (void)FMUstate, (void)serializedState, (void)size;
-    return unsupported(c, "fmi2SerializeFMUstate");
-}
-
-fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedState[], size_t size,
-                                   fmi2FMUstate *FMUstate)
-{
-    (void)serializedState, (void)size, (void)FMUstate;
-    return unsupported(c, "fmi2DeSerializeFMUstate");
 }
 
 fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference vUnknown_ref[], size_t nUnknown,

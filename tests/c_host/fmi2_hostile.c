@@ -216,6 +216,29 @@ int main(int argc, char **argv)
     CASE("fmi2DoStep at t = 0.001", DoStep(c, 0.001, 0.001, fmi2True));
     CASE("fmi2DoStep at t = 0 again", DoStep(c, 0.0, 0.001, fmi2True));
     CASE("fmi2GetReal output", GetReal(c, vr, 1, real));
+
+    /* FMU states: NULL pointers, a buffer too small, a truncated state, and a round trip */
+    fmi2FMUstate other = NULL;
+    CASE("fmi2GetFMUstate NULL", GetFMUstate(c, NULL));
+    CASE("fmi2SetFMUstate NULL", SetFMUstate(c, NULL));
+    CASE("fmi2FreeFMUstate NULL", FreeFMUstate(c, NULL));
+    CASE("fmi2SerializedFMUstateSize NULL", SerializedFMUstateSize(c, NULL, &size));
+    CASE("fmi2GetFMUstate", GetFMUstate(c, &state));
+    CASE("fmi2GetFMUstate again", GetFMUstate(c, &state));
+    CASE("fmi2SerializedFMUstateSize", SerializedFMUstateSize(c, state, &size));
+    CASE("fmi2SerializeFMUstate small buffer", SerializeFMUstate(c, state, bytes, sizeof bytes));
+    fmi2Byte *serialized = malloc(size);
+    CASE("fmi2SerializeFMUstate", SerializeFMUstate(c, state, serialized, size));
+    CASE("fmi2DeSerializeFMUstate truncated", DeSerializeFMUstate(c, serialized, size - 1, &other));
+    CASE("fmi2DeSerializeFMUstate NULL bytes", DeSerializeFMUstate(c, NULL, size, &other));
+    CASE("fmi2DeSerializeFMUstate", DeSerializeFMUstate(c, serialized, size, &other));
+    CASE("fmi2SetFMUstate", SetFMUstate(c, other));
+    CASE("fmi2DoStep at t = 0.002 after fmi2SetFMUstate", DoStep(c, 0.002, 0.001, fmi2True));
+    CASE("fmi2SetFMUstate back", SetFMUstate(c, state));
+    CASE("fmi2DoStep at t = 0.002 again", DoStep(c, 0.002, 0.001, fmi2True));
+    CASE("fmi2FreeFMUstate", FreeFMUstate(c, &state));
+    CASE("fmi2FreeFMUstate of the deserialized", FreeFMUstate(c, &other));
+    free(serialized);
     CASE("fmi2Reset", Reset(c));
     CASE("fmi2DoStep after fmi2Reset", DoStep(c, 0.0, 0.001, fmi2True));
     FreeInstance(c);
