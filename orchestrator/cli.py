@@ -147,6 +147,11 @@ def _seconds(text: str) -> float:
     return value
 
 
+def _no_figures_argument(command: argparse.ArgumentParser) -> None:
+    """--no-figures: the result files without the PNGs (scripted sweeps; matplotlib is not imported)."""
+    command.add_argument("--no-figures", action="store_true", help="write the result files but no PNG figures")
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="orchestrator", description=__doc__.splitlines()[0])
     commands = parser.add_subparsers(required=True, metavar="COMMAND")
@@ -166,6 +171,7 @@ def _parser() -> argparse.ArgumentParser:
         "--verify", action="store_true", help="compare with a monolithic solve_ivp integration (paper loop only)"
     )
     simulate.add_argument("--out", type=Path, required=True, help="folder for result.csv, metrics.json, figures")
+    _no_figures_argument(simulate)
     _stepper_argument(simulate)
     simulate.set_defaults(command=_simulate, name="simulate")
 
@@ -191,6 +197,7 @@ def _parser() -> argparse.ArgumentParser:
     tune.add_argument("--resume", action="store_true", help="continue the interrupted tune in --out")
     tune.add_argument("--fmu-dir", type=Path, help="folder of the FMUs (default build/fmus; built when missing)")
     tune.add_argument("--out", type=Path, required=True, help="folder for tune.json, convergence.csv, figures")
+    _no_figures_argument(tune)
     _stepper_argument(tune)
     tune.set_defaults(command=_tune, name="tune")
 
@@ -219,6 +226,11 @@ def _parser() -> argparse.ArgumentParser:
     campaign.add_argument("--resume", action="store_true", help="complete the interrupted campaign in --out")
     campaign.add_argument("--fmu-dir", type=Path, help="folder of the FMUs (default build/fmus; built when missing)")
     campaign.add_argument("--out", type=Path, required=True, help="folder for campaign.sqlite, runs.csv, report")
+    campaign.add_argument(
+        "--no-report",
+        action="store_true",
+        help="skip report.html and its figures (write them later with `orchestrator report DIR`)",
+    )
     _stepper_argument(campaign)
     campaign.set_defaults(command=_campaign, name="campaign")
 
@@ -430,7 +442,7 @@ def _simulate(args: argparse.Namespace) -> int:
         result = cosim.run()
         verification = _verify(cosim, system, result) if args.verify and result.ok else None
     extra = {"verification": verification} if verification is not None else None
-    _, metrics, written = write_run(args.out, result, system, extra)
+    _, metrics, written = write_run(args.out, result, system, extra, figures=not args.no_figures)
     if not result.ok or metrics is None:
         print(f"co-simulation {result.describe()}", file=sys.stderr)
         print(f"wrote {', '.join(str(p) for p in written)} (samples up to the failure)")
@@ -532,14 +544,20 @@ def _tune(args: argparse.Namespace) -> int:
     )
     try:
         result = run_tune(
-            settings, args.out, fmu_dir=args.fmu_dir, resume=args.resume, progress=Progress(settings, header=header)
+            settings,
+            args.out,
+            fmu_dir=args.fmu_dir,
+            resume=args.resume,
+            progress=Progress(settings, header=header),
+            figures=not args.no_figures,
         )
     except KeyboardInterrupt:
         return _interrupted(args, "checkpoint.json", "the last finished iteration is checkpointed in")
     for line in tune_summary(result, settings):
         print(line)
+    figures = "" if args.no_figures else ", convergence.png, gains.png"
     print(
-        f"wrote {args.out / 'tune.json'}, convergence.csv, evaluations.csv, convergence.png, gains.png and "
+        f"wrote {args.out / 'tune.json'}, convergence.csv, evaluations.csv{figures} and "
         f"{args.out / 'best'}/ (the best design at step {settings.fine_step:g})"
     )
     return 0
@@ -694,7 +712,7 @@ def _campaign(args: argparse.Namespace) -> int:
     for metric, record in summary.get("requirements", {}).items():
         shares = ", ".join(f"{name} {share:.0%}" for name, share in record["share_met"].items())
         print(f"requirement {metric} <= {record['limit']:g}: met by {shares} of the runs")
-    report = _write_report(args.out)
+    report = None if args.no_report else _write_report(args.out)
     print(f"wrote {args.out / 'campaign.sqlite'}, runs.csv, summary.json" + (f", {report}" if report else ""))
     return 0
 

@@ -61,9 +61,14 @@ def read_json(path: Path):
 
 
 def write_run(
-    out_dir: Path, result: SimulationResult, system: SystemDescription, extra: dict | None = None
+    out_dir: Path,
+    result: SimulationResult,
+    system: SystemDescription,
+    extra: dict | None = None,
+    figures: bool = True,
 ) -> tuple[dict, TrackingMetrics | None, list[Path]]:
-    """Write result.csv, metrics.json and (for a finished run) the figures into out_dir.
+    """Write result.csv, metrics.json and (for a finished run, unless figures is False) the
+    figures into out_dir.
 
     Returns the summary written to metrics.json, the metrics (None for a run that did not
     finish) and the paths written.
@@ -86,6 +91,7 @@ def write_run(
     if result.ok:
         metrics = tracking_metrics(result.samples)
         summary["metrics"] = metrics.as_dict()
+    if metrics is not None and figures:
         from analysis.plots import plot_run  # matplotlib: imported by the runs that draw, not by every worker
 
         written += plot_run(result.samples, out_dir)

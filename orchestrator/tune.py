@@ -408,13 +408,14 @@ def run_tune(
     fmu_dir: Path | None = None,
     resume: bool = False,
     progress: Progress | None = None,
+    figures: bool = True,
 ) -> TuneResult:
     """Tune, checkpointing every iteration into out_dir; write tune.json, convergence.csv,
-    the convergence figures and the best design's fine-step run. Returns the TuneResult that
-    tune.json holds. The folder is locked from before anything in it is read for --resume or
+    the best design's fine-step run and (unless figures is False) the figures. Returns the
+    TuneResult that tune.json holds. The folder is locked from before anything in it is read for --resume or
     written until the tune ends (orchestrator.resume.FolderLock)."""
     with FolderLock(out_dir, "tune") as lock:
-        return _run_tune(settings, Path(out_dir), fmu_dir, resume, progress, lock)
+        return _run_tune(settings, Path(out_dir), fmu_dir, resume, progress, lock, figures)
 
 
 def _run_tune(
@@ -424,6 +425,7 @@ def _run_tune(
     resume: bool,
     progress: Progress | None,
     lock: FolderLock,
+    figures: bool,
 ) -> TuneResult:
     from tuning import make_optimizer
     from tuning.optimizer import record_state
@@ -506,7 +508,7 @@ def _run_tune(
     finally:
         evaluator.close()
     wall_time = elapsed_before + time.perf_counter() - started
-    return _finish(settings, spec, optimizer, log, wall_time, out_dir)
+    return _finish(settings, spec, optimizer, log, wall_time, out_dir, figures)
 
 
 def _by_theta(evaluations) -> dict[tuple, dict]:
@@ -596,7 +598,7 @@ def _journal_entry(path: Path, text: str, keys: set[str], where: str = "") -> di
     return entry
 
 
-def _finish(settings, spec, optimizer, log, wall_time, out_dir: Path) -> TuneResult:
+def _finish(settings, spec, optimizer, log, wall_time, out_dir: Path, figures: bool) -> TuneResult:
     """Write the results of a finished tune."""
     space = spec.space
     best = space.gains(optimizer.best_x)
@@ -604,7 +606,7 @@ def _finish(settings, spec, optimizer, log, wall_time, out_dir: Path) -> TuneRes
     found = _by_theta(flat)
     best_eval = found[tuple(optimizer.best_x.tolist())]
     pruning = _pruning_figures(flat, spec, settings.prune)
-    fine = _fine_run(settings, spec, best, out_dir / "best")
+    fine = _fine_run(settings, spec, best, out_dir / "best", figures)
     certificate = _certificate(settings, best)
     base = optimizer.result()
     requirements = _requirements_record(settings, spec, best, best_eval)
@@ -628,9 +630,12 @@ def _finish(settings, spec, optimizer, log, wall_time, out_dir: Path) -> TuneRes
     _write_convergence(out_dir, optimizer, space, found, bool(settings.requirements))
     write_json(out_dir / "tune.json", result.to_dict())
     _write_evaluations(out_dir / "evaluations.csv", log, space, list(settings.requirements))
-    from analysis.plots import plot_convergence
+    if figures:
+        from analysis.plots import plot_convergence
 
-    plot_convergence(out_dir / "convergence.csv", out_dir, list(space.names), bounds=dict(space.bounds), log=space.log)
+        plot_convergence(
+            out_dir / "convergence.csv", out_dir, list(space.names), bounds=dict(space.bounds), log=space.log
+        )
     return result
 
 
@@ -725,8 +730,8 @@ def _pruning_figures(flat: list[dict], spec: ObjectiveSpec, enabled: bool) -> di
     }
 
 
-def _fine_run(settings: TuneSettings, spec: ObjectiveSpec, best: dict, out_dir: Path) -> dict:
-    """Re-simulate the best design at the fine step; write its result and figures."""
+def _fine_run(settings: TuneSettings, spec: ObjectiveSpec, best: dict, out_dir: Path, figures: bool) -> dict:
+    """Re-simulate the best design at the fine step; write its result (and figures)."""
     from orchestrator.cosim.master import CoSimulation
     from orchestrator.objective import cost_terms
 
@@ -736,7 +741,7 @@ def _fine_run(settings: TuneSettings, spec: ObjectiveSpec, best: dict, out_dir: 
     )
     with CoSimulation(system) as cosim:
         result = cosim.run()
-    summary, metrics, _ = write_run(out_dir, result, system)
+    summary, metrics, _ = write_run(out_dir, result, system, figures=figures)
     terms = cost_terms(result.samples) if result.ok else dict.fromkeys(TERMS, math.inf)
     return {
         "step": settings.fine_step,

@@ -154,6 +154,7 @@ def _campaign_command(fmu_dir):
         str(fmu_dir),
         "--workers",
         "1",
+        "--no-report",  # the report is tests/test_report.py's
     ]
 
 
@@ -177,6 +178,7 @@ def whole_campaign(fmu_dir, tmp_path_factory):
     (folder / "c.toml").write_text(STOPPED_CAMPAIGN)
     whole = subprocess.run(_campaign_command(fmu_dir) + ["--out", "whole"], cwd=folder, capture_output=True, text=True)
     assert whole.returncode == 0, whole.stderr
+    assert "report" not in whole.stdout and not (folder / "whole" / "report.html").exists()  # --no-report
     return folder / "whole"
 
 

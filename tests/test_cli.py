@@ -40,6 +40,14 @@ def test_simulate_writes_results_figures_and_metrics(fmu_dir, tmp_path):
     assert metrics["max_abs_e_after_2s"] < 0.05 and metrics["rmse"] > metrics["rmse_after_2s"]
     for word in ("rmse", "mae", "max_abs_e_after_2s", "iae", "itae", "ise", "control_energy", "estimation_error"):
         assert word in run.stdout
+    # --no-figures: the same result files, no PNG
+    bare = orchestrator(
+        "simulate", "--fmu-dir", str(fmu_dir), "--stop", "5", "--no-figures", "--out", "bare", cwd=tmp_path
+    )
+    assert bare.returncode == 0 and "png" not in bare.stdout, bare.stderr
+    assert not list((tmp_path / "bare").glob("*.png"))
+    assert (tmp_path / "bare" / "result.csv").read_bytes() == (out / "result.csv").read_bytes()
+    assert json.loads((tmp_path / "bare" / "metrics.json").read_text())["metrics"] == metrics
 
 
 def test_verify_reports_the_error_against_solve_ivp(fmu_dir, tmp_path):

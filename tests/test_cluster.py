@@ -260,6 +260,7 @@ def test_campaign_survives_a_worker_killed_for_good_mid_campaign(cluster, fmu_di
         "-m",
         "orchestrator.cli",
         "campaign",
+        "--no-report",
         "--config",
         str(config),
         "--scheduler",
@@ -386,6 +387,7 @@ def test_a_cluster_left_without_workers_stops_the_campaign_and_resume_completes_
             "-m",
             "orchestrator.cli",
             "campaign",
+            "--no-report",
             "--config",
             str(config),
             "--scheduler",
@@ -467,7 +469,8 @@ def test_a_scheduler_killed_mid_campaign_is_a_fault_in_one_line_and_resume_compl
     out, log = tmp_path / "dask", tmp_path / "cli.log"
     db = out / "campaign.sqlite"
 
-    base = [sys.executable, "-m", "orchestrator.cli", "campaign", "--config", str(config), "--fmu-dir", str(fmu_dir)]
+    base = [sys.executable, "-m", "orchestrator.cli", "campaign", "--no-report", "--config", str(config)]
+    base += ["--fmu-dir", str(fmu_dir)]
     with _dask_cluster(tmp_path / "cluster", {"solo": 1}) as solo:
         argv = [*base, "--scheduler", solo.address, "--worker-wait", "3", "--out", str(out)]
         with open(log, "wb") as handle:

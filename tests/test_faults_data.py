@@ -77,7 +77,7 @@ def stores(fmu_dir, tmp_path_factory):
     run_campaign(CampaignSettings.from_toml(folder / "c.toml"), folder / "c", fmu_dir=fmu_dir)
     settings = TuneSettings.from_toml(folder / "t.toml")
     with pytest.raises(Stop):
-        run_tune(settings, folder / "t", fmu_dir=fmu_dir, progress=StopAfterTwo(settings))
+        run_tune(settings, folder / "t", fmu_dir=fmu_dir, progress=StopAfterTwo(settings), figures=False)
     return folder
 
 

@@ -998,7 +998,13 @@ def test_a_tune_and_a_campaign_on_native_fmus_give_the_pythonfmu_results(fmu_dir
 
     settings = TuneSettings(population=4, iterations=2, stop=5.0, step=0.02, output_interval=0.02, seed=3)
     tunes = [
-        run_tune(settings, tmp_path / f"tune-{folder.name}", fmu_dir=folder, progress=Progress(settings, io.StringIO()))
+        run_tune(
+            settings,
+            tmp_path / f"tune-{folder.name}",
+            fmu_dir=folder,
+            progress=Progress(settings, io.StringIO()),
+            figures=False,
+        )
         for folder in (fmu_dir, native_dir)
     ]
     python_tune, native_tune = tunes

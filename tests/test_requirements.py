@@ -176,8 +176,8 @@ def test_sampled_scenarios_are_seeded_draws_inside_the_box():
 
 
 def test_pruning_stays_exact_with_requirements(fmu_dir, tmp_path, settings):
-    pruned = run_tune(replace(settings, prune=True), tmp_path / "p", fmu_dir=fmu_dir)
-    full = run_tune(replace(settings, prune=False), tmp_path / "f", fmu_dir=fmu_dir)
+    pruned = run_tune(replace(settings, prune=True), tmp_path / "p", fmu_dir=fmu_dir, figures=False)
+    full = run_tune(replace(settings, prune=False), tmp_path / "f", fmu_dir=fmu_dir, figures=False)
     assert pruned.pruning["runs_pruned"] > 0 and full.pruning["runs_pruned"] == 0
     assert pruned.best == full.best and pruned.fun == full.fun
     assert (tmp_path / "p" / "convergence.csv").read_text() == (tmp_path / "f" / "convergence.csv").read_text()
@@ -198,10 +198,10 @@ def test_a_tune_with_requirements_resumes_to_the_same_end(fmu_dir, tmp_path, set
     journal carries J and the violation of every run, and the encoding rebuilds from them."""
     from test_tune import Stop, StopAfterTwo
 
-    whole = run_tune(settings, tmp_path / "whole", fmu_dir=fmu_dir)
+    whole = run_tune(settings, tmp_path / "whole", fmu_dir=fmu_dir, figures=False)
     with pytest.raises(Stop):
-        run_tune(settings, tmp_path / "cut", fmu_dir=fmu_dir, progress=StopAfterTwo(settings))
-    resumed = run_tune(settings, tmp_path / "cut", fmu_dir=fmu_dir, resume=True)
+        run_tune(settings, tmp_path / "cut", fmu_dir=fmu_dir, progress=StopAfterTwo(settings), figures=False)
+    resumed = run_tune(settings, tmp_path / "cut", fmu_dir=fmu_dir, resume=True, figures=False)
     assert resumed.best == whole.best and resumed.fun == whole.fun and resumed.requirements == whole.requirements
     for name in ("convergence.csv", "evaluations.csv"):
         assert _results(tmp_path / "cut" / name) == _results(tmp_path / "whole" / name), name
@@ -214,7 +214,7 @@ def _results(path):
 
 
 def test_tune_json_reports_requirements_at_both_steps_and_where_the_design_sits(fmu_dir, tmp_path, settings):
-    result = run_tune(settings, tmp_path / "t", fmu_dir=fmu_dir)
+    result = run_tune(settings, tmp_path / "t", fmu_dir=fmu_dir, figures=False)
     stored = json.loads((tmp_path / "t" / "tune.json").read_text())
     theta = [stored["best"][n] for n in ("epsilon", "L1", "L2", "k_e")]
     spec = objective_spec(settings, fmu_dir)
@@ -248,7 +248,7 @@ def test_tune_json_reports_requirements_at_both_steps_and_where_the_design_sits(
 def test_gains_at_a_bound_are_reported(fmu_dir, tmp_path):
     """A box too narrow for k_e: the best design ends at a bound of it, and tune.json says which."""
     narrow = TuneSettings(**{**SMALL, "iterations": 2, "bounds": {"k_e": (0.5, 0.55)}})
-    result = run_tune(narrow, tmp_path / "n", fmu_dir=fmu_dir)
+    result = run_tune(narrow, tmp_path / "n", fmu_dir=fmu_dir, figures=False)
     value = result.best["k_e"]
     expected = [side for side, limit in (("lower", 0.5), ("upper", 0.55)) if abs(value - limit) <= 0.01 * 0.05]
     assert expected, value  # a stiffer tracking gain is better here: it sits on the upper bound
@@ -257,7 +257,7 @@ def test_gains_at_a_bound_are_reported(fmu_dir, tmp_path):
 
 def test_no_feasible_design_records_the_least_violating_one(fmu_dir, tmp_path, settings):
     impossible = replace(settings, requirements={"peak_abs_u": 1.0, "max_abs_e_after_2s": 10.0}, iterations=2)
-    result = run_tune(impossible, tmp_path / "i", fmu_dir=fmu_dir)
+    result = run_tune(impossible, tmp_path / "i", fmu_dir=fmu_dir, figures=False)
     assert not result.feasible and result.violation > 0
     with open(tmp_path / "i" / "evaluations.csv") as f:
         violations = [float(r["violation"]) for r in csv.DictReader(f) if r["status"] == "ok"]
@@ -291,7 +291,8 @@ def test_an_effective_tune_from_the_command_line(fmu_dir, tmp_path):
     )
     run = subprocess.run(
         [sys.executable, "-m", "orchestrator.cli", "tune", "--fmu-dir", str(fmu_dir), "--config", "t.toml"]
-        + ["--space", "effective", "--require", "max_abs_e_after_2s<=0.5", "--workers", "1", "--out", "o"],
+        + ["--space", "effective", "--require", "max_abs_e_after_2s<=0.5", "--workers", "1", "--no-figures"]
+        + ["--out", "o"],
         cwd=tmp_path,
         capture_output=True,
         text=True,

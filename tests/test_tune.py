@@ -116,13 +116,13 @@ def test_robust_worst_case_is_the_worst_vertex(fmu_dir):
 SMALL = dict(population=6, iterations=3, stop=5.0, step=0.02, output_interval=0.02, seed=3)
 
 
-def _tune(tmp_path, fmu_dir, name, **changes):
+def _tune(tmp_path, fmu_dir, name, figures=False, **changes):
     settings = TuneSettings(**{**SMALL, **changes})
-    return run_tune(settings, tmp_path / name, fmu_dir=fmu_dir)
+    return run_tune(settings, tmp_path / name, fmu_dir=fmu_dir, figures=figures)
 
 
 def test_tune_writes_its_results(fmu_dir, tmp_path):
-    result = _tune(tmp_path, fmu_dir, "t")
+    result = _tune(tmp_path, fmu_dir, "t", figures=True)
     out = tmp_path / "t"
     stored = json.loads((out / "tune.json").read_text())
     assert set(stored["best"]) == {"epsilon", "L1", "L2", "k_e"}
@@ -172,6 +172,7 @@ def _tune_command(fmu_dir):
         "t.toml",
         "--workers",
         "1",
+        "--no-figures",  # the figures are test_tune_writes_its_results'
     ]
 
 
@@ -182,6 +183,7 @@ def whole_tune(fmu_dir, tmp_path_factory):
     (folder / "t.toml").write_text(STOPPED_TUNE)
     whole = subprocess.run(_tune_command(fmu_dir) + ["--out", "whole"], cwd=folder, capture_output=True, text=True)
     assert whole.returncode == 0, whole.stderr
+    assert not list((folder / "whole").rglob("*.png")) and "png" not in whole.stdout  # --no-figures
     return folder / "whole"
 
 
@@ -415,14 +417,14 @@ def test_the_journal_writes_one_line_an_iteration_and_a_resume_drops_a_line_past
     whole = _tune(tmp_path, fmu_dir, "whole")
     settings = TuneSettings(**SMALL)
     with pytest.raises(Stop):
-        run_tune(settings, tmp_path / "cut", fmu_dir=fmu_dir, progress=StopAfterTwo(settings))
+        run_tune(settings, tmp_path / "cut", fmu_dir=fmu_dir, progress=StopAfterTwo(settings), figures=False)
     journal = tmp_path / "cut" / ITERATIONS
     lines = journal.read_text().splitlines(keepends=True)
     assert len(lines) == 2 and read_checkpoint(tmp_path / "cut")["optimizer"]["nit"] == 2
     size = (tmp_path / "cut" / "checkpoint.json").stat().st_size
     assert size < 20_000  # the optimizer's state only: no evaluations, no history
     journal.write_text("".join(lines) + lines[-1])  # an iteration journaled, then killed before its checkpoint
-    resumed = run_tune(settings, tmp_path / "cut", fmu_dir=fmu_dir, resume=True)
+    resumed = run_tune(settings, tmp_path / "cut", fmu_dir=fmu_dir, resume=True, figures=False)
     assert len(journal.read_text().splitlines()) == 3
     assert resumed.best == whole.best and resumed.fun == whole.fun
     assert (tmp_path / "cut" / "convergence.csv").read_text() == (tmp_path / "whole" / "convergence.csv").read_text()
@@ -437,8 +439,8 @@ def test_an_igwo_tune_killed_in_either_phase_resumes_to_the_same_history(fmu_dir
     leaves unchanged too."""
     (tmp_path / "t.toml").write_text(IGWO_TUNE)
     settings = TuneSettings.from_toml(tmp_path / "t.toml", workers=1)
-    whole = run_tune(settings, tmp_path / "whole", fmu_dir=fmu_dir)
-    unpruned = run_tune(replace(settings, prune=False), tmp_path / "unpruned", fmu_dir=fmu_dir)
+    whole = run_tune(settings, tmp_path / "whole", fmu_dir=fmu_dir, figures=False)
+    unpruned = run_tune(replace(settings, prune=False), tmp_path / "unpruned", fmu_dir=fmu_dir, figures=False)
     assert whole.pruning["runs_pruned"] > 0 and unpruned.pruning["runs_pruned"] == 0
     assert whole.best == unpruned.best and whole.J == unpruned.J
     assert whole.settings["optimizer"] == "igwo"
