@@ -4,11 +4,14 @@ import csv
 import json
 import os
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+
+from fmus import native_build
 
 REQUIRED = [
     "time",
@@ -159,7 +162,13 @@ def test_a_campaign_with_bad_values_is_refused_when_read(fmu_dir, tmp_path, tabl
     _refused_before_anything(run, tmp_path, "never", words)
 
 
-def test_build_and_bench_json(tmp_path):
+def test_build_and_bench_json(native_dir, tmp_path):
+    # build/native holds the suite's native FMUs but Signals: the bench builds the missing one only
+    (tmp_path / "build" / "native").mkdir(parents=True)
+    for path in native_dir.glob("*.fmu"):
+        if path.name != "Signals.fmu":
+            shutil.copy2(path, tmp_path / "build" / "native")
+    kept = {p.name: p.stat().st_mtime_ns for p in (tmp_path / "build" / "native").glob("*.fmu")}
     run = orchestrator("build", "--out", "fmus", cwd=tmp_path)
     assert run.returncode == 0 and len(list((tmp_path / "fmus").glob("*.fmu"))) == 6
     run = orchestrator(
@@ -201,7 +210,9 @@ def test_build_and_bench_json(tmp_path):
         "native_speedup",
     ):
         assert report[key] > 0, key
-    assert (tmp_path / "build" / "native" / "CSTRPlant.fmu").is_file()  # the native FMUs, built when missing
+    native = tmp_path / "build" / "native"
+    assert native_build.is_native(native / "Signals.fmu", "Signals")  # built when missing
+    assert {p.name: p.stat().st_mtime_ns for p in native.glob("*.fmu") if p.name in kept} == kept  # the rest kept
 
 
 def test_bench_without_the_test_extras_skips_the_gwo_rows_and_prints_json(fmu_dir, native_dir, tmp_path):
