@@ -1,0 +1,140 @@
+"""The built-in studies reproduce the paper's loop results bit for bit.
+
+The digests below were recorded on the base commit of the study work (657ff78, before the
+study existed) by running this file as a script: `python tests/test_study_builtin.py FMU_DIR`.
+Each is the SHA-256 of a command's outputs with what may differ between runs left out (wall
+times, FMU GUIDs, folders, the settings record, which the study adds keys to): simulate's
+result.csv and metrics, a small tune's tune.json results, convergence.csv and evaluations.csv,
+and a small campaign's runs.csv and summary.json. The native and the pythonfmu FMUs give the same
+samples to the bit (README, "Native FMUs"), so the native ones serve here.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import hashlib
+import io
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+# The results of tune.json compared (its settings record, timings and folders are left out).
+TUNE_KEYS = (
+    "best",
+    "J",
+    "terms",
+    "evaluations",
+    "iterations",
+    "failed_runs",
+    "certificate",
+    "violation",
+    "requirements",
+    "feasible",
+    "space",
+    "observer",
+    "poles",
+    "at_bounds",
+)
+BASELINE = {
+    "simulate fl result.csv": "1dceb1a9cc756e5dea0ee5de115bfd6382398c2f1af0db775ac0b9589d9260f2",
+    "simulate fl metrics": "f627533450c21efb6cccfa3799c344982ac5bee67cba14ffe2d0748700d2511d",
+    "simulate ehgo result.csv": "d8c5e1448a7120c95da5904ad486661ce5a66b70ccc2d2b37aa3a538900f28bf",
+    "simulate ehgo metrics": "591604667fc8d332d9fd6f46d3eae9a7e94dbbec3f9aa7db8e4d921c893bafb9",
+    "simulate pid result.csv": "52f008039bc41785d6f1cee736f3ab49236e0f21df59c6a046a480a8c4f6fc61",
+    "simulate pid metrics": "c033adeb4c7062a084df746294f8c69ae46198d701300d28a7c6bf2bced2adba",
+    "tune fl tune.json": "6582e23314c5a5d8413e207296e7ed68d475943a6bfd79007e192708e3c0d750",
+    "tune fl fine_step": "0bba1aa7158e5d83b756c10d5098934104b03890a0351f65565d93b1855700c6",
+    "tune fl convergence.csv": "2fe884002f8e650b12d39d9ae2db12916731cd8c60f146bca4c0471169d5cc01",
+    "tune fl evaluations.csv": "59bd412065bcb5076221977a86859110be8bcda136824ce460f7c4246bcaceb7",
+    "tune pid tune.json": "88b8448dab5ac1b2d0b89bf99039ff73f0f871d39514d89e35b84045b1614987",
+    "tune pid fine_step": "636d2060612bddd47490016970f778c1086226b08860f025df564e889715548c",
+    "tune pid convergence.csv": "598af88ccd70bd01dbb84c936a5839c912812abd1dc3cdc9ae3a6879c00b73c0",
+    "tune pid evaluations.csv": "7af41226cd28a364733e63134911c4143bf53f0714ef3a7e0c7a4d7e7f5701cf",
+    "campaign runs.csv": "c12db9ee497c82f25f19d1b4cfefacca5de389d438a511d88025ce890c0b248f",
+    "campaign summary": "97cdf82eecc7008059f10d1a478bbb62754495edb110b71713c36671e5948055",
+}
+
+
+def orchestrator(*args: str) -> None:
+    """One command, in this process (the recording runs them all in one interpreter)."""
+    from orchestrator.cli import main
+
+    with contextlib.redirect_stdout(io.StringIO()):
+        code = main(list(args))
+    assert code == 0, f"orchestrator {' '.join(args)}: exit {code}"
+
+
+def _sha(data: object) -> str:
+    text = data if isinstance(data, str) else json.dumps(data, sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _csv_without(path: Path, dropped: set[str]) -> str:
+    rows = list(csv.reader(path.open()))
+    keep = [k for k, name in enumerate(rows[0]) if name not in dropped]
+    out = io.StringIO()
+    csv.writer(out).writerows([[row[k] for k in keep] for row in rows])
+    return out.getvalue()
+
+
+def outputs(fmu_dir: Path, work: Path) -> dict[str, str]:
+    """The digests of the README's main commands on a reduced budget, run in `work`."""
+    fmus = ["--fmu-dir", str(fmu_dir)]
+    digests = {}
+    for controller in ("fl", "ehgo", "pid"):
+        out = work / f"sim-{controller}"
+        orchestrator("simulate", *fmus, "--controller", controller, "--stop", "2", "--out", str(out))
+        digests[f"simulate {controller} result.csv"] = _sha((out / "result.csv").read_text())
+        digests[f"simulate {controller} metrics"] = _sha(json.loads((out / "metrics.json").read_text())["metrics"])
+    (work / "tune.toml").write_text("[tune]\nstop = 2.0\n")
+    tunes = []
+    for controller in ("fl", "pid"):
+        out = work / f"tune-{controller}"
+        orchestrator(
+            "tune", *fmus, "--config", str(work / "tune.toml"), "--controller", controller, "--wolves", "4",
+            "--iterations", "2", "--workers", "1", "--out", str(out),
+        )  # fmt: skip
+        tuned = json.loads((out / "tune.json").read_text())
+        tuned["certificate"].pop("elapsed_s", None)
+        digests[f"tune {controller} tune.json"] = _sha({k: tuned[k] for k in TUNE_KEYS})
+        fine = {k: tuned["fine_step"][k] for k in ("step", "status", "J", "terms", "metrics")}
+        digests[f"tune {controller} fine_step"] = _sha(fine)
+        digests[f"tune {controller} convergence.csv"] = _sha((out / "convergence.csv").read_text())
+        digests[f"tune {controller} evaluations.csv"] = _sha(_csv_without(out / "evaluations.csv", {"wall_time_s"}))
+        tunes += ["--tune", str(out / "tune.json")]
+    (work / "campaign.toml").write_text("[campaign]\nstop = 2.0\n")
+    out = work / "campaign"
+    orchestrator(
+        "campaign", *fmus, "--config", str(work / "campaign.toml"), *tunes[:2], "--runs", "2", "--workers", "1",
+        "--out", str(out),
+    )  # fmt: skip
+    digests["campaign runs.csv"] = _sha(_csv_without(out / "runs.csv", {"wall_time_s", "campaign"}))
+    summary = json.loads((out / "summary.json").read_text())
+    for entry in summary["controllers"].values():
+        entry["metrics"].pop("wall_time_s", None)
+    digests["campaign summary"] = _sha(summary["controllers"])
+    return digests
+
+
+def test_the_builtin_studies_give_the_base_commits_outputs(native_dir, tmp_path):
+    """Every digest as recorded on the base commit; the recording runs in one fresh interpreter."""
+    run = subprocess.run(
+        [sys.executable, __file__, str(native_dir)], cwd=tmp_path, capture_output=True, text=True, timeout=600
+    )
+    assert run.returncode == 0, run.stderr[-2000:]
+    digests = json.loads(run.stdout)
+    assert {k: v for k, v in digests.items() if BASELINE[k] != v} == {}
+    assert set(digests) == set(BASELINE)
+
+
+if __name__ == "__main__":  # record: python tests/test_study_builtin.py FMU_DIR
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        result = outputs(Path(sys.argv[1]).resolve(), Path(tmp))
+    print(json.dumps(result, indent=4), flush=True)
+    sys.stderr.flush()
+    os._exit(0)  # without interpreter finalization, as the CLI (orchestrator.cli.console)
