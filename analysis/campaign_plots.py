@@ -19,10 +19,11 @@ import numpy as np  # noqa: E402
 from matplotlib.ticker import ScalarFormatter  # noqa: E402
 
 from analysis.plots import _save  # noqa: E402  (tight layout, dpi, close: one convention for all figures)
+from fmus.components.problem import TRANSIENT, Roles  # noqa: E402
 
 Trace = dict[str, np.ndarray]  # column name -> samples, as read from a traces/<controller>/run<k>.csv
 
-LATE = 2.0  # s: the "after the transient" window of the *_after_2s metrics
+LATE = TRANSIENT  # s: the "after the transient" window of the *_after_2s metrics
 LABELS = {
     "rmse": "RMSE",
     "mae": "MAE",
@@ -63,8 +64,24 @@ def read_trace(path: Path) -> Trace:
     return {name.strip(): data[:, i] for i, name in enumerate(header)}
 
 
+def trace_roles(trace: Trace) -> Roles:
+    """The roles of a campaign trace, from the order of its columns (orchestrator.runs.trace_columns:
+    time, reference, output, input, the estimated states, their estimates)."""
+    reference, output, control, *rest = list(trace)[1:]
+    half = len(rest) // 2
+    return Roles(reference, output, control, tuple(zip(rest[:half], rest[half:], strict=True)))
+
+
+def _reference(trace: Trace) -> np.ndarray:
+    return trace[trace_roles(trace).reference]
+
+
+def _output(trace: Trace) -> np.ndarray:
+    return trace[trace_roles(trace).output]
+
+
 def _error(trace: Trace) -> np.ndarray:
-    return trace["signals.yr"] - trace["plant.y"]
+    return _reference(trace) - _output(trace)
 
 
 def _on_grid(grid: np.ndarray, traces: Sequence[Trace], signal) -> np.ndarray:
@@ -102,7 +119,7 @@ def plot_tracking(name: str, median: Trace, traces: Sequence[Trace], color, path
     """Fig. 9-11 of one controller: y vs yr and e = yr - y for the median run with the min/max
     envelope over all traces; left the whole horizon, right t >= 2 s."""
     t = median["time"]
-    y = _on_grid(t, traces, lambda tr: tr["plant.y"])
+    y = _on_grid(t, traces, _output)
     e = _on_grid(t, traces, _error)
     fig, axes = plt.subplots(2, 2, sharex="col", figsize=(11, 6), gridspec_kw={"height_ratios": [3, 2]})
     late = t >= LATE
@@ -112,17 +129,17 @@ def plot_tracking(name: str, median: Trace, traces: Sequence[Trace], color, path
             t[mask], *_envelope(y, mask), color=color, alpha=0.25, lw=0, label=f"envelope of {len(traces)} runs"
         )
         bottom.fill_between(t[mask], *_envelope(e, mask), color=color, alpha=0.25, lw=0)
-        top.plot(t[mask], median["signals.yr"][mask], "k--", lw=1.2, label="reference yr")
-        top.plot(t[mask], median["plant.y"][mask], color=color, lw=1.5, label="median run y")
+        top.plot(t[mask], _reference(median)[mask], "k--", lw=1.2, label="reference yr")
+        top.plot(t[mask], _output(median)[mask], color=color, lw=1.5, label="median run y")
         bottom.plot(t[mask], _error(median)[mask], color=color, lw=1.2)
         bottom.axhline(0.0, color="k", lw=0.6)
         bottom.set_xlabel("time [s]")
-    axes[0, 0].set_ylabel("y = x2")
+    axes[0, 0].set_ylabel(f"y = {trace_roles(median).output}")
     axes[1, 0].set_ylabel("e = yr − y")
     axes[0, 0].set_title("whole horizon")
     axes[0, 1].set_title(f"after the transient (t ≥ {LATE:g} s)")
     axes[0, 0].legend(loc="lower right", fontsize=8)
-    for row, curves in ((0, (y, median["signals.yr"])), (1, (e,))):
+    for row, curves in ((0, (y, _reference(median))), (1, (e,))):
         limits = _late_limits(t, *curves)
         if limits:
             axes[row, 1].set_ylim(*limits)
@@ -135,13 +152,13 @@ def plot_tracking_overlay(medians: Mapping[str, Trace], palette: Mapping[str, tu
     """All controllers' median runs on one figure: y vs yr, and e for t >= 2 s (Figs. 10-11)."""
     fig, axes = plt.subplots(2, 1, sharex=True, figsize=(10, 6.5))
     first = next(iter(medians.values()))
-    axes[0].plot(first["time"], first["signals.yr"], "k--", lw=1.2, label="reference yr")
+    axes[0].plot(first["time"], _reference(first), "k--", lw=1.2, label="reference yr")
     for name, tr in medians.items():
-        axes[0].plot(tr["time"], tr["plant.y"], color=palette[name], lw=1.3, label=name)
+        axes[0].plot(tr["time"], _output(tr), color=palette[name], lw=1.3, label=name)
         late = tr["time"] >= LATE
         axes[1].plot(tr["time"][late], _error(tr)[late], color=palette[name], lw=1.2, label=name)
     axes[1].axhline(0.0, color="k", lw=0.6)
-    axes[0].set_ylabel("y = x2")
+    axes[0].set_ylabel(f"y = {trace_roles(first).output}")
     axes[1].set_ylabel(f"e = yr − y (t ≥ {LATE:g} s)")
     axes[1].set_xlabel("time [s]")
     axes[0].legend(loc="lower right", fontsize=8, ncol=min(4, len(medians) + 1))
@@ -346,8 +363,9 @@ def plot_run_detail(trace: Trace, title: str, color, path: Path) -> Path:
     """One run in four panels: y vs yr, e, u, and the states with the observer's estimates."""
     t = trace["time"]
     fig, axes = plt.subplots(2, 2, sharex=True, figsize=(11, 6))
-    axes[0, 0].plot(t, trace["signals.yr"], "k--", lw=1.2, label="reference yr")
-    axes[0, 0].plot(t, trace["plant.y"], color=color, label="output y")
+    roles = trace_roles(trace)
+    axes[0, 0].plot(t, trace[roles.reference], "k--", lw=1.2, label=f"reference {roles.reference}")
+    axes[0, 0].plot(t, trace[roles.output], color=color, label=f"output {roles.output}")
     axes[0, 0].set_ylabel("y")
     axes[0, 0].legend(fontsize=8, loc="lower right")
     axes[1, 0].plot(t, _error(trace), color=color)
@@ -358,14 +376,12 @@ def plot_run_detail(trace: Trace, title: str, color, path: Path) -> Path:
         lo, hi = limits
         axes[1, 0].set_ylim(min(lo, -0.1), max(hi, 0.1))
         axes[1, 0].set_title(f"zoomed on t ≥ {LATE:g} s", fontsize=9)
-    axes[0, 1].plot(t, trace["controller.u"], color="tab:red")
+    axes[0, 1].plot(t, trace[roles.input], color="tab:red")
     axes[0, 1].set_ylabel("u")
-    pairs = (("plant.x1", "observer.xhat1", "tab:blue"), ("plant.x2", "observer.xhat2", "tab:orange"))
-    for state, estimate, style in pairs:
-        if state in trace:
-            axes[1, 1].plot(t, trace[state], color=style, label=state)
-        if estimate in trace:
-            axes[1, 1].plot(t, trace[estimate], "--", color=style, label=estimate)
+    for k, (state, estimate) in enumerate(roles.estimates):
+        style = f"C{k}"
+        axes[1, 1].plot(t, trace[state], color=style, label=state)
+        axes[1, 1].plot(t, trace[estimate], "--", color=style, label=estimate)
     axes[1, 1].set_ylabel("states, estimates")
     axes[1, 1].legend(fontsize=8, loc="best")
     for ax in axes[1]:

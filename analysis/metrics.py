@@ -9,8 +9,11 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable
 from dataclasses import asdict, dataclass, fields
+from functools import reduce
 
 import numpy as np
+
+from fmus.components.problem import Roles
 
 SETTLING_BAND = 0.02  # 2 % of the reference level
 
@@ -44,23 +47,33 @@ class TrackingMetrics:
 
 
 METRIC_NAMES = tuple(f.name for f in fields(TrackingMetrics))  # the per-run metrics, in one place
-# the recorded outputs tracking_metrics and the run figures read: reference, measured output, control
-TRACKED_SIGNALS = ("signals.yr", "plant.y", "controller.u")
+# The metrics that read the estimates role: a study without estimates has none of them.
+ESTIMATION_METRICS = ("estimation_error", "estimation_rmse")
 
 
-def tracking_metrics(samples, after: float = 2.0) -> TrackingMetrics:
-    """Metrics from samples with columns time, signals.yr, plant.y, controller.u and
-    (for the estimation error) plant.x1, plant.x2, observer.xhat1, observer.xhat2."""
+def metric_names(roles: Roles) -> tuple[str, ...]:
+    """The metrics a loop with these roles has (no estimation metrics without estimates)."""
+    return tuple(m for m in METRIC_NAMES if roles.estimates or m not in ESTIMATION_METRICS)
+
+
+def estimation_distance(samples, roles: Roles) -> np.ndarray | None:
+    """||x - xhat|| over the estimates' pairs at every sample, None without estimates."""
+    if not roles.estimates:
+        return None
+    errors = [samples[state] - samples[estimate] for state, estimate in roles.estimates]
+    return np.abs(errors[0]) if len(errors) == 1 else reduce(np.hypot, errors)
+
+
+def tracking_metrics(samples, roles: Roles) -> TrackingMetrics:
+    """Metrics from samples with a time column and the columns the roles name (the estimation
+    metrics NaN without estimates)."""
     t = samples["time"]
-    e = samples["signals.yr"] - samples["plant.y"]
-    u = samples["controller.u"]
-    late = t >= after
-    names = samples.dtype.names
-    if all(n in names for n in ("plant.x1", "plant.x2", "observer.xhat1", "observer.xhat2")):
-        distance = np.hypot(
-            samples["plant.x1"] - samples["observer.xhat1"], samples["plant.x2"] - samples["observer.xhat2"]
-        )
-    else:
+    yr, y = samples[roles.reference], samples[roles.output]
+    e = yr - y
+    u = samples[roles.input]
+    late = t >= roles.transient
+    distance = estimation_distance(samples, roles)
+    if distance is None:
         distance = np.full_like(t, np.nan)
     return TrackingMetrics(
         rmse=float(np.sqrt(np.mean(e**2))),
@@ -72,8 +85,8 @@ def tracking_metrics(samples, after: float = 2.0) -> TrackingMetrics:
         iae=float(np.trapezoid(np.abs(e), t)),
         ise=float(np.trapezoid(e**2, t)),
         itae=float(np.trapezoid(t * np.abs(e), t)),
-        overshoot=overshoot(t, samples["signals.yr"], samples["plant.y"]),
-        settling_time=settling_time(t, samples["signals.yr"], samples["plant.y"]),
+        overshoot=overshoot(t, yr, y),
+        settling_time=settling_time(t, yr, y),
         control_energy=float(np.trapezoid(u**2, t)),
         peak_abs_u=float(np.max(np.abs(u))),
         estimation_error=float(np.trapezoid(distance, t)),

@@ -1,8 +1,8 @@
 """Figures of a closed-loop run, after the paper's Figs. 7-9, and of a tune (Figs. 5-6).
 
-The model is dimensionless (states, u, y and d carry unit "1"); time is in seconds, as the
-FMUs declare it. The tracking figure adds the error after the start-up transient on a scale of
-its own: the transient (e(0) = yr(0) - y(0) = 4) would hide the steady error of a few 0.01."""
+The variables drawn are the ones a study's roles name (fmus.components.problem.Roles); time
+is in seconds, as the FMUs declare it. The tracking figure adds the error after the start-up transient on a scale of
+its own: the start-up transient (in the paper's loop e(0) = 4) would hide a steady error of a few 0.01."""
 
 from __future__ import annotations
 
@@ -10,57 +10,56 @@ from collections.abc import Collection
 from pathlib import Path
 
 import matplotlib
+import numpy as np
+
+from fmus.components.problem import Roles
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 TIME = "time t [s]"
-AFTER = 2.0  # s: the start-up transient is over (the metrics' "after 2 s")
 
 
-def plot_run(samples, out_dir: Path | str, title: str = "") -> list[Path]:
-    """Write states.png (states and estimates, Fig. 7), control.png (Fig. 8) and
-    tracking.png (Fig. 9) into out_dir; return their paths."""
+def plot_run(samples, out_dir: Path | str, roles: Roles, title: str = "") -> list[Path]:
+    """Write states.png (each estimated state and its estimate, Fig. 7; none without
+    estimates), control.png (Fig. 8) and tracking.png (Fig. 9) of the variables the roles name
+    into out_dir; return their paths."""
     out_dir = Path(out_dir)
     t = samples["time"]
-    names = samples.dtype.names
     written = []
 
-    fig, axes = plt.subplots(2, 1, sharex=True, figsize=(8, 6))
-    for ax, state, estimate, label in (
-        (axes[0], "plant.x1", "observer.xhat1", "x1, concentration [1]"),
-        (axes[1], "plant.x2", "observer.xhat2", "x2, temperature [1]"),
-    ):
-        ax.plot(t, samples[state], label=f"{label}")
-        if estimate in names:
-            ax.plot(t, samples[estimate], "--", label=f"estimate {estimate.split('.')[1]}")
-        ax.set_ylabel(label)
-        ax.grid(True, alpha=0.3)
-        ax.legend(loc="best")
-    axes[-1].set_xlabel(TIME)
-    fig.suptitle(f"Fig. 7: states and their high-gain observer estimates {title}".strip())
-    written.append(_save(fig, out_dir / "states.png"))
+    if roles.estimates:
+        fig, axes = plt.subplots(len(roles.estimates), 1, sharex=True, figsize=(8, 3 * len(roles.estimates)))
+        for ax, (state, estimate) in zip(np.atleast_1d(axes), roles.estimates, strict=True):
+            ax.plot(t, samples[state], label=state)
+            ax.plot(t, samples[estimate], "--", label=f"estimate {estimate}")
+            ax.set_ylabel(state)
+            ax.grid(True, alpha=0.3)
+            ax.legend(loc="best")
+        np.atleast_1d(axes)[-1].set_xlabel(TIME)
+        fig.suptitle(f"Fig. 7: states and their observer estimates {title}".strip())
+        written.append(_save(fig, out_dir / "states.png"))
 
     fig, ax = plt.subplots(figsize=(8, 4))
-    ax.plot(t, samples["controller.u"], color="tab:red")
+    ax.plot(t, samples[roles.input], color="tab:red")
     ax.set_xlabel(TIME)
-    ax.set_ylabel("u, heat input [1]")
+    ax.set_ylabel(f"u = {roles.input}")
     ax.grid(True, alpha=0.3)
     ax.set_title(f"Fig. 8: control input {title}".strip())
     written.append(_save(fig, out_dir / "control.png"))
 
     fig, axes = plt.subplots(3, 1, figsize=(8, 8), gridspec_kw={"height_ratios": [2, 1, 1]})
-    e = samples["signals.yr"] - samples["plant.y"]
-    axes[0].plot(t, samples["signals.yr"], "k--", label="reference yr")
-    axes[0].plot(t, samples["plant.y"], label="output y")
-    axes[0].set_ylabel("y, temperature [1]")
+    e = samples[roles.reference] - samples[roles.output]
+    axes[0].plot(t, samples[roles.reference], "k--", label=f"reference {roles.reference}")
+    axes[0].plot(t, samples[roles.output], label=f"output {roles.output}")
+    axes[0].set_ylabel(f"y = {roles.output}")
     axes[0].legend(loc="best")
     axes[1].plot(t, e, color="tab:purple")
-    axes[1].set_ylabel("e = yr - y [1]")
-    late = t >= AFTER
+    axes[1].set_ylabel("e = yr - y")
+    late = t >= roles.transient
     axes[2].plot(t[late], e[late], color="tab:purple")
-    axes[2].set_ylabel(f"e for t >= {AFTER:g} s [1]")
+    axes[2].set_ylabel(f"e for t >= {roles.transient:g} s")
     axes[1].sharex(axes[0])
     for ax in axes:
         ax.grid(True, alpha=0.3)
@@ -88,8 +87,6 @@ def plot_convergence(
     design is still infeasible marked) and gains.png (each gain, Fig. 6, with its search bounds
     when given: name -> (low, high); the names in `log` on a log axis, as they were searched);
     iterations on integer ticks."""
-    import numpy as np
-
     out_dir = Path(convergence_csv).parent if out_dir is None else Path(out_dir)
     data = np.genfromtxt(convergence_csv, delimiter=",", names=True)
     data = np.atleast_1d(data)

@@ -326,7 +326,7 @@ def naive_evaluate(spec, theta) -> float:
             if (k + 1) % experiment.record_every == 0:
                 rows.append([t + experiment.step, *values.values()])
         samples = np.array(rows).view([(n, float) for n in ["time", *values]]).reshape(len(rows))
-        terms = cost_terms(samples)
+        terms = cost_terms(samples, system.roles)
         return sum(spec.weights.get(term, 0.0) * terms[term] for term in TERMS)
     finally:
         for fmu in fmus.values():

@@ -31,7 +31,7 @@ from orchestrator.interrupt import deferred_interrupts
 from orchestrator.pool import check_workers, worker_pool
 from orchestrator.requirements import requirements_from_table
 from orchestrator.resume import FolderLock
-from orchestrator.runs import TRACE_COLUMNS, release_worker_state, run_batch, run_one, worker_state
+from orchestrator.runs import release_worker_state, run_batch, run_one, worker_state
 from orchestrator.store import ResultStore
 from orchestrator.systems import builtin_system
 
@@ -281,6 +281,7 @@ def run_campaign(
                 _write_traces(out_dir, rows)
                 for row in rows:
                     row.pop("trace", None)
+                    row.pop("trace_columns", None)
                 store.add(rows)
                 progress(len(rows), sum(r["status"] != "ok" for r in rows))
                 interrupt.check()
@@ -325,7 +326,7 @@ def _write_traces(out_dir: Path, rows: list[dict]) -> None:
             np.array(row["trace"]),
             delimiter=",",
             fmt="%.8g",
-            header=",".join(TRACE_COLUMNS),
+            header=",".join(row["trace_columns"]),
             comments="",
         )
 

@@ -24,7 +24,7 @@ from orchestrator.cosim.errors import ConfigError, RunError
 from orchestrator.cosim.loader import load_system
 from orchestrator.cosim.master import STEPPER_VARIABLE, STEPPERS, resolve_stepper
 from orchestrator.cosim.system import ALGORITHMS, SystemDescription, default_fmu_dir
-from orchestrator.systems import builtin_system
+from orchestrator.study import builtin_study
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -296,7 +296,12 @@ def _system_arguments(parser: argparse.ArgumentParser, recording: bool = True) -
     """The options that describe a system; `recording=False` leaves out the coupling and the
     recording interval (a closed-loop FMU fixes its coupling, its host chooses what it records)."""
     parser.add_argument(
-        "--config", type=Path, help="system description: TOML or an SSP archive (.ssp) (default: the paper loop)"
+        "--config",
+        "--study",
+        dest="config",
+        type=Path,
+        help="a study or system description (TOML) or an SSP archive (.ssp) (default: the built-in study of "
+        "--controller)",
     )
     parser.add_argument(
         "--controller",
@@ -327,10 +332,12 @@ def load_system_from_args(args: argparse.Namespace) -> SystemDescription:
         read_tune_json(args.tune, f"--tune {args.tune}")  # its shape, named as the flag
         spec = ControllerSpec.from_dict({"tune": str(args.tune)}, base=Path.cwd(), index=0)
         controller, tuned = spec.kind, spec.parameters()
-    if args.config is not None:
+    if args.config is not None and args.config.suffix.lower() == ".ssp":
         system = load_system(args.config, fmu_dir=fmu_dir)
+    elif args.config is not None:
+        system = load_system_or_study(args.config, fmu_dir)
     else:
-        system = builtin_system(controller, fmu_dir=fmu_dir)
+        system = builtin_study(controller, fmu_dir=fmu_dir).system
     if args.config is None or args.config.suffix.lower() != ".ssp":  # an archive carries its FMUs
         prepare_fmus(fmu_dir)
     system = system.with_parameters({**tuned, **dict(parse_assignment(text) for text in args.set)})
@@ -347,6 +354,17 @@ def load_system_from_args(args: argparse.Namespace) -> SystemDescription:
     if "step" in changes and "output_interval" not in changes:
         changes["output_interval"] = max(changes["step"], system.experiment.output_interval)
     return replace(system, experiment=replace(system.experiment, **changes))
+
+
+def load_system_or_study(path: Path, fmu_dir: Path | None) -> SystemDescription:
+    """A TOML file's system: a study's (its [tune] and [campaign] tables set aside), or a
+    system description's without [signals] (it runs, but has no metrics)."""
+    from orchestrator.cosim.system import read_toml
+    from orchestrator.study import load_study
+
+    if "signals" in read_toml(path):
+        return load_study(path, fmu_dir).system
+    return load_system(path, fmu_dir=fmu_dir)
 
 
 def prepare_fmus(fmu_dir: Path | None) -> None:
@@ -425,13 +443,12 @@ def _simulate(args: argparse.Namespace) -> int:
     from orchestrator.outputs import write_run
 
     system = load_system_from_args(args)
-    with CoSimulation(system) as cosim:
-        _require_tracked_signals(cosim.columns, system)
+    with CoSimulation(system) as cosim:  # checks the roles against the FMUs
         result = cosim.run()
         verification = _verify(cosim, system, result) if args.verify and result.ok else None
     extra = {"verification": verification} if verification is not None else None
     _, metrics, written = write_run(args.out, result, system, extra)
-    if not result.ok or metrics is None:
+    if not result.ok:
         print(f"co-simulation {result.describe()}", file=sys.stderr)
         print(f"wrote {', '.join(str(p) for p in written)} (samples up to the failure)")
         return 1
@@ -439,8 +456,11 @@ def _simulate(args: argparse.Namespace) -> int:
         f"co-simulation {result.describe()} in {result.wall_time_s:.2f} s "
         f"({system.experiment.algorithm}, step {system.experiment.step:g})"
     )
-    print("tracking metrics (e = yr - y):")
-    print(metrics.table())
+    if system.roles is None or metrics is None:
+        print(f"no metrics or figures: {system.source} names no roles (a study's [signals] table)")
+    else:
+        print(f"tracking metrics (e = {system.roles.reference} - {system.roles.output}):")
+        print(metrics.table())
     if verification is not None:
         print(
             f"verify against solve_ivp (LSODA, rtol 1e-10): max |y - y_ref| for t >= 1 s = "
@@ -450,20 +470,6 @@ def _simulate(args: argparse.Namespace) -> int:
         )
     print(f"wrote {', '.join(str(p) for p in written)}")
     return 0
-
-
-def _require_tracked_signals(columns: list[str], system: SystemDescription) -> None:
-    """Refuse, before anything runs or is written, a system whose recorded outputs lack the
-    reference, output and control that the metrics and figures read (analysis.metrics)."""
-    from analysis.metrics import TRACKED_SIGNALS
-
-    missing = [name for name in TRACKED_SIGNALS if name not in columns]
-    if missing:
-        raise ConfigError(
-            f"{system.source}: simulate reads the reference, output and control from "
-            f"{', '.join(TRACKED_SIGNALS)}; this system records no {', '.join(missing)} "
-            f"(instances named signals, plant and controller with outputs yr, y and u)"
-        )
 
 
 def _verify(cosim, system: SystemDescription, result) -> dict:
@@ -484,7 +490,8 @@ def _verify(cosim, system: SystemDescription, result) -> dict:
             raise RunError(f"--verify: the run at half the step failed: {run.describe()}")
         reference = solve_reference(run["time"], overrides)
         late = run["time"] >= 1.0
-        errors.append(float(np.max(np.abs(run["plant.y"] - reference["plant.y"])[late])))
+        output = system.roles.output if system.roles else ""
+        errors.append(float(np.max(np.abs(run[output] - reference[output])[late])))
     return {
         "step": system.experiment.step,
         "max_abs_y_error": errors[0],

@@ -17,8 +17,8 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from analysis.metrics import tracking_metrics
-from fmus.components.problem import SearchSpace
+from analysis.metrics import estimation_distance, tracking_metrics
+from fmus.components.problem import Roles, SearchSpace
 from orchestrator.cosim.errors import ConfigError
 from orchestrator.cosim.master import CoSimulation
 from orchestrator.cosim.result import RunStatus, Stop
@@ -27,7 +27,6 @@ from orchestrator.requirements import Requirement, aggregate, lower_bounds, scor
 
 TERMS = ("itae", "estimation", "effort")
 DEFAULT_WEIGHTS = {"itae": 1.0, "estimation": 1.0, "effort": 1e-3}
-DIVERGENCE_LIMIT = 50.0  # |y| beyond this (the reference is about 4) counts as a divergence
 AGGREGATES = ("worst", "mean")
 # Simulated seconds between the pruning monitor's looks at a run. Each look returns from the
 # stepping loop and integrates the new samples (about 60 us); with native FMUs a second of the
@@ -36,8 +35,9 @@ AGGREGATES = ("worst", "mean")
 PRUNE_CHECK_S = 5.0
 
 
-def cost_terms(samples: np.ndarray) -> dict[str, float]:
-    """The three integrals of J over the samples (trapezoid rule), each separately.
+def cost_terms(samples: np.ndarray, roles: Roles) -> dict[str, float]:
+    """The three integrals of J over the samples (trapezoid rule), each separately, on the
+    columns the roles name (the estimation term 0 without estimates).
 
     The arithmetic is numpy.trapezoid's, written out once for the three integrands (same
     results to the bit): the pruning monitor calls this on every new second of a run, where
@@ -45,19 +45,13 @@ def cost_terms(samples: np.ndarray) -> dict[str, float]:
     t = samples["time"]
     if len(t) < 2:
         return dict.fromkeys(TERMS, 0.0)
-    e = samples["signals.yr"] - samples["plant.y"]
-    names = samples.dtype.names or ()
-    if "observer.xhat1" in names:
-        distance = np.hypot(
-            samples["plant.x1"] - samples["observer.xhat1"], samples["plant.x2"] - samples["observer.xhat2"]
-        )
-    else:
-        distance = np.zeros_like(t)
+    e = samples[roles.reference] - samples[roles.output]
+    distance = estimation_distance(samples, roles)
     dt = t[1:] - t[:-1]
     return {
         "itae": _trapezoid(t * np.abs(e), dt),
-        "estimation": _trapezoid(distance, dt),
-        "effort": _trapezoid(samples["controller.u"] ** 2, dt),
+        "estimation": 0.0 if distance is None else _trapezoid(distance, dt),
+        "effort": _trapezoid(samples[roles.input] ** 2, dt),
     }
 
 
@@ -116,7 +110,10 @@ class Objective:
         self.names = list(spec.gains)
         self.experiment = spec.experiment or spec.system.experiment
         self.weights = {term: float(spec.weights.get(term, 0.0)) for term in TERMS}
-        self.scenarios = [{f"plant.{k}": v for k, v in s.items()} for s in spec.scenarios] or [{}]
+        if spec.system.roles is None:
+            raise ConfigError(f"{spec.system.source}: no [signals] table: J reads the reference, output and control")
+        self.roles = spec.system.roles
+        self.scenarios = [scenario_parameters(s) for s in spec.scenarios] or [{}]
         self.cosim = CoSimulation(spec.system)
         # One check of every name and value, and of the FMUs' initialization, before any run
         # (raises ConfigError).
@@ -165,10 +162,10 @@ class Objective:
 
             def monitor(samples, seen=seen):
                 new = samples[max(seen["row"] - 1, 0) :]  # from the last row already counted
-                if np.max(np.abs(new["plant.y"])) > DIVERGENCE_LIMIT:
-                    return Stop(f"|y| > {DIVERGENCE_LIMIT:g}", RunStatus.DIVERGED)
-                seen["row"], seen["J"] = len(samples), seen["J"] + self.weighted(cost_terms(new))
-                J, excess = lower(seen["J"], lower_bounds(samples, required))  # trapezoid pieces add up
+                if np.max(np.abs(new[self.roles.output])) > self.roles.divergence:
+                    return Stop(f"|{self.roles.output}| > {self.roles.divergence:g}", RunStatus.DIVERGED)
+                seen["row"], seen["J"] = len(samples), seen["J"] + self.weighted(cost_terms(new, self.roles))
+                J, excess = lower(seen["J"], lower_bounds(samples, required, self.roles))  # trapezoid pieces add up
                 if beyond(J, excess):
                     what = f"violation {excess:.6g}" if excess > 0 else f"partial J {J:.6g}"
                     return f"pruned: {what} puts the score above the bound {bound:.6g}"
@@ -189,14 +186,14 @@ class Objective:
                     time.perf_counter() - started,
                 )
             simulated += result["time"][-1] - self.experiment.start if len(result.samples) else 0.0
-            terms = cost_terms(result.samples)
+            terms = cost_terms(result.samples, self.roles)
             wall = time.perf_counter() - started
             if result.status in (RunStatus.FAILED, RunStatus.DIVERGED):
                 reason = result.describe()
                 return Evaluation(theta, math.inf, dict.fromkeys(TERMS, math.inf), "failed", reason, simulated, wall)
             J_scenario = self.weighted(terms)
             if result.status is RunStatus.STOPPED:
-                J, excess = lower(J_scenario, lower_bounds(result.samples, required))
+                J, excess = lower(J_scenario, lower_bounds(result.samples, required, self.roles))
                 return Evaluation(
                     theta, J if excess > 0 else max(J, bound), terms, "pruned", result.message, simulated, wall, excess
                 )
@@ -206,7 +203,7 @@ class Objective:
                 totals = terms  # worst case: the terms of the worst scenario
             scores.append(J_scenario)
             if required:
-                values = tracking_metrics(result.samples).as_dict()
+                values = tracking_metrics(result.samples, self.roles).as_dict()
                 done_metrics.append({m: values[m] for m in required})
         J = max(scores) if self.spec.aggregate == "worst" else sum(scores) / n
         values = aggregate(done_metrics, required, self.spec.aggregate) if required else {}
@@ -221,6 +218,11 @@ class Objective:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def scenario_parameters(scenario: dict[str, float]) -> dict[str, object]:
+    """A scenario's values by "component.parameter" (a bare name is the plant's: Da -> plant.Da)."""
+    return {key if "." in key else f"plant.{key}": value for key, value in scenario.items()}
 
 
 def box_vertices(box: dict[str, tuple[float, float]]) -> list[dict[str, float]]:

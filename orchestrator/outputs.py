@@ -83,11 +83,11 @@ def write_run(
         **(extra or {}),
     }
     metrics = None
-    if result.ok:
-        metrics = tracking_metrics(result.samples)
+    if result.ok and system.roles is not None:
+        metrics = tracking_metrics(result.samples, system.roles)
         summary["metrics"] = metrics.as_dict()
         from analysis.plots import plot_run  # matplotlib: imported by the runs that draw, not by every worker
 
-        written += plot_run(result.samples, out_dir)
+        written += plot_run(result.samples, out_dir, system.roles)
     written.insert(1, write_json(out_dir / "metrics.json", summary))
     return summary, metrics, written

@@ -25,6 +25,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
 from analysis.metrics import METRIC_NAMES, tracking_metrics
+from fmus.components.problem import Roles
 from orchestrator.cosim.errors import ConfigError
 
 INFEASIBLE = 1e100
@@ -109,12 +110,12 @@ def aggregate(per_scenario: Sequence[Mapping[str, float]], metrics: Iterable[str
     return result
 
 
-def lower_bounds(samples, metrics: Iterable[str]) -> dict[str, float]:
+def lower_bounds(samples, metrics: Iterable[str], roles: Roles) -> dict[str, float]:
     """For each MONOTONE metric among `metrics`, its value on the samples recorded so far: a lower
     bound of the whole run's value (0 where it is not defined yet, e.g. an after-2-s figure
     before 2 s; every monotone metric is >= 0). Other metrics are left out (no bound)."""
     wanted = [m for m in metrics if m in MONOTONE]
     if not wanted or len(samples) == 0:
         return dict.fromkeys(wanted, 0.0)
-    values = tracking_metrics(samples).as_dict()
+    values = tracking_metrics(samples, roles).as_dict()
     return {m: 0.0 if math.isnan(values[m]) else values[m] for m in wanted}

@@ -12,7 +12,7 @@ import threading
 import numpy as np
 
 from analysis.metrics import tracking_metrics
-from fmus.components.problem import CONTROLLER_KINDS, NOMINAL
+from fmus.components.problem import CONTROLLER_KINDS, NOMINAL, Roles
 from orchestrator.controllers import ControllerSpec
 from orchestrator.cosim.errors import ConfigError
 from orchestrator.cosim.master import CoSimulation
@@ -20,16 +20,6 @@ from orchestrator.cosim.system import Experiment
 from orchestrator.store import GAIN_COLUMNS
 from orchestrator.systems import builtin_system
 
-TRACE_COLUMNS = (
-    "time",
-    "signals.yr",
-    "plant.y",
-    "controller.u",
-    "plant.x1",
-    "plant.x2",
-    "observer.xhat1",
-    "observer.xhat2",
-)
 TRACE_INTERVAL = 0.05
 
 _workers = threading.local()  # a Dask worker may run several threads: each needs its own instances
@@ -73,11 +63,18 @@ def run_one(sims: dict, task: dict) -> dict:
         wall_time_s=result.wall_time_s,
     )
     if result.ok:
-        row.update(tracking_metrics(result.samples).as_dict())
+        row.update(tracking_metrics(result.samples, cosim.roles).as_dict())
     every = max(1, round(TRACE_INTERVAL / experiment.output_interval))
     trace = result.samples[::every]
-    row["trace"] = np.column_stack([trace[c] for c in TRACE_COLUMNS]).tolist() if len(trace) else []
+    columns = trace_columns(cosim.roles)
+    row["trace"] = np.column_stack([trace[c] for c in columns]).tolist() if len(trace) else []
+    row["trace_columns"] = columns
     return row
+
+
+def trace_columns(roles: Roles) -> tuple[str, ...]:
+    """The columns of a campaign trace: time and the variables the roles name."""
+    return ("time", *roles.columns)
 
 
 def failed_row(task: dict, reason: str) -> dict:

@@ -32,7 +32,15 @@ from fmus.components.problem import (
 from orchestrator.cosim.errors import ConfigError
 from orchestrator.cosim.system import check_experiment, check_seed, read_settings_table
 from orchestrator.interrupt import deferred_interrupts
-from orchestrator.objective import DEFAULT_WEIGHTS, TERMS, Evaluation, Objective, ObjectiveSpec, box_vertices
+from orchestrator.objective import (
+    DEFAULT_WEIGHTS,
+    TERMS,
+    Evaluation,
+    Objective,
+    ObjectiveSpec,
+    box_vertices,
+    scenario_parameters,
+)
 from orchestrator.outputs import dumps, loads, write_json, write_run
 from orchestrator.pool import check_workers, worker_pool
 from orchestrator.requirements import Requirement, requirements_from_table
@@ -666,10 +674,10 @@ def _fine_values(settings: TuneSettings, spec: ObjectiveSpec, best: dict) -> dic
     per_scenario = []
     with CoSimulation(spec.system) as cosim:
         for scenario in spec.scenarios or [{}]:
-            result = cosim.run({**parameters, **{f"plant.{k}": v for k, v in scenario.items()}}, experiment)
+            result = cosim.run({**parameters, **scenario_parameters(scenario)}, experiment)
             ok = result.ok and len(result.samples) > 1
             per_scenario.append(
-                tracking_metrics(result.samples).as_dict() if ok else dict.fromkeys(METRIC_NAMES, math.nan)
+                tracking_metrics(result.samples, cosim.roles).as_dict() if ok else dict.fromkeys(METRIC_NAMES, math.nan)
             )
     return aggregate(per_scenario, list(settings.requirements), spec.aggregate)
 
@@ -737,7 +745,7 @@ def _fine_run(settings: TuneSettings, spec: ObjectiveSpec, best: dict, out_dir: 
     with CoSimulation(system) as cosim:
         result = cosim.run()
     summary, metrics, _ = write_run(out_dir, result, system)
-    terms = cost_terms(result.samples) if result.ok else dict.fromkeys(TERMS, math.inf)
+    terms = cost_terms(result.samples, cosim.roles) if result.ok else dict.fromkeys(TERMS, math.inf)
     return {
         "step": settings.fine_step,
         "status": result.status,

@@ -297,16 +297,24 @@ def test_report_command_writes_the_report_again(fmu_dir, tmp_path):
     assert len(missing.stderr.strip().splitlines()) == 1
 
 
-def test_simulate_of_a_loop_with_other_names_is_refused_before_anything_is_written(fmu_dir, tmp_path):
-    """A system whose plant instance is `reactor` (as an FMU from another tool names it): the
-    metrics read plant.y, so simulate says what it needs in one line, exit 2, and writes nothing."""
+def test_simulate_of_a_loop_with_other_names_reads_its_roles(fmu_dir, tmp_path):
+    """A system whose plant instance is `reactor` (as an FMU from another tool names it): its
+    [signals] roles name reactor.y, so the metrics read that; a role naming a variable the FMU
+    lacks is refused in one line naming the key and value, exit 2, and nothing is written."""
     from orchestrator import systems
 
     text = (Path(systems.__file__).parent / "paper_loop.toml").read_text()
     text = text.replace("plant.", "reactor.").replace("plant =", "reactor =")
     (tmp_path / "loop.toml").write_text(text)
-    run = orchestrator("simulate", "--fmu-dir", str(fmu_dir), "--config", "loop.toml", "--out", "o", cwd=tmp_path)
+    run = orchestrator(
+        "simulate", "--fmu-dir", str(fmu_dir), "--config", "loop.toml", "--stop", "3", "--out", "o", cwd=tmp_path
+    )
+    assert run.returncode == 0, run.stderr
+    assert "e = signals.yr - reactor.y" in run.stdout
+    assert json.loads((tmp_path / "o" / "metrics.json").read_text())["metrics"]["max_abs_e_after_2s"] < 0.1
+    (tmp_path / "bad.toml").write_text(text.replace('output = "reactor.y"', 'output = "reactor.T"'))
+    run = orchestrator("simulate", "--fmu-dir", str(fmu_dir), "--study", "bad.toml", "--out", "never", cwd=tmp_path)
     assert run.returncode == 2, run.stderr
     assert len(run.stderr.strip().splitlines()) == 1 and "Traceback" not in run.stderr
-    assert "loop.toml" in run.stderr and "plant.y" in run.stderr
-    assert not (tmp_path / "o").exists()
+    assert all(w in run.stderr for w in ("bad.toml", "signals.output", "'T'")), run.stderr
+    assert not (tmp_path / "never").exists()

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 import analysis.plots as plots
+from orchestrator.study import builtin_study
 
 
 @pytest.fixture
@@ -44,12 +45,14 @@ def test_run_figures_have_units_names_and_a_zoom_after_the_transient(figures, tm
     samples = np.zeros(t.size, dtype=[(k, float) for k in columns])
     for k, v in columns.items():
         samples[k] = v
-    plots.plot_run(samples, tmp_path)
+    plots.plot_run(samples, tmp_path, builtin_study("fl").roles)
     by_name = {name: (axes, title) for name, axes, title in figures}
     for name, fig_number in (("states.png", "Fig. 7"), ("control.png", "Fig. 8"), ("tracking.png", "Fig. 9")):
         axes, title = by_name[name]
         assert fig_number in title or any(fig_number in a[2] for a in axes), name
-        assert axes[-1][0] == "time t [s]" and all("[1]" in a[1] for a in axes), (name, axes)
+        assert axes[-1][0] == "time t [s]" and all(a[1] for a in axes), (name, axes)
+    assert [a[1] for a in by_name["states.png"][0]] == ["plant.x1", "plant.x2"]  # the roles' names
+    assert by_name["control.png"][0][0][1] == "u = controller.u"
     zoom = by_name["tracking.png"][0][-1]
     assert "t >= 2 s" in zoom[1] and zoom[3][1] - zoom[3][0] < 0.2  # the steady error's own scale
 

@@ -19,6 +19,7 @@ import pytest  # noqa: E402
 
 from analysis.metrics import tracking_metrics  # noqa: E402
 from analysis.report import load_campaign, write_report  # noqa: E402
+from orchestrator.study import builtin_study  # noqa: E402
 
 COLUMNS = [
     "campaign",
@@ -169,7 +170,7 @@ def make_campaign(
                 trace = {c: v[trace["time"] <= 3.2] for c, v in trace.items()}
             else:
                 samples = np.rec.fromarrays([trace[c] for c in TRACE_COLUMNS], names=TRACE_COLUMNS)
-                m = tracking_metrics(samples).as_dict()
+                m = tracking_metrics(samples, builtin_study().roles).as_dict()
                 row.update(status="ok", reason="", **{c: m[c] for c in COLUMNS if c in m})
             if traces:
                 _write_trace(folder / "traces" / slug / f"run{run}.csv", trace)

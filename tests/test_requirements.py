@@ -124,7 +124,7 @@ def _independent_metrics(spec, theta, scenario, step=None):
     gains = {spec.gains[n]: v for n, v in zip(spec.gains, theta, strict=True)}
     with CoSimulation(spec.system) as cosim:
         result = cosim.run({**gains, **{f"plant.{k}": v for k, v in scenario.items()}}, experiment)
-    return tracking_metrics(result.samples).as_dict()
+    return tracking_metrics(result.samples, cosim.roles).as_dict()
 
 
 def test_an_evaluation_holds_the_worst_required_metrics_and_their_violation(fmu_dir, settings):

@@ -18,11 +18,13 @@ from fmus.components.problem import CONTROLLER_KINDS
 from orchestrator.cosim.errors import ConfigError
 from orchestrator.objective import Objective, ObjectiveSpec, box_vertices, cost_terms
 from orchestrator.reference import solve_reference
+from orchestrator.study import builtin_study
 from orchestrator.systems import builtin_system
 from orchestrator.tune import ITERATIONS, Progress, TuneSettings, objective_spec, read_checkpoint, run_tune
 
 TABLE2 = [0.1, 10.0, 199.82, 10.0]
 FL_GAINS = dict(CONTROLLER_KINDS["fl"].gains)
+ROLES = builtin_study("fl").roles
 
 
 @pytest.fixture(scope="module")
@@ -66,7 +68,7 @@ def test_a_run_past_the_bound_is_pruned_with_a_lower_bound(objective):
         {objective.spec.gains[n]: v for n, v in zip(FL_GAINS, TABLE2, strict=True)}, objective.experiment
     )
     checks = range(objective.monitor_every, len(run.samples) + 1, objective.monitor_every)
-    first = next(n for n in checks if objective.weighted(cost_terms(run.samples[:n])) > 0.5 * full.J)
+    first = next(n for n in checks if objective.weighted(cost_terms(run.samples[:n], objective.roles)) > 0.5 * full.J)
     assert full.simulated_s == 20.0 and first < len(run.samples)
     assert pruned.simulated_s == pytest.approx(run["time"][first - 1])
 
@@ -324,7 +326,7 @@ def test_the_tunes_certificate_is_the_kinds():
 
 def test_cost_terms_are_integrals_of_nonnegative_quantities(objective):
     result = objective.cosim.run({"observer.epsilon": 0.2}, objective.experiment)
-    partial = [cost_terms(result.samples[:k]) for k in (10, 500, 1000, 2001)]
+    partial = [cost_terms(result.samples[:k], objective.roles) for k in (10, 500, 1000, 2001)]
     for term in ("itae", "estimation", "effort"):
         values = [p[term] for p in partial]
         assert values == sorted(values) and values[0] >= 0
@@ -388,7 +390,7 @@ def test_robust_mean_and_fixed_from_a_config(fmu_dir, tmp_path):
                 for s in settings.scenarios
             ]
             scores[scaling] = [
-                sum(settings.weights[t] * cost_terms(r.samples)[t] for t in settings.weights) for r in runs
+                sum(settings.weights[t] * cost_terms(r.samples, ROLES)[t] for t in settings.weights) for r in runs
             ]
     assert pytest.approx(np.mean(scores["khalil"]), rel=1e-12) == J
     assert abs(J - np.mean(scores["paper"])) > 1e-3 * J  # the fixed scaling took effect

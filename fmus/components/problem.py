@@ -134,6 +134,37 @@ CONTROLLER_KINDS: dict[str, ControllerKind] = {
 }
 
 
+TRANSIENT = 2.0  # s: the window of the *_after_2s metrics when a study gives no [signals] transient
+
+
+@dataclass(frozen=True)
+class Roles:
+    """What a loop's recorded variables mean, by "component.variable" (a study's [signals]):
+    the reference yr, the measured output y (e = yr - y), the control u, the (true state,
+    estimate) pairs of the estimation error, the start-up window of the *_after_2s metrics and
+    the |output| a tuning run is stopped at as diverged.
+    Metrics, the objective, plots and traces read these instead of naming variables."""
+
+    reference: str
+    output: str
+    input: str
+    estimates: tuple[tuple[str, str], ...] = ()
+    transient: float = TRANSIENT
+    divergence: float = math.inf  # |output| beyond this stops a tuning run as diverged
+
+    @property
+    def columns(self) -> tuple[str, ...]:
+        """The recorded columns these roles read: reference, output, input, the true states,
+        then their estimates (a campaign trace's columns after time)."""
+        return (
+            self.reference,
+            self.output,
+            self.input,
+            *(state for state, _ in self.estimates),
+            *(estimate for _, estimate in self.estimates),
+        )
+
+
 # --- search spaces: what a tune searches, and how a searched point becomes a kind's gains ---------
 
 SPACES = ("paper", "effective")

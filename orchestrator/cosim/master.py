@@ -46,6 +46,7 @@ from fmpy.fmi2 import (
 )
 
 from fmus.archive import ArchiveError, check_archive, extract
+from fmus.components.problem import Roles
 from fmus.components.slaves import value_range
 from orchestrator.cosim.errors import ConfigError
 from orchestrator.cosim.result import Failure, RunStatus, SimulationResult, Stop
@@ -317,6 +318,7 @@ class CoSimulation:
             self._check_connections()
             self.order = self._stepping_order()
             self._build_plans()
+            self.check_roles()
             self.check_initialization()
         except BaseException:
             self.close()
@@ -481,6 +483,42 @@ class CoSimulation:
         self.outputs = [(f"{p.component.name}.{o}", p.component) for p in self.plans for o in p.outputs]
         self.columns = ["time"] + [r[0] for r in self.recorded]
         self.dtype = np.dtype([(name, np.float64) for name in self.columns])
+
+    @property
+    def roles(self) -> Roles:
+        """The system's roles ([signals]), or ConfigError: the metrics and J read them."""
+        if self.system.roles is None:
+            raise ConfigError(f"{self.system.source}: no [signals] table: the metrics read the loop's roles")
+        return self.system.roles
+
+    def check_roles(self) -> None:
+        """Refuse [signals] roles the metrics could not read, naming the file, key and value: a
+        role must name a recorded Real output (a plant's input is fed by an output: the message
+        names it)."""
+        roles = self.system.roles
+        if roles is None:
+            return
+        named = [(f"signals.{key}", getattr(roles, key)) for key in ("reference", "output", "input")]
+        named += [(f"signals.estimates.{state!r}", estimate) for state, estimate in roles.estimates]
+        named += [("signals.estimates (a state)", state) for state, _ in roles.estimates]
+        for where, text in named:
+            owner, variable = split_name(text, where)
+            problem = None
+            if owner not in self.components:
+                problem = f"no component named {owner!r} (components: {', '.join(self.components)})"
+            elif variable not in self.components[owner].variables:
+                problem = f"component {owner} has no variable {variable!r}"
+            else:
+                v = self.components[owner].variables[variable]
+                if v.causality != "output" or v.type != "Real":
+                    fed = [c for c in self.system.connections if (c.dst, c.input) == (owner, variable)]
+                    hint = f"; it is fed by {fed[0].src}.{fed[0].output}: name that" if fed else ""
+                    article = "an" if v.causality in ("input", "output") else "a"
+                    problem = f"{article} {v.causality} ({v.type}), not a Real output the master records{hint}"
+                elif text not in self.columns:
+                    problem = "not recorded (add it to record)"
+            if problem:
+                raise ConfigError(f"{self.system.source}: {where} = {text!r}: {problem}")
 
     def check_parameters(self, parameters: dict[str, dict[str, object]], ranges: bool = True) -> list:
         """Resolve parameter values to (component, setter, value-reference, value) or raise

@@ -10,6 +10,12 @@ the master checks names, causalities and algebraic loops against the FMUs when i
     connections = ["controller.u -> plant.u"]    # at the top level, before any table
     [experiment]                 # start, stop, step, output_interval, algorithm
     step = 0.001
+    [signals]                    # the loop's roles (fmus.components.problem.Roles), optional
+    reference = "signals.yr"
+    output = "plant.y"
+    input = "controller.u"
+    estimates = {"plant.x1" = "observer.xhat1"}
+    transient = 2.0
 """
 
 from __future__ import annotations
@@ -19,10 +25,12 @@ import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+from fmus.components.problem import TRANSIENT, Roles
 from orchestrator.cosim.errors import ConfigError
 
 ALGORITHMS = ("gauss-seidel", "jacobi")
-_TOP_KEYS = {"components", "connections", "parameters", "experiment", "record", "fmu_dir"}
+_TOP_KEYS = {"components", "connections", "parameters", "experiment", "record", "fmu_dir", "signals"}
+_ROLE_KEYS = ("reference", "output", "input")
 _EXPERIMENT_KEYS = {"start", "stop", "step", "output_interval", "algorithm"}
 
 
@@ -109,6 +117,7 @@ class SystemDescription:
     experiment: Experiment = field(default_factory=Experiment)
     record: list[str] | None = None  # "component.variable"; None records every output
     source: str = "<built-in>"
+    roles: Roles | None = None  # what the recorded variables mean ([signals]); None: no metrics
 
     def with_parameters(self, values: dict[str, object]) -> SystemDescription:
         """A copy with "component.parameter" values merged over the stored ones."""
@@ -216,7 +225,37 @@ def system_from_dict(
         experiment=Experiment(**experiment),
         record=record,
         source=source,
+        roles=roles_from_table(data["signals"]) if "signals" in data else None,
     )
+
+
+def roles_from_table(table: object) -> Roles:
+    """The [signals] table as Roles, its shape checked (the FMUs check the names: CoSimulation)."""
+    if not isinstance(table, dict):
+        raise ConfigError(f"signals = {table!r} must be a table ([signals])")
+    known = {*_ROLE_KEYS, "estimates", "transient", "divergence"}
+    if set(table) - known:
+        raise ConfigError(f"unknown key signals.{sorted(set(table) - known)[0]} (known: {', '.join(sorted(known))})")
+    for key in _ROLE_KEYS:
+        if key not in table:
+            raise ConfigError(f"signals.{key} is missing (the loop's {key}, as component.variable)")
+        if not isinstance(table[key], str):
+            raise ConfigError(f"signals.{key} = {table[key]!r} must be a component.variable string")
+        split_name(table[key], f"signals.{key}")
+    estimates = table.get("estimates", {})
+    if not isinstance(estimates, dict) or not all(isinstance(v, str) for v in estimates.values()):
+        raise ConfigError(f"signals.estimates = {estimates!r} must be a table of state = estimate names")
+    for state, estimate in estimates.items():
+        split_name(state, "signals.estimates state")
+        split_name(estimate, f"signals.estimates.{state!r}")
+    transient = table.get("transient", TRANSIENT)
+    if isinstance(transient, bool) or not isinstance(transient, (int, float)) or not 0 <= transient < math.inf:
+        raise ConfigError(f"signals.transient = {transient!r} must be a finite number >= 0 (seconds)")
+    divergence = table.get("divergence", math.inf)
+    if isinstance(divergence, bool) or not isinstance(divergence, (int, float)) or not divergence > 0:
+        raise ConfigError(f"signals.divergence = {divergence!r} must be a number > 0 (a bound on |output|)")
+    reference, output, control = (table[key].strip() for key in _ROLE_KEYS)
+    return Roles(reference, output, control, tuple(estimates.items()), float(transient), float(divergence))
 
 
 def _resolve_fmu(fmu: str, base: Path, fmu_dir: Path) -> Path:

@@ -1,5 +1,6 @@
-"""The built-in systems: one per controller kind (fmus.components.problem.CONTROLLER_KINDS names
-the file), the paper's closed loop with the HGO-FL design and its PID variant.
+"""The built-in studies' systems: one per controller kind (fmus.components.problem.CONTROLLER_KINDS
+names the file), the paper's closed loop with the HGO-FL, EHGO-FL and PID designs, each with its
+roles ([signals]: the only place the loop's signal names are written; orchestrator.study).
 
 The TOML files beside this module are system descriptions like any other (see
 `orchestrator.cosim.system`); `builtin_system` reads one, its FMUs from the given folder.

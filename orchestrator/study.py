@@ -1,0 +1,95 @@
+"""Studies: one TOML file that says everything a simulate, tune or campaign needs.
+
+A study is a system description (`orchestrator.cosim.system`: components, connections,
+parameters, experiment) with the loop's roles in [signals] (what the metrics read), a [tune]
+table (what is tuned, over which scenarios, scored how) and a [campaign] table (which parameters
+are drawn, which designs are compared). The paper's HGO-FL, EHGO-FL and PID problems are the
+built-in studies (orchestrator/systems/*.toml); a user's study names its own FMUs:
+
+    connections = ["signals.yr -> controller.yr", "controller.u -> plant.Tc", "plant.T -> observer.y"]
+    [components]
+    plant = "fmus/MyPlant.fmu"        # a path relative to the file, or a name in the FMU folder
+    [signals]
+    reference = "signals.yr"
+    output = "plant.T"
+    input = "controller.u"
+    [tune.gains]                      # what is tuned: "component.parameter" = [low, high]
+    "controller.k_e" = [0.5, 30.0]
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from fmus.components.problem import Roles, controller_kind
+from orchestrator.cosim.errors import ConfigError
+from orchestrator.cosim.system import SystemDescription, read_toml, system_from_dict
+
+_TABLES = ("tune", "campaign")  # the study's own tables; the rest is the system
+
+
+@dataclass(frozen=True)
+class Study:
+    """A loop, its roles and what a tune and a campaign of it do.
+
+    name: the study's name in labels (the file's stem, the built-in kind's label); system: the
+    loop, carrying its roles; tune, campaign: the [tune] and [campaign] tables as written
+    (TuneSettings and CampaignSettings check them); base: the folder relative paths in them
+    resolve in; builtin: the controller kind of a built-in study, None for a user's."""
+
+    name: str
+    system: SystemDescription
+    tune: Mapping[str, object] = field(default_factory=dict)
+    campaign: Mapping[str, object] = field(default_factory=dict)
+    base: Path = field(default_factory=Path.cwd)
+    builtin: str | None = None
+
+    @property
+    def source(self) -> str:
+        return self.system.source
+
+    @property
+    def roles(self) -> Roles:
+        """The roles; a study without [signals] is refused when read, so there are some."""
+        assert self.system.roles is not None, "study_from_dict refuses a study without [signals]"
+        return self.system.roles
+
+
+def study_from_dict(
+    data: dict, base: Path, fmu_dir: Path | str | None, source: str, name: str, builtin: str | None = None
+) -> Study:
+    """A Study from parsed TOML: its [tune] and [campaign] tables, the rest a system with roles."""
+    tables = {}
+    for key in _TABLES:
+        table = data.get(key, {})
+        if not isinstance(table, dict):
+            raise ConfigError(f"{key} = {table!r} must be a table ([{key}])")
+        tables[key] = table
+    system = system_from_dict({k: v for k, v in data.items() if k not in _TABLES}, base, fmu_dir, source)
+    if system.roles is None:
+        raise ConfigError(
+            "no [signals] table: a study names the loop's reference, output and input "
+            '(e.g. reference = "signals.yr", output = "plant.T", input = "controller.u")'
+        )
+    return Study(name, system, tables["tune"], tables["campaign"], base, builtin)
+
+
+def load_study(path: Path | str, fmu_dir: Path | str | None = None) -> Study:
+    """Read a study file; ConfigError names the file and what is wrong."""
+    path = Path(path)
+    try:
+        return study_from_dict(read_toml(path), path.parent, fmu_dir, str(path), path.stem)
+    except ConfigError as error:
+        text = str(error)
+        raise ConfigError(text if text.startswith(f"{path}:") else f"{path}: {text}") from None
+
+
+def builtin_study(controller: str = "fl", fmu_dir: Path | str | None = None) -> Study:
+    """The paper's loop with the controller kind `controller` (fl, ehgo, pid) as a study."""
+    from orchestrator.systems import builtin_system
+
+    system = builtin_system(controller, fmu_dir)  # refuses an unknown kind
+    kind = controller_kind(controller)
+    return Study(kind.label, system, builtin=kind.name)
