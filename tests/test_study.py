@@ -1,0 +1,221 @@
+"""Studies of loops this project did not write for the paper: a CSTR with a coolant jacket (its
+own variable names, a third state, a pythonfmu FMU written here as another tool would export it)
+driven by our high-gain observer and FL controller FMUs.
+
+The loop is checked against an independent integration written here (solve_ivp of the plant's
+three states, the observer and the FL law), and the tune and campaign run on it through the real
+CLI. The native FMUs stand in for our components (the same samples as the pythonfmu ones).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import re
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pythonfmu import FmuBuilder
+from scipy.integrate import solve_ivp
+
+from fmus.components.problem import DISTURBANCE, NOMINAL, REFERENCE, TABLE2
+
+TAU_J = 0.1  # s: the jacket's time constant (the design model has none)
+TAU_J_RANGE = (0.001, 1.0)  # what the jacket FMU declares for tau_j
+
+JACKET = '''
+import math
+
+from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
+
+
+class JacketCSTR(Fmi2Slave):
+    """A CSTR whose heat input passes through a coolant jacket: dTj/dt = (Tc - Tj) / tau_j."""
+
+    author = "another tool"
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.Da, self.b, self.gamma, self.tau_j = 0.07, 8.0, 20.0, TAU_J
+        self.Tc, self.d = 0.0, 0.0
+        self.CA, self.T, self.Tj = 0.0, 0.0, 0.0
+        for name in ("Da", "b", "gamma", "tau_j"):
+            self.register_variable(
+                Real(name, causality=Fmi2Causality.parameter, variability=Fmi2Variability.tunable)
+            )
+        for name in ("Tc", "d"):
+            self.register_variable(Real(name, causality=Fmi2Causality.input))
+        for name in ("T", "CA", "Tj"):
+            self.register_variable(Real(name, causality=Fmi2Causality.output))
+
+    def rhs(self, CA, T, Tj):
+        r = self.Da * (1.0 - CA) * math.exp(self.gamma * T / (self.gamma + T))
+        return -CA + r, -T - self.b * r + Tj + self.d, (self.Tc - Tj) / self.tau_j
+
+    def do_step(self, current_time, step_size):
+        h, x = step_size / 10, (self.CA, self.T, self.Tj)
+        for _ in range(10):  # RK4, inputs held over the step
+            k1 = self.rhs(*x)
+            k2 = self.rhs(*(a + h / 2 * k for a, k in zip(x, k1)))
+            k3 = self.rhs(*(a + h / 2 * k for a, k in zip(x, k2)))
+            k4 = self.rhs(*(a + h * k for a, k in zip(x, k3)))
+            x = tuple(a + h / 6 * (p + 2 * q + 2 * r + s) for a, p, q, r, s in zip(x, k1, k2, k3, k4))
+        self.CA, self.T, self.Tj = x
+        return all(math.isfinite(v) for v in x)
+
+
+_PYTHONFMU_DICT_REFS = [globals()] * 100_000  # pythonfmu 0.7.0 drops one per instantiation (fmus/build.py)
+'''.replace("TAU_J", repr(TAU_J))
+
+LOOP = """connections = [
+  "signals.yr -> controller.yr",
+  "signals.dyr -> controller.dyr",
+  "signals.d -> plant.d",
+  "observer.xhat1 -> controller.xhat1",
+  "observer.xhat2 -> controller.xhat2",
+  "controller.u -> plant.Tc",
+  "controller.u -> observer.u",
+  "plant.T -> observer.y",
+]
+
+[components]
+signals = "Signals"
+controller = "FLController"
+plant = "JacketCSTR.fmu"
+observer = "HighGainObserver"
+
+[experiment]
+stop = 20.0
+step = 0.001
+output_interval = 0.01
+
+[signals]
+reference = "signals.yr"
+output = "plant.T"
+input = "controller.u"
+estimates = {"plant.CA" = "observer.xhat1", "plant.T" = "observer.xhat2"}
+"""
+
+
+def orchestrator(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "orchestrator.cli", *args], cwd=cwd, capture_output=True, text=True)
+
+
+def refused(run: subprocess.CompletedProcess, *words: str) -> None:
+    """One line naming `words`, exit 2, no traceback."""
+    assert run.returncode == 2, run.stderr
+    assert len(run.stderr.strip().splitlines()) == 1 and "Traceback" not in run.stderr, run.stderr
+    assert all(w in run.stderr for w in words), run.stderr
+
+
+@pytest.fixture(scope="module")
+def jacket_dir(tmp_path_factory) -> Path:
+    """A folder with JacketCSTR.fmu (pythonfmu, no shim: as another tool exports one; tau_j's
+    declared range added to its model description) and the study loop.toml around it."""
+    folder = tmp_path_factory.mktemp("jacket")
+    (folder / "src").mkdir()
+    script = folder / "src" / "jacketcstr.py"
+    script.write_text(JACKET)
+    raw = FmuBuilder.build_FMU(script, dest=folder / "raw")
+    with zipfile.ZipFile(raw) as source:
+        entries = {info.filename: source.read(info) for info in source.infolist() if not info.is_dir()}
+    xml = entries["modelDescription.xml"].decode()
+    xml, n = re.subn(
+        r'(name="tau_j"[^>]*>\s*<Real)', rf'\1 min="{TAU_J_RANGE[0]}" max="{TAU_J_RANGE[1]}"', xml, count=1
+    )
+    assert n == 1, xml
+    entries["modelDescription.xml"] = xml.encode()
+    with zipfile.ZipFile(folder / "JacketCSTR.fmu", "w", zipfile.ZIP_DEFLATED) as target:
+        for name, data in entries.items():
+            target.writestr(name, data)
+    (folder / "loop.toml").write_text(LOOP)
+    return folder
+
+
+def independent_loop(times: np.ndarray, tau_j: float = TAU_J) -> dict[str, np.ndarray]:
+    """The jacket loop in one solve_ivp: CA, T, Tj, the observer's xhat1, xhat2 (Table 2, paper
+    scaling, nominal model) and the FL law on the estimates, all in continuous time."""
+    Da, b, gamma = NOMINAL["Da"], NOMINAL["b"], NOMINAL["gamma"]
+    l1, l2 = TABLE2["L1"] / TABLE2["epsilon"], TABLE2["L2"] / TABLE2["epsilon"]
+
+    def control(t, xh1, xh2):
+        yr = REFERENCE["yr_offset"] + REFERENCE["yr_amplitude"] * math.sin(REFERENCE["yr_omega"] * t)
+        dyr = REFERENCE["yr_amplitude"] * REFERENCE["yr_omega"] * math.cos(REFERENCE["yr_omega"] * t)
+        # the FL law of eqs. 26-28 (docs/model.md), written out: v = dyr + k_e e cancels the model
+        r = Da * (1.0 - xh1) * math.exp(gamma * xh2 / (gamma + xh2))
+        return dyr + TABLE2["k_e"] * (yr - xh2) + xh2 + b * r
+
+    def rhs(t, s):
+        CA, T, Tj, xh1, xh2 = s
+        u = control(t, xh1, xh2)
+        d = DISTURBANCE["d_amplitude"] * math.sin(DISTURBANCE["d_omega"] * t)
+        r = Da * (1.0 - CA) * math.exp(gamma * T / (gamma + T))
+        rh = Da * (1.0 - xh1) * math.exp(gamma * xh2 / (gamma + xh2))
+        return (
+            -CA + r,
+            -T - b * r + Tj + d,
+            (u - Tj) / tau_j,
+            -xh1 + rh + l1 * (T - xh2),
+            -xh2 - b * rh + u + l2 * (T - xh2),
+        )
+
+    solution = solve_ivp(rhs, (times[0], times[-1]), [0.0] * 5, t_eval=times, rtol=1e-10, atol=1e-12, max_step=0.01)
+    assert solution.success, solution.message
+    CA, T, Tj, xh1, xh2 = solution.y
+    return {"plant.CA": CA, "plant.T": T, "observer.xhat1": xh1, "observer.xhat2": xh2}
+
+
+def _columns(path: Path) -> dict[str, np.ndarray]:
+    with open(path) as f:
+        rows = list(csv.reader(f))
+    data = np.array(rows[1:], dtype=float)
+    return {name: data[:, k] for k, name in enumerate(rows[0])}
+
+
+def test_simulate_a_study_of_another_plant_agrees_with_an_independent_integration(native_dir, jacket_dir):
+    """`simulate --study` on the jacket plant: its roles give the metrics (e = yr - plant.T),
+    and the co-simulation at step 0.001 follows the continuous loop: max |x - x_ref| after 1 s
+    below 1e-3 for T, its estimate and CA (0.025 % of the reference level 4; the master's
+    zero-order hold of u and y over a step moves them by O(step); measured 1.6e-4, 2.6e-4 and
+    4.8e-5, while the same loop integrated with tau_j = 0.2 instead of 0.1 is 0.19 off in T)."""
+    run = orchestrator(
+        "simulate", "--fmu-dir", str(native_dir), "--study", "loop.toml", "--stop", "5", "--out", "sim", cwd=jacket_dir
+    )
+    assert run.returncode == 0, run.stderr
+    assert "e = signals.yr - plant.T" in run.stdout
+    metrics = json.loads((jacket_dir / "sim" / "metrics.json").read_text())["metrics"]
+    samples = _columns(jacket_dir / "sim" / "result.csv")
+    reference = independent_loop(samples["time"])
+    late = samples["time"] >= 1.0
+    for name, tolerance in (("plant.T", 1e-3), ("observer.xhat2", 1e-3), ("plant.CA", 1e-3)):
+        error = np.max(np.abs(samples[name] - reference[name])[late])
+        assert error < tolerance, (name, error)
+    e = samples["signals.yr"] - samples["plant.T"]
+    assert metrics["max_abs_e_after_2s"] == pytest.approx(np.max(np.abs(e[samples["time"] >= 2.0])), rel=1e-6)
+    assert metrics["estimation_error"] > 0  # plant.CA and plant.T against the estimates
+    assert {p.name for p in (jacket_dir / "sim").glob("*.png")} == {"states.png", "control.png", "tracking.png"}
+
+
+@pytest.mark.parametrize(
+    "old, new, words",
+    [
+        ('output = "plant.T"', 'output = "plant.x1"', ["signals.output = 'plant.x1'", "no variable 'x1'"]),
+        ('output = "plant.T"', 'output = "plant.Tc"', ["signals.output = 'plant.Tc'", "an input", "controller.u"]),
+        ('input = "controller.u"', 'input = "plant.tau_j"', ["signals.input = 'plant.tau_j'", "a parameter"]),
+        ('"plant.CA" = "observer.xhat1"', '"plant.x1" = "observer.xhat1"', ["plant.x1", "no variable 'x1'"]),
+    ],
+)
+def test_a_role_naming_a_missing_variable_or_one_of_the_wrong_causality_is_refused(
+    native_dir, jacket_dir, tmp_path, old, new, words
+):
+    (tmp_path / "bad.toml").write_text(
+        LOOP.replace(old, new).replace("JacketCSTR.fmu", str(jacket_dir / "JacketCSTR.fmu"))
+    )
+    run = orchestrator("simulate", "--fmu-dir", str(native_dir), "--study", "bad.toml", "--out", "never", cwd=tmp_path)
+    refused(run, "bad.toml", *words)
+    assert not (tmp_path / "never").exists()
