@@ -170,7 +170,11 @@ def _parser() -> argparse.ArgumentParser:
     simulate.set_defaults(command=_simulate, name="simulate")
 
     tune = commands.add_parser("tune", help="tune the gains with I-GWO (or the paper's GWO, PSO, GA) through the FMUs")
-    tune.add_argument("--config", type=Path, help="TOML file with a [tune] table (bounds, weights, budget, ...)")
+    tune_source = tune.add_mutually_exclusive_group()
+    tune_source.add_argument("--config", type=Path, help="TOML file with a [tune] table (bounds, weights, budget, ...)")
+    tune_source.add_argument(
+        "--study", type=Path, help="a study file: its loop, roles and [tune] table (gains by component.parameter)"
+    )
     tune.add_argument(
         "--controller", choices=tuple(CONTROLLER_KINDS), help="design to tune (default fl: epsilon, L1, L2, k_e)"
     )
@@ -527,13 +531,22 @@ def _tune(args: argparse.Namespace) -> int:
     flags = {k: "--wolves" if k == "population" else f"--{k}" for k in overrides if k != "requirements"}
     overrides.setdefault("workers", len(os.sched_getaffinity(0)))
     with _flag_names("tune", flags):
-        settings = TuneSettings.from_toml(args.config, **overrides) if args.config else TuneSettings(**overrides)
+        if args.study:
+            from orchestrator.study import load_study
+
+            prepare_fmus(args.fmu_dir)  # the study's gains are checked against its FMUs
+            settings = TuneSettings.from_study(load_study(args.study, args.fmu_dir), **overrides)
+        elif args.config:
+            settings = TuneSettings.from_toml(args.config, **overrides)
+        else:
+            settings = TuneSettings(**overrides)
     prepare_fmus(args.fmu_dir)
     reduced = (
         "" if (settings.population, settings.iterations) == (30, 50) else " (a reduced budget: the paper's is 30 x 50)"
     )
     header = (
-        f"tuning {', '.join(settings.bounds)} of the {settings.controller} design with {settings.optimizer}: "
+        f"tuning {', '.join(settings.bounds)} of the {settings.controller} design"
+        f"{f' on {settings.study}' if settings.study else ''} with {settings.optimizer}: "
         f"{settings.population} x {settings.iterations} evaluations{reduced} at step {settings.step:g} over "
         f"{settings.stop:g} s on {settings.workers} worker(s), seed {settings.seed}"
     )
@@ -559,6 +572,8 @@ def tune_summary(result, settings) -> list[str]:
     verdict = {True: "robustly stable", False: "NOT certified robust", None: "not applicable"}[
         result.certificate["robust"]
     ]
+    scope = result.certificate.get("scope")
+    verdict += f" ({scope})" if scope else ""
     lines = [
         f"best {best}: J = {result.J:.6g} at step {settings.step:g}, J = {result.fine_step['J']:.6g} at step "
         f"{settings.fine_step:g}; {result.nfev} evaluations in {result.wall_time_s:.1f} s "

@@ -115,6 +115,11 @@ class Objective:
         self.roles = spec.system.roles
         self.scenarios = [scenario_parameters(s) for s in spec.scenarios] or [{}]
         self.cosim = CoSimulation(spec.system)
+        for k, scenario in enumerate(self.scenarios if spec.scenarios else []):  # every name, before any run
+            try:
+                self.cosim.check_parameters(spec.system.with_parameters(scenario).parameters)
+            except ConfigError as error:
+                raise ConfigError(f"tune.scenarios[{k}]: {error}") from None
         # One check of every name and value, and of the FMUs' initialization, before any run
         # (raises ConfigError).
         self.cosim.check_initialization({**spec.fixed, **self.scenarios[0]}, self.experiment)

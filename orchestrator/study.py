@@ -19,13 +19,13 @@ built-in studies (orchestrator/systems/*.toml); a user's study names its own FMU
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from fmus.components.problem import Roles, controller_kind
 from orchestrator.cosim.errors import ConfigError
-from orchestrator.cosim.system import SystemDescription, read_toml, system_from_dict
+from orchestrator.cosim.system import SystemDescription, read_toml, split_name, system_from_dict
 
 _TABLES = ("tune", "campaign")  # the study's own tables; the rest is the system
 
@@ -93,3 +93,47 @@ def builtin_study(controller: str = "fl", fmu_dir: Path | str | None = None) -> 
     system = builtin_system(controller, fmu_dir)  # refuses an unknown kind
     kind = controller_kind(controller)
     return Study(kind.label, system, builtin=kind.name)
+
+
+def check_parameters(system: SystemDescription, names: Iterable[str], where: str) -> None:
+    """Refuse a name in `names` ("component.parameter") that is not a parameter of that
+    component's FMU, naming `where` (the table) and the key, before any FMU is loaded."""
+    from fmpy import read_model_description
+
+    for name in names:
+        component, variable = split_name(name, f'{where}."{name}"')
+        if component not in system.components:
+            raise ConfigError(f'{where}."{name}": no component named {component!r} ({", ".join(system.components)})')
+        path = system.components[component]
+        variables = read_model_description(str(path)).modelVariables
+        causality = next((v.causality for v in variables if v.name == variable), None)
+        if causality is None:
+            raise ConfigError(f'{where}."{name}": {component} ({path.name}) has no variable {variable!r}')
+        if causality != "parameter":
+            article = "an" if causality in ("input", "output") else "a"
+            raise ConfigError(f'{where}."{name}": {name} is {article} {causality}, not a parameter')
+
+
+def model_names(system: SystemDescription) -> dict[str, str]:
+    """Each component's FMU model name (modelDescription.xml's modelName), by instance."""
+    from fmpy import read_model_description
+
+    return {name: read_model_description(str(path)).modelName for name, path in system.components.items()}
+
+
+def certificate_scope(system: SystemDescription, controller: str) -> str | None:
+    """None when the loop is the built-in study's of `controller` (the loop the certificate
+    models: the same FMU models), else the words saying what a certificate covers."""
+    from orchestrator.systems import builtin_system
+
+    ours = sorted(path.stem for path in builtin_system(controller).components.values())
+    theirs = model_names(system)
+    if sorted(theirs.values()) == ours:
+        return None
+    kind = controller_kind(controller)
+    others = ", ".join(f"{name} ({model})" for name, model in theirs.items() if model not in ours)
+    return (
+        f"certifies the design model only: the paper's CSTR over its (Da, b, gamma) box with the {kind.label} law, "
+        f"not this study's loop, whose {others or 'components'} it does not model; the study's own runs "
+        f"(tune, campaign) are what validate the design on it"
+    )

@@ -30,7 +30,7 @@ from fmus.components.problem import (
     search_space,
 )
 from orchestrator.cosim.errors import ConfigError
-from orchestrator.cosim.system import check_experiment, check_seed, read_settings_table
+from orchestrator.cosim.system import SystemDescription, check_experiment, check_seed, read_settings_table
 from orchestrator.interrupt import deferred_interrupts
 from orchestrator.objective import (
     DEFAULT_WEIGHTS,
@@ -45,6 +45,7 @@ from orchestrator.outputs import dumps, loads, write_json, write_run
 from orchestrator.pool import check_workers, worker_pool
 from orchestrator.requirements import Requirement, requirements_from_table
 from orchestrator.resume import FolderLock, check_resume
+from orchestrator.study import Study, certificate_scope, check_parameters, load_study
 from orchestrator.systems import builtin_system
 from tuning.optimizer import METHODS, OptimizeResult
 
@@ -73,6 +74,7 @@ _KEYS = {
     "samples",
     "noise_std",
     "noise_seeds",
+    "gains",
 }
 CHECKPOINT, ITERATIONS = "checkpoint.json", "iterations.jsonl"  # the tune's journal in its folder
 _NOT_COMPARED = {"workers"}  # settings that may change between an interrupted tune and its resume
@@ -106,8 +108,14 @@ class TuneSettings:
     samples: int = 8  # plant scenarios drawn from the box with scenarios = "sample"
     noise_std: float = 0.0  # sensor noise on y in every scenario (the plant FMU's noise_std)
     noise_seeds: tuple = ()  # with noise: each plant scenario once per seed (default: seed 0 only)
+    study: str | None = None  # the study file whose loop is tuned (None: the built-in study of `controller`)
+    gains: dict = field(default_factory=dict)  # a study's [tune.gains]: "component.parameter" -> [low, high]
 
     def __post_init__(self) -> None:
+        if self.gains:  # a study's gains by FMU parameter: the design kind they are, its bounds by gain name
+            name, bounds = kind_of_gains(self.gains)
+            object.__setattr__(self, "controller", name)
+            object.__setattr__(self, "bounds", {**bounds, **self.bounds})
         try:
             kind = controller_kind(self.controller, "tune.controller")
         except ValueError as error:
@@ -187,7 +195,32 @@ class TuneSettings:
     @classmethod
     def from_toml(cls, path: Path, **overrides) -> TuneSettings:
         """Read the [tune] table of a TOML file; command-line values override it."""
-        table = read_settings_table(path, "tune", _KEYS, tables=("bounds", "weights", "fixed", "requirements"))
+        table = read_settings_table(
+            path, "tune", _KEYS - {"gains"}, tables=("bounds", "weights", "fixed", "requirements")
+        )
+        return cls._from_table(path, table, overrides)
+
+    @classmethod
+    def from_study(cls, study: Study, **overrides) -> TuneSettings:
+        """The tune a study's [tune] table describes (its horizon by default the study's, a list of
+        scenarios scored worst-case unless `robust` says otherwise); command-line values override it."""
+        table = dict(study.tune)
+        unknown = sorted(set(table) - _KEYS)
+        if unknown:
+            raise ConfigError(f"{study.source}: unknown key tune.{unknown[0]} (known: {', '.join(sorted(_KEYS))})")
+        for key in ("bounds", "weights", "fixed", "requirements", "gains"):
+            if not isinstance(table.get(key, {}), dict):
+                raise ConfigError(f"{study.source}: tune.{key} = {table[key]!r} must be a table ([tune.{key}])")
+        gains = table.get("gains")
+        if isinstance(gains, dict):
+            check_parameters(study.system, list(gains), f"{study.source}: tune.gains")
+        table.setdefault("stop", study.system.experiment.stop)
+        if isinstance(table.get("scenarios"), list):
+            table.setdefault("robust", "worst")
+        return cls._from_table(Path(study.source), {**table, "study": study.source}, overrides)
+
+    @classmethod
+    def _from_table(cls, path: Path, table: dict, overrides: dict) -> TuneSettings:
         if isinstance(table.get("noise_seeds"), list):
             table["noise_seeds"] = tuple(table["noise_seeds"])
         if isinstance(table.get("scenarios"), list):
@@ -203,7 +236,11 @@ class TuneSettings:
 
     def comparable(self) -> dict:
         """The settings a checkpoint must share with a resume (JSON-shaped)."""
-        return json.loads(json.dumps({k: v for k, v in asdict(self).items() if k not in _NOT_COMPARED}))
+        data = {k: v for k, v in asdict(self).items() if k not in _NOT_COMPARED}
+        for key in ("study", "gains"):  # a built-in study's checkpoints stay as they were
+            if not data[key]:
+                data.pop(key)
+        return json.loads(json.dumps(data))
 
     @property
     def scaling(self) -> str:
@@ -242,8 +279,11 @@ class TuneSettings:
             unit = qmc.LatinHypercube(d=len(PLANT_BOX), seed=self.seed).random(self.samples)
             return [dict(zip(PLANT_BOX, map(float, row), strict=True)) for row in qmc.scale(unit, low, high)]
         for k, scenario in enumerate(self.scenarios):
-            if not isinstance(scenario, dict) or set(scenario) - set(PLANT_BOX):
-                raise ConfigError(f"tune.scenarios[{k}] must be a table of {', '.join(PLANT_BOX)}")
+            bare = set(scenario) - {key for key in scenario if "." in key} if isinstance(scenario, dict) else None
+            if bare is None or bare - set(PLANT_BOX):
+                raise ConfigError(
+                    f"tune.scenarios[{k}] must be a table of component.parameter (or {', '.join(PLANT_BOX)}) values"
+                )
         return [dict(s) for s in self.scenarios if isinstance(s, dict)]
 
 
@@ -350,8 +390,26 @@ class Evaluator:
             _worker = None
 
 
+def kind_of_gains(gains: dict) -> tuple[str, dict[str, tuple[float, float]]]:
+    """The controller kind whose tuned FMU parameters `gains` ("component.parameter" -> [low,
+    high]) are, and the bounds by the kind's gain names; ConfigError naming the key otherwise."""
+    for kind in CONTROLLER_KINDS.values():
+        if set(gains) == set(kind.gains.values()):
+            name = {parameter: gain for gain, parameter in kind.gains.items()}
+            return kind.name, {name[p]: interval(pair, f'tune.gains."{p}"', ConfigError) for p, pair in gains.items()}
+    designs = "; ".join(f"{k.label}: {', '.join(k.gains.values())}" for k in CONTROLLER_KINDS.values())
+    raise ConfigError(f"tune.gains = {sorted(gains)}: not the gains of a design the suite tunes ({designs})")
+
+
+def tune_system(settings: TuneSettings, fmu_dir: Path | None) -> SystemDescription:
+    """The loop a tune scores: its study's, or the built-in study's of its controller kind."""
+    if settings.study is not None:
+        return load_study(settings.study, fmu_dir).system
+    return builtin_system(settings.controller, fmu_dir=fmu_dir)
+
+
 def objective_spec(settings: TuneSettings, fmu_dir: Path | None) -> ObjectiveSpec:
-    system = builtin_system(settings.controller, fmu_dir=fmu_dir)
+    system = tune_system(settings, fmu_dir)
     step = settings.step or CONTROLLER_KINDS[settings.controller].tuning_step  # set by __post_init__
     experiment = replace(
         system.experiment, step=step, stop=settings.stop, output_interval=max(settings.output_interval, step)
@@ -462,6 +520,8 @@ def _run_tune(
     with Objective(spec) as objective:  # refuse bad names or values before any worker starts
         for name, (low, high) in space.gain_bounds().items():
             where = f"tune.bounds.{name}" if space.name == "paper" else f"tune.bounds (the {space.name} box's {name})"
+            if spec.gains[name] in settings.gains:  # a study's gain: named as its key
+                where = f'tune.gains."{spec.gains[name]}"'
             objective.cosim.check_interval(spec.gains[name], low, high, where)
         for corner in box_vertices(space.gain_bounds()):  # the substeps grow toward a corner of the box
             design = ", ".join(f"{name} = {value:g}" for name, value in corner.items())
@@ -613,7 +673,7 @@ def _finish(settings, spec, optimizer, log, wall_time, out_dir: Path) -> TuneRes
     best_eval = found[tuple(optimizer.best_x.tolist())]
     pruning = _pruning_figures(flat, spec, settings.prune)
     fine = _fine_run(settings, spec, best, out_dir / "best")
-    certificate = _certificate(settings, best)
+    certificate = _certificate(settings, best, spec.system)
     base = optimizer.result()
     requirements = _requirements_record(settings, spec, best, best_eval)
     result = TuneResult(
@@ -758,13 +818,17 @@ def _fine_run(settings: TuneSettings, spec: ObjectiveSpec, best: dict, out_dir: 
     }
 
 
-def _certificate(settings: TuneSettings, best: dict) -> dict:
+def _certificate(settings: TuneSettings, best: dict, system: SystemDescription | None = None) -> dict:
+    """The Kharitonov certificate of the design, and for a study whose loop (`system`) is not the
+    paper's (another plant FMU) its scope: the design model only."""
     from tuning.robust import certify_design, not_certified_reason
 
     if not CONTROLLER_KINDS[settings.controller].certified:
         return {"robust": None, "reason": not_certified_reason(settings.controller)}
     scaling = settings.fixed.get("observer.scaling", "paper")
-    return certify_design(settings.controller, best, scaling=scaling).to_dict()
+    record = certify_design(settings.controller, best, scaling=scaling).to_dict()
+    scope = certificate_scope(system, settings.controller) if settings.study and system else None
+    return record if scope is None else {**record, "scope": scope}
 
 
 def _write_convergence(out_dir: Path, optimizer, space: SearchSpace, found: dict, violations: bool) -> None:

@@ -99,6 +99,18 @@ reference = "signals.yr"
 output = "plant.T"
 input = "controller.u"
 estimates = {"plant.CA" = "observer.xhat1", "plant.T" = "observer.xhat2"}
+
+[tune]
+population = 4
+iterations = 3
+stop = 10.0
+scenarios = [{"plant.tau_j" = 0.05}, {"plant.tau_j" = 0.15}]
+
+[tune.gains]
+"observer.epsilon" = [0.02, 0.5]
+"observer.L1" = [1.0, 50.0]
+"observer.L2" = [10.0, 400.0]
+"controller.k_e" = [0.5, 30.0]
 """
 
 
@@ -218,4 +230,67 @@ def test_a_role_naming_a_missing_variable_or_one_of_the_wrong_causality_is_refus
     )
     run = orchestrator("simulate", "--fmu-dir", str(native_dir), "--study", "bad.toml", "--out", "never", cwd=tmp_path)
     refused(run, "bad.toml", *words)
+    assert not (tmp_path / "never").exists()
+
+
+@pytest.fixture(scope="module")
+def tuned(native_dir, jacket_dir) -> dict:
+    """`tune --study` of the jacket loop on a small budget (4 wolves x 3 iterations, 10 s), worst
+    case over two jacket time constants; its tune.json."""
+    run = orchestrator(
+        "tune", "--study", "loop.toml", "--fmu-dir", str(native_dir), "--workers", "1", "--out", "tune", cwd=jacket_dir
+    )
+    assert run.returncode == 0, run.stderr
+    assert "design model only" in run.stdout
+    return json.loads((jacket_dir / "tune" / "tune.json").read_text())
+
+
+def test_tune_a_study_beats_table_2_on_its_plant_and_certifies_the_design_model_only(native_dir, jacket_dir, tuned):
+    """The tuned gains score a lower J than the paper's Table 2 design on the same objective (the
+    jacket plant, worst over tau_j = 0.05 and 0.15, step 0.02); the certificate is the design
+    model's (the CSTR of eqs. 4-5 with the HGO-FL law), and tune.json says so in words."""
+    from orchestrator.objective import Objective
+    from orchestrator.study import load_study
+    from orchestrator.tune import TuneSettings, objective_spec
+
+    settings = TuneSettings.from_study(load_study(jacket_dir / "loop.toml", native_dir))
+    assert settings.controller == "fl" and settings.robust == "worst" and len(settings.plant_scenarios()) == 2
+    with Objective(objective_spec(settings, native_dir)) as objective:
+        table2 = objective.evaluate([TABLE2[g] for g in ("epsilon", "L1", "L2", "k_e")])
+        best = objective.evaluate([tuned["best"][g] for g in ("epsilon", "L1", "L2", "k_e")])
+    assert table2.status == best.status == "ok"
+    assert pytest.approx(tuned["J"], rel=1e-12) == best.J and best.J < 0.95 * table2.J, (best.J, table2.J)
+    certificate = tuned["certificate"]
+    assert certificate["robust"] in (True, False)  # certified on the design model
+    assert "design model only" in certificate["scope"] and "JacketCSTR" in certificate["scope"]
+    assert tuned["settings"]["study"].endswith("loop.toml") and tuned["settings"]["gains"]["controller.k_e"] == [
+        0.5,
+        30,
+    ]
+
+
+@pytest.mark.parametrize(
+    "old, new, words",
+    [
+        (
+            '"controller.k_e" = [0.5, 30.0]',
+            '"controller.k_x" = [0.5, 30.0]',
+            ['tune.gains."controller.k_x"', "no variable 'k_x'"],
+        ),
+        ('"controller.k_e" = [0.5, 30.0]', '"controller.u" = [0.5, 30.0]', ['tune.gains."controller.u"', "an output"]),
+        (
+            '"controller.k_e" = [0.5, 30.0]',
+            '"controller.k_e" = [-1.0, 30.0]',
+            ['tune.gains."controller.k_e" = [-1, 30]', "outside its range"],
+        ),
+        ('{"plant.tau_j" = 0.05}', '{"plant.tau" = 0.05}', ["tune.scenarios[0]", "'tau'"]),
+        ('{"plant.tau_j" = 0.15}', '{"plant.tau_j" = 5.0}', ["tune.scenarios[1]", "plant.tau_j = 5.0", "[0.001, 1]"]),
+        ("iterations = 3", "iterations = 3\nrequirements = {peak_u = 60}", ["tune.requirements", "peak_u"]),
+    ],
+)
+def test_bad_tune_tables_are_refused_before_anything_is_written(native_dir, jacket_dir, tmp_path, old, new, words):
+    text = LOOP.replace(old, new).replace("JacketCSTR.fmu", str(jacket_dir / "JacketCSTR.fmu"))
+    (tmp_path / "bad.toml").write_text(text)
+    run = orchestrator("tune", "--study", "bad.toml", "--fmu-dir", str(native_dir), "--out", "never", cwd=tmp_path)
+    refused(run, *words)
     assert not (tmp_path / "never").exists()
