@@ -19,6 +19,7 @@ import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -31,8 +32,9 @@ from orchestrator.interrupt import deferred_interrupts
 from orchestrator.pool import check_workers, worker_pool
 from orchestrator.requirements import requirements_from_table
 from orchestrator.resume import FolderLock
-from orchestrator.runs import release_worker_state, run_batch, run_one, worker_state
+from orchestrator.runs import release_worker_state, run_batch, worker_state
 from orchestrator.store import ResultStore
+from orchestrator.study import Study, load_study, study_kind
 from orchestrator.systems import builtin_system
 
 SAMPLERS = ("random", "lhs", "sobol", "vertices", "cases")
@@ -69,6 +71,7 @@ class CampaignSettings:
     batch: int | None = None  # runs per task; None: 1 on the local pool, 2 on Dask (its per-task cost)
     noise_std: float = 0.0  # sensor noise on y; each run gets a seed of its own (seed, run)
     requirements: dict = field(default_factory=dict)  # metric -> upper limit: the report's limit lines and shares
+    study: str | None = None  # the study file whose loop every run is (None: the built-in studies)
 
     def __post_init__(self) -> None:
         if self.sampler not in SAMPLERS:
@@ -132,6 +135,43 @@ class CampaignSettings:
         except (ConfigError, TypeError) as error:
             raise ConfigError(f"{path}: {error}") from None
 
+    @classmethod
+    def from_study(cls, study: Study, **overrides) -> CampaignSettings:
+        """The campaign a study's [campaign] table describes: its loop at its experiment's horizon
+        and step (unless the table gives its own), the designs by name and "component.parameter"
+        values or a tune.json (default: the study's design kind's named design); command-line
+        values override it."""
+        table: dict[str, Any] = dict(study.campaign)
+        unknown = sorted(set(table) - _KEYS)
+        if unknown:
+            raise ConfigError(f"{study.source}: unknown key campaign.{unknown[0]} (known: {', '.join(sorted(_KEYS))})")
+        kind = CONTROLLER_KINDS[study_kind(study)]
+        experiment = study.system.experiment
+        try:
+            for key, what in (("controllers", "[[campaign.controllers]] tables"), ("cases", "tables of values")):
+                if not isinstance(table.get(key, []), list):
+                    raise ConfigError(f"campaign.{key} = {table[key]!r} must be a list of {what}")
+            if not isinstance(table.get("ranges", {}), dict):
+                raise ConfigError(f"campaign.ranges = {table['ranges']!r} must be a table ([campaign.ranges])")
+            controllers = tuple(
+                ControllerSpec.from_dict(c, study.base, i, kind=kind.name)
+                for i, c in enumerate(table.pop("controllers", []))
+            ) or tuple(c for c in DEFAULT_CONTROLLERS if c.kind == kind.name)
+            table["cases"] = tuple(table.get("cases", ()))
+            return cls(
+                **{
+                    "stop": experiment.stop,
+                    "step": experiment.step,
+                    "output_interval": experiment.output_interval,
+                    "controllers": controllers,
+                    **table,
+                    "study": study.source,
+                    **overrides,
+                }
+            )
+        except (ConfigError, TypeError) as error:
+            raise ConfigError(f"{study.source}: {error}") from None
+
     @property
     def n_draws(self) -> int:
         """How many draws the sampler makes: the cases (at most runs), the box's corners, else runs."""
@@ -144,6 +184,8 @@ class CampaignSettings:
         data = json.loads(json.dumps(asdict(self)))
         data.pop("batch")
         data.pop("requirements")
+        if data["study"] is None:  # the built-in studies' campaigns keep their ids
+            data.pop("study")
         return data
 
     @property
@@ -202,7 +244,14 @@ def tasks_for(settings: CampaignSettings, draws: list[dict], done: set) -> list[
         "algorithm": "gauss-seidel",
     }
     return [
-        {"campaign": settings.campaign_id, "controller": asdict(c), "run": k, "draws": d, "experiment": experiment}
+        {
+            "campaign": settings.campaign_id,
+            "controller": asdict(c),
+            "run": k,
+            "draws": d,
+            "experiment": experiment,
+            "study": settings.study,
+        }
         for c in settings.controllers
         for k, d in enumerate(draws)
         if (c.name, k) not in done
@@ -230,18 +279,34 @@ def run_campaign(
     if not draws:
         raise ConfigError("the campaign draws no runs")
     # Check every controller and drawn name against the FMUs before any run.
-    sims = {kind: builtin_system(kind, fmu_dir=fmu_dir) for kind in CONTROLLER_KINDS}
+    if settings.study is None:
+        sims = {kind: builtin_system(kind, fmu_dir=fmu_dir) for kind in CONTROLLER_KINDS}
+    else:
+        study = load_study(settings.study, fmu_dir)
+        sims = {study_kind(study): study.system}
+    for controller in settings.controllers:
+        if controller.kind not in sims:
+            raise ConfigError(
+                f"campaign.controllers: {controller.name} is a {controller.definition.label} design; "
+                f"the loop of {settings.study} runs {', '.join(CONTROLLER_KINDS[k].label for k in sims)} designs"
+            )
     from orchestrator.cosim.master import CoSimulation
 
     experiment = check_experiment(
         "campaign", stop=settings.stop, step=settings.step, output_interval=settings.output_interval
     )
-    for controller in settings.controllers:
-        with CoSimulation(sims[controller.kind]) as cosim:
-            cosim.check_initialization(controller.parameters(), experiment)  # the gains: ranges, FMU checks, substeps
-            cosim.check_parameters(sims[controller.kind].with_parameters(dict(draws[0])).parameters, ranges=False)
-            for name, (low, high) in settings.ranges.items():  # a range must stay inside the declared one
-                cosim.check_interval(name, low, high, f"campaign.ranges.{name}")
+    try:
+        for controller in settings.controllers:
+            with CoSimulation(sims[controller.kind]) as cosim:
+                cosim.check_initialization(controller.parameters(), experiment)  # the gains: ranges, FMU checks
+                for name, (low, high) in settings.ranges.items():  # a range must stay inside the declared one
+                    cosim.check_interval(name, low, high, f"campaign.ranges.{name}")
+                cosim.check_parameters(sims[controller.kind].with_parameters(dict(draws[0])).parameters, ranges=False)
+    except ConfigError as error:  # a study's table: named with its file
+        text = str(error)
+        if settings.study is None or text.startswith(settings.study):
+            raise
+        raise ConfigError(f"{settings.study}: {text}") from None
     client = None
     if scheduler:  # before the folder exists: a campaign that cannot start leaves nothing behind
         from orchestrator.cluster import connect
@@ -275,7 +340,7 @@ def run_campaign(
             assert client is not None  # connected above, before the folder was made
             results = run_on_dask(client, scheduler, fmu, batches, worker_wait=worker_wait)
         else:
-            results = _run_local(fmu, batches, workers)
+            results = _run_local(fmu, batches, workers, settings.study)
         with deferred_interrupts(enabled=not scheduler) as interrupt:  # Ctrl-C between runs (see interrupt.py)
             for rows in results:
                 _write_traces(out_dir, rows)
@@ -302,16 +367,16 @@ def run_campaign(
     return summary
 
 
-def _run_local(fmu_dir: str | None, batches: list, workers: int):
+def _run_local(fmu_dir: str | None, batches: list, workers: int, study: str | None = None):
     if workers <= 1:
-        state = worker_state(fmu_dir)
+        worker_state(fmu_dir, study)  # loaded before the first run, as a pool worker's
         try:
             for batch in batches:
-                yield [run_one(state, task) for task in batch]
+                yield run_batch(fmu_dir, batch)
         finally:
             release_worker_state(fmu_dir)
         return
-    with worker_pool(workers, worker_state, fmu_dir) as pool:
+    with worker_pool(workers, worker_state, fmu_dir, study) as pool:
         yield from pool.imap_unordered(_run_batch_task, [(fmu_dir, b) for b in batches])
 
 

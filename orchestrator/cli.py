@@ -199,7 +199,11 @@ def _parser() -> argparse.ArgumentParser:
     tune.set_defaults(command=_tune, name="tune")
 
     campaign = commands.add_parser("campaign", help="Monte Carlo co-simulation campaign comparing controllers")
-    campaign.add_argument("--config", type=Path, help="TOML file with a [campaign] table")
+    campaign_source = campaign.add_mutually_exclusive_group()
+    campaign_source.add_argument("--config", type=Path, help="TOML file with a [campaign] table")
+    campaign_source.add_argument(
+        "--study", type=Path, help="a study file: its loop, roles and [campaign] table (ranges, controllers)"
+    )
     campaign.add_argument("--runs", type=int, help="draws (default 30)")
     campaign.add_argument("--sampler", help="random (default), lhs, sobol, vertices or cases")
     campaign.add_argument("--seed", type=int, help="random seed (default 0)")
@@ -663,22 +667,28 @@ def _campaign(args: argparse.Namespace) -> int:
         for key, value in (("runs", args.runs), ("sampler", args.sampler), ("seed", args.seed))
         if value is not None
     }
-    if args.tune:
-        from orchestrator.controllers import DEFAULT_CONTROLLERS, ControllerSpec, read_tune_json
+    study = None
+    if args.study:
+        from orchestrator.study import load_study, study_kind
 
-        tuned = []
-        for k, path in enumerate(args.tune):
-            optimizer = str(read_tune_json(path, f"--tune {path}")["settings"].get("optimizer", "tuned"))
-            tuned.append(
-                ControllerSpec.from_dict(
-                    {"name": f"{optimizer.upper()}-HGO", "tune": str(path.resolve())}, Path.cwd(), k
-                )
-            )
-        overrides["controllers"] = (*tuned, *DEFAULT_CONTROLLERS)
+        prepare_fmus(args.fmu_dir)
+        study = load_study(args.study, args.fmu_dir)
+    if args.tune:
+        from orchestrator.controllers import DEFAULT_CONTROLLERS, ControllerSpec, tune_labels
+
+        tuned = [
+            ControllerSpec.from_dict({"name": label, "tune": str(path.resolve())}, Path.cwd(), k)
+            for k, (path, label) in enumerate(zip(args.tune, tune_labels(args.tune), strict=True))
+        ]
+        defaults = [c for c in DEFAULT_CONTROLLERS if study is None or c.kind == study_kind(study)]
+        overrides["controllers"] = (*tuned, *defaults)
     with _flag_names("campaign", {k: f"--{k}" for k in overrides if k != "controllers"}):
-        settings = (
-            CampaignSettings.from_toml(args.config, **overrides) if args.config else CampaignSettings(**overrides)
-        )
+        if study is not None:
+            settings = CampaignSettings.from_study(study, **overrides)
+        elif args.config:
+            settings = CampaignSettings.from_toml(args.config, **overrides)
+        else:
+            settings = CampaignSettings(**overrides)
     if args.tune and not settings.requirements:  # the tunes' requirements, by default
         settings = replace(settings, requirements=tune_requirements(args.tune))
     prepare_fmus(args.fmu_dir)

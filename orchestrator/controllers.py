@@ -23,14 +23,17 @@ class ControllerSpec:
     scaling: str | None = None
 
     @classmethod
-    def from_dict(cls, data: dict, base: Path, index: int) -> ControllerSpec:
+    def from_dict(cls, data: dict, base: Path, index: int, kind: str | None = None) -> ControllerSpec:
+        """A controller from its table: a design of `kind` (a study's; else the table's `kind`,
+        default fl) by gain name (`gains`), by FMU parameter (`parameters`, "component.parameter"
+        = value) or from a tune.json (`tune`); the kind's named design fills the gains not given."""
         where = f"campaign.controllers[{index}]"
         if not isinstance(data, dict):
-            raise ConfigError(f"{where} = {data!r} must be a table (name, kind, gains, tune, scaling)")
-        unknown = set(data) - {"name", "kind", "gains", "tune", "scaling"}
+            raise ConfigError(f"{where} = {data!r} must be a table (name, kind, gains, parameters, tune, scaling)")
+        unknown = set(data) - {"name", "kind", "gains", "parameters", "tune", "scaling"}
         if unknown:
             raise ConfigError(f"{where}: unknown key {sorted(unknown)[0]!r}")
-        kind = data.get("kind", "fl")
+        kind = data.get("kind", kind or "fl")
         try:
             controller_kind(kind, f"{where}.kind")
         except ValueError as error:
@@ -38,6 +41,16 @@ class ControllerSpec:
         gains = data.get("gains", {})
         if not isinstance(gains, dict):
             raise ConfigError(f"{where}.gains = {gains!r} must be a table of gain = value")
+        parameters = data.get("parameters", {})
+        if not isinstance(parameters, dict):
+            raise ConfigError(f"{where}.parameters = {parameters!r} must be a table of component.parameter = value")
+        by_parameter = {parameter: gain for gain, parameter in controller_kind(kind, f"{where}.kind").gains.items()}
+        for parameter, value in parameters.items():
+            if parameter not in by_parameter:
+                raise ConfigError(
+                    f'{where}.parameters."{parameter}": not a gain of the {kind} design ({", ".join(by_parameter)})'
+                )
+            gains = {**gains, by_parameter[parameter]: value}
         tune = data.get("tune")
         fixed: object = {}
         if tune is not None:
@@ -116,6 +129,22 @@ def read_tune_json(path: Path | str, where: str = "--tune") -> dict:
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
             raise ConfigError(f"{where}: {path}: best.{name} = {value!r} must be a finite number")
     return {**tuned, "settings": {**settings, "controller": kind.name}}
+
+
+def tune_labels(paths: list[Path]) -> list[str]:
+    """A campaign name per tune.json, from its optimizer and its study: IGWO-HGO, IGWO-EHGO,
+    IGWO-PID for the built-in studies' designs, IGWO-<stem> for a study file's; the second tune
+    of a label is <label>-2, the third <label>-3, so that every name is unique."""
+    labels: list[str] = []
+    for path in paths:
+        settings = read_tune_json(path, f"--tune {path}")["settings"]
+        optimizer = str(settings.get("optimizer", "tuned")).upper()
+        study = settings.get("study")
+        what = Path(str(study)).stem if study else CONTROLLER_KINDS[settings["controller"]].label.removesuffix("-FL")
+        label = f"{optimizer}-{what}"
+        repeats = labels.count(label) + sum(other.startswith(f"{label}-#") for other in labels)
+        labels.append(label if not repeats else f"{label}-#{repeats + 1}")
+    return [label.replace("-#", "-") for label in labels]
 
 
 DEFAULT_CONTROLLERS = tuple(

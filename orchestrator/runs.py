@@ -25,26 +25,36 @@ TRACE_INTERVAL = 0.05
 _workers = threading.local()  # a Dask worker may run several threads: each needs its own instances
 
 
-def worker_state(fmu_dir: str | None) -> dict:
-    """This thread's CoSimulation per controller kind, loaded once (the Dask worker plugin
-    and the local pool's initializer call this up front)."""
+def worker_state(fmu_dir: str | None, study: str | None = None) -> dict:
+    """This thread's CoSimulation per controller kind, loaded once: of the built-in studies, or
+    of the study file `study` (its one loop, under its controller kind). The Dask worker plugin
+    and the local pool's initializer load the built-in ones up front; a study's on its first run."""
     loaded = getattr(_workers, "loaded", None)
     if loaded is None:
         loaded = _workers.loaded = {}
-    if fmu_dir not in loaded:
-        loaded[fmu_dir] = {kind: CoSimulation(builtin_system(kind, fmu_dir=fmu_dir)) for kind in CONTROLLER_KINDS}
-    return loaded[fmu_dir]
+    if (fmu_dir, study) not in loaded:
+        if study is None:
+            systems = {kind: builtin_system(kind, fmu_dir=fmu_dir) for kind in CONTROLLER_KINDS}
+        else:
+            from orchestrator.study import load_study, study_kind
+
+            read = load_study(study, fmu_dir)
+            systems = {study_kind(read): read.system}
+        loaded[(fmu_dir, study)] = {kind: CoSimulation(system) for kind, system in systems.items()}
+    return loaded[(fmu_dir, study)]
 
 
 def release_worker_state(fmu_dir: str | None) -> None:
-    """Close this thread's CoSimulations of worker_state(fmu_dir), removing their unpacked FMUs."""
-    for cosim in getattr(_workers, "loaded", {}).pop(fmu_dir, {}).values():
-        cosim.close()
+    """Close this thread's CoSimulations of worker_state(fmu_dir, ...), removing their unpacked FMUs."""
+    loaded = getattr(_workers, "loaded", {})
+    for key in [key for key in loaded if key[0] == fmu_dir]:
+        for cosim in loaded.pop(key).values():
+            cosim.close()
 
 
 def run_batch(fmu_dir: str | None, tasks: list[dict]) -> list[dict]:
     """Run a batch of (controller, run) tasks; return one row per run (and its trace)."""
-    return [run_one(worker_state(fmu_dir), task) for task in tasks]
+    return [run_one(worker_state(fmu_dir, task.get("study")), task) for task in tasks]
 
 
 def run_one(sims: dict, task: dict) -> dict:

@@ -23,7 +23,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from fmus.components.problem import Roles, controller_kind
+from fmus.components.problem import CONTROLLER_KINDS, Roles, controller_kind, interval
 from orchestrator.cosim.errors import ConfigError
 from orchestrator.cosim.system import SystemDescription, read_toml, split_name, system_from_dict
 
@@ -93,6 +93,31 @@ def builtin_study(controller: str = "fl", fmu_dir: Path | str | None = None) -> 
     system = builtin_system(controller, fmu_dir)  # refuses an unknown kind
     kind = controller_kind(controller)
     return Study(kind.label, system, builtin=kind.name)
+
+
+def kind_of_gains(gains: Mapping[str, object]) -> tuple[str, dict[str, tuple[float, float]]]:
+    """The controller kind whose tuned FMU parameters `gains` ("component.parameter" -> [low,
+    high]) are, and the bounds by the kind's gain names; ConfigError naming the key otherwise."""
+    for kind in CONTROLLER_KINDS.values():
+        if set(gains) == set(kind.gains.values()):
+            name = {parameter: gain for gain, parameter in kind.gains.items()}
+            return kind.name, {name[p]: interval(pair, f'tune.gains."{p}"', ConfigError) for p, pair in gains.items()}
+    designs = "; ".join(f"{k.label}: {', '.join(k.gains.values())}" for k in CONTROLLER_KINDS.values())
+    raise ConfigError(f"tune.gains = {sorted(gains)}: not the gains of a design the suite tunes ({designs})")
+
+
+def study_kind(study: Study) -> str:
+    """The controller kind of a study's designs: a built-in study's, the kind its [tune.gains]
+    are, or its [tune] controller (default fl)."""
+    if study.builtin is not None:
+        return study.builtin
+    gains = study.tune.get("gains")
+    if isinstance(gains, dict) and gains:
+        return kind_of_gains(gains)[0]
+    try:
+        return controller_kind(str(study.tune.get("controller", "fl")), "tune.controller").name
+    except ValueError as error:
+        raise ConfigError(f"{study.source}: {error}") from None
 
 
 def check_parameters(system: SystemDescription, names: Iterable[str], where: str) -> None:

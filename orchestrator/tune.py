@@ -45,7 +45,7 @@ from orchestrator.outputs import dumps, loads, write_json, write_run
 from orchestrator.pool import check_workers, worker_pool
 from orchestrator.requirements import Requirement, requirements_from_table
 from orchestrator.resume import FolderLock, check_resume
-from orchestrator.study import Study, certificate_scope, check_parameters, load_study
+from orchestrator.study import Study, certificate_scope, check_parameters, kind_of_gains, load_study
 from orchestrator.systems import builtin_system
 from tuning.optimizer import METHODS, OptimizeResult
 
@@ -388,17 +388,6 @@ class Evaluator:
         elif _worker is not None:
             _worker.close()
             _worker = None
-
-
-def kind_of_gains(gains: dict) -> tuple[str, dict[str, tuple[float, float]]]:
-    """The controller kind whose tuned FMU parameters `gains` ("component.parameter" -> [low,
-    high]) are, and the bounds by the kind's gain names; ConfigError naming the key otherwise."""
-    for kind in CONTROLLER_KINDS.values():
-        if set(gains) == set(kind.gains.values()):
-            name = {parameter: gain for gain, parameter in kind.gains.items()}
-            return kind.name, {name[p]: interval(pair, f'tune.gains."{p}"', ConfigError) for p, pair in gains.items()}
-    designs = "; ".join(f"{k.label}: {', '.join(k.gains.values())}" for k in CONTROLLER_KINDS.values())
-    raise ConfigError(f"tune.gains = {sorted(gains)}: not the gains of a design the suite tunes ({designs})")
 
 
 def tune_system(settings: TuneSettings, fmu_dir: Path | None) -> SystemDescription:

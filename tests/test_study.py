@@ -149,9 +149,10 @@ def jacket_dir(tmp_path_factory) -> Path:
     return folder
 
 
-def independent_loop(times: np.ndarray, tau_j: float = TAU_J) -> dict[str, np.ndarray]:
-    """The jacket loop in one solve_ivp: CA, T, Tj, the observer's xhat1, xhat2 (Table 2, paper
-    scaling, nominal model) and the FL law on the estimates, all in continuous time."""
+def independent_loop(times: np.ndarray, tau_j: float = TAU_J, plant_Da: float = NOMINAL["Da"]) -> dict[str, np.ndarray]:
+    """The jacket loop in one solve_ivp: CA, T, Tj (Damkoehler number plant_Da), the observer's
+    xhat1, xhat2 (Table 2, paper scaling, nominal model) and the FL law on the estimates, all in
+    continuous time."""
     Da, b, gamma = NOMINAL["Da"], NOMINAL["b"], NOMINAL["gamma"]
     l1, l2 = TABLE2["L1"] / TABLE2["epsilon"], TABLE2["L2"] / TABLE2["epsilon"]
 
@@ -166,7 +167,7 @@ def independent_loop(times: np.ndarray, tau_j: float = TAU_J) -> dict[str, np.nd
         CA, T, Tj, xh1, xh2 = s
         u = control(t, xh1, xh2)
         d = DISTURBANCE["d_amplitude"] * math.sin(DISTURBANCE["d_omega"] * t)
-        r = Da * (1.0 - CA) * math.exp(gamma * T / (gamma + T))
+        r = plant_Da * (1.0 - CA) * math.exp(gamma * T / (gamma + T))
         rh = Da * (1.0 - xh1) * math.exp(gamma * xh2 / (gamma + xh2))
         return (
             -CA + r,
@@ -293,4 +294,103 @@ def test_bad_tune_tables_are_refused_before_anything_is_written(native_dir, jack
     (tmp_path / "bad.toml").write_text(text)
     run = orchestrator("tune", "--study", "bad.toml", "--fmu-dir", str(native_dir), "--out", "never", cwd=tmp_path)
     refused(run, *words)
+    assert not (tmp_path / "never").exists()
+
+
+CAMPAIGN = """
+[campaign]
+runs = 2
+sampler = "lhs"
+seed = 3
+stop = 3.0
+ranges = {"plant.tau_j" = [0.05, 0.15], "plant.Da" = [0.065, 0.075]}
+
+[[campaign.controllers]]
+name = "mine"
+parameters = {"observer.epsilon" = 0.1, "controller.k_e" = 10.0}
+"""
+
+
+def _rows(path: Path) -> list[dict]:
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def test_campaign_a_study_over_its_plants_parameters_agrees_with_an_independent_integration(native_dir, jacket_dir):
+    """`campaign --study` draws the jacket's own tau_j (and Da) and runs the study's design
+    `mine` (epsilon and k_e by FMU parameter, L1 and L2 Table 2's); each run's RMSE agrees with
+    the independent integration of the loop at its draw within 1e-3 relative (the zero-order
+    hold's O(step) over the 3 s run, start-up included)."""
+    (jacket_dir / "campaign.toml").write_text(LOOP + CAMPAIGN)
+    run = orchestrator(
+        "campaign", "--study", "campaign.toml", "--fmu-dir", str(native_dir), "--workers", "1", "--out", "camp",
+        cwd=jacket_dir,
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    rows = _rows(jacket_dir / "camp" / "runs.csv")
+    assert [r["controller"] for r in rows] == ["mine", "mine"] and all(r["status"] == "ok" for r in rows)
+    assert float(rows[0]["epsilon"]) == 0.1 and float(rows[0]["L2"]) == TABLE2["L2"]
+    taus = []
+    for row in rows:
+        draws = json.loads(row["draws"])
+        taus.append(draws["plant.tau_j"])
+        assert 0.05 <= draws["plant.tau_j"] <= 0.15
+        times = np.linspace(0.0, 3.0, 301)
+        reference = independent_loop(times, draws["plant.tau_j"], draws["plant.Da"])
+        yr = REFERENCE["yr_offset"] + REFERENCE["yr_amplitude"] * np.sin(REFERENCE["yr_omega"] * times)
+        rmse = float(np.sqrt(np.mean((yr - reference["plant.T"]) ** 2)))
+        assert float(row["rmse"]) == pytest.approx(rmse, rel=1e-3)
+    assert taus[0] != taus[1]
+    trace = (jacket_dir / "camp" / "traces" / "mine" / "run0.csv").read_text().splitlines()[0]
+    assert trace == "time,signals.yr,plant.T,controller.u,plant.CA,plant.T,observer.xhat1,observer.xhat2"
+    assert (jacket_dir / "camp" / "report.html").exists()
+
+
+def test_two_tunes_by_one_optimizer_get_two_names_in_a_study_campaign(native_dir, jacket_dir, tuned):
+    """--tune twice with the same tune.json of the study: IGWO-loop and IGWO-loop-2, beside the
+    study's kind's named design (Table 2), all on the jacket loop."""
+    (jacket_dir / "campaign.toml").write_text(LOOP + CAMPAIGN)
+    tune = str(jacket_dir / "tune" / "tune.json")
+    run = orchestrator(
+        "campaign", "--study", "campaign.toml", "--fmu-dir", str(native_dir), "--tune", tune, "--tune", tune,
+        "--runs", "1", "--workers", "1", "--out", "camp2", cwd=jacket_dir,
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    rows = _rows(jacket_dir / "camp2" / "runs.csv")
+    assert sorted(r["controller"] for r in rows) == ["HGO-FL (Table 2)", "IGWO-loop", "IGWO-loop-2"]
+    assert float(next(r for r in rows if r["controller"] == "IGWO-loop-2")["k_e"]) == tuned["best"]["k_e"]
+
+
+def test_tune_labels_name_the_design_and_stay_unique(tmp_path):
+    """An EHGO-FL or PID tune of the built-in studies is not labelled -HGO; repeats get -2, -3."""
+    from fmus.components.problem import CONTROLLER_KINDS
+    from orchestrator.controllers import tune_labels
+
+    paths = []
+    for k, kind in enumerate(("fl", "ehgo", "pid", "pid", "pid")):
+        best = dict(CONTROLLER_KINDS[kind].design)
+        path = tmp_path / f"t{k}.json"
+        path.write_text(json.dumps({"best": best, "settings": {"controller": kind, "optimizer": "igwo"}}))
+        paths.append(path)
+    assert tune_labels(paths) == ["IGWO-HGO", "IGWO-EHGO", "IGWO-PID", "IGWO-PID-2", "IGWO-PID-3"]
+
+
+@pytest.mark.parametrize(
+    "old, new, words",
+    [
+        (
+            '"plant.tau_j" = [0.05, 0.15]',
+            '"plant.tau_j" = [0.0, 0.15]',
+            ["campaign.ranges.plant.tau_j = [0, 0.15]", "[0.001, 1]"],
+        ),
+        ('"plant.tau_j" = [0.05, 0.15]', '"plant.tau" = [0.05, 0.15]', ["campaign.ranges.plant.tau", "'tau'"]),
+        ("seed = 3", "seed = 3\nrequirements = {peak_u = 60}", ["campaign.requirements", "peak_u"]),
+        ('"controller.k_e" = 10.0', '"controller.k_x" = 10.0', ['campaign.controllers[0].parameters."controller.k_x"']),
+    ],
+)
+def test_bad_campaign_tables_are_refused_before_anything_is_written(native_dir, jacket_dir, tmp_path, old, new, words):
+    text = (LOOP + CAMPAIGN).replace(old, new).replace("JacketCSTR.fmu", str(jacket_dir / "JacketCSTR.fmu"))
+    (tmp_path / "bad.toml").write_text(text)
+    run = orchestrator("campaign", "--study", "bad.toml", "--fmu-dir", str(native_dir), "--out", "never", cwd=tmp_path)
+    refused(run, "bad.toml", *words)
     assert not (tmp_path / "never").exists()
