@@ -34,7 +34,7 @@ from orchestrator.requirements import requirements_from_table
 from orchestrator.resume import FolderLock
 from orchestrator.runs import release_worker_state, run_batch, worker_state
 from orchestrator.store import ResultStore
-from orchestrator.study import Study, load_study, study_kind
+from orchestrator.study import Study, check_roles_for, load_study, study_kind
 from orchestrator.systems import builtin_system
 
 SAMPLERS = ("random", "lhs", "sobol", "vertices", "cases")
@@ -146,6 +146,7 @@ class CampaignSettings:
         if unknown:
             raise ConfigError(f"{study.source}: unknown key campaign.{unknown[0]} (known: {', '.join(sorted(_KEYS))})")
         kind = CONTROLLER_KINDS[study_kind(study)]
+        check_roles_for(study, "campaign", requirements=table.get("requirements"))
         experiment = study.system.experiment
         try:
             for key, what in (("controllers", "[[campaign.controllers]] tables"), ("cases", "tables of values")):

@@ -23,6 +23,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from analysis.metrics import ESTIMATION_METRICS
 from fmus.components.problem import CONTROLLER_KINDS, Roles, controller_kind, interval
 from orchestrator.cosim.errors import ConfigError
 from orchestrator.cosim.system import SystemDescription, read_toml, split_name, system_from_dict
@@ -118,6 +119,21 @@ def study_kind(study: Study) -> str:
         return controller_kind(str(study.tune.get("controller", "fl")), "tune.controller").name
     except ValueError as error:
         raise ConfigError(f"{study.source}: {error}") from None
+
+
+def check_roles_for(study: Study, table: str, weights: object = None, requirements: object = None) -> None:
+    """Refuse a weight or requirement on a metric that needs a role the study lacks: the
+    estimation term and metrics need [signals] estimates (without a weight or requirement
+    asking for them they are left out: NaN in a run's metrics, absent from a summary)."""
+    if study.roles.estimates:
+        return
+    lacking = "needs the [signals] estimates (state = estimate), and this study names none"
+    if isinstance(weights, dict) and weights.get("estimation"):
+        raise ConfigError(f"{study.source}: {table}.weights.estimation = {weights['estimation']!r}: the term {lacking}")
+    limits = requirements if isinstance(requirements, dict) else {}
+    for metric, limit in limits.items():
+        if metric in ESTIMATION_METRICS:
+            raise ConfigError(f"{study.source}: {table}.requirements.{metric} = {limit!r}: it {lacking}")
 
 
 def check_parameters(system: SystemDescription, names: Iterable[str], where: str) -> None:

@@ -16,6 +16,7 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -45,7 +46,14 @@ from orchestrator.outputs import dumps, loads, write_json, write_run
 from orchestrator.pool import check_workers, worker_pool
 from orchestrator.requirements import Requirement, requirements_from_table
 from orchestrator.resume import FolderLock, check_resume
-from orchestrator.study import Study, certificate_scope, check_parameters, kind_of_gains, load_study
+from orchestrator.study import (
+    Study,
+    certificate_scope,
+    check_parameters,
+    check_roles_for,
+    kind_of_gains,
+    load_study,
+)
 from orchestrator.systems import builtin_system
 from tuning.optimizer import METHODS, OptimizeResult
 
@@ -204,13 +212,16 @@ class TuneSettings:
     def from_study(cls, study: Study, **overrides) -> TuneSettings:
         """The tune a study's [tune] table describes (its horizon by default the study's, a list of
         scenarios scored worst-case unless `robust` says otherwise); command-line values override it."""
-        table = dict(study.tune)
+        table: dict[str, Any] = dict(study.tune)
         unknown = sorted(set(table) - _KEYS)
         if unknown:
             raise ConfigError(f"{study.source}: unknown key tune.{unknown[0]} (known: {', '.join(sorted(_KEYS))})")
         for key in ("bounds", "weights", "fixed", "requirements", "gains"):
             if not isinstance(table.get(key, {}), dict):
                 raise ConfigError(f"{study.source}: tune.{key} = {table[key]!r} must be a table ([tune.{key}])")
+        check_roles_for(
+            study, "tune", table.get("weights"), {**table.get("requirements", {}), **overrides.get("requirements", {})}
+        )
         gains = table.get("gains")
         if isinstance(gains, dict):
             check_parameters(study.system, list(gains), f"{study.source}: tune.gains")

@@ -125,26 +125,34 @@ def refused(run: subprocess.CompletedProcess, *words: str) -> None:
     assert all(w in run.stderr for w in words), run.stderr
 
 
+def build_foreign_fmu(folder: Path, name: str, script: str, ranges: dict[str, tuple[float, float]]) -> Path:
+    """folder/name.fmu from a pythonfmu script, as another tool exports one (no shim), with what
+    pythonfmu 0.7.0 leaves out of its model description and an exporter writes: the declared
+    min/max of `ranges`, and outputs that depend on no input (states: no direct feedthrough)."""
+    (folder / "src").mkdir()
+    source = folder / "src" / f"{name.lower()}.py"
+    source.write_text(script)
+    raw = FmuBuilder.build_FMU(source, dest=folder / "raw")
+    with zipfile.ZipFile(raw) as archive:
+        entries = {info.filename: archive.read(info) for info in archive.infolist() if not info.is_dir()}
+    xml = entries["modelDescription.xml"].decode()
+    for variable, (low, high) in ranges.items():
+        xml, n = re.subn(rf'(name="{variable}"[^>]*>\s*<Real)', rf'\1 min="{low}" max="{high}"', xml, count=1)
+        assert n == 1, xml
+    xml, n = re.subn(r'<Unknown index="(\d+)"/>', r'<Unknown index="\1" dependencies=""/>', xml)
+    assert n, xml
+    entries["modelDescription.xml"] = xml.encode()
+    with zipfile.ZipFile(folder / f"{name}.fmu", "w", zipfile.ZIP_DEFLATED) as target:
+        for entry, data in entries.items():
+            target.writestr(entry, data)
+    return folder / f"{name}.fmu"
+
+
 @pytest.fixture(scope="module")
 def jacket_dir(tmp_path_factory) -> Path:
-    """A folder with JacketCSTR.fmu (pythonfmu, no shim: as another tool exports one; tau_j's
-    declared range added to its model description) and the study loop.toml around it."""
+    """A folder with JacketCSTR.fmu (tau_j declared in TAU_J_RANGE) and the study loop.toml."""
     folder = tmp_path_factory.mktemp("jacket")
-    (folder / "src").mkdir()
-    script = folder / "src" / "jacketcstr.py"
-    script.write_text(JACKET)
-    raw = FmuBuilder.build_FMU(script, dest=folder / "raw")
-    with zipfile.ZipFile(raw) as source:
-        entries = {info.filename: source.read(info) for info in source.infolist() if not info.is_dir()}
-    xml = entries["modelDescription.xml"].decode()
-    xml, n = re.subn(
-        r'(name="tau_j"[^>]*>\s*<Real)', rf'\1 min="{TAU_J_RANGE[0]}" max="{TAU_J_RANGE[1]}"', xml, count=1
-    )
-    assert n == 1, xml
-    entries["modelDescription.xml"] = xml.encode()
-    with zipfile.ZipFile(folder / "JacketCSTR.fmu", "w", zipfile.ZIP_DEFLATED) as target:
-        for name, data in entries.items():
-            target.writestr(name, data)
+    build_foreign_fmu(folder, "JacketCSTR", JACKET, {"tau_j": TAU_J_RANGE})
     (folder / "loop.toml").write_text(LOOP)
     return folder
 
@@ -394,3 +402,178 @@ def test_bad_campaign_tables_are_refused_before_anything_is_written(native_dir, 
     run = orchestrator("campaign", "--study", "bad.toml", "--fmu-dir", str(native_dir), "--out", "never", cwd=tmp_path)
     refused(run, "bad.toml", *words)
     assert not (tmp_path / "never").exists()
+
+
+# --- a loop that is not a CSTR: a second-order plant under our PID --------------------------------
+
+OSCILLATOR = '''
+import math
+
+from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
+
+
+class Oscillator(Fmi2Slave):
+    """A damped second-order plant: pos'' = K force - 2 zeta omega pos' - omega^2 pos."""
+
+    author = "another tool"
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.K, self.zeta, self.omega = 1.0, 0.7, 2.0
+        self.force, self.pos, self.vel = 0.0, 0.0, 0.0
+        for name in ("K", "zeta", "omega"):
+            self.register_variable(
+                Real(name, causality=Fmi2Causality.parameter, variability=Fmi2Variability.tunable)
+            )
+        self.register_variable(Real("force", causality=Fmi2Causality.input))
+        for name in ("pos", "vel"):
+            self.register_variable(Real(name, causality=Fmi2Causality.output))
+
+    def rhs(self, pos, vel):
+        return vel, self.K * self.force - 2.0 * self.zeta * self.omega * vel - self.omega**2 * pos
+
+    def do_step(self, current_time, step_size):
+        h, x = step_size / 4, (self.pos, self.vel)
+        for _ in range(4):  # RK4, the force held over the step
+            k1 = self.rhs(*x)
+            k2 = self.rhs(*(a + h / 2 * k for a, k in zip(x, k1)))
+            k3 = self.rhs(*(a + h / 2 * k for a, k in zip(x, k2)))
+            k4 = self.rhs(*(a + h * k for a, k in zip(x, k3)))
+            x = tuple(a + h / 6 * (p + 2 * q + 2 * r + s) for a, p, q, r, s in zip(x, k1, k2, k3, k4))
+        self.pos, self.vel = x
+        return all(math.isfinite(v) for v in x)
+
+
+_PYTHONFMU_DICT_REFS = [globals()] * 100_000  # pythonfmu 0.7.0 drops one per instantiation (fmus/build.py)
+'''
+
+PID_LOOP = """connections = [
+  "signals.yr -> controller.yr",
+  "plant.pos -> controller.y",
+  "controller.u -> plant.force",
+]
+
+[components]
+signals = "Signals"
+controller = "PIDController"
+plant = "Oscillator.fmu"
+
+[experiment]
+stop = 10.0
+step = 0.001
+output_interval = 0.01
+
+[signals]
+reference = "signals.yr"
+output = "plant.pos"
+input = "controller.u"
+transient = 3.0
+
+[tune]
+population = 4
+iterations = 3
+scenarios = [{"plant.zeta" = 0.5}, {"plant.zeta" = 0.9}]
+weights = {itae = 1.0, effort = 0.001}
+
+[tune.gains]
+"controller.Kp" = [0.5, 10.0]
+"controller.Ki" = [0.0, 10.0]
+"controller.Kd" = [0.0, 2.0]
+
+[campaign]
+runs = 2
+sampler = "lhs"
+stop = 5.0
+ranges = {"plant.zeta" = [0.5, 0.9], "plant.omega" = [1.8, 2.2]}
+"""
+
+
+@pytest.fixture(scope="module")
+def oscillator_dir(tmp_path_factory) -> Path:
+    """A folder with Oscillator.fmu (zeta declared in [0.05, 2]) and the PID study loop.toml."""
+    folder = tmp_path_factory.mktemp("oscillator")
+    build_foreign_fmu(folder, "Oscillator", OSCILLATOR, {"zeta": (0.05, 2.0)})
+    (folder / "loop.toml").write_text(PID_LOOP)
+    return folder
+
+
+def independent_pid_loop(times: np.ndarray, Kp: float, Ki: float, Kd: float, zeta: float = 0.7, omega: float = 2.0):
+    """The PID loop in one solve_ivp: pos, vel, the integral of e and the filtered e (Tf = 0.01,
+    as the PID FMU's default), u = Kp e + Ki int e + Kd (e - e_f) / Tf on e = yr - pos."""
+    K, Tf = 1.0, 0.01
+
+    def rhs(t, s):
+        pos, vel, z, ef = s
+        e = REFERENCE["yr_offset"] + REFERENCE["yr_amplitude"] * math.sin(REFERENCE["yr_omega"] * t) - pos
+        u = Kp * e + Ki * z + Kd * (e - ef) / Tf
+        return vel, K * u - 2.0 * zeta * omega * vel - omega**2 * pos, e, (e - ef) / Tf
+
+    start = [0.0, 0.0, 0.0, REFERENCE["yr_offset"]]  # the FMU starts e_f at e(0): no derivative kick
+    solution = solve_ivp(rhs, (times[0], times[-1]), start, t_eval=times, rtol=1e-10, atol=1e-12, max_step=0.005)
+    assert solution.success, solution.message
+    return {"plant.pos": solution.y[0]}
+
+
+def test_a_pid_study_of_a_non_cstr_plant_simulates_tunes_and_campaigns(native_dir, oscillator_dir):
+    """simulate: the co-simulation follows the continuous PID loop (max |pos - pos_ref| after
+    1 s below 1e-2, 0.25 % of the reference level; measured 6.3e-3: the PID FMU integrates e by
+    forward Euler and holds u over each step of 0.001); tune: the tuned PID beats the PID
+    baseline (Kp 8, Ki 20, Kd 0) on the worst of two dampings by more than half (measured J 7.8
+    against 55.8), and the certificate says "not applicable" and why; campaign: the plant's own
+    zeta and omega drawn, each run's RMSE the independent loop's at its draw within 1 %."""
+    from fmus.components.problem import PID_BASELINE
+    from orchestrator.objective import Objective
+    from orchestrator.study import load_study
+    from orchestrator.tune import TuneSettings, objective_spec
+
+    fmus = ["--fmu-dir", str(native_dir)]
+    run = orchestrator("simulate", *fmus, "--study", "loop.toml", "--stop", "5", "--out", "sim", cwd=oscillator_dir)
+    assert run.returncode == 0, run.stderr
+    samples = _columns(oscillator_dir / "sim" / "result.csv")
+    reference = independent_pid_loop(samples["time"], PID_BASELINE["Kp"], PID_BASELINE["Ki"], PID_BASELINE["Kd"])
+    late = samples["time"] >= 1.0
+    assert np.max(np.abs(samples["plant.pos"] - reference["plant.pos"])[late]) < 1e-2
+    metrics = json.loads((oscillator_dir / "sim" / "metrics.json").read_text())["metrics"]
+    assert metrics["estimation_error"] is None  # no estimates role: not a number
+    assert {p.name for p in (oscillator_dir / "sim").glob("*.png")} == {"control.png", "tracking.png"}
+
+    run = orchestrator("tune", *fmus, "--study", "loop.toml", "--workers", "1", "--out", "tune", cwd=oscillator_dir)
+    assert run.returncode == 0, run.stderr
+    tuned = json.loads((oscillator_dir / "tune" / "tune.json").read_text())
+    assert tuned["certificate"]["robust"] is None and "not of a PID" in tuned["certificate"]["reason"]
+    assert "not applicable" in run.stdout
+    settings = TuneSettings.from_study(load_study(oscillator_dir / "loop.toml", native_dir))
+    with Objective(objective_spec(settings, native_dir)) as objective:
+        baseline = objective.evaluate([PID_BASELINE[g] for g in ("Kp", "Ki", "Kd")])
+        best = objective.evaluate([tuned["best"][g] for g in ("Kp", "Ki", "Kd")])
+    assert best.status == baseline.status == "ok" and best.J < 0.5 * baseline.J, (best.J, baseline.J)
+
+    run = orchestrator(
+        "campaign", *fmus, "--study", "loop.toml", "--tune", "tune/tune.json", "--workers", "1", "--out", "camp",
+        cwd=oscillator_dir,
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    rows = _rows(oscillator_dir / "camp" / "runs.csv")
+    assert sorted({r["controller"] for r in rows}) == ["IGWO-loop", "PID"] and all(r["status"] == "ok" for r in rows)
+    times = np.linspace(0.0, 5.0, 501)
+    yr = REFERENCE["yr_offset"] + REFERENCE["yr_amplitude"] * np.sin(REFERENCE["yr_omega"] * times)
+    for row in rows:
+        draws = json.loads(row["draws"])
+        gains = [float(row[g]) for g in ("Kp", "Ki", "Kd")]
+        reference = independent_pid_loop(times, *gains, zeta=draws["plant.zeta"], omega=draws["plant.omega"])
+        rmse = float(np.sqrt(np.mean((yr - reference["plant.pos"]) ** 2)))
+        assert float(row["rmse"]) == pytest.approx(rmse, rel=1e-2), row["controller"]
+    summary = json.loads((oscillator_dir / "camp" / "summary.json").read_text())
+    assert "estimation_error" not in summary["controllers"]["PID"]["metrics"]  # left out: no estimates role
+
+
+def test_a_weight_or_requirement_on_a_role_the_study_lacks_is_refused(native_dir, oscillator_dir, tmp_path):
+    for old, new, words in (
+        ("effort = 0.001}", "effort = 0.001, estimation = 1.0}", ["tune.weights.estimation = 1.0", "estimates"]),
+        ("iterations = 3", "iterations = 3\nrequirements = {estimation_rmse = 0.1}", ["estimation_rmse", "estimates"]),
+    ):
+        text = PID_LOOP.replace(old, new).replace("Oscillator.fmu", str(oscillator_dir / "Oscillator.fmu"))
+        (tmp_path / "bad.toml").write_text(text)
+        run = orchestrator("tune", "--study", "bad.toml", "--fmu-dir", str(native_dir), "--out", "never", cwd=tmp_path)
+        refused(run, "bad.toml", *words)
+        assert not (tmp_path / "never").exists()
