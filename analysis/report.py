@@ -845,6 +845,9 @@ class _Report:
                 out.append(
                     para("Computed for this report from the gains the campaign ran (tuning.robust.certify_design).")
                 )
+            scope = (self.c.summary or {}).get("certificate_scope")
+            if scope:  # a study of another plant: the design model's certificate, said in words
+                out.append(warn(f"This campaign's loop is not the paper's: the certificate {scope}."))
             out += _certificate(cert)
         return out
 

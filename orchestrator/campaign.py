@@ -34,7 +34,7 @@ from orchestrator.requirements import requirements_from_table
 from orchestrator.resume import FolderLock
 from orchestrator.runs import release_worker_state, run_batch, worker_state
 from orchestrator.store import ResultStore
-from orchestrator.study import Study, check_roles_for, load_study, study_kind
+from orchestrator.study import Study, certificate_scope, check_roles_for, load_study, study_kind
 from orchestrator.systems import builtin_system
 
 SAMPLERS = ("random", "lhs", "sobol", "vertices", "cases")
@@ -280,11 +280,14 @@ def run_campaign(
     if not draws:
         raise ConfigError("the campaign draws no runs")
     # Check every controller and drawn name against the FMUs before any run.
+    scope = None  # what a certificate covers when the study's loop is not the paper's
     if settings.study is None:
         sims = {kind: builtin_system(kind, fmu_dir=fmu_dir) for kind in CONTROLLER_KINDS}
     else:
         study = load_study(settings.study, fmu_dir)
         sims = {study_kind(study): study.system}
+        if CONTROLLER_KINDS[study_kind(study)].certified:
+            scope = certificate_scope(study.system, study_kind(study))
     for controller in settings.controllers:
         if controller.kind not in sims:
             raise ConfigError(
@@ -353,6 +356,8 @@ def run_campaign(
                 interrupt.check()
         store.export_csv(settings.campaign_id, out_dir / "runs.csv")
         summary = summarize(store.rows(settings.campaign_id), settings)
+        if scope:
+            summary["certificate_scope"] = scope
         from orchestrator.outputs import write_json
 
         write_json(out_dir / "summary.json", summary)

@@ -58,19 +58,26 @@ class JacketCSTR(Fmi2Slave):
         return -CA + r, -T - self.b * r + Tj + self.d, (self.Tc - Tj) / self.tau_j
 
     def do_step(self, current_time, step_size):
-        h, x = step_size / 10, (self.CA, self.T, self.Tj)
-        for _ in range(10):  # RK4, inputs held over the step
-            k1 = self.rhs(*x)
-            k2 = self.rhs(*(a + h / 2 * k for a, k in zip(x, k1)))
-            k3 = self.rhs(*(a + h / 2 * k for a, k in zip(x, k2)))
-            k4 = self.rhs(*(a + h * k for a, k in zip(x, k3)))
-            x = tuple(a + h / 6 * (p + 2 * q + 2 * r + s) for a, p, q, r, s in zip(x, k1, k2, k3, k4))
-        self.CA, self.T, self.Tj = x
+        self.CA, self.T, self.Tj = x = rk4(self.rhs, (self.CA, self.T, self.Tj), step_size / 10, 10)
         return all(math.isfinite(v) for v in x)
-
-
-_PYTHONFMU_DICT_REFS = [globals()] * 100_000  # pythonfmu 0.7.0 drops one per instantiation (fmus/build.py)
 '''.replace("TAU_J", repr(TAU_J))
+
+# What both plant scripts end with: their integrator (RK4, the inputs held over the step) and the
+# work-around for pythonfmu 0.7.0 dropping a reference to the script's globals per instantiation.
+SCRIPT_END = """
+
+def rk4(rhs, x, h, n):
+    for _ in range(n):
+        k1 = rhs(*x)
+        k2 = rhs(*(a + h / 2 * k for a, k in zip(x, k1)))
+        k3 = rhs(*(a + h / 2 * k for a, k in zip(x, k2)))
+        k4 = rhs(*(a + h * k for a, k in zip(x, k3)))
+        x = tuple(a + h / 6 * (p + 2 * q + 2 * r + s) for a, p, q, r, s in zip(x, k1, k2, k3, k4))
+    return x
+
+
+_PYTHONFMU_DICT_REFS = [globals()] * 100_000  # see fmus/build.py
+"""
 
 LOOP = """connections = [
   "signals.yr -> controller.yr",
@@ -131,7 +138,7 @@ def build_foreign_fmu(folder: Path, name: str, script: str, ranges: dict[str, tu
     min/max of `ranges`, and outputs that depend on no input (states: no direct feedthrough)."""
     (folder / "src").mkdir()
     source = folder / "src" / f"{name.lower()}.py"
-    source.write_text(script)
+    source.write_text(script + SCRIPT_END)
     raw = FmuBuilder.build_FMU(source, dest=folder / "raw")
     with zipfile.ZipFile(raw) as archive:
         entries = {info.filename: archive.read(info) for info in archive.infolist() if not info.is_dir()}
@@ -324,22 +331,27 @@ def _rows(path: Path) -> list[dict]:
         return list(csv.DictReader(f))
 
 
-def test_campaign_a_study_over_its_plants_parameters_agrees_with_an_independent_integration(native_dir, jacket_dir):
-    """`campaign --study` draws the jacket's own tau_j (and Da) and runs the study's design
-    `mine` (epsilon and k_e by FMU parameter, L1 and L2 Table 2's); each run's RMSE agrees with
-    the independent integration of the loop at its draw within 1e-3 relative (the zero-order
-    hold's O(step) over the 3 s run, start-up included)."""
+def test_campaign_a_study_over_its_plants_parameters_agrees_with_an_independent_integration(
+    native_dir, jacket_dir, tuned
+):
+    """`campaign --study` draws the jacket's own tau_j (and Da); with --tune twice (one tune
+    file, so one optimizer and study) the designs are IGWO-loop and IGWO-loop-2, beside the
+    study kind's named design (Table 2). Each Table 2 run's RMSE agrees with the independent
+    integration of the loop at its draw within 1e-3 relative (the zero-order hold's O(step) over
+    the 3 s run, start-up included); the report certifies the design model only, in words."""
     (jacket_dir / "campaign.toml").write_text(LOOP + CAMPAIGN)
+    tune = str(jacket_dir / "tune" / "tune.json")
     run = orchestrator(
-        "campaign", "--study", "campaign.toml", "--fmu-dir", str(native_dir), "--workers", "1", "--out", "camp",
-        cwd=jacket_dir,
+        "campaign", "--study", "campaign.toml", "--fmu-dir", str(native_dir), "--tune", tune, "--tune", tune,
+        "--workers", "1", "--out", "camp", cwd=jacket_dir,
     )  # fmt: skip
     assert run.returncode == 0, run.stderr
     rows = _rows(jacket_dir / "camp" / "runs.csv")
-    assert [r["controller"] for r in rows] == ["mine", "mine"] and all(r["status"] == "ok" for r in rows)
-    assert float(rows[0]["epsilon"]) == 0.1 and float(rows[0]["L2"]) == TABLE2["L2"]
+    assert sorted({r["controller"] for r in rows}) == ["HGO-FL (Table 2)", "IGWO-loop", "IGWO-loop-2"]
+    assert all(r["status"] == "ok" for r in rows) and len(rows) == 6
+    assert float(next(r for r in rows if r["controller"] == "IGWO-loop-2")["k_e"]) == tuned["best"]["k_e"]
     taus = []
-    for row in rows:
+    for row in (r for r in rows if r["controller"] == "HGO-FL (Table 2)"):
         draws = json.loads(row["draws"])
         taus.append(draws["plant.tau_j"])
         assert 0.05 <= draws["plant.tau_j"] <= 0.15
@@ -348,25 +360,29 @@ def test_campaign_a_study_over_its_plants_parameters_agrees_with_an_independent_
         yr = REFERENCE["yr_offset"] + REFERENCE["yr_amplitude"] * np.sin(REFERENCE["yr_omega"] * times)
         rmse = float(np.sqrt(np.mean((yr - reference["plant.T"]) ** 2)))
         assert float(row["rmse"]) == pytest.approx(rmse, rel=1e-3)
-    assert taus[0] != taus[1]
-    trace = (jacket_dir / "camp" / "traces" / "mine" / "run0.csv").read_text().splitlines()[0]
+    assert len(set(taus)) == 2
+    trace = (jacket_dir / "camp" / "traces" / "IGWO_loop_2" / "run0.csv").read_text().splitlines()[0]
     assert trace == "time,signals.yr,plant.T,controller.u,plant.CA,plant.T,observer.xhat1,observer.xhat2"
-    assert (jacket_dir / "camp" / "report.html").exists()
+    report = (jacket_dir / "camp" / "report.html").read_text()
+    assert "certifies the design model only" in report and "JacketCSTR" in report
 
 
-def test_two_tunes_by_one_optimizer_get_two_names_in_a_study_campaign(native_dir, jacket_dir, tuned):
-    """--tune twice with the same tune.json of the study: IGWO-loop and IGWO-loop-2, beside the
-    study's kind's named design (Table 2), all on the jacket loop."""
-    (jacket_dir / "campaign.toml").write_text(LOOP + CAMPAIGN)
-    tune = str(jacket_dir / "tune" / "tune.json")
-    run = orchestrator(
-        "campaign", "--study", "campaign.toml", "--fmu-dir", str(native_dir), "--tune", tune, "--tune", tune,
-        "--runs", "1", "--workers", "1", "--out", "camp2", cwd=jacket_dir,
-    )  # fmt: skip
-    assert run.returncode == 0, run.stderr
-    rows = _rows(jacket_dir / "camp2" / "runs.csv")
-    assert sorted(r["controller"] for r in rows) == ["HGO-FL (Table 2)", "IGWO-loop", "IGWO-loop-2"]
-    assert float(next(r for r in rows if r["controller"] == "IGWO-loop-2")["k_e"]) == tuned["best"]["k_e"]
+def test_a_study_design_by_fmu_parameters_takes_the_rest_from_its_kind(jacket_dir):
+    """[[campaign.controllers]] name + parameters: the gains given by FMU parameter, the others
+    the study kind's named design (Table 2 for the HGO-FL)."""
+    from orchestrator.campaign import CampaignSettings
+    from orchestrator.study import load_study
+
+    (jacket_dir / "design.toml").write_text(LOOP + CAMPAIGN.replace('epsilon" = 0.1', 'epsilon" = 0.2'))
+    (mine,) = CampaignSettings.from_study(load_study(jacket_dir / "design.toml")).controllers
+    assert mine.name == "mine" and mine.kind == "fl"
+    assert mine.parameters() == {
+        "observer.epsilon": 0.2,
+        "observer.L1": TABLE2["L1"],
+        "observer.L2": TABLE2["L2"],
+        "controller.k_e": 10.0,
+        "observer.scaling": "paper",
+    }
 
 
 def test_tune_labels_name_the_design_and_stay_unique(tmp_path):
@@ -433,18 +449,8 @@ class Oscillator(Fmi2Slave):
         return vel, self.K * self.force - 2.0 * self.zeta * self.omega * vel - self.omega**2 * pos
 
     def do_step(self, current_time, step_size):
-        h, x = step_size / 4, (self.pos, self.vel)
-        for _ in range(4):  # RK4, the force held over the step
-            k1 = self.rhs(*x)
-            k2 = self.rhs(*(a + h / 2 * k for a, k in zip(x, k1)))
-            k3 = self.rhs(*(a + h / 2 * k for a, k in zip(x, k2)))
-            k4 = self.rhs(*(a + h * k for a, k in zip(x, k3)))
-            x = tuple(a + h / 6 * (p + 2 * q + 2 * r + s) for a, p, q, r, s in zip(x, k1, k2, k3, k4))
-        self.pos, self.vel = x
+        self.pos, self.vel = x = rk4(self.rhs, (self.pos, self.vel), step_size / 4, 4)
         return all(math.isfinite(v) for v in x)
-
-
-_PYTHONFMU_DICT_REFS = [globals()] * 100_000  # pythonfmu 0.7.0 drops one per instantiation (fmus/build.py)
 '''
 
 PID_LOOP = """connections = [
@@ -483,7 +489,7 @@ weights = {itae = 1.0, effort = 0.001}
 [campaign]
 runs = 2
 sampler = "lhs"
-stop = 5.0
+stop = 3.0
 ranges = {"plant.zeta" = [0.5, 0.9], "plant.omega" = [1.8, 2.2]}
 """
 
@@ -555,7 +561,7 @@ def test_a_pid_study_of_a_non_cstr_plant_simulates_tunes_and_campaigns(native_di
     assert run.returncode == 0, run.stderr
     rows = _rows(oscillator_dir / "camp" / "runs.csv")
     assert sorted({r["controller"] for r in rows}) == ["IGWO-loop", "PID"] and all(r["status"] == "ok" for r in rows)
-    times = np.linspace(0.0, 5.0, 501)
+    times = np.linspace(0.0, 3.0, 301)
     yr = REFERENCE["yr_offset"] + REFERENCE["yr_amplitude"] * np.sin(REFERENCE["yr_omega"] * times)
     for row in rows:
         draws = json.loads(row["draws"])
