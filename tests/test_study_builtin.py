@@ -80,8 +80,15 @@ def _csv_without(path: Path, dropped: set[str]) -> str:
     return out.getvalue()
 
 
-def outputs(fmu_dir: Path, work: Path) -> dict[str, str]:
-    """The digests of the README's main commands on a reduced budget, run in `work`."""
+def outputs(fmu_dir: Path, work: Path, figures: bool = True) -> dict[str, str]:
+    """The digests of the README's main commands on a reduced budget, run in `work`; without
+    `figures` the figures and the report are not drawn (no digest reads them: CPU saved)."""
+    if not figures:
+        from analysis import plots
+        from orchestrator import cli
+
+        plots.plot_run = plots.plot_convergence = lambda *args, **kwargs: []
+        cli._write_report = lambda folder: None
     fmus = ["--fmu-dir", str(fmu_dir)]
     digests = {}
     for controller in ("fl", "ehgo", "pid"):
@@ -122,7 +129,11 @@ def outputs(fmu_dir: Path, work: Path) -> dict[str, str]:
 def test_the_builtin_studies_give_the_base_commits_outputs(native_dir, tmp_path):
     """Every digest as recorded on the base commit; the recording runs in one fresh interpreter."""
     run = subprocess.run(
-        [sys.executable, __file__, str(native_dir)], cwd=tmp_path, capture_output=True, text=True, timeout=600
+        [sys.executable, __file__, str(native_dir), "--no-figures"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=600,
     )
     assert run.returncode == 0, run.stderr[-2000:]
     digests = json.loads(run.stdout)
@@ -130,11 +141,11 @@ def test_the_builtin_studies_give_the_base_commits_outputs(native_dir, tmp_path)
     assert set(digests) == set(BASELINE)
 
 
-if __name__ == "__main__":  # record: python tests/test_study_builtin.py FMU_DIR
+if __name__ == "__main__":  # record: python tests/test_study_builtin.py FMU_DIR [--no-figures]
     import tempfile
 
     with tempfile.TemporaryDirectory() as tmp:
-        result = outputs(Path(sys.argv[1]).resolve(), Path(tmp))
+        result = outputs(Path(sys.argv[1]).resolve(), Path(tmp), figures="--no-figures" not in sys.argv)
     print(json.dumps(result, indent=4), flush=True)
     sys.stderr.flush()
     os._exit(0)  # without interpreter finalization, as the CLI (orchestrator.cli.console)
