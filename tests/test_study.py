@@ -10,6 +10,7 @@ CLI. The native FMUs stand in for our components (the same samples as the python
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 import re
@@ -528,6 +529,8 @@ def test_a_pid_study_of_a_non_cstr_plant_simulates_tunes_and_campaigns(native_di
     against 55.8), and the certificate says "not applicable" and why; campaign: the plant's own
     zeta and omega drawn, each run's RMSE the independent loop's at its draw within 1 %."""
     from fmus.components.problem import PID_BASELINE
+    from orchestrator.campaign import CampaignSettings, run_campaign
+    from orchestrator.controllers import ControllerSpec
     from orchestrator.objective import Objective
     from orchestrator.study import load_study
     from orchestrator.tune import TuneSettings, objective_spec
@@ -554,13 +557,15 @@ def test_a_pid_study_of_a_non_cstr_plant_simulates_tunes_and_campaigns(native_di
         best = objective.evaluate([tuned["best"][g] for g in ("Kp", "Ki", "Kd")])
     assert best.status == baseline.status == "ok" and best.J < 0.5 * baseline.J, (best.J, baseline.J)
 
-    run = orchestrator(
-        "campaign", *fmus, "--study", "loop.toml", "--tune", "tune/tune.json", "--workers", "1", "--out", "camp",
-        cwd=oscillator_dir,
-    )  # fmt: skip
-    assert run.returncode == 0, run.stderr
+    # The campaign through run_campaign, in this process: the command line's (and its report's
+    # CPU) is the jacket study's test.
+    study = load_study(oscillator_dir / "loop.toml", native_dir)
+    tuned_pid = ControllerSpec.from_dict({"name": "tuned", "tune": "tune/tune.json"}, oscillator_dir, 0)
+    settings = CampaignSettings.from_study(study)
+    settings = CampaignSettings.from_study(study, controllers=(tuned_pid, *settings.controllers))
+    run_campaign(settings, oscillator_dir / "camp", fmu_dir=native_dir, stream=io.StringIO())
     rows = _rows(oscillator_dir / "camp" / "runs.csv")
-    assert sorted({r["controller"] for r in rows}) == ["IGWO-loop", "PID"] and all(r["status"] == "ok" for r in rows)
+    assert sorted({r["controller"] for r in rows}) == ["PID", "tuned"] and all(r["status"] == "ok" for r in rows)
     times = np.linspace(0.0, 3.0, 301)
     yr = REFERENCE["yr_offset"] + REFERENCE["yr_amplitude"] * np.sin(REFERENCE["yr_omega"] * times)
     for row in rows:
