@@ -24,7 +24,7 @@ from orchestrator.cosim.errors import ConfigError, RunError
 from orchestrator.cosim.loader import load_system
 from orchestrator.cosim.master import STEPPER_VARIABLE, STEPPERS, resolve_stepper
 from orchestrator.cosim.system import ALGORITHMS, SystemDescription, default_fmu_dir
-from orchestrator.systems import builtin_system
+from orchestrator.study import builtin_study
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -176,7 +176,11 @@ def _parser() -> argparse.ArgumentParser:
     simulate.set_defaults(command=_simulate, name="simulate")
 
     tune = commands.add_parser("tune", help="tune the gains with I-GWO (or the paper's GWO, PSO, GA) through the FMUs")
-    tune.add_argument("--config", type=Path, help="TOML file with a [tune] table (bounds, weights, budget, ...)")
+    tune_source = tune.add_mutually_exclusive_group()
+    tune_source.add_argument("--config", type=Path, help="TOML file with a [tune] table (bounds, weights, budget, ...)")
+    tune_source.add_argument(
+        "--study", type=Path, help="a study file: its loop, roles and [tune] table (gains by component.parameter)"
+    )
     tune.add_argument(
         "--controller", choices=tuple(CONTROLLER_KINDS), help="design to tune (default fl: epsilon, L1, L2, k_e)"
     )
@@ -202,7 +206,11 @@ def _parser() -> argparse.ArgumentParser:
     tune.set_defaults(command=_tune, name="tune")
 
     campaign = commands.add_parser("campaign", help="Monte Carlo co-simulation campaign comparing controllers")
-    campaign.add_argument("--config", type=Path, help="TOML file with a [campaign] table")
+    campaign_source = campaign.add_mutually_exclusive_group()
+    campaign_source.add_argument("--config", type=Path, help="TOML file with a [campaign] table")
+    campaign_source.add_argument(
+        "--study", type=Path, help="a study file: its loop, roles and [campaign] table (ranges, controllers)"
+    )
     campaign.add_argument("--runs", type=int, help="draws (default 30)")
     campaign.add_argument("--sampler", help="random (default), lhs, sobol, vertices or cases")
     campaign.add_argument("--seed", type=int, help="random seed (default 0)")
@@ -308,7 +316,12 @@ def _system_arguments(parser: argparse.ArgumentParser, recording: bool = True) -
     """The options that describe a system; `recording=False` leaves out the coupling and the
     recording interval (a closed-loop FMU fixes its coupling, its host chooses what it records)."""
     parser.add_argument(
-        "--config", type=Path, help="system description: TOML or an SSP archive (.ssp) (default: the paper loop)"
+        "--config",
+        "--study",
+        dest="config",
+        type=Path,
+        help="a study or system description (TOML) or an SSP archive (.ssp) (default: the built-in study of "
+        "--controller)",
     )
     parser.add_argument(
         "--controller",
@@ -339,10 +352,12 @@ def load_system_from_args(args: argparse.Namespace) -> SystemDescription:
         read_tune_json(args.tune, f"--tune {args.tune}")  # its shape, named as the flag
         spec = ControllerSpec.from_dict({"tune": str(args.tune)}, base=Path.cwd(), index=0)
         controller, tuned = spec.kind, spec.parameters()
-    if args.config is not None:
+    if args.config is not None and args.config.suffix.lower() == ".ssp":
         system = load_system(args.config, fmu_dir=fmu_dir)
+    elif args.config is not None:
+        system = load_system_or_study(args.config, fmu_dir)
     else:
-        system = builtin_system(controller, fmu_dir=fmu_dir)
+        system = builtin_study(controller, fmu_dir=fmu_dir).system
     if args.config is None or args.config.suffix.lower() != ".ssp":  # an archive carries its FMUs
         prepare_fmus(fmu_dir)
     system = system.with_parameters({**tuned, **dict(parse_assignment(text) for text in args.set)})
@@ -359,6 +374,17 @@ def load_system_from_args(args: argparse.Namespace) -> SystemDescription:
     if "step" in changes and "output_interval" not in changes:
         changes["output_interval"] = max(changes["step"], system.experiment.output_interval)
     return replace(system, experiment=replace(system.experiment, **changes))
+
+
+def load_system_or_study(path: Path, fmu_dir: Path | None) -> SystemDescription:
+    """A TOML file's system: a study's (its [tune] and [campaign] tables set aside), or a
+    system description's without [signals] (it runs, but has no metrics)."""
+    from orchestrator.cosim.system import read_toml
+    from orchestrator.study import load_study
+
+    if "signals" in read_toml(path):
+        return load_study(path, fmu_dir).system
+    return load_system(path, fmu_dir=fmu_dir)
 
 
 def prepare_fmus(fmu_dir: Path | None) -> None:
@@ -437,13 +463,12 @@ def _simulate(args: argparse.Namespace) -> int:
     from orchestrator.outputs import write_run
 
     system = load_system_from_args(args)
-    with CoSimulation(system) as cosim:
-        _require_tracked_signals(cosim.columns, system)
+    with CoSimulation(system) as cosim:  # checks the roles against the FMUs
         result = cosim.run()
         verification = _verify(cosim, system, result) if args.verify and result.ok else None
     extra = {"verification": verification} if verification is not None else None
     _, metrics, written = write_run(args.out, result, system, extra, figures=not args.no_figures)
-    if not result.ok or metrics is None:
+    if not result.ok:
         print(f"co-simulation {result.describe()}", file=sys.stderr)
         print(f"wrote {', '.join(str(p) for p in written)} (samples up to the failure)")
         return 1
@@ -451,8 +476,11 @@ def _simulate(args: argparse.Namespace) -> int:
         f"co-simulation {result.describe()} in {result.wall_time_s:.2f} s "
         f"({system.experiment.algorithm}, step {system.experiment.step:g})"
     )
-    print("tracking metrics (e = yr - y):")
-    print(metrics.table())
+    if system.roles is None or metrics is None:
+        print(f"no metrics or figures: {system.source} names no roles (a study's [signals] table)")
+    else:
+        print(f"tracking metrics (e = {system.roles.reference} - {system.roles.output}):")
+        print(metrics.table())
     if verification is not None:
         print(
             f"verify against solve_ivp (LSODA, rtol 1e-10): max |y - y_ref| for t >= 1 s = "
@@ -462,20 +490,6 @@ def _simulate(args: argparse.Namespace) -> int:
         )
     print(f"wrote {', '.join(str(p) for p in written)}")
     return 0
-
-
-def _require_tracked_signals(columns: list[str], system: SystemDescription) -> None:
-    """Refuse, before anything runs or is written, a system whose recorded outputs lack the
-    reference, output and control that the metrics and figures read (analysis.metrics)."""
-    from analysis.metrics import TRACKED_SIGNALS
-
-    missing = [name for name in TRACKED_SIGNALS if name not in columns]
-    if missing:
-        raise ConfigError(
-            f"{system.source}: simulate reads the reference, output and control from "
-            f"{', '.join(TRACKED_SIGNALS)}; this system records no {', '.join(missing)} "
-            f"(instances named signals, plant and controller with outputs yr, y and u)"
-        )
 
 
 def _verify(cosim, system: SystemDescription, result) -> dict:
@@ -496,7 +510,8 @@ def _verify(cosim, system: SystemDescription, result) -> dict:
             raise RunError(f"--verify: the run at half the step failed: {run.describe()}")
         reference = solve_reference(run["time"], overrides)
         late = run["time"] >= 1.0
-        errors.append(float(np.max(np.abs(run["plant.y"] - reference["plant.y"])[late])))
+        output = system.roles.output if system.roles else ""
+        errors.append(float(np.max(np.abs(run[output] - reference[output])[late])))
     return {
         "step": system.experiment.step,
         "max_abs_y_error": errors[0],
@@ -532,13 +547,22 @@ def _tune(args: argparse.Namespace) -> int:
     flags = {k: "--wolves" if k == "population" else f"--{k}" for k in overrides if k != "requirements"}
     overrides.setdefault("workers", len(os.sched_getaffinity(0)))
     with _flag_names("tune", flags):
-        settings = TuneSettings.from_toml(args.config, **overrides) if args.config else TuneSettings(**overrides)
+        if args.study:
+            from orchestrator.study import load_study
+
+            prepare_fmus(args.fmu_dir)  # the study's gains are checked against its FMUs
+            settings = TuneSettings.from_study(load_study(args.study, args.fmu_dir), **overrides)
+        elif args.config:
+            settings = TuneSettings.from_toml(args.config, **overrides)
+        else:
+            settings = TuneSettings(**overrides)
     prepare_fmus(args.fmu_dir)
     reduced = (
         "" if (settings.population, settings.iterations) == (30, 50) else " (a reduced budget: the paper's is 30 x 50)"
     )
     header = (
-        f"tuning {', '.join(settings.bounds)} of the {settings.controller} design with {settings.optimizer}: "
+        f"tuning {', '.join(settings.bounds)} of the {settings.controller} design"
+        f"{f' on {settings.study}' if settings.study else ''} with {settings.optimizer}: "
         f"{settings.population} x {settings.iterations} evaluations{reduced} at step {settings.step:g} over "
         f"{settings.stop:g} s on {settings.workers} worker(s), seed {settings.seed}"
     )
@@ -570,6 +594,8 @@ def tune_summary(result, settings) -> list[str]:
     verdict = {True: "robustly stable", False: "NOT certified robust", None: "not applicable"}[
         result.certificate["robust"]
     ]
+    scope = result.certificate.get("scope")
+    verdict += f" ({scope})" if scope else ""
     lines = [
         f"best {best}: J = {result.J:.6g} at step {settings.step:g}, J = {result.fine_step['J']:.6g} at step "
         f"{settings.fine_step:g}; {result.nfev} evaluations in {result.wall_time_s:.1f} s "
@@ -659,22 +685,28 @@ def _campaign(args: argparse.Namespace) -> int:
         for key, value in (("runs", args.runs), ("sampler", args.sampler), ("seed", args.seed))
         if value is not None
     }
-    if args.tune:
-        from orchestrator.controllers import DEFAULT_CONTROLLERS, ControllerSpec, read_tune_json
+    study = None
+    if args.study:
+        from orchestrator.study import load_study, study_kind
 
-        tuned = []
-        for k, path in enumerate(args.tune):
-            optimizer = str(read_tune_json(path, f"--tune {path}")["settings"].get("optimizer", "tuned"))
-            tuned.append(
-                ControllerSpec.from_dict(
-                    {"name": f"{optimizer.upper()}-HGO", "tune": str(path.resolve())}, Path.cwd(), k
-                )
-            )
-        overrides["controllers"] = (*tuned, *DEFAULT_CONTROLLERS)
+        prepare_fmus(args.fmu_dir)
+        study = load_study(args.study, args.fmu_dir)
+    if args.tune:
+        from orchestrator.controllers import DEFAULT_CONTROLLERS, ControllerSpec, tune_labels
+
+        tuned = [
+            ControllerSpec.from_dict({"name": label, "tune": str(path.resolve())}, Path.cwd(), k)
+            for k, (path, label) in enumerate(zip(args.tune, tune_labels(args.tune), strict=True))
+        ]
+        defaults = [c for c in DEFAULT_CONTROLLERS if study is None or c.kind == study_kind(study)]
+        overrides["controllers"] = (*tuned, *defaults)
     with _flag_names("campaign", {k: f"--{k}" for k in overrides if k != "controllers"}):
-        settings = (
-            CampaignSettings.from_toml(args.config, **overrides) if args.config else CampaignSettings(**overrides)
-        )
+        if study is not None:
+            settings = CampaignSettings.from_study(study, **overrides)
+        elif args.config:
+            settings = CampaignSettings.from_toml(args.config, **overrides)
+        else:
+            settings = CampaignSettings(**overrides)
     if args.tune and not settings.requirements:  # the tunes' requirements, by default
         settings = replace(settings, requirements=tune_requirements(args.tune))
     prepare_fmus(args.fmu_dir)

@@ -12,7 +12,7 @@ import threading
 import numpy as np
 
 from analysis.metrics import tracking_metrics
-from fmus.components.problem import CONTROLLER_KINDS, NOMINAL
+from fmus.components.problem import CONTROLLER_KINDS, NOMINAL, Roles
 from orchestrator.controllers import ControllerSpec
 from orchestrator.cosim.errors import ConfigError
 from orchestrator.cosim.master import CoSimulation
@@ -20,41 +20,41 @@ from orchestrator.cosim.system import Experiment
 from orchestrator.store import GAIN_COLUMNS
 from orchestrator.systems import builtin_system
 
-TRACE_COLUMNS = (
-    "time",
-    "signals.yr",
-    "plant.y",
-    "controller.u",
-    "plant.x1",
-    "plant.x2",
-    "observer.xhat1",
-    "observer.xhat2",
-)
 TRACE_INTERVAL = 0.05
 
 _workers = threading.local()  # a Dask worker may run several threads: each needs its own instances
 
 
-def worker_state(fmu_dir: str | None) -> dict:
-    """This thread's CoSimulation per controller kind, loaded once (the Dask worker plugin
-    and the local pool's initializer call this up front)."""
+def worker_state(fmu_dir: str | None, study: str | None = None) -> dict:
+    """This thread's CoSimulation per controller kind, loaded once: of the built-in studies, or
+    of the study file `study` (its one loop, under its controller kind). The Dask worker plugin
+    and the local pool's initializer load the built-in ones up front; a study's on its first run."""
     loaded = getattr(_workers, "loaded", None)
     if loaded is None:
         loaded = _workers.loaded = {}
-    if fmu_dir not in loaded:
-        loaded[fmu_dir] = {kind: CoSimulation(builtin_system(kind, fmu_dir=fmu_dir)) for kind in CONTROLLER_KINDS}
-    return loaded[fmu_dir]
+    if (fmu_dir, study) not in loaded:
+        if study is None:
+            systems = {kind: builtin_system(kind, fmu_dir=fmu_dir) for kind in CONTROLLER_KINDS}
+        else:
+            from orchestrator.study import load_study, study_kind
+
+            read = load_study(study, fmu_dir)
+            systems = {study_kind(read): read.system}
+        loaded[(fmu_dir, study)] = {kind: CoSimulation(system) for kind, system in systems.items()}
+    return loaded[(fmu_dir, study)]
 
 
 def release_worker_state(fmu_dir: str | None) -> None:
-    """Close this thread's CoSimulations of worker_state(fmu_dir), removing their unpacked FMUs."""
-    for cosim in getattr(_workers, "loaded", {}).pop(fmu_dir, {}).values():
-        cosim.close()
+    """Close this thread's CoSimulations of worker_state(fmu_dir, ...), removing their unpacked FMUs."""
+    loaded = getattr(_workers, "loaded", {})
+    for key in [key for key in loaded if key[0] == fmu_dir]:
+        for cosim in loaded.pop(key).values():
+            cosim.close()
 
 
 def run_batch(fmu_dir: str | None, tasks: list[dict]) -> list[dict]:
     """Run a batch of (controller, run) tasks; return one row per run (and its trace)."""
-    return [run_one(worker_state(fmu_dir), task) for task in tasks]
+    return [run_one(worker_state(fmu_dir, task.get("study")), task) for task in tasks]
 
 
 def run_one(sims: dict, task: dict) -> dict:
@@ -73,11 +73,18 @@ def run_one(sims: dict, task: dict) -> dict:
         wall_time_s=result.wall_time_s,
     )
     if result.ok:
-        row.update(tracking_metrics(result.samples).as_dict())
+        row.update(tracking_metrics(result.samples, cosim.roles).as_dict())
     every = max(1, round(TRACE_INTERVAL / experiment.output_interval))
     trace = result.samples[::every]
-    row["trace"] = np.column_stack([trace[c] for c in TRACE_COLUMNS]).tolist() if len(trace) else []
+    columns = trace_columns(cosim.roles)
+    row["trace"] = np.column_stack([trace[c] for c in columns]).tolist() if len(trace) else []
+    row["trace_columns"] = columns
     return row
+
+
+def trace_columns(roles: Roles) -> tuple[str, ...]:
+    """The columns of a campaign trace: time and the variables the roles name."""
+    return ("time", *roles.columns)
 
 
 def failed_row(task: dict, reason: str) -> dict:
