@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 FMI_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")  # from fmpy
+FMI3_HEADERS = ("fmi3Functions.h", "fmi3FunctionTypes.h", "fmi3PlatformTypes.h")
 # -ffp-contract=off: no fused multiply-adds, so the C rounds exactly as the Python equations do.
 CFLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-ffp-contract=off", "-fvisibility=hidden")
 PLATFORMS = {  # FMI 2.0 platform -> (zig target or None for the system cc, library suffix)
@@ -24,12 +25,12 @@ class BuildError(RuntimeError):
     """A compiler failed: the message names the FMU, the platform and the compiler's first error."""
 
 
-def fmi_headers() -> dict[str, bytes]:
-    """The FMI 2.0 headers that fmpy ships."""
+def fmi_headers(headers: tuple[str, ...] = FMI_HEADERS) -> dict[str, bytes]:
+    """The FMI headers that fmpy ships (the 2.0 ones unless `headers` names others)."""
     import fmpy
 
     folder = Path(fmpy.__file__).parent / "c-code"
-    return {header: (folder / header).read_bytes() for header in FMI_HEADERS}
+    return {header: (folder / header).read_bytes() for header in headers}
 
 
 def zig_command() -> list[str] | None:

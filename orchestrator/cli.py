@@ -158,6 +158,13 @@ def _parser() -> argparse.ArgumentParser:
         action="store_true",
         help="build the FMUs from C sources (linux64, win64, darwin64 binaries and sources/)",
     )
+    build.add_argument(
+        "--fmi",
+        type=int,
+        choices=(2, 3),
+        default=2,
+        help="FMI version of the native FMUs: 2 (default) or 3 (x86_64-linux, x86_64-windows; build/native3)",
+    )
     build.set_defaults(command=_build, name="build")
 
     simulate = commands.add_parser("simulate", help="co-simulate a system and write results and figures")
@@ -401,12 +408,14 @@ def parse_assignment(text: str) -> tuple[str, object]:
 
 
 def _build(args: argparse.Namespace) -> int:
+    if args.fmi == 3 and not args.native:
+        raise ConfigError("--fmi 3 needs --native (the pythonfmu FMUs are FMI 2.0)")
     if args.native:
-        from fmus.native_build import DEFAULT_OUT, BuildError
+        from fmus.native_build import DEFAULT_OUT, DEFAULT_OUT3, BuildError
         from fmus.native_build import build_all as build_native
 
         try:
-            build = build_native(args.out or DEFAULT_OUT)
+            build = build_native(args.out or (DEFAULT_OUT3 if args.fmi == 3 else DEFAULT_OUT), fmi=args.fmi)
         except BuildError as error:
             raise ConfigError(str(error)) from None
         for path in build.fmus.values():
