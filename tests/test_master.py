@@ -338,8 +338,12 @@ def _altered_fmu(source, target, drop=(), add=(), replace_md=None):
         (dict(drop=["binaries/linux64/Signals.so"]), ["no binary for this platform", "binaries/linux64/Signals.so"]),
         (dict(replace_md=lambda xml: xml.replace(b"<ModelVariables>", b"<ModelVariables")), ["cannot read"]),
         (
+            dict(replace_md=lambda xml: xml.replace(b'fmiVersion="2.0"', b'fmiVersion="1.0"')),
+            ["FMI 1.0", "only FMI 2.0 and 3.0 co-simulation FMUs"],
+        ),
+        (  # a 2.0 description that says it is 3.0
             dict(replace_md=lambda xml: xml.replace(b'fmiVersion="2.0"', b'fmiVersion="3.0"')),
-            ["FMI 3.0", "only FMI 2.0"],
+            ["cannot read", "KeyError: 'ScalarVariable'"],
         ),
         (dict(drop=["modelDescription.xml"]), ["no modelDescription.xml"]),
     ],

@@ -3,14 +3,17 @@ they validate with fmpy, carry x86_64-linux and x86_64-windows binaries and sour
 buildDescription.xml, declare the 2.0 FMUs' variables in 3.0's terms, run alone in
 fmpy.simulate_fmu, give the 2.0 FMUs' samples bit for bit through fmpy's FMU3Slave, save, restore
 and serialize their state, and refuse a hostile host's calls with fmi3Error and a message that
-names the 3.0 call."""
+names the 3.0 call; in our master the paper's loop of 3.0 FMUs, and one mixing 3.0 and 2.0 FMUs,
+gives the 2.0 loop's samples bit for bit."""
 
 import ctypes
+import dataclasses
 import math
 import zipfile
 from pathlib import Path
 from xml.etree import ElementTree
 
+import numpy as np
 import pytest
 from fmpy import extract, read_model_description, simulate_fmu
 from fmpy.fmi1 import FMICallException
@@ -22,6 +25,9 @@ from test_c_host import CASES
 from fmus import native_build
 from fmus.build import FMU_NAMES
 from orchestrator.cli import main
+from orchestrator.cosim.master import CoSimulation
+from orchestrator.cosim.system import Experiment, SystemDescription
+from orchestrator.systems import builtin_system
 
 H = 0.001
 T1, STEPS = 50, 100  # steps before the state is saved, and after
@@ -282,3 +288,53 @@ def test_an_fmi3_fmu_refuses_a_hostile_hosts_calls_with_a_message_naming_the_3_0
             f"this FMU's {md.guid} (another FMU, or another version)".encode(),
         )
     ]
+
+
+# --- in our master ------------------------------------------------------------------------------
+
+LOOP = Experiment(stop=1.0, step=0.001, output_interval=0.01)
+
+
+def _loop(controller: str, folders: dict[str, Path], default: Path) -> SystemDescription:
+    """The paper's loop with each component's FMU from folders (default: `default`)."""
+    system = builtin_system(controller, fmu_dir=default)
+    components = {name: folders.get(name, default) / path.name for name, path in system.components.items()}
+    return dataclasses.replace(system, components=components)
+
+
+@pytest.mark.parametrize("controller", ["fl", "pid"])
+def test_the_paper_loop_of_fmi3_fmus_and_a_mixed_one_give_the_2_0_loops_samples_bit_for_bit(
+    native3_dir, native_dir, controller
+):
+    with CoSimulation(_loop(controller, {}, native_dir)) as cosim:
+        expected = cosim.run(experiment=LOOP)
+    assert expected.ok and np.ptp(expected["plant.y"]) > 0.1
+    mixed = {"plant": native3_dir, "observer": native3_dir}  # signals and controller stay 2.0
+    for folders, default in (({}, native3_dir), (mixed, native_dir)):
+        with CoSimulation(_loop(controller, folders, default)) as cosim:
+            versions = {name: c.md.fmiVersion for name, c in cosim.components.items()}
+            assert set(versions.values()) == ({"3.0"} if default == native3_dir else {"2.0", "3.0"}), versions
+            assert cosim.stepper == "python"  # the compiled core is FMI 2.0 only
+            result = cosim.run(experiment=LOOP)
+        assert result.ok, result.message
+        assert result.samples.tobytes() == expected.samples.tobytes()
+        assert result.guids["plant"] == native_build.native_guid("CSTRPlant", 3)
+
+
+def test_the_master_restores_fmi3_states_and_names_3_0_calls_in_failures(native3_dir):
+    noisy = {"plant.noise_std": 0.01, "plant.noise_seed": 3}
+    restores = []
+    with CoSimulation(_loop("fl", {}, native3_dir)) as cosim:
+        expected = cosim.run(noisy, LOOP)
+        for component in cosim.components.values():  # count the master's fmi3SetFMUState calls
+            set_state = component.c_set_state
+            component.c_set_state = lambda *args, f=set_state, n=component.name: restores.append(n) or f(*args)
+        results = [cosim.run(noisy, LOOP) for _ in range(3)]  # the second and third restore
+        assert restores == 2 * list(cosim.components)
+        refused = cosim.run({"observer.epsilon": 0.0}, LOOP)
+    for result in results:
+        assert result.ok and result.samples.tobytes() == expected.samples.tobytes()
+    assert not refused.ok and refused.failure_component == "observer"
+    assert refused.message == (
+        "initialization refused (fmi3Error): HighGainObserver 'observer': parameter epsilon = 0.0 must be > 0"
+    )

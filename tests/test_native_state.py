@@ -200,9 +200,8 @@ def test_the_master_restores_the_saved_states_for_a_repeated_run_with_the_same_s
     restores = []
     with CoSimulation(system) as cosim:
         for component in cosim.components.values():  # count the master's fmi2SetFMUstate calls
-            functions = component.fmu._functions
-            set_state = functions["fmi2SetFMUstate"]
-            functions["fmi2SetFMUstate"] = lambda *args, f=set_state, n=component.name: restores.append(n) or f(*args)
+            set_state = component.c_set_state
+            component.c_set_state = lambda *args, f=set_state, n=component.name: restores.append(n) or f(*args)
         stopped = cosim.run(noisy, experiment, monitor=lambda rows: "enough", monitor_every=10)
         assert stopped.status.value == "stopped" and len(stopped.samples) == 10
         results = [cosim.run(noisy, experiment)]  # repeats the stopped run's settings: saves the states

@@ -16,6 +16,11 @@ Two steppers run that loop and give bit-identical samples: the compiled core
 without the GIL) and the Python loop it replaces. The default is the compiled one where it was
 built, else the Python loop (said once); `CoSimulation(stepper=...)` or the environment variable
 CSTR_COSIM_STEPPER ("compiled" or "python", inherited by worker processes) choose.
+
+FMI 3.0 co-simulation FMUs run too, alone or beside 2.0 ones (fmpy's FMU3Slave; fmi3SetFloat64,
+fmi3DoStep and fmi3GetFloat64 behind the same calls as the 2.0 functions, their Float64 and Int32
+variables taken as Real and Integer). The compiled core calls FMI 2.0 functions only: a system
+with a 3.0 component steps with the Python loop, whichever stepper is asked for.
 """
 
 from __future__ import annotations
@@ -46,6 +51,8 @@ from fmpy.fmi2 import (
     fmi2CallbackLoggerTYPE,
     fmi2FMUstate,
 )
+from fmpy.fmi3 import FMU3Slave
+from fmpy.model_description import ScalarVariable
 
 from fmus.archive import ArchiveError, check_archive, extract
 from fmus.components.slaves import value_range
@@ -96,6 +103,21 @@ def resolve_stepper(stepper: str | None = None) -> str:
 
 
 _SETTERS = {"Real": "setReal", "Integer": "setInteger", "Boolean": "setBoolean", "String": "setString"}
+_SETTERS |= {"Float64": "setFloat64", "Int32": "setInt32"}
+_FMI2_KINDS = {"Float64": "Real", "Int32": "Integer"}  # the FMI 3.0 types our FMI 2.0 logic handles
+# The 2.0 calls a failure names, as a 3.0 component's failure names them.
+_FMI3_CALLS = {
+    "fmi2SetReal": "fmi3SetFloat64",
+    "fmi2GetReal": "fmi3GetFloat64",
+    "fmi2SetFMUstate": "fmi3SetFMUState",
+    "fmi2": "fmi3",
+}
+
+
+def kind(variable: ScalarVariable) -> str:
+    """The variable's type in FMI 2.0's words: Real, Integer, Boolean or String (3.0's Float64 and
+    Int32 are Real and Integer)."""
+    return _FMI2_KINDS.get(variable.type, variable.type)
 
 
 class Component:
@@ -113,10 +135,14 @@ class Component:
             raise ConfigError(f"component {name}: cannot read {path}: {type(error).__name__}: {error}") from None
         if self.md.coSimulation is None:
             raise ConfigError(
-                f"component {name}: {path} has no co-simulation interface; only FMI 2.0 "
+                f"component {name}: {path} has no co-simulation interface; only FMI 2.0 and 3.0 "
                 f"co-simulation FMUs are supported"
             )
-        from fmpy import platform, sharedLibraryExtension
+        from fmpy import platform as fmi2_platform
+        from fmpy import platform_tuple, sharedLibraryExtension
+
+        self.fmi3 = self.md.fmiVersion == "3.0"
+        platform = platform_tuple if self.fmi3 else fmi2_platform
 
         binary = f"binaries/{platform}/{self.md.coSimulation.modelIdentifier}{sharedLibraryExtension}"
         if binary not in entries:
@@ -135,23 +161,30 @@ class Component:
             )
         except ArchiveError as error:
             raise ConfigError(f"component {name}: {error}") from None
-        self.fmu = FMU2Slave(
+        self.fmu = (FMU3Slave if self.fmi3 else FMU2Slave)(
             guid=self.md.guid,
             unzipDirectory=self.unzip_dir,
             modelIdentifier=self.md.coSimulation.modelIdentifier,
             instanceName=name,
         )
-        self.callbacks = _callbacks(self.messages)
-        self.fmu.instantiate(callbacks=self.callbacks, loggingOn=True)
-        functions = self.fmu._functions  # fmpy's ctypes functions, without its Python wrappers
-        self.c_set_real = functions["fmi2SetReal"]
-        self.c_get_real = functions["fmi2GetReal"]
-        self.c_do_step = functions["fmi2DoStep"]
-        self.c_exit_initialization = functions["fmi2ExitInitializationMode"]
+        self.callbacks = None if self.fmi3 else _callbacks(self.messages)
+        if self.fmi3:
+            self.fmu.instantiate(loggingOn=True, logMessage=self._log)
+            self._fmi3_functions()
+        else:
+            self.fmu.instantiate(callbacks=self.callbacks, loggingOn=True)
+            functions = self.fmu._functions  # fmpy's ctypes functions, without its Python wrappers
+            self.c_set_real = functions["fmi2SetReal"]
+            self.c_get_real = functions["fmi2GetReal"]
+            self.c_do_step = functions["fmi2DoStep"]
+            self.c_exit_initialization = functions["fmi2ExitInitializationMode"]
+            self.c_get_state, self.c_set_state = functions["fmi2GetFMUstate"], functions["fmi2SetFMUstate"]
+            self.c_free_state = functions["fmi2FreeFMUstate"]
         self.handle = self.fmu.component
         self.used = False
         self.can_save = bool(self.md.coSimulation.canGetAndSetFMUstate)
         self.state = fmi2FMUstate()  # the state saved after the last initialization (NULL until then)
+        self.experiment = (0.0, 0.0)  # a 3.0 FMU's start and stop, given at initialization
         # Outputs: a variable depends on the inputs its ModelStructure lists (all, when unknown).
         inputs = [v.name for v in self.md.modelVariables if v.causality == "input"]
         self.feedthrough = {}
@@ -161,6 +194,38 @@ class Component:
                 unknown = listed.get(v.name)
                 deps = None if unknown is None else unknown.dependencies
                 self.feedthrough[v.name] = inputs if deps is None else [d.name for d in deps if d.causality == "input"]
+
+    def _log(self, environment, status, category, message) -> None:
+        """The FMI 3.0 logger: the message is formatted already."""
+        self.messages.append((status, message.decode("utf-8", "replace") if message else ""))
+
+    def _fmi3_functions(self) -> None:
+        """The 3.0 functions behind the 2.0 calls the master makes (value references and values
+        in the same buffers; nValues is nValueReferences, our variables being scalars)."""
+        functions = self.fmu._functions
+        set_real, get_real, do_step = functions["fmi3SetFloat64"], functions["fmi3GetFloat64"], functions["fmi3DoStep"]
+        flags = [ctypes.c_bool() for _ in range(3)]
+        last = ctypes.c_double()
+        out = (*(ctypes.byref(flag) for flag in flags), ctypes.byref(last))
+        self.c_set_real = lambda handle, vr, n, values: set_real(handle, vr, n, values, n)
+        self.c_get_real = lambda handle, vr, n, values: get_real(handle, vr, n, values, n)
+        self.c_do_step = lambda handle, t, h, no_set: do_step(handle, t, h, no_set, *out)
+        self.c_exit_initialization = functions["fmi3ExitInitializationMode"]
+        self.c_get_state, self.c_set_state = functions["fmi3GetFMUState"], functions["fmi3SetFMUState"]
+        self.c_free_state = functions["fmi3FreeFMUState"]
+
+    def setup_experiment(self, start: float, stop: float) -> None:
+        """fmi2SetupExperiment; a 3.0 FMU takes start and stop at enter_initialization_mode."""
+        if self.fmi3:
+            self.experiment = (start, stop)
+        else:
+            self.fmu.setupExperiment(startTime=start, stopTime=stop)
+
+    def enter_initialization_mode(self) -> None:
+        if self.fmi3:
+            self.fmu.enterInitializationMode(startTime=self.experiment[0], stopTime=self.experiment[1])
+        else:
+            self.fmu.enterInitializationMode()
 
     def variable(self, name: str, what: str):
         try:
@@ -185,15 +250,18 @@ class Component:
         with contextlib.suppress(Exception):  # an instance that failed may refuse to terminate
             self.fmu.terminate()
         if self.state:
-            self.fmu._functions["fmi2FreeFMUstate"](self.handle, ctypes.byref(self.state))
-        self.fmu.fmi2FreeInstance(self.fmu.component)
-        _MESSAGES.pop(self.callbacks.key, None)
+            self.c_free_state(self.handle, ctypes.byref(self.state))
+        if self.callbacks is None:  # FMI 3.0
+            self.fmu.fmi3FreeInstance(self.fmu.component)
+        else:
+            self.fmu.fmi2FreeInstance(self.fmu.component)
+            _MESSAGES.pop(self.callbacks.key, None)
 
 
 def _check_archive(name: str, path: Path) -> list[str]:
     """Refuse, before anything is extracted, an FMU that is no zip, whose entries escape its
     folder or exceed the archive limits (fmus.archive), that lacks a modelDescription.xml or is
-    not FMI 2.0; return its entry names."""
+    not FMI 2.0 or 3.0; return its entry names."""
     import zipfile
     from xml.etree import ElementTree
 
@@ -211,8 +279,10 @@ def _check_archive(name: str, path: Path) -> list[str]:
         version = ElementTree.fromstring(description).get("fmiVersion")
     except ElementTree.ParseError as error:
         raise ConfigError(f"component {name}: cannot read {path}: malformed modelDescription.xml: {error}") from None
-    if version != "2.0":
-        raise ConfigError(f"component {name}: {path} is FMI {version}; only FMI 2.0 co-simulation FMUs are supported")
+    if version not in ("2.0", "3.0"):
+        raise ConfigError(
+            f"component {name}: {path} is FMI {version}; only FMI 2.0 and 3.0 co-simulation FMUs are supported"
+        )
     return entries
 
 
@@ -329,6 +399,8 @@ class CoSimulation:
         try:
             for name, path in system.components.items():
                 self.components[name] = Component(name, Path(path), self._tmp)
+            if any(c.fmi3 for c in self.components.values()):
+                self.stepper = "python"  # the compiled core calls FMI 2.0 functions only
             self._check_connections()
             self.order = self._stepping_order()
             self._build_plans()
@@ -359,7 +431,7 @@ class CoSimulation:
                     f"connection {connection}: {connection.dst}.{connection.input} is "
                     f"{'an' if inp.causality == 'output' else 'a'} {inp.causality}, not an input"
                 )
-            if out.type != "Real" or inp.type != "Real":
+            if kind(out) != "Real" or kind(inp) != "Real":
                 raise ConfigError(f"connection {connection}: only Real connections are supported")
             key = (connection.dst, connection.input)
             if key in fed:
@@ -423,7 +495,7 @@ class CoSimulation:
         outputs = {}
         self.plans: list[_Plan] = []
         real_outputs = {
-            name: [v for v in self.components[name].md.modelVariables if v.causality == "output" and v.type == "Real"]
+            name: [v for v in self.components[name].md.modelVariables if v.causality == "output" and kind(v) == "Real"]
             for name in self.order
         }
         # Every component's output buffer is a ctypes view into one numpy array, so that a
@@ -432,7 +504,7 @@ class CoSimulation:
             name: [
                 v
                 for v in self.components[name].md.modelVariables
-                if v.causality == "input" and v.type == "Real" and (name, v.name) in self.fed
+                if v.causality == "input" and kind(v) == "Real" and (name, v.name) in self.fed
             ]
             for name in self.order
         }
@@ -468,7 +540,7 @@ class CoSimulation:
             functions=np.array(
                 [
                     [
-                        ctypes.cast(f, ctypes.c_void_p).value
+                        ctypes.cast(f, ctypes.c_void_p).value if self.stepper == "compiled" else 0
                         for f in (p.component.c_set_real, p.component.c_get_real, p.component.c_do_step)
                     ]
                     for p in self.plans
@@ -626,7 +698,7 @@ class CoSimulation:
         failure = self._initialize(settings, experiment)
         if failure is None and repeated and all(c.can_save for c in self.components.values()):
             for component in self.components.values():
-                if component.fmu._functions["fmi2GetFMUstate"](component.handle, ctypes.byref(component.state)) > 1:
+                if component.c_get_state(component.handle, ctypes.byref(component.state)) > 1:
                     return None  # not saved: the next run initializes again
             self._saved_for = key
         return failure
@@ -636,7 +708,7 @@ class CoSimulation:
         the run starts as after reset and initialization, in fewer calls."""
         for component in self.components.values():
             component.messages.clear()
-            if component.fmu._functions["fmi2SetFMUstate"](component.handle, component.state) > 1:
+            if component.c_set_state(component.handle, component.state) > 1:
                 self._saved_for = None
                 return self._failure(component, experiment.start, "fmi2SetFMUstate failed")
         for plan in self.plans:
@@ -655,13 +727,13 @@ class CoSimulation:
                     component.fmu.reset()
                 component.used = True
                 phase = "setupExperiment"
-                component.fmu.setupExperiment(startTime=experiment.start, stopTime=experiment.stop)
+                component.setup_experiment(experiment.start, experiment.stop)
             for component, setter, vr, value in settings:
                 phase = f"{setter} of a parameter"
                 getattr(component.fmu, setter)([vr], [value])
             for component in self.components.values():
                 phase = "fmi2EnterInitializationMode"
-                component.fmu.enterInitializationMode()
+                component.enter_initialization_mode()
         except Exception as error:
             return self._failure(component, experiment.start, f"{phase} failed: {error}")
         # Initial values, in Initialization Mode (as FMI 2.0 intends, and libcosim and fmpy's
@@ -824,6 +896,9 @@ class CoSimulation:
                 return row, None
 
     def _failure(self, component: Component, t: float, what: str) -> Failure:
+        if component.fmi3:
+            for call, name in _FMI3_CALLS.items():
+                what = what.replace(call, name)
         message = component.last_message()
         return Failure(RunStatus.FAILED, float(t), component.name, f"{what}: {message}" if message else what)
 
@@ -847,11 +922,11 @@ class CoSimulation:
 def _coerce(component: str, variable, value):
     """Check a parameter value against the variable's FMI type; return the value to set."""
     where = f"{component}.{variable.name}"
-    if variable.type == "Real":
+    if kind(variable) == "Real":
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{where} = {value!r} must be a number")
         return float(value)
-    if variable.type == "Integer":
+    if kind(variable) == "Integer":
         if isinstance(value, bool) or not (isinstance(value, int) or (isinstance(value, float) and value.is_integer())):
             raise ConfigError(f"{where} = {value!r} must be a whole number")
         if not -(2**31) <= value < 2**31:  # an fmi2Integer is a C int: a larger value would wrap around
@@ -868,7 +943,7 @@ def _coerce(component: str, variable, value):
 
 def _check_range(component: Component, variable, value) -> None:
     """Refuse a non-finite number, or one outside the variable's declared min/max."""
-    if variable.type not in ("Real", "Integer"):
+    if kind(variable) not in ("Real", "Integer"):
         return
     where = f"{component.name}.{variable.name} = {value!r}"
     if not math.isfinite(value):
