@@ -31,7 +31,7 @@ from orchestrator.interop.host_env import host_environment, shared_libpython, sh
 HOST_SOURCE = Path(__file__).parent / "c_host" / "fmi2_host.c"
 STOP, STEP = 2.0, 0.001
 N_STEPS = round(STOP / STEP)
-TYPE_LETTER = {"Real": "r", "Integer": "i", "Boolean": "b", "String": "s"}
+TYPE_LETTER = {"Real": "r", "Integer": "i", "Boolean": "b", "String": "s", "Float64": "r", "Int32": "i"}
 
 # model -> (start values of inputs and parameters, Real outputs to compare); the values of
 # tests/test_libcosim.py's CASES, and seeded sensor noise on the plant. Integer and String
@@ -115,7 +115,9 @@ def host_command(host, folder, start_values, outputs, n_steps=N_STEPS, step=STEP
     settings = []
     for name, value in start_values.items():
         v = variables[name]
-        text = repr(float(value)) if v.type == "Real" else str(int(value)) if v.type == "Boolean" else str(value)
+        text = (
+            repr(float(value)) if TYPE_LETTER[v.type] == "r" else str(int(value)) if v.type == "Boolean" else str(value)
+        )
         settings.append(f"{TYPE_LETTER[v.type]}{v.valueReference}={text}")  # repr: exact round trip
     vrs = ",".join(str(variables[name].valueReference) for name in outputs)
     return [str(host), str(folder), md.coSimulation.modelIdentifier, md.guid, repr(step), str(n_steps), vrs, *settings]

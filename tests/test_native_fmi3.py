@@ -4,11 +4,15 @@ buildDescription.xml, declare the 2.0 FMUs' variables in 3.0's terms, run alone 
 fmpy.simulate_fmu, give the 2.0 FMUs' samples bit for bit through fmpy's FMU3Slave, save, restore
 and serialize their state, and refuse a hostile host's calls with fmi3Error and a message that
 names the 3.0 call; in our master the paper's loop of 3.0 FMUs, and one mixing 3.0 and 2.0 FMUs,
-gives the 2.0 loop's samples bit for bit."""
+gives the 2.0 loop's samples bit for bit; tests/c_host/fmi3_host.c runs them on Linux as
+fmi2_host.c runs the 2.0 ones, and the windows binaries under Wine as on Linux."""
 
 import ctypes
 import dataclasses
+import io
 import math
+import shutil
+import subprocess
 import zipfile
 from pathlib import Path
 from xml.etree import ElementTree
@@ -20,9 +24,11 @@ from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave
 from fmpy.fmi3 import FMU3Slave
 from fmpy.validation import validate_fmu
-from test_c_host import CASES
+from test_c_host import CASES, host_command
+from test_native import _clean_environment, _compile_host, _windows_path, extract_native, need
+from test_native import wine as wine  # noqa: F401  # the module's fixture: a Wine prefix and its server
 
-from fmus import native_build
+from fmus import native_build, toolchain
 from fmus.build import FMU_NAMES
 from orchestrator.cli import main
 from orchestrator.cosim.master import CoSimulation
@@ -338,3 +344,53 @@ def test_the_master_restores_fmi3_states_and_names_3_0_calls_in_failures(native3
     assert refused.message == (
         "initialization refused (fmi3Error): HighGainObserver 'observer': parameter epsilon = 0.0 must be > 0"
     )
+
+
+# --- in the C host, on Linux and under Wine -----------------------------------------------------
+
+C_HOST = Path(__file__).parent / "c_host"
+
+
+@pytest.fixture(scope="module")
+def hosts(tmp_path_factory) -> dict[int, Path]:
+    """FMI version -> the C host for it (tests/c_host/fmi2_host.c, fmi3_host.c), built with gcc."""
+    gcc = shutil.which("gcc")
+    need(gcc is not None, "no gcc on PATH: cannot compile the C hosts")
+    root = tmp_path_factory.mktemp("hosts")
+    return {v: _compile_host([gcc], root / f"fmi{v}_host", source=C_HOST / f"fmi{v}_host.c") for v in (2, 3)}
+
+
+def _run_host(command: list[str], env: dict) -> str:
+    proc = subprocess.run(command, env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0 and "Error]" not in proc.stderr, proc.stderr[-3000:]
+    return proc.stdout
+
+
+def test_the_c_host_runs_the_fmi3_binaries_as_the_2_0_host_runs_the_2_0_ones(hosts, native3_dir, native_dir, tmp_path):
+    """With a bare environment; the same text, so the same samples to the last bit."""
+    folders = {2: extract_native(native_dir, tmp_path / "2"), 3: extract_native(native3_dir, tmp_path / "3")}
+    for model in FMU_NAMES:
+        outputs = {
+            v: _run_host(host_command(hosts[v], folders[v][model], *CASES[model], n_steps=500), _clean_environment())
+            for v in (2, 3)
+        }
+        assert outputs[3] == outputs[2] and outputs[3].count("\n") == 501, model
+
+
+def test_the_c_host_under_wine_runs_the_fmi3_windows_binaries_as_linux_does(hosts, wine, native3_dir, tmp_path):
+    """The x86_64-windows DLLs in fmi3_host.c compiled for Windows by zig, under Wine: the Linux
+    numbers to 1e-12, as for the 2.0 DLLs."""
+    wine_command, _, env = wine
+    zig = toolchain.zig_command()
+    assert zig is not None  # the wine fixture needs it too
+    exe = _compile_host(
+        [*zig, "cc", "-target", "x86_64-windows-gnu"], tmp_path / "fmi3_host.exe", source=C_HOST / "fmi3_host.c"
+    )
+    folders = extract_native(native3_dir, tmp_path / "3")
+    for model in FMU_NAMES:
+        command = host_command(hosts[3], folders[model], *CASES[model], n_steps=500)
+        linux = np.loadtxt(io.StringIO(_run_host(command, _clean_environment())), delimiter=",", ndmin=2)
+        windows_command = [wine_command, str(exe), _windows_path(folders[model]), *command[2:]]
+        windows = np.loadtxt(io.StringIO(_run_host(windows_command, env)), delimiter=",", ndmin=2)
+        assert windows.shape == linux.shape == (501, 1 + len(CASES[model][1])), model
+        np.testing.assert_allclose(windows, linux, rtol=0, atol=1e-12, err_msg=model)
