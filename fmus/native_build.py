@@ -296,12 +296,14 @@ def build_all(
     return NativeBuild(fmus, tuple(found), missing)
 
 
-def is_native(path: Path | str, name: str, fmi: int = 2) -> bool:
-    """Whether the FMU at path is the native FMI `fmi` FMU `name` built from the current sources."""
+def is_native(path: Path | str, name: str, fmi: int | None = None) -> bool:
+    """Whether the FMU at path is the native FMI `fmi` FMU `name` built from the current sources
+    (of either FMI version when `fmi` is None)."""
     from fmpy import read_model_description
 
     try:
-        return read_model_description(str(path), validate=False).guid == native_guid(name, fmi)
+        guid = read_model_description(str(path), validate=False).guid
+        return any(guid == native_guid(name, version) for version in ((2, 3) if fmi is None else (fmi,)))
     except Exception:  # missing or unreadable
         return False
 

@@ -675,10 +675,10 @@ def _clean_environment() -> dict:
     return {"PATH": os.environ.get("PATH", "/usr/bin:/bin")}
 
 
-def extract_native(native_dir: Path, root: Path) -> dict[str, Path]:
+def extract_native(native_dir: Path, root: Path, models: tuple[str, ...] = FMU_NAMES) -> dict[str, Path]:
     """model -> the native FMU extracted to a folder with a space in its name."""
     folders = {}
-    for model in FMU_NAMES:
+    for model in models:
         folders[model] = root / f"{model} fmu"
         with zipfile.ZipFile(native_dir / f"{model}.fmu") as fmu:
             fmu.extractall(folders[model])
@@ -786,6 +786,36 @@ def test_c_host_under_wine_runs_the_win64_binaries_as_linux_does(linux_host, win
         windows_command = [wine_command, str(exe), _windows_path(extracted_native[model]), *command[2:]]
         windows = _host_rows(subprocess.run(windows_command, env=env, capture_output=True, text=True, timeout=300))
         assert windows.shape == linux.shape == (501, 1 + len(outputs)), model
+        np.testing.assert_allclose(windows, linux, rtol=0, atol=1e-12, err_msg=model)
+
+
+def test_c_host_under_wine_runs_the_fmi3_windows_binaries_as_linux_does(wine, tmp_path):
+    """tests/c_host/fmi3_host.c, compiled for Windows by zig, on the FMI 3.0 x86_64-windows DLLs
+    under Wine (this module's prefix): the Linux host's numbers to 1e-12, as for 2.0. Two FMUs,
+    built here for both platforms, keep it cheap."""
+    from test_c_host import CASES, host_command
+    from test_native_fmi3 import run_host
+
+    wine_command, _, env = wine
+    zig = toolchain.zig_command()
+    assert zig is not None  # the wine fixture needs it too
+    source = HOST_SOURCE.with_name("fmi3_host.c")
+    hosts = {
+        "linux": _compile_host([str(shutil.which("gcc"))], tmp_path / "fmi3_host", source=source),
+        "windows": _compile_host(
+            [*zig, "cc", "-target", "x86_64-windows-gnu"], tmp_path / "fmi3_host.exe", source=source
+        ),
+    }
+    models = ("CSTRPlant", "HighGainObserver")
+    folders = extract_native(
+        native_build.build_all(tmp_path / "fmus", models, fmi=3).fmus["CSTRPlant"].parent, tmp_path, models
+    )
+    for model in models:
+        command = host_command(hosts["linux"], folders[model], *CASES[model], n_steps=500)
+        linux = np.loadtxt(io.StringIO(run_host(command, _clean_environment())), delimiter=",", ndmin=2)
+        windows_command = [wine_command, str(hosts["windows"]), _windows_path(folders[model]), *command[2:]]
+        windows = np.loadtxt(io.StringIO(run_host(windows_command, env)), delimiter=",", ndmin=2)
+        assert windows.shape == linux.shape == (501, 1 + len(CASES[model][1])), model
         np.testing.assert_allclose(windows, linux, rtol=0, atol=1e-12, err_msg=model)
 
 

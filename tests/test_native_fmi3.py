@@ -5,11 +5,10 @@ fmpy.simulate_fmu, give the 2.0 FMUs' samples bit for bit through fmpy's FMU3Sla
 and serialize their state, and refuse a hostile host's calls with fmi3Error and a message that
 names the 3.0 call; in our master the paper's loop of 3.0 FMUs, and one mixing 3.0 and 2.0 FMUs,
 gives the 2.0 loop's samples bit for bit; tests/c_host/fmi3_host.c runs them on Linux as
-fmi2_host.c runs the 2.0 ones, and the windows binaries under Wine as on Linux."""
+fmi2_host.c runs the 2.0 ones (tests/test_native.py runs it under Wine, sharing its prefix)."""
 
 import ctypes
 import dataclasses
-import io
 import math
 import shutil
 import subprocess
@@ -25,10 +24,9 @@ from fmpy.fmi2 import FMU2Slave
 from fmpy.fmi3 import FMU3Slave
 from fmpy.validation import validate_fmu
 from test_c_host import CASES, host_command
-from test_native import _clean_environment, _compile_host, _windows_path, extract_native, need
-from test_native import wine as wine  # noqa: F401  # the module's fixture: a Wine prefix and its server
+from test_native import _clean_environment, _compile_host, extract_native, need
 
-from fmus import native_build, toolchain
+from fmus import native_build
 from fmus.build import FMU_NAMES
 from orchestrator.cli import main
 from orchestrator.cosim.master import CoSimulation
@@ -348,7 +346,7 @@ def test_the_master_restores_fmi3_states_and_names_3_0_calls_in_failures(native3
 
 # --- in the C host, on Linux and under Wine -----------------------------------------------------
 
-C_HOST = Path(__file__).parent / "c_host"
+C_HOST = Path(__file__).parent / "c_host"  # (tests/test_native.py runs fmi3_host.c under Wine, with its Wine prefix)
 
 
 @pytest.fixture(scope="module")
@@ -360,7 +358,8 @@ def hosts(tmp_path_factory) -> dict[int, Path]:
     return {v: _compile_host([gcc], root / f"fmi{v}_host", source=C_HOST / f"fmi{v}_host.c") for v in (2, 3)}
 
 
-def _run_host(command: list[str], env: dict) -> str:
+def run_host(command: list[str], env: dict) -> str:
+    """The C host's output; it must succeed with no error logged."""
     proc = subprocess.run(command, env=env, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0 and "Error]" not in proc.stderr, proc.stderr[-3000:]
     return proc.stdout
@@ -371,26 +370,36 @@ def test_the_c_host_runs_the_fmi3_binaries_as_the_2_0_host_runs_the_2_0_ones(hos
     folders = {2: extract_native(native_dir, tmp_path / "2"), 3: extract_native(native3_dir, tmp_path / "3")}
     for model in FMU_NAMES:
         outputs = {
-            v: _run_host(host_command(hosts[v], folders[v][model], *CASES[model], n_steps=500), _clean_environment())
+            v: run_host(host_command(hosts[v], folders[v][model], *CASES[model], n_steps=500), _clean_environment())
             for v in (2, 3)
         }
         assert outputs[3] == outputs[2] and outputs[3].count("\n") == 501, model
 
 
-def test_the_c_host_under_wine_runs_the_fmi3_windows_binaries_as_linux_does(hosts, wine, native3_dir, tmp_path):
-    """The x86_64-windows DLLs in fmi3_host.c compiled for Windows by zig, under Wine: the Linux
-    numbers to 1e-12, as for the 2.0 DLLs."""
-    wine_command, _, env = wine
-    zig = toolchain.zig_command()
-    assert zig is not None  # the wine fixture needs it too
-    exe = _compile_host(
-        [*zig, "cc", "-target", "x86_64-windows-gnu"], tmp_path / "fmi3_host.exe", source=C_HOST / "fmi3_host.c"
-    )
-    folders = extract_native(native3_dir, tmp_path / "3")
-    for model in FMU_NAMES:
-        command = host_command(hosts[3], folders[model], *CASES[model], n_steps=500)
-        linux = np.loadtxt(io.StringIO(_run_host(command, _clean_environment())), delimiter=",", ndmin=2)
-        windows_command = [wine_command, str(exe), _windows_path(folders[model]), *command[2:]]
-        windows = np.loadtxt(io.StringIO(_run_host(windows_command, env)), delimiter=",", ndmin=2)
-        assert windows.shape == linux.shape == (501, 1 + len(CASES[model][1])), model
-        np.testing.assert_allclose(windows, linux, rtol=0, atol=1e-12, err_msg=model)
+# --- export-ssp and export-fmu ------------------------------------------------------------------
+
+
+def test_export_ssp_takes_fmi3_fmus_and_the_archive_runs_the_2_0_loops_samples(native3_dir, native_dir, tmp_path):
+    """`orchestrator export-ssp --fmu-dir <native3>`: SSP 1.0 types the Float64 connectors as Real;
+    the archive, read back by our master, gives the 2.0 loop's samples bit for bit."""
+    from orchestrator.cosim.loader import load_system
+    from orchestrator.cosim.ssp import schema_errors
+
+    archive = tmp_path / "loop3.ssp"
+    assert main(["export-ssp", "--fmu-dir", str(native3_dir), "--out", str(archive)]) == 0
+    ssd = zipfile.ZipFile(archive).read("SystemStructure.ssd")
+    assert schema_errors(ssd, "SystemStructureDescription.xsd") == [] and b"Float64" not in ssd
+    assert zipfile.ZipFile(archive).read("resources/CSTRPlant.fmu") == (native3_dir / "CSTRPlant.fmu").read_bytes()
+    results = []
+    for system in (load_system(archive), _loop("fl", {}, native_dir)):
+        with CoSimulation(system) as cosim:
+            results.append(cosim.run(experiment=LOOP))
+    assert results[0].ok and results[0].samples.tobytes() == results[1].samples.tobytes()
+
+
+def test_export_fmu_refuses_fmi3_fmus_in_one_line(native3_dir, tmp_path, capsys):
+    out = tmp_path / "loop.fmu"
+    assert main(["export-fmu", "--fmu-dir", str(native3_dir), "--out", str(out)]) == 2
+    error = capsys.readouterr().err
+    assert error.count("\n") == 1 and "is FMI 3.0; the container FMU (FMI 2.0) nests FMI 2.0 FMUs only" in error
+    assert not out.exists()

@@ -116,6 +116,12 @@ def export_closed_loop_fmu(
     # loops and parameter names and values, with the master's messages; it also gives each
     # output's direct feedthrough from the ModelStructure.
     with CoSimulation(merged) as cosim:
+        newer = [name for name, component in cosim.components.items() if component.fmi3]
+        if newer:
+            raise ConfigError(
+                f"component {newer[0]}: {cosim.components[newer[0]].path} is FMI 3.0; the container FMU "
+                f"(FMI 2.0) nests FMI 2.0 FMUs only (build them with `orchestrator build --native`)"
+            )
         descriptions = {name: component.md for name, component in cosim.components.items()}
         feedthrough = {name: component.feedthrough for name, component in cosim.components.items()}
         fed = set(cosim.fed)

@@ -5,7 +5,8 @@ An exported .ssp holds
   connected inputs, every output and every parameter, typed and with units), the connections,
   a DefaultExperiment with the Open Simulation Platform's fixed-step annotation (libcosim reads
   its step from it) and ours (output interval, coupling algorithm);
-- resources/<FMU>.fmu: the FMUs themselves;
+- resources/<FMU>.fmu: the FMUs themselves (FMI 2.0 or 3.0; SSP 1.0 types a 3.0 FMU's Float64
+  and Int32 connectors and parameters as Real and Integer);
 - resources/<instance>.ssv: one parameter set per instance with every parameter's value (the
   system's values over the FMU's start values), bound to it by a ParameterBinding. Every set
   carries the same name (PARAMETER_SET), since importers that apply parameter sets by name
@@ -21,7 +22,7 @@ from xml.etree import ElementTree
 
 from fmus.archive import write_zip
 from orchestrator.cosim.errors import ConfigError
-from orchestrator.cosim.master import CoSimulation, distinct_units
+from orchestrator.cosim.master import CoSimulation, distinct_units, kind
 from orchestrator.cosim.ssp import FMU_TYPE, OSP, OSP_TYPE, OUR_TYPE, OURS, SSC, SSD, SSD_NAME, SSV, tag
 from orchestrator.cosim.system import SystemDescription
 
@@ -73,10 +74,10 @@ def export_ssp(
         for v in md.modelVariables:
             connected = v.causality == "input" and (instance, v.name) in fed
             if v.causality == "parameter" or (v.causality == "input" and not connected):
-                values[v.name] = (v.type, given.get(v.name, v.start))  # an open input: its start value
+                values[v.name] = (kind(v), given.get(v.name, v.start))  # an open input: its start value
             if v.causality == "output" or v.causality == "parameter" or connected:
                 connector = ElementTree.SubElement(connectors, tag(SSD, "Connector"), name=v.name, kind=v.causality)
-                ElementTree.SubElement(connector, tag(SSC, v.type), **({"unit": v.unit} if v.unit else {}))
+                ElementTree.SubElement(connector, tag(SSC, kind(v)), **({"unit": v.unit} if v.unit else {}))
         ssv = f"resources/{instance}.ssv"
         entries[ssv] = _parameter_set(PARAMETER_SET, values)
         bindings = ElementTree.SubElement(component, tag(SSD, "ParameterBindings"))
@@ -146,9 +147,9 @@ PARAMETER_SET = "parameters"  # the name of every exported parameter set: one se
 def _parameter_set(name: str, values: dict[str, tuple[str, object]]) -> bytes:
     root = ElementTree.Element(tag(SSV, "ParameterSet"), version="1.0", name=name)
     parameters = ElementTree.SubElement(root, tag(SSV, "Parameters"))
-    for variable, (kind, value) in values.items():
+    for variable, (type_name, value) in values.items():
         parameter = ElementTree.SubElement(parameters, tag(SSV, "Parameter"), name=variable)
-        ElementTree.SubElement(parameter, tag(SSV, kind), value=_text(kind, value))
+        ElementTree.SubElement(parameter, tag(SSV, type_name), value=_text(type_name, value))
     return _xml(root)
 
 
