@@ -320,8 +320,11 @@ def test_the_paper_loop_of_fmi3_fmus_and_a_mixed_one_give_the_2_0_loops_samples_
             assert set(versions.values()) == ({"3.0"} if default == native3_dir else {"2.0", "3.0"}), versions
             assert cosim.stepper == "python"  # the compiled core is FMI 2.0 only
             result = cosim.run(experiment=LOOP)
-        assert result.ok, result.message
-        assert result.samples.tobytes() == expected.samples.tobytes()
+            cosim.stepper = "compiled"  # as orchestrator bench sets it: still the Python loop here
+            again = cosim.run(experiment=LOOP)
+        for run in (result, again):
+            assert run.ok, run.message
+            assert run.samples.tobytes() == expected.samples.tobytes()
         assert result.guids["plant"] == native_build.native_guid("CSTRPlant", 3)
 
 

@@ -399,7 +399,8 @@ class CoSimulation:
         try:
             for name, path in system.components.items():
                 self.components[name] = Component(name, Path(path), self._tmp)
-            if any(c.fmi3 for c in self.components.values()):
+            self.fmi3 = any(c.fmi3 for c in self.components.values())
+            if self.fmi3:
                 self.stepper = "python"  # the compiled core calls FMI 2.0 functions only
             self._check_connections()
             self.order = self._stepping_order()
@@ -540,7 +541,7 @@ class CoSimulation:
             functions=np.array(
                 [
                     [
-                        ctypes.cast(f, ctypes.c_void_p).value if self.stepper == "compiled" else 0
+                        0 if p.component.fmi3 else ctypes.cast(f, ctypes.c_void_p).value  # 3.0: Python wrappers
                         for f in (p.component.c_set_real, p.component.c_get_real, p.component.c_do_step)
                     ]
                     for p in self.plans
@@ -663,7 +664,7 @@ class CoSimulation:
         rows: list[list[float]] = []  # time and every output, appended as recorded
         failure = self._start(settings, experiment)
         n = 0
-        if failure is None and self.stepper == "compiled":
+        if failure is None and self.stepper == "compiled" and not self.fmi3:
             n, failure = self._step_compiled(table, experiment, monitor, monitor_every)
         elif failure is None:
             rows.append([experiment.start, *self.values.tolist()])
