@@ -661,7 +661,9 @@ def _compile_host(compiler: list[str], out: Path, extra=(), source: Path = HOST_
             str(source),
             "-o",
             str(out),
-            *(["-ldl"] if out.suffix != ".exe" else []),
+            # Windows: stripped as the FMUs' DLLs are (toolchain.compile_binary), so that zig links the
+            # mingw-w64 runtime it built for them; unstripped it builds a second one (~3 CPU-minutes)
+            *(["-ldl"] if out.suffix != ".exe" else ["-g0", "-s"]),
         ],
         capture_output=True,
         text=True,
