@@ -26,7 +26,7 @@ import numpy as np
 
 from analysis import campaign_plots as cp
 from analysis.metrics import METRIC_NAMES, STATISTICS, metric_statistics, share_within
-from fmus.components.problem import CONTROLLER_KINDS, NOMINAL
+from fmus.components.problem import CONTROLLER_KINDS, NOMINAL, PARAMETER_KIND
 
 METRICS = (*METRIC_NAMES, "wall_time_s")
 # Led by the figures that tell controllers apart: over the whole horizon max |e| is the start-up
@@ -825,8 +825,13 @@ class _Report:
             if kind is None or not kind.certified:
                 from tuning.robust import not_certified_reason
 
-                reason = not_certified_reason(kind.name) if kind else f"no controller kind {spec.get('kind')!r}"
-                out.append(para(f"Not applicable: {reason}."))
+                known = kind is not None or spec.get("kind") == PARAMETER_KIND
+                reason = (
+                    not_certified_reason(spec.get("kind", "fl"), gains)
+                    if known
+                    else f"no controller kind {spec.get('kind')!r}"
+                )
+                out.append(para(f"Not applicable: {reason.removeprefix('not applicable: ')}."))
                 continue
             if not all(math.isfinite(_number(gains.get(k))) for k in kind.gains):
                 out.append(warn(f"{n}: the campaign settings hold no complete {kind.label} gains: no certificate."))

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from analysis.metrics import METRIC_NAMES
-from fmus.components.problem import CONTROLLER_KINDS, PLANT_BOX, interval
+from fmus.components.problem import CONTROLLER_KINDS, PLANT_BOX, interval, kind_named
 from orchestrator.controllers import DEFAULT_CONTROLLERS, ControllerSpec
 from orchestrator.cosim.errors import ConfigError
 from orchestrator.cosim.system import check_experiment, check_seed, default_fmu_dir, read_settings_table
@@ -145,7 +145,7 @@ class CampaignSettings:
         unknown = sorted(set(table) - _KEYS)
         if unknown:
             raise ConfigError(f"{study.source}: unknown key campaign.{unknown[0]} (known: {', '.join(sorted(_KEYS))})")
-        kind = CONTROLLER_KINDS[study_kind(study)]
+        kind = study_kind(study)
         check_roles_for(study, "campaign", requirements=table.get("requirements"))
         experiment = study.system.experiment
         try:
@@ -155,9 +155,9 @@ class CampaignSettings:
             if not isinstance(table.get("ranges", {}), dict):
                 raise ConfigError(f"campaign.ranges = {table['ranges']!r} must be a table ([campaign.ranges])")
             controllers = tuple(
-                ControllerSpec.from_dict(c, study.base, i, kind=kind.name)
+                ControllerSpec.from_dict(c, study.base, i, kind=kind)
                 for i, c in enumerate(table.pop("controllers", []))
-            ) or tuple(c for c in DEFAULT_CONTROLLERS if c.kind == kind.name)
+            ) or tuple(c for c in DEFAULT_CONTROLLERS if c.kind == kind)
             table["cases"] = tuple(table.get("cases", ()))
             return cls(
                 **{
@@ -286,13 +286,13 @@ def run_campaign(
     else:
         study = load_study(settings.study, fmu_dir)
         sims = {study_kind(study): study.system}
-        if CONTROLLER_KINDS[study_kind(study)].certified:
+        if kind_named(study_kind(study)).certified:
             scope = certificate_scope(study.system, study_kind(study))
     for controller in settings.controllers:
         if controller.kind not in sims:
             raise ConfigError(
                 f"campaign.controllers: {controller.name} is a {controller.definition.label} design; "
-                f"the loop of {settings.study} runs {', '.join(CONTROLLER_KINDS[k].label for k in sims)} designs"
+                f"the loop of {settings.study} runs {', '.join(kind_named(k).label for k in sims)} designs"
             )
     from orchestrator.cosim.master import CoSimulation
 

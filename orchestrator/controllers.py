@@ -8,7 +8,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from fmus.components.problem import CONTROLLER_KINDS, ControllerKind, controller_kind
+from fmus.components.problem import CONTROLLER_KINDS, PARAMETER_KIND, ControllerKind, controller_kind, kind_named
 from orchestrator.cosim.errors import ConfigError
 
 
@@ -35,7 +35,8 @@ class ControllerSpec:
             raise ConfigError(f"{where}: unknown key {sorted(unknown)[0]!r}")
         kind = data.get("kind", kind or "fl")
         try:
-            controller_kind(kind, f"{where}.kind")
+            if kind != PARAMETER_KIND:  # a study's designs of FMU parameters: any the study's FMUs have
+                controller_kind(kind, f"{where}.kind")
         except ValueError as error:
             raise ConfigError(str(error)) from None
         gains = data.get("gains", {})
@@ -44,7 +45,7 @@ class ControllerSpec:
         parameters = data.get("parameters", {})
         if not isinstance(parameters, dict):
             raise ConfigError(f"{where}.parameters = {parameters!r} must be a table of component.parameter = value")
-        by_parameter = {parameter: gain for gain, parameter in controller_kind(kind, f"{where}.kind").gains.items()}
+        by_parameter = {parameter: gain for gain, parameter in kind_named(kind, parameters).gains.items()}
         for parameter, value in parameters.items():
             if parameter not in by_parameter:
                 raise ConfigError(
@@ -60,14 +61,15 @@ class ControllerSpec:
             kind = tuned["settings"]["controller"]
             fixed = tuned["settings"].get("fixed") or {}  # the tune's design settings (observer.scaling)
             tune = str(path)
-        definition = controller_kind(kind, f"{where}.kind")  # a tune.json of another kind
+        # a tune.json of another kind is refused here
+        definition = kind_named(kind, gains) if kind == PARAMETER_KIND else controller_kind(kind, f"{where}.kind")
         expected, defaults = tuple(definition.gains), definition.design
         for name, value in gains.items():
             if name not in expected:
                 raise ConfigError(f"{where}.gains.{name}: not a gain of a {kind} controller ({', '.join(expected)})")
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise ConfigError(f"{where}.gains.{name} = {value!r} must be a finite number")
-        gains = {name: float(gains.get(name, defaults[name])) for name in expected}
+        gains = {name: float(gains[name] if name in gains else defaults[name]) for name in expected}
         name = data.get("name") or f"{kind}-{index}"
         scaling = None
         if "scaling" in definition.settings:  # as given, else as the tune ran it, else the kind's default
@@ -77,7 +79,7 @@ class ControllerSpec:
 
     @property
     def definition(self) -> ControllerKind:
-        return CONTROLLER_KINDS[self.kind]
+        return kind_named(self.kind, self.gains)
 
     @property
     def settings(self) -> dict[str, object]:
@@ -111,12 +113,17 @@ def read_tune_json(path: Path | str, where: str = "--tune") -> dict:
     settings = tuned.get("settings", {})
     if not isinstance(settings, dict):
         raise ConfigError(f"{where}: {path}: settings must be an object")
+    best = tuned.get("best")
     try:
-        kind = controller_kind(str(settings.get("controller", "fl")), f"{path}: settings.controller")
+        name = str(settings.get("controller", "fl"))
+        kind = (
+            kind_named(name, best if isinstance(best, dict) else ())
+            if name == PARAMETER_KIND
+            else controller_kind(name, f"{path}: settings.controller")
+        )
     except ValueError as error:
         raise ConfigError(f"{where}: {error}") from None
-    best = tuned.get("best")
-    if not isinstance(best, dict):
+    if not isinstance(best, dict) or not best:
         raise ConfigError(
             f"{where}: {path}: best = {best!r} must be an object of the design's gains ({', '.join(kind.gains)})"
         )

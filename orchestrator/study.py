@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from analysis.metrics import ESTIMATION_METRICS
-from fmus.components.problem import CONTROLLER_KINDS, Roles, controller_kind, interval
+from fmus.components.problem import CONTROLLER_KINDS, PARAMETER_KIND, Roles, controller_kind, interval
 from orchestrator.cosim.errors import ConfigError
 from orchestrator.cosim.system import SystemDescription, read_toml, split_name, system_from_dict
 
@@ -98,13 +98,15 @@ def builtin_study(controller: str = "fl", fmu_dir: Path | str | None = None) -> 
 
 def kind_of_gains(gains: Mapping[str, object]) -> tuple[str, dict[str, tuple[float, float]]]:
     """The controller kind whose tuned FMU parameters `gains` ("component.parameter" -> [low,
-    high]) are, and the bounds by the kind's gain names; ConfigError naming the key otherwise."""
+    high]) are, and the bounds by the kind's gain names; for a set that is no kind's, PARAMETER_KIND
+    and the bounds by "component.parameter" (a plain search over them). ConfigError for a range
+    that is not a [low, high] pair, naming its key."""
+    bounds = {p: interval(pair, f'tune.gains."{p}"', ConfigError) for p, pair in gains.items()}
     for kind in CONTROLLER_KINDS.values():
         if set(gains) == set(kind.gains.values()):
             name = {parameter: gain for gain, parameter in kind.gains.items()}
-            return kind.name, {name[p]: interval(pair, f'tune.gains."{p}"', ConfigError) for p, pair in gains.items()}
-    designs = "; ".join(f"{k.label}: {', '.join(k.gains.values())}" for k in CONTROLLER_KINDS.values())
-    raise ConfigError(f"tune.gains = {sorted(gains)}: not the gains of a design the suite tunes ({designs})")
+            return kind.name, {name[p]: bounds[p] for p in gains}
+    return PARAMETER_KIND, bounds
 
 
 def study_kind(study: Study) -> str:

@@ -21,13 +21,15 @@ from typing import Any
 import numpy as np
 
 from fmus.components.problem import (
-    CONTROLLER_KINDS,
+    PARAMETER_KIND,
     PLANT_BOX,
     REFERENCE,
     SPACES,
+    ControllerKind,
     SearchSpace,
     controller_kind,
     interval,
+    parameter_kind,
     search_space,
 )
 from orchestrator.cosim.errors import ConfigError
@@ -120,12 +122,14 @@ class TuneSettings:
     gains: dict = field(default_factory=dict)  # a study's [tune.gains]: "component.parameter" -> [low, high]
 
     def __post_init__(self) -> None:
-        if self.gains:  # a study's gains by FMU parameter: the design kind they are, its bounds by gain name
+        if self.gains:  # a study's gains by FMU parameter: the design kind they are (or PARAMETER_KIND), its bounds
             name, bounds = kind_of_gains(self.gains)
             object.__setattr__(self, "controller", name)
             object.__setattr__(self, "bounds", {**bounds, **self.bounds})
+        elif self.controller == PARAMETER_KIND:
+            raise ConfigError(f"tune.controller = {PARAMETER_KIND!r}: give the parameters tuned in [tune.gains]")
         try:
-            kind = controller_kind(self.controller, "tune.controller")
+            kind = self.kind
         except ValueError as error:
             raise ConfigError(str(error)) from None
         if self.step is None:
@@ -254,13 +258,20 @@ class TuneSettings:
         return json.loads(json.dumps(data))
 
     @property
+    def kind(self) -> ControllerKind:
+        """The kind of the tuned design: a design kind, or the parameters kind of [tune.gains]
+        (searched linearly in their ranges); ValueError for an unknown controller."""
+        if self.controller == PARAMETER_KIND:
+            return parameter_kind(self.gains, {p: (float(low), float(high)) for p, (low, high) in self.gains.items()})
+        return controller_kind(self.controller, "tune.controller")
+
+    @property
     def scaling(self) -> str:
         return str(self.fixed.get("observer.scaling", "paper"))
 
     def search_space(self) -> SearchSpace:
         """The space searched, with this tune's bounds."""
-        kind = CONTROLLER_KINDS[self.controller]
-        return search_space(kind, self.space, self.bounds, self.epsilon, self.scaling)
+        return search_space(self.kind, self.space, self.bounds, self.epsilon, self.scaling)
 
     def requirement_list(self) -> tuple[Requirement, ...]:
         return tuple(Requirement(metric, limit) for metric, limit in self.requirements.items())
@@ -410,13 +421,13 @@ def tune_system(settings: TuneSettings, fmu_dir: Path | None) -> SystemDescripti
 
 def objective_spec(settings: TuneSettings, fmu_dir: Path | None) -> ObjectiveSpec:
     system = tune_system(settings, fmu_dir)
-    step = settings.step or CONTROLLER_KINDS[settings.controller].tuning_step  # set by __post_init__
+    step = settings.step or settings.kind.tuning_step  # set by __post_init__
     experiment = replace(
         system.experiment, step=step, stop=settings.stop, output_interval=max(settings.output_interval, step)
     )
     return ObjectiveSpec(
         system=system,
-        gains=dict(CONTROLLER_KINDS[settings.controller].gains),
+        gains=dict(settings.kind.gains),
         weights=settings.weights,
         experiment=experiment,
         scenarios=settings.plant_scenarios(),
@@ -767,7 +778,7 @@ def _where(settings: TuneSettings, space: SearchSpace, best: dict, x) -> dict:
             if abs(float(value) - limit) <= 0.01 * (high - low):
                 natural = space.bounds[name][0 if side == "lower" else 1]
                 at_bounds.append({"name": name, "value": space.natural(x)[name], "bound": side, "limit": natural})
-    if not CONTROLLER_KINDS[settings.controller].certified:
+    if not settings.kind.certified:
         return {"observer": {}, "poles": [], "at_bounds": at_bounds}
     from tuning.robust import LoopGains, closed_loop_jacobian, nominal_equilibrium
 
@@ -828,8 +839,8 @@ def _certificate(settings: TuneSettings, best: dict, system: SystemDescription |
     paper's (another plant FMU) its scope: the design model only."""
     from tuning.robust import certify_design, not_certified_reason
 
-    if not CONTROLLER_KINDS[settings.controller].certified:
-        return {"robust": None, "reason": not_certified_reason(settings.controller)}
+    if not settings.kind.certified:
+        return {"robust": None, "reason": not_certified_reason(settings.controller, settings.gains)}
     scaling = settings.fixed.get("observer.scaling", "paper")
     record = certify_design(settings.controller, best, scaling=scaling).to_dict()
     scope = certificate_scope(system, settings.controller) if settings.study and system else None

@@ -588,3 +588,93 @@ def test_a_weight_or_requirement_on_a_role_the_study_lacks_is_refused(native_dir
         run = orchestrator("tune", "--study", "bad.toml", "--fmu-dir", str(native_dir), "--out", "never", cwd=tmp_path)
         refused(run, "bad.toml", *words)
         assert not (tmp_path / "never").exists()
+
+
+# --- gains that are no design kind's: any FMU parameters, searched in a plain space ---------------
+
+PI_GAINS = """
+[parameters]              # the start point: a slow PI, Kd fixed at 0
+controller = {Kp = 1.0, Ki = 0.5, Kd = 0.0}
+"""
+
+
+def _pi_study(folder: Path, gains: str) -> Path:
+    """The oscillator's PID study tuning `gains` (a [tune.gains] body) from the start point PI_GAINS."""
+    head, rest = PID_LOOP.split("[tune.gains]\n")
+    text = head + "[tune.gains]\n" + gains + "\n" + rest[rest.index("[campaign]") :] + PI_GAINS
+    path = folder / "pi.toml"
+    path.write_text(text.replace("Oscillator.fmu", str(folder.parent / "Oscillator.fmu")))
+    return path
+
+
+def test_a_study_tunes_any_fmu_parameters_and_campaigns_the_tuned_design(native_dir, oscillator_dir):
+    """[tune.gains] with only the PID's Kp and Ki (Kd fixed by the study) is no design kind's gain
+    set: it is searched linearly in its ranges, tune.json names the gains by component.parameter
+    and its certificate says "not applicable" and why; the tuned design scores a lower J than the
+    study's start point on the same objective (worst over two dampings); `campaign --tune` runs
+    it, each run's RMSE the independent PID loop's at its draw and the tuned gains within 1 %."""
+    from orchestrator.objective import Objective
+    from orchestrator.study import load_study
+    from orchestrator.tune import TuneSettings, objective_spec
+
+    (oscillator_dir / "pi").mkdir()
+    study = _pi_study(oscillator_dir / "pi", '"controller.Kp" = [0.5, 10.0]\n"controller.Ki" = [0.0, 10.0]\n')
+    fmus = ["--fmu-dir", str(native_dir)]
+    run = orchestrator(
+        "tune", *fmus, "--study", str(study), "--workers", "1", "--no-figures", "--out", "tune", cwd=study.parent
+    )
+    assert run.returncode == 0, run.stderr
+    assert "not applicable" in run.stdout
+    tuned = json.loads((study.parent / "tune" / "tune.json").read_text())
+    assert list(tuned["best"]) == ["controller.Kp", "controller.Ki"] and tuned["settings"]["controller"] == "parameters"
+    assert tuned["space"]["log_scaled"] == [] and tuned["space"]["bounds"]["controller.Ki"] == [0.0, 10.0]
+    certificate = tuned["certificate"]
+    assert certificate["robust"] is None and certificate["reason"].startswith("not applicable")
+    assert "controller.Kp, controller.Ki" in certificate["reason"]
+    settings = TuneSettings.from_study(load_study(study, native_dir))
+    with Objective(objective_spec(settings, native_dir)) as objective:
+        start = objective.evaluate([1.0, 0.5])
+        best = objective.evaluate(list(tuned["best"].values()))
+    assert start.status == best.status == "ok"
+    assert pytest.approx(tuned["J"], rel=1e-12) == best.J and best.J < 0.5 * start.J, (best.J, start.J)
+
+    run = orchestrator(
+        "campaign", *fmus, "--study", str(study), "--tune", "tune/tune.json", "--workers", "1", "--no-report",
+        "--out", "camp", cwd=study.parent,
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    rows = _rows(study.parent / "camp" / "runs.csv")
+    assert {r["controller"] for r in rows} == {"IGWO-pi"} and len(rows) == 2
+    times = np.linspace(0.0, 3.0, 301)
+    yr = REFERENCE["yr_offset"] + REFERENCE["yr_amplitude"] * np.sin(REFERENCE["yr_omega"] * times)
+    for row in rows:
+        draws = json.loads(row["draws"])
+        gains = tuned["best"]["controller.Kp"], tuned["best"]["controller.Ki"], 0.0
+        reference = independent_pid_loop(times, *gains, zeta=draws["plant.zeta"], omega=draws["plant.omega"])
+        assert float(row["rmse"]) == pytest.approx(
+            float(np.sqrt(np.mean((yr - reference["plant.pos"]) ** 2))), rel=1e-2
+        )
+
+
+@pytest.mark.parametrize(
+    "gains, words",
+    [
+        (
+            '"controller.Kp" = [0.5, 10.0]\n"controller.Kx" = [0.0, 1.0]\n',
+            ['tune.gains."controller.Kx"', "no variable 'Kx'"],
+        ),
+        (
+            '"controller.Kp" = [0.5, 10.0]\n"plant.zeta" = [0.01, 1.0]\n',
+            ['tune.gains."plant.zeta" = [0.01, 1]', "outside its range", "[0.05, 2]"],
+        ),
+    ],
+)
+def test_gains_naming_an_unknown_parameter_or_a_range_outside_the_declared_one_are_refused(
+    native_dir, oscillator_dir, tmp_path, gains, words
+):
+    (tmp_path / "study").mkdir()
+    (tmp_path / "Oscillator.fmu").symlink_to(oscillator_dir / "Oscillator.fmu")
+    study = _pi_study(tmp_path / "study", gains)
+    run = orchestrator("tune", "--study", str(study), "--fmu-dir", str(native_dir), "--out", "never", cwd=tmp_path)
+    refused(run, *words)
+    assert not (tmp_path / "never").exists()

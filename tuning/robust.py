@@ -30,7 +30,7 @@ from __future__ import annotations
 import itertools
 import math
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -46,7 +46,7 @@ from fmus.components.equations import (
     observer_rhs,
     plant_rhs,
 )
-from fmus.components.problem import NOMINAL, PLANT_BOX, controller_kind
+from fmus.components.problem import NOMINAL, PARAMETER_KIND, PLANT_BOX, controller_kind
 
 Vector = Sequence[float] | np.ndarray  # a coefficient or state vector: a list, a tuple or an array
 PARAMETERS = ("Da", "b", "gamma")  # the order of a plant parameter vector
@@ -830,7 +830,13 @@ def _certify(
     )
 
 
-def not_certified_reason(kind: str) -> str:
-    """Why a design of controller kind `kind` gets no certificate (the record's and report's text)."""
+def not_certified_reason(kind: str, gains: Iterable[str] = ()) -> str:
+    """Why a design of controller kind `kind` (for PARAMETER_KIND: of the FMU parameters `gains`)
+    gets no certificate (the record's and report's text)."""
     loops = " and ".join(controller_kind(k).label for k in _CERTIFIERS)
+    if kind == PARAMETER_KIND:
+        return (
+            f"not applicable: the tuned gains ({', '.join(gains)}) are not a design the certificate models "
+            f"(the Kharitonov certificate is of the {loops} loops' gains)"
+        )
     return f"the Kharitonov certificate is of the {loops} loops, not of a {controller_kind(kind).label}"

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 import numbers
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import partial
 
@@ -132,6 +132,32 @@ CONTROLLER_KINDS: dict[str, ControllerKind] = {
         design_name="PID",
     ),
 }
+
+
+# The kind of a design that is FMU parameters by "component.parameter" (a study's [tune.gains]
+# that are no kind's gain set): tuned in a plain space, no named design, no certificate.
+PARAMETER_KIND = "parameters"
+
+
+def parameter_kind(names: Iterable[str], bounds: Mapping[str, tuple[float, float]] | None = None) -> ControllerKind:
+    """The kind of a design of the FMU parameters `names` ("component.parameter"): each gain is
+    named as its parameter and searched linearly in its range in `bounds`; no named design."""
+    names = tuple(names)
+    return ControllerKind(
+        name=PARAMETER_KIND,
+        label="parameters",
+        system="",
+        gains={name: name for name in names},
+        bounds={name: (bounds or {})[name] for name in names if name in (bounds or {})},
+        design={},
+        design_name="parameters",
+    )
+
+
+def kind_named(name: str, gains: Iterable[str] = ()) -> ControllerKind:
+    """The kind called `name`: a design kind, or for PARAMETER_KIND the parameters kind of the FMU
+    parameters `gains`. KeyError for another name."""
+    return parameter_kind(gains) if name == PARAMETER_KIND else CONTROLLER_KINDS[name]
 
 
 TRANSIENT = 2.0  # s: the window of the *_after_2s metrics when a study gives no [signals] transient
