@@ -237,6 +237,17 @@ def test_model_description_promises_the_loop_interface(exported, fl_system):
             "Real",
         ), name
     assert {u.variable.name for u in md.outputs} == {"y", "u", "yr", "xhat1", "xhat2", "x1", "x2", "d"}
+    # The outputs come from the loop's roles, in the order and words they had before they did.
+    assert [(v.name, v.description) for v in md.modelVariables if v.causality == "output"] == [
+        ("y", "measured plant output (plant.y)"),
+        ("u", "control input (controller.u)"),
+        ("yr", "reference (signals.yr)"),
+        ("xhat1", "observer estimate of x1 (observer.xhat1)"),
+        ("xhat2", "observer estimate of x2 (observer.xhat2)"),
+        ("x1", "plant concentration, the true state (plant.x1)"),
+        ("x2", "plant temperature, the true state (plant.x2)"),
+        ("d", "disturbance (signals.d)"),
+    ]
     # Every parameter of every component, under its master name; start = system + TUNED values.
     inner = {
         (name, v.name): v

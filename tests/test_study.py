@@ -678,3 +678,38 @@ def test_gains_naming_an_unknown_parameter_or_a_range_outside_the_declared_one_a
     run = orchestrator("tune", "--study", str(study), "--fmu-dir", str(native_dir), "--out", "never", cwd=tmp_path)
     refused(run, *words)
     assert not (tmp_path / "never").exists()
+
+
+def test_export_fmu_of_a_study_exposes_its_roles_and_follows_the_master(native_dir, jacket_dir, tmp_path):
+    """`export-fmu --study` of the jacket loop: the container's outputs are the study's roles,
+    named as their variables (the output T, the input u, the reference yr, the estimates, the
+    true state CA; plant.T once; the disturbance d the reference's component feeds the plant),
+    described by role; fmpy.simulate_fmu of it follows the master's Gauss-Seidel samples to first
+    order in the step (the container's coupling is neither master mode: orchestrator.interop.container)."""
+    import fmpy
+
+    from orchestrator.cosim.master import CoSimulation
+    from orchestrator.cosim.system import Experiment
+    from orchestrator.study import load_study
+
+    out = tmp_path / "Jacket.fmu"
+    run = orchestrator(
+        "export-fmu", "--study", "loop.toml", "--fmu-dir", str(native_dir), "--out", str(out), cwd=jacket_dir
+    )
+    assert run.returncode == 0, run.stderr
+    md = fmpy.read_model_description(str(out))
+    outputs = {v.name: v.description for v in md.modelVariables if v.causality == "output"}
+    sources = {"T": "plant.T", "u": "controller.u", "yr": "signals.yr", "xhat1": "observer.xhat1"}
+    sources.update({"xhat2": "observer.xhat2", "CA": "plant.CA", "d": "signals.d"})
+    assert list(outputs) == list(sources)
+    assert outputs["T"] == "measured plant output (plant.T)" and outputs["CA"] == "plant.CA, the true state (plant.CA)"
+    assert outputs["xhat1"] == "observer estimate of CA (observer.xhat1)" and outputs["d"] == "disturbance (signals.d)"
+    container = fmpy.simulate_fmu(str(out), stop_time=3.0, output_interval=0.01, output=list(sources))
+    with CoSimulation(load_study(jacket_dir / "loop.toml", native_dir).system) as cosim:
+        master = cosim.run({}, Experiment(0.0, 3.0, 0.001, 0.01, "gauss-seidel")).samples
+    assert np.allclose(container["time"], master["time"], rtol=0, atol=1e-9)
+    differences = {name: float(np.max(np.abs(container[name] - master[source]))) for name, source in sources.items()}
+    # Measured: T 7.6e-3, u 3.7e-2, xhat1 1.9e-3, xhat2 1.7e-2, CA 1.2e-3 (the paper loop's
+    # container: y 4.7e-3, u 1.1e-2, xhat2 2.2e-2); the bounds twice that; yr and d are of time.
+    bounds = {"T": 0.015, "u": 0.075, "xhat1": 0.004, "xhat2": 0.035, "CA": 0.0025, "yr": 0.0, "d": 0.0}
+    assert all(differences[name] <= bound for name, bound in bounds.items()), differences

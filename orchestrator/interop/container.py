@@ -27,10 +27,13 @@ the difference and show it halves with h. At the start the initialization copy r
 outputs in Initialization Mode, which FMI 2.0 allows and our FMUs answer (they compute their
 outputs when read there), so the first step already uses u_0 = u(xhat_0, yr_0, dyr_0).
 
-Names, chosen for a user of another tool: the outputs carry the loop's signal names (`y`, `u`,
-`yr`, `xhat1`, `xhat2`, `x1`, `x2`, `d`); every parameter of every component is a container
-parameter named `component.parameter` (variableNamingConvention="structured", so tools show
-plant / observer / controller / signals groups). The prefix is needed: `Da`, `b` and `gamma`
+Names, chosen for a user of another tool: the outputs are the loop's roles (a study's [signals]:
+output, input, reference, the estimates and their true states, then the disturbances the
+reference's component feeds the plant), each named as its variable (`y`, `u`, `yr`, `xhat1`,
+`xhat2`, `x1`, `x2`, `d` in the paper's loop; `component.variable` when two share a name); every
+parameter of every component is a container parameter named `component.parameter`
+(variableNamingConvention="structured", so tools show plant / observer / controller / signals
+groups). The prefix is needed: `Da`, `b` and `gamma`
 exist in the plant (the true process) and in the observer and the controller (their nominal
 model); a bare `Da` would hide which one a value changes. The names are also the master's
 parameter keys (`--set observer.epsilon=0.3`, tune.json gains), so a tuned design carries over
@@ -52,27 +55,8 @@ from orchestrator.cosim.errors import ConfigError, RunError
 from orchestrator.cosim.master import distinct_units
 from orchestrator.cosim.system import Connection, SystemDescription, split_name
 
-# Container output name -> "component.variable" of the loop (the built-in fl and pid systems).
-OUTPUTS = {
-    "y": "plant.y",
-    "u": "controller.u",
-    "yr": "signals.yr",
-    "xhat1": "observer.xhat1",
-    "xhat2": "observer.xhat2",
-    "x1": "plant.x1",
-    "x2": "plant.x2",
-    "d": "signals.d",
-}
-_OUTPUT_DESCRIPTIONS = {
-    "y": "measured plant output (plant.y)",
-    "u": "control input (controller.u)",
-    "yr": "reference (signals.yr)",
-    "xhat1": "observer estimate of x1 (observer.xhat1)",
-    "xhat2": "observer estimate of x2 (observer.xhat2)",
-    "x1": "plant concentration, the true state (plant.x1)",
-    "x2": "plant temperature, the true state (plant.x2)",
-    "d": "disturbance (signals.d)",
-}
+# The words of the true states of our plant FMU (model.variable) in the container's descriptions.
+_STATE_WORDS = {"CSTRPlant.x1": "plant concentration", "CSTRPlant.x2": "plant temperature"}
 # FMI 2 type of a variable -> the container's type name (container.json uses FMI 3's names).
 _CONTAINER_TYPES = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean", "String": "String"}
 # fmpy's container binaries: fmpy folder -> FMI 2 platform folder, file.
@@ -96,7 +80,7 @@ def export_closed_loop_fmu(
     `parameters` ("component.parameter" -> value, e.g. a tuned {"observer.epsilon": 0.3}) are
     merged over the system's parameter values; the result becomes the start values of the
     container's parameters, which carry the same "component.parameter" names. `outputs` maps
-    container output names to "component.variable" (default OUTPUTS). The default experiment
+    container output names to "component.variable" (default: the roles', `loop_outputs`). The default experiment
     is the system's; the container's fixed step is the system's step, and a communication step
     must be a whole multiple of it. The FMU is checked with fmpy's validation before it is kept.
 
@@ -123,11 +107,12 @@ def export_closed_loop_fmu(
         resolved = cosim.check_parameters(merged.parameters)
         keys = [(component, name) for component, params in merged.parameters.items() for name in params]
         values = {key: setting[3] for key, setting in zip(keys, resolved, strict=True)}
-    if outputs is None:  # the loop's signals this system has
-        outputs = {name: source for name, source in OUTPUTS.items() if _real_output(descriptions, source)}
+    roles = loop_outputs(merged)
+    if outputs is None:  # the loop's roles this system has
+        outputs = {name: source for name, (source, _) in roles.items() if _real_output(descriptions, source)}
         if not outputs:
             raise ConfigError(
-                f"the system has none of the loop's outputs ({', '.join(OUTPUTS.values())}); "
+                f"the system has none of the loop's outputs ({', '.join(s for s, _ in roles.values())}); "
                 f"name the container's outputs"
             )
     for name, source in outputs.items():
@@ -143,13 +128,48 @@ def export_closed_loop_fmu(
     connections = order_connections(merged.connections, feedthrough)
     out.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="cstr_container_") as tmp:
-        entries = _container_entries(merged, descriptions, values, fed, outputs, connections, model_name, Path(tmp))
+        described = dict(roles.values())  # a role's words, for an output named or not
+        entries = _container_entries(
+            merged, descriptions, values, fed, outputs, described, connections, model_name, Path(tmp)
+        )
     target = write_zip(out, entries)
     problems = validate_fmu(str(target))  # fmpy's: schema, names, ModelStructure, start values, units
     if problems:
         target.unlink()
         raise RunError(f"the exported FMU fails fmpy's validation: {problems[0]}")
     return target
+
+
+def loop_outputs(system: SystemDescription) -> dict[str, tuple[str, str]]:
+    """The container outputs of a loop, from its roles (a system without them, e.g. read from
+    an SSP archive, has the paper loop's): name -> ("component.variable", what it is). In order:
+    the output, the input, the reference, the estimates, their true states, then the outputs of
+    the reference's component that feed the output's (the disturbances); each named as its
+    variable, or as "component.variable" when an earlier one has that name."""
+    from orchestrator.study import model_names
+    from orchestrator.systems import builtin_system
+
+    roles = system.roles or builtin_system().roles
+    assert roles is not None, "the built-in study has roles"
+    plant, signals = roles.output.partition(".")[0], roles.reference.partition(".")[0]
+    entries = [
+        (roles.output, "measured plant output"),
+        (roles.input, "control input"),
+        (roles.reference, "reference"),
+        *((estimate, f"observer estimate of {state.partition('.')[2]}") for state, estimate in roles.estimates),
+        *((state, "") for state, _ in roles.estimates),
+        *((f"{c.src}.{c.output}", "disturbance") for c in system.connections if (c.src, c.dst) == (signals, plant)),
+    ]
+    models = model_names(system)
+    outputs: dict[str, tuple[str, str]] = {}
+    for source, what in entries:
+        if any(source == taken for taken, _ in outputs.values()):
+            continue
+        component, _, variable = source.partition(".")
+        if not what:  # a true state
+            what = f"{_STATE_WORDS.get(f'{models.get(component)}.{variable}', source)}, the true state"
+        outputs[source if variable in outputs else variable] = (source, f"{what} ({source})")
+    return outputs
 
 
 def order_connections(connections: list[Connection], feedthrough: dict[str, dict[str, list[str]]]) -> list[Connection]:
@@ -192,6 +212,7 @@ def _container_entries(
     values: dict,
     fed: set,
     outputs: dict[str, str],
+    described: dict[str, str],
     connections: list[Connection],
     model_name: str,
     tmp: Path,
@@ -235,7 +256,7 @@ def _container_entries(
             initial="calculated",
             unit=v.unit,
             canHandleMultipleSetPerTimeInstant=False,
-            description=_OUTPUT_DESCRIPTIONS.get(name, source),
+            description=described.get(source, source),
         )
         variables.append(container_variable)
         mappings[container_variable] = [(components[component], v)]
