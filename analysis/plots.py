@@ -88,7 +88,8 @@ def plot_convergence(
     when given: name -> (low, high); the names in `log` on a log axis, as they were searched);
     iterations on integer ticks."""
     out_dir = Path(convergence_csv).parent if out_dir is None else Path(out_dir)
-    data = np.genfromtxt(convergence_csv, delimiter=",", names=True)
+    # deletechars="": the columns keep their names, "controller.Kp" among them (a study's gains)
+    data = np.genfromtxt(convergence_csv, delimiter=",", names=True, deletechars="")
     data = np.atleast_1d(data)
     fig, ax = plt.subplots(figsize=(8, 4))
     ax.semilogy(data["iteration"], data["best_J"], marker=".")

@@ -799,7 +799,7 @@ class _Report:
             folder = self.figures / f"tune_{self.names.index(n)}_{slug(n)}"
             folder.mkdir(exist_ok=True)
             try:  # genfromtxt's own column names, so that plot_convergence finds them
-                columns = np.genfromtxt(conv, delimiter=",", names=True, max_rows=1).dtype.names or ()
+                columns = np.genfromtxt(conv, delimiter=",", names=True, max_rows=1, deletechars="").dtype.names or ()
                 names = [c for c in columns[2:] if c != "best_violation"]  # the violation: with requirements
                 bounds = (data.get("settings") or {}).get("bounds") or {}
                 log = (data.get("space") or {}).get("log_scaled") or ()

@@ -620,11 +620,10 @@ def test_a_study_tunes_any_fmu_parameters_and_campaigns_the_tuned_design(native_
     (oscillator_dir / "pi").mkdir()
     study = _pi_study(oscillator_dir / "pi", '"controller.Kp" = [0.5, 10.0]\n"controller.Ki" = [0.0, 10.0]\n')
     fmus = ["--fmu-dir", str(native_dir)]
-    run = orchestrator(
-        "tune", *fmus, "--study", str(study), "--workers", "1", "--no-figures", "--out", "tune", cwd=study.parent
-    )
+    run = orchestrator("tune", *fmus, "--study", str(study), "--workers", "1", "--out", "tune", cwd=study.parent)
     assert run.returncode == 0, run.stderr
     assert "not applicable" in run.stdout
+    assert (study.parent / "tune" / "gains.png").stat().st_size > 0  # its columns named controller.Kp, ...
     tuned = json.loads((study.parent / "tune" / "tune.json").read_text())
     assert list(tuned["best"]) == ["controller.Kp", "controller.Ki"] and tuned["settings"]["controller"] == "parameters"
     assert tuned["space"]["log_scaled"] == [] and tuned["space"]["bounds"]["controller.Ki"] == [0.0, 10.0]
