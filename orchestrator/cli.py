@@ -19,7 +19,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from fmus.components.problem import CONTROLLER_KINDS
+from fmus.components.problem import CONTROLLER_KINDS, PARAMETER_KIND
 from orchestrator.cosim.errors import ConfigError, RunError
 from orchestrator.cosim.loader import load_system
 from orchestrator.cosim.master import STEPPER_VARIABLE, STEPPERS, resolve_stepper
@@ -349,9 +349,14 @@ def load_system_from_args(args: argparse.Namespace) -> SystemDescription:
     if getattr(args, "tune", None) is not None:  # a tuned design: its controller kind and gains
         from orchestrator.controllers import ControllerSpec, read_tune_json
 
-        read_tune_json(args.tune, f"--tune {args.tune}")  # its shape, named as the flag
+        tune = read_tune_json(args.tune, f"--tune {args.tune}")  # its shape, named as the flag
         spec = ControllerSpec.from_dict({"tune": str(args.tune)}, base=Path.cwd(), index=0)
         controller, tuned = spec.kind, spec.parameters()
+        if controller == PARAMETER_KIND and args.config is None:
+            raise ConfigError(
+                f"--tune {args.tune}: its gains are parameters of its study's FMUs, not a built-in design: "
+                f"give the study (--study {tune['settings'].get('study')})"
+            )
     if args.config is not None and args.config.suffix.lower() == ".ssp":
         system = load_system(args.config, fmu_dir=fmu_dir)
     elif args.config is not None:

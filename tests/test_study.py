@@ -624,6 +624,7 @@ def test_a_study_tunes_any_fmu_parameters_and_campaigns_the_tuned_design(native_
     assert run.returncode == 0, run.stderr
     assert "not applicable" in run.stdout
     assert (study.parent / "tune" / "gains.png").stat().st_size > 0  # its columns named controller.Kp, ...
+    refused(orchestrator("export-fmu", "--tune", "tune/tune.json", "--out", "x.fmu", cwd=study.parent), "--study")
     tuned = json.loads((study.parent / "tune" / "tune.json").read_text())
     assert list(tuned["best"]) == ["controller.Kp", "controller.Ki"] and tuned["settings"]["controller"] == "parameters"
     assert tuned["space"]["log_scaled"] == [] and tuned["space"]["bounds"]["controller.Ki"] == [0.0, 10.0]
