@@ -26,7 +26,7 @@ import numpy as np
 
 from analysis import campaign_plots as cp
 from analysis.metrics import METRIC_NAMES, STATISTICS, metric_statistics, share_within
-from fmus.components.problem import CONTROLLER_KINDS, NOMINAL
+from fmus.components.problem import CONTROLLER_KINDS, NOMINAL, PARAMETER_KIND
 
 METRICS = (*METRIC_NAMES, "wall_time_s")
 # Led by the figures that tell controllers apart: over the whole horizon max |e| is the start-up
@@ -799,7 +799,7 @@ class _Report:
             folder = self.figures / f"tune_{self.names.index(n)}_{slug(n)}"
             folder.mkdir(exist_ok=True)
             try:  # genfromtxt's own column names, so that plot_convergence finds them
-                columns = np.genfromtxt(conv, delimiter=",", names=True, max_rows=1).dtype.names or ()
+                columns = np.genfromtxt(conv, delimiter=",", names=True, max_rows=1, deletechars="").dtype.names or ()
                 names = [c for c in columns[2:] if c != "best_violation"]  # the violation: with requirements
                 bounds = (data.get("settings") or {}).get("bounds") or {}
                 log = (data.get("space") or {}).get("log_scaled") or ()
@@ -825,8 +825,13 @@ class _Report:
             if kind is None or not kind.certified:
                 from tuning.robust import not_certified_reason
 
-                reason = not_certified_reason(kind.name) if kind else f"no controller kind {spec.get('kind')!r}"
-                out.append(para(f"Not applicable: {reason}."))
+                known = kind is not None or spec.get("kind") == PARAMETER_KIND
+                reason = (
+                    not_certified_reason(spec.get("kind", "fl"), gains)
+                    if known
+                    else f"no controller kind {spec.get('kind')!r}"
+                )
+                out.append(para(f"Not applicable: {reason.removeprefix('not applicable: ')}."))
                 continue
             if not all(math.isfinite(_number(gains.get(k))) for k in kind.gains):
                 out.append(warn(f"{n}: the campaign settings hold no complete {kind.label} gains: no certificate."))

@@ -588,3 +588,128 @@ def test_a_weight_or_requirement_on_a_role_the_study_lacks_is_refused(native_dir
         run = orchestrator("tune", "--study", "bad.toml", "--fmu-dir", str(native_dir), "--out", "never", cwd=tmp_path)
         refused(run, "bad.toml", *words)
         assert not (tmp_path / "never").exists()
+
+
+# --- gains that are no design kind's: any FMU parameters, searched in a plain space ---------------
+
+PI_GAINS = """
+[parameters]              # the start point: a slow PI, Kd fixed at 0
+controller = {Kp = 1.0, Ki = 0.5, Kd = 0.0}
+"""
+
+
+def _pi_study(folder: Path, gains: str) -> Path:
+    """The oscillator's PID study tuning `gains` (a [tune.gains] body) from the start point PI_GAINS."""
+    head, rest = PID_LOOP.split("[tune.gains]\n")
+    text = head + "[tune.gains]\n" + gains + "\n" + rest[rest.index("[campaign]") :] + PI_GAINS
+    path = folder / "pi.toml"
+    path.write_text(text.replace("Oscillator.fmu", str(folder.parent / "Oscillator.fmu")))
+    return path
+
+
+def test_a_study_tunes_any_fmu_parameters_and_campaigns_the_tuned_design(native_dir, oscillator_dir):
+    """[tune.gains] with only the PID's Kp and Ki (Kd fixed by the study) is no design kind's gain
+    set: it is searched linearly in its ranges, tune.json names the gains by component.parameter
+    and its certificate says "not applicable" and why; the tuned design scores a lower J than the
+    study's start point on the same objective (worst over two dampings); `campaign --tune` runs
+    it, each run's RMSE the independent PID loop's at its draw and the tuned gains within 1 %."""
+    from orchestrator.objective import Objective
+    from orchestrator.study import load_study
+    from orchestrator.tune import TuneSettings, objective_spec
+
+    (oscillator_dir / "pi").mkdir()
+    study = _pi_study(oscillator_dir / "pi", '"controller.Kp" = [0.5, 10.0]\n"controller.Ki" = [0.0, 10.0]\n')
+    fmus = ["--fmu-dir", str(native_dir)]
+    run = orchestrator("tune", *fmus, "--study", str(study), "--workers", "1", "--out", "tune", cwd=study.parent)
+    assert run.returncode == 0, run.stderr
+    assert "not applicable" in run.stdout
+    assert (study.parent / "tune" / "gains.png").stat().st_size > 0  # its columns named controller.Kp, ...
+    refused(orchestrator("export-fmu", "--tune", "tune/tune.json", "--out", "x.fmu", cwd=study.parent), "--study")
+    tuned = json.loads((study.parent / "tune" / "tune.json").read_text())
+    assert list(tuned["best"]) == ["controller.Kp", "controller.Ki"] and tuned["settings"]["controller"] == "parameters"
+    assert tuned["space"]["log_scaled"] == [] and tuned["space"]["bounds"]["controller.Ki"] == [0.0, 10.0]
+    certificate = tuned["certificate"]
+    assert certificate["robust"] is None and certificate["reason"].startswith("not applicable")
+    assert "controller.Kp, controller.Ki" in certificate["reason"]
+    settings = TuneSettings.from_study(load_study(study, native_dir))
+    with Objective(objective_spec(settings, native_dir)) as objective:
+        start = objective.evaluate([1.0, 0.5])
+        best = objective.evaluate(list(tuned["best"].values()))
+    assert start.status == best.status == "ok"
+    assert pytest.approx(tuned["J"], rel=1e-12) == best.J and best.J < 0.5 * start.J, (best.J, start.J)
+
+    run = orchestrator(
+        "campaign", *fmus, "--study", str(study), "--tune", "tune/tune.json", "--workers", "1", "--no-report",
+        "--out", "camp", cwd=study.parent,
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    rows = _rows(study.parent / "camp" / "runs.csv")
+    assert {r["controller"] for r in rows} == {"IGWO-pi"} and len(rows) == 2
+    times = np.linspace(0.0, 3.0, 301)
+    yr = REFERENCE["yr_offset"] + REFERENCE["yr_amplitude"] * np.sin(REFERENCE["yr_omega"] * times)
+    for row in rows:
+        draws = json.loads(row["draws"])
+        gains = tuned["best"]["controller.Kp"], tuned["best"]["controller.Ki"], 0.0
+        reference = independent_pid_loop(times, *gains, zeta=draws["plant.zeta"], omega=draws["plant.omega"])
+        assert float(row["rmse"]) == pytest.approx(
+            float(np.sqrt(np.mean((yr - reference["plant.pos"]) ** 2))), rel=1e-2
+        )
+
+
+@pytest.mark.parametrize(
+    "gains, words",
+    [
+        (
+            '"controller.Kp" = [0.5, 10.0]\n"controller.Kx" = [0.0, 1.0]\n',
+            ['tune.gains."controller.Kx"', "no variable 'Kx'"],
+        ),
+        (
+            '"controller.Kp" = [0.5, 10.0]\n"plant.zeta" = [0.01, 1.0]\n',
+            ['tune.gains."plant.zeta" = [0.01, 1]', "outside its range", "[0.05, 2]"],
+        ),
+    ],
+)
+def test_gains_naming_an_unknown_parameter_or_a_range_outside_the_declared_one_are_refused(
+    native_dir, oscillator_dir, tmp_path, gains, words
+):
+    (tmp_path / "study").mkdir()
+    (tmp_path / "Oscillator.fmu").symlink_to(oscillator_dir / "Oscillator.fmu")
+    study = _pi_study(tmp_path / "study", gains)
+    run = orchestrator("tune", "--study", str(study), "--fmu-dir", str(native_dir), "--out", "never", cwd=tmp_path)
+    refused(run, *words)
+    assert not (tmp_path / "never").exists()
+
+
+def test_export_fmu_of_a_study_exposes_its_roles_and_follows_the_master(native_dir, jacket_dir, tmp_path):
+    """`export-fmu --study` of the jacket loop: the container's outputs are the study's roles,
+    named as their variables (the output T, the input u, the reference yr, the estimates, the
+    true state CA; plant.T once; the disturbance d the reference's component feeds the plant),
+    described by role; fmpy.simulate_fmu of it follows the master's Gauss-Seidel samples to first
+    order in the step (the container's coupling is neither master mode: orchestrator.interop.container)."""
+    import fmpy
+
+    from orchestrator.cosim.master import CoSimulation
+    from orchestrator.cosim.system import Experiment
+    from orchestrator.study import load_study
+
+    out = tmp_path / "Jacket.fmu"
+    run = orchestrator(
+        "export-fmu", "--study", "loop.toml", "--fmu-dir", str(native_dir), "--out", str(out), cwd=jacket_dir
+    )
+    assert run.returncode == 0, run.stderr
+    md = fmpy.read_model_description(str(out))
+    outputs = {v.name: v.description for v in md.modelVariables if v.causality == "output"}
+    sources = {"T": "plant.T", "u": "controller.u", "yr": "signals.yr", "xhat1": "observer.xhat1"}
+    sources.update({"xhat2": "observer.xhat2", "CA": "plant.CA", "d": "signals.d"})
+    assert list(outputs) == list(sources)
+    assert outputs["T"] == "measured plant output (plant.T)" and outputs["CA"] == "plant.CA, the true state (plant.CA)"
+    assert outputs["xhat1"] == "observer estimate of CA (observer.xhat1)" and outputs["d"] == "disturbance (signals.d)"
+    container = fmpy.simulate_fmu(str(out), stop_time=3.0, output_interval=0.01, output=list(sources))
+    with CoSimulation(load_study(jacket_dir / "loop.toml", native_dir).system) as cosim:
+        master = cosim.run({}, Experiment(0.0, 3.0, 0.001, 0.01, "gauss-seidel")).samples
+    assert np.allclose(container["time"], master["time"], rtol=0, atol=1e-9)
+    differences = {name: float(np.max(np.abs(container[name] - master[source]))) for name, source in sources.items()}
+    # Measured: T 7.6e-3, u 3.7e-2, xhat1 1.9e-3, xhat2 1.7e-2, CA 1.2e-3 (the paper loop's
+    # container: y 4.7e-3, u 1.1e-2, xhat2 2.2e-2); the bounds twice that; yr and d are of time.
+    bounds = {"T": 0.015, "u": 0.075, "xhat1": 0.004, "xhat2": 0.035, "CA": 0.0025, "yr": 0.0, "d": 0.0}
+    assert all(differences[name] <= bound for name, bound in bounds.items()), differences
