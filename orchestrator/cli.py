@@ -829,6 +829,12 @@ def _export_fmu(args: argparse.Namespace) -> int:
     from orchestrator.interop.container import export_closed_loop_fmu
 
     system = load_system_from_args(args)
+    if system.roles is None:  # an SSP archive carries no roles: the built-in study's of --controller
+        from dataclasses import replace
+
+        from orchestrator.systems import builtin_system
+
+        system = replace(system, roles=builtin_system(args.controller or "fl").roles)
     path = export_closed_loop_fmu(system, args.out)
     print(
         f"wrote {path} ({', '.join(system.components)} inside; fixed internal step {system.experiment.step:g}: "

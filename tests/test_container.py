@@ -466,11 +466,15 @@ def test_a_system_read_from_an_ssp_exports_the_same_interface(fl_system, exporte
     """`--config loop.ssp` systems (FMUs extracted from the archive) export like the built-in one."""
     from fmpy import read_model_description
 
+    from orchestrator.cosim.errors import ConfigError
     from orchestrator.cosim.ssp import load_ssp
     from orchestrator.interop.container import export_closed_loop_fmu
     from orchestrator.interop.ssp_export import export_ssp
 
     system = load_ssp(export_ssp(fl_system, tmp_path / "loop.ssp", TUNED))
+    with pytest.raises(ConfigError, match="no roles"):  # an archive carries none
+        export_closed_loop_fmu(system, tmp_path / "FromSSP.fmu")
+    system = replace(system, roles=fl_system.roles)  # as `export-fmu --config loop.ssp` gives them
     path = export_closed_loop_fmu(system, tmp_path / "FromSSP.fmu")
 
     def interface(fmu):

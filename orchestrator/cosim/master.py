@@ -598,11 +598,11 @@ class CoSimulation:
                 problem = f"component {owner} has no variable {variable!r}"
             else:
                 v = self.components[owner].variables[variable]
-                if v.causality != "output" or v.type != "Real":
+                if v.causality != "output" or kind(v) != "Real":
                     fed = [c for c in self.system.connections if (c.dst, c.input) == (owner, variable)]
                     hint = f"; it is fed by {fed[0].src}.{fed[0].output}: name that" if fed else ""
                     article = "an" if v.causality in ("input", "output") else "a"
-                    problem = f"{article} {v.causality} ({v.type}), not a Real output the master records{hint}"
+                    problem = f"{article} {v.causality} ({kind(v)}), not a Real output the master records{hint}"
                 elif text not in self.columns:
                     problem = "not recorded (add it to record)"
             if problem:

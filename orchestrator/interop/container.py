@@ -113,7 +113,7 @@ def export_closed_loop_fmu(
         resolved = cosim.check_parameters(merged.parameters)
         keys = [(component, name) for component, params in merged.parameters.items() for name in params]
         values = {key: setting[3] for key, setting in zip(keys, resolved, strict=True)}
-    roles = loop_outputs(merged)
+    roles = loop_outputs(merged, {name: md.modelName for name, md in descriptions.items()})
     if outputs is None:  # the loop's roles this system has
         outputs = {name: source for name, (source, _) in roles.items() if _real_output(descriptions, source)}
         if not outputs:
@@ -146,17 +146,15 @@ def export_closed_loop_fmu(
     return target
 
 
-def loop_outputs(system: SystemDescription) -> dict[str, tuple[str, str]]:
-    """The container outputs of a loop, from its roles (a system without them, e.g. read from
-    an SSP archive, has the paper loop's): name -> ("component.variable", what it is). In order:
+def loop_outputs(system: SystemDescription, models: dict[str, str]) -> dict[str, tuple[str, str]]:
+    """The container outputs of a loop, from its roles (models: each component's FMU model name):
+    name -> ("component.variable", what it is); a system without roles is refused. In order:
     the output, the input, the reference, the estimates, their true states, then the outputs of
     the reference's component that feed the output's (the disturbances); each named as its
     variable, or as "component.variable" when an earlier one has that name."""
-    from orchestrator.study import model_names
-    from orchestrator.systems import builtin_system
-
-    roles = system.roles or builtin_system().roles
-    assert roles is not None, "the built-in study has roles"
+    roles = system.roles
+    if roles is None:
+        raise ConfigError(f"{system.source}: the loop has no roles ([signals]) to name the FMU's outputs by")
     plant, signals = roles.output.partition(".")[0], roles.reference.partition(".")[0]
     entries = [
         (roles.output, "measured plant output"),
@@ -166,7 +164,6 @@ def loop_outputs(system: SystemDescription) -> dict[str, tuple[str, str]]:
         *((state, "") for state, _ in roles.estimates),
         *((f"{c.src}.{c.output}", "disturbance") for c in system.connections if (c.src, c.dst) == (signals, plant)),
     ]
-    models = model_names(system)
     outputs: dict[str, tuple[str, str]] = {}
     for source, what in entries:
         if any(source == taken for taken, _ in outputs.values()):
