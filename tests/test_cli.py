@@ -338,3 +338,28 @@ def test_simulate_of_a_loop_with_other_names_reads_its_roles(fmu_dir, tmp_path):
     assert len(run.stderr.strip().splitlines()) == 1 and "Traceback" not in run.stderr
     assert all(w in run.stderr for w in ("bad.toml", "signals.output", "'T'")), run.stderr
     assert not (tmp_path / "never").exists()
+
+
+def _with_guid(source: Path, target: Path, guid: str) -> None:
+    """A copy of the FMU at source whose modelDescription.xml carries another GUID (other sources)."""
+    import zipfile
+
+    with zipfile.ZipFile(source) as old, zipfile.ZipFile(target, "w", zipfile.ZIP_DEFLATED) as new:
+        for entry in old.infolist():
+            data = old.read(entry)
+            if entry.filename == "modelDescription.xml":
+                data = re.sub(rb'guid="[^"]*"', f'guid="{guid}"'.encode(), data, count=1)
+            new.writestr(entry, data)
+
+
+@pytest.mark.parametrize("kind", ["pythonfmu", "native"])
+def test_fmus_of_other_sources_in_a_named_folder_get_a_warning_with_the_build_that_renews_them(
+    fmu_dir, native_dir, tmp_path, kind
+):
+    source = {"pythonfmu": fmu_dir, "native": native_dir}[kind]
+    folder = tmp_path / "fmus"
+    shutil.copytree(source, folder)
+    _with_guid(source / "Signals.fmu", folder / "Signals.fmu", "00000000-0000-0000-0000-000000000000")
+    run = orchestrator("simulate", "--fmu-dir", "fmus", "--stop", "0.1", "--no-figures", "--out", "o", cwd=tmp_path)
+    build = {"pythonfmu": "orchestrator build --out", "native": "orchestrator build --native --out"}[kind]
+    assert f"warning: Signals in fmus were built from other sources than these; `{build} fmus`" in run.stderr
