@@ -53,6 +53,24 @@ def native_dir(tmp_path_factory):
     return out
 
 
+def _needs_native(item) -> bool:
+    """Whether a test needs the native FMUs (zig's Windows build) or builds native binaries itself."""
+    return "native_dir" in item.fixturenames or item.path.name.startswith("test_native")
+
+
+def pytest_collection_modifyitems(config, items):
+    """One test that needs the native FMUs first, the other such tests last: on a new machine the
+    native build waits for zig to compile its mingw-w64 runtime (about 3 minutes on one core), and
+    this way one worker builds while the other runs the tests that need no native FMU, instead of
+    both waiting for the build. (pytest-xdist hands out the tests in this order.)"""
+    native = [item for item in items if "native_dir" in item.fixturenames]
+    if not native:
+        return
+    first = native[0]
+    rest = [item for item in items if item is not first]
+    items[:] = [first, *(i for i in rest if not _needs_native(i)), *(i for i in rest if _needs_native(i))]
+
+
 _exit_status = {"code": 0}
 
 
