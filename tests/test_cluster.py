@@ -255,21 +255,7 @@ def test_campaign_survives_a_worker_killed_for_good_mid_campaign(cluster, fmu_di
     out = tmp_path / "dask"
     db = out / "campaign.sqlite"
     log = tmp_path / "cli.log"
-    argv = [
-        sys.executable,
-        "-m",
-        "orchestrator.cli",
-        "campaign",
-        "--no-report",
-        "--config",
-        str(config),
-        "--scheduler",
-        cluster.address,
-        "--fmu-dir",
-        str(fmu_dir),
-        "--out",
-        str(out),
-    ]
+    argv = [*_campaign_command(config, fmu_dir), "--scheduler", cluster.address, "--out", str(out)]
 
     started = time.perf_counter()
     with open(log, "wb") as handle:
@@ -362,6 +348,21 @@ def test_campaign_survives_a_worker_killed_for_good_mid_campaign(cluster, fmu_di
     assert all(r[m] is not None for r in got for m in METRIC_NAMES if m not in ("overshoot", "settling_time"))
 
 
+def _campaign_command(config, fmu_dir) -> list[str]:
+    """`orchestrator campaign` of the config on the FMUs, without the report (tests/test_report.py's)."""
+    return [
+        sys.executable,
+        "-m",
+        "orchestrator.cli",
+        "campaign",
+        "--no-report",
+        "--config",
+        str(config),
+        "--fmu-dir",
+        str(fmu_dir),
+    ]
+
+
 def _stored_runs(db: Path) -> int:
     """Rows in a campaign store that a campaign may be writing (read-only, 0 before it exists)."""
     try:
@@ -383,17 +384,9 @@ def test_a_cluster_left_without_workers_stops_the_campaign_and_resume_completes_
 
     with _dask_cluster(tmp_path / "cluster", {"solo": 1}) as solo:
         argv = [
-            sys.executable,
-            "-m",
-            "orchestrator.cli",
-            "campaign",
-            "--no-report",
-            "--config",
-            str(config),
+            *_campaign_command(config, fmu_dir),
             "--scheduler",
             solo.address,
-            "--fmu-dir",
-            str(fmu_dir),
             "--worker-wait",
             "3",
             "--out",
@@ -469,8 +462,7 @@ def test_a_scheduler_killed_mid_campaign_is_a_fault_in_one_line_and_resume_compl
     out, log = tmp_path / "dask", tmp_path / "cli.log"
     db = out / "campaign.sqlite"
 
-    base = [sys.executable, "-m", "orchestrator.cli", "campaign", "--no-report", "--config", str(config)]
-    base += ["--fmu-dir", str(fmu_dir)]
+    base = _campaign_command(config, fmu_dir)
     with _dask_cluster(tmp_path / "cluster", {"solo": 1}) as solo:
         argv = [*base, "--scheduler", solo.address, "--worker-wait", "3", "--out", str(out)]
         with open(log, "wb") as handle:
