@@ -308,6 +308,16 @@ def is_native(path: Path | str, name: str, fmi: int | None = None) -> bool:
         return False
 
 
+def built_natively(path: Path | str) -> bool:
+    """Whether the FMU at path came from this native build, of any sources (its generationTool)."""
+    from fmpy import read_model_description
+
+    try:
+        return read_model_description(str(path), validate=False).generationTool == GENERATION_TOOL
+    except Exception:  # missing or unreadable
+        return False
+
+
 def ensure_built(
     out_dir: Path | str = DEFAULT_OUT, names: tuple[str, ...] = FMU_NAMES, fmi: int = 2
 ) -> dict[str, Path]:

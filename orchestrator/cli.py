@@ -414,7 +414,7 @@ def prepare_fmus(fmu_dir: Path | None) -> None:
             )
         ensure_built(default_fmu_dir())
         return
-    from fmus.native_build import is_native
+    from fmus.native_build import built_natively, is_native
 
     stale = [
         name
@@ -422,24 +422,12 @@ def prepare_fmus(fmu_dir: Path | None) -> None:
         if (Path(fmu_dir) / f"{name}.fmu").is_file() and not is_native(Path(fmu_dir) / f"{name}.fmu", name)
     ]  # native FMUs of these sources are current
     if stale:
-        native = " --native" if any(_built_natively(Path(fmu_dir) / f"{name}.fmu") for name in stale) else ""
+        native = " --native" if any(built_natively(Path(fmu_dir) / f"{name}.fmu") for name in stale) else ""
         print(
             f"orchestrator: warning: {', '.join(stale)} in {fmu_dir} were built from other sources than "
             f"these; `orchestrator build{native} --out {fmu_dir}` rebuilds them",
             file=sys.stderr,
         )
-
-
-def _built_natively(path: Path) -> bool:
-    """Whether the FMU at path came from our native build (of any sources: its generationTool)."""
-    from fmpy import read_model_description
-
-    from fmus.native_build import GENERATION_TOOL
-
-    try:
-        return read_model_description(str(path), validate=False).generationTool == GENERATION_TOOL
-    except Exception:  # unreadable: not ours to judge
-        return False
 
 
 def parse_assignment(text: str) -> tuple[str, object]:
