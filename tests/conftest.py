@@ -59,16 +59,19 @@ def _needs_native(item) -> bool:
 
 
 def pytest_collection_modifyitems(config, items):
-    """One test that needs the native FMUs first, the other such tests last: on a new machine the
-    native build waits for zig to compile its mingw-w64 runtime (about 3 minutes on one core), and
-    this way one worker builds while the other runs the tests that need no native FMU, instead of
-    both waiting for the build. (pytest-xdist hands out the tests in this order.)"""
+    """The tests that need the native FMUs first, led by one that uses them: on a new machine the
+    native build waits for zig to compile its mingw-w64 runtime (about 3 minutes on one core).
+    pytest-xdist's work stealing (`--dist worksteal`, pyproject's addopts) hands the first half of
+    this order to one worker and the second half to the other, so one worker builds and then runs
+    the native tests, while the other runs the tests that need no native FMU and takes work from
+    the tail of the first worker's queue when it runs out, never a test that would wait for the
+    build (unless it has nothing else left)."""
     native = [item for item in items if "native_dir" in item.fixturenames]
     if not native:
         return
     first = native[0]
     rest = [item for item in items if item is not first]
-    items[:] = [first, *(i for i in rest if not _needs_native(i)), *(i for i in rest if _needs_native(i))]
+    items[:] = [first, *(i for i in rest if _needs_native(i)), *(i for i in rest if not _needs_native(i))]
 
 
 _exit_status = {"code": 0}
