@@ -312,6 +312,53 @@ def unique_lowest(values: np.ndarray, rtol: float = 1e-9) -> int | None:
     return int(best) if ties.sum() == 1 else None
 
 
+def _share_error_bars(ax, shares: np.ndarray, intervals: Sequence[tuple[float, float]]) -> None:
+    """Horizontal error bars from each share (bar k of a barh chart) to its interval's ends; none
+    where there is no run."""
+    low = np.array([lo for lo, _ in intervals], dtype=float)
+    high = np.array([hi for _, hi in intervals], dtype=float)
+    known = np.isfinite(shares) & np.isfinite(low) & np.isfinite(high)
+    if known.any():
+        at = np.flatnonzero(known)
+        ax.errorbar(
+            shares[known],
+            at,
+            xerr=[shares[known] - low[known], high[known] - shares[known]],
+            fmt="none",
+            ecolor="k",
+            capsize=3,
+            lw=1,
+            zorder=4,
+        )
+
+
+def plot_requirement_shares(
+    limits: Mapping[str, float],
+    counts: Mapping[str, Mapping[str, tuple[int, int]]],
+    confidence: float,
+    palette: Mapping[str, tuple],
+    path: Path,
+) -> Path:
+    """One panel per requirement: the share of each controller's runs meeting it (counts: metric
+    -> name -> (met, runs)) as a bar with its exact interval at `confidence` as an error bar."""
+    from analysis.metrics import share_interval
+
+    fig, axes = plt.subplots(1, len(limits), figsize=(4.2 * len(limits) + 0.8, 0.4 * len(palette) + 1.8), squeeze=False)
+    for ax, (metric, limit) in zip(axes.ravel(), limits.items(), strict=True):
+        names = list(counts[metric])
+        shares = np.array([met / n if n else np.nan for met, n in counts[metric].values()], dtype=float)
+        ax.barh(names, np.nan_to_num(shares), color=[palette[n] for n in names])
+        _share_error_bars(ax, shares, [share_interval(met, n, confidence) for met, n in counts[metric].values()])
+        ax.set_xlim(0.0, 1.05)
+        ax.set_title(f"{label(metric)} <= {limit:g}", fontsize=10)
+        ax.set_xlabel(f"share of runs meeting it ({confidence:.0%} interval)", fontsize=8)
+        ax.invert_yaxis()
+        ax.tick_params(labelsize=8)
+    _finish_axes(axes)
+    fig.suptitle("Requirements: the share of runs meeting each, with its exact (Clopper-Pearson) interval")
+    return _save(fig, path)
+
+
 def plot_dashboard(
     stats: Mapping[str, Mapping[str, Mapping[str, float]]],
     failed_share: Mapping[str, float],
@@ -319,10 +366,12 @@ def plot_dashboard(
     palette: Mapping[str, tuple],
     path: Path,
     limits: Mapping[str, float] | None = None,
+    failed_intervals: Mapping[str, tuple[float, float]] | None = None,
 ) -> Path:
     """Fig. 14: one horizontal bar chart per key metric (mean over the ok runs) plus the failed
-    share; lower is better everywhere; a bar lower than every other is outlined, a tie is not;
-    a requirement's limit (limits: metric -> upper limit) is a dashed line on its panel."""
+    share (with its interval, failed_intervals: name -> (low, high), as an error bar); lower is
+    better everywhere; a bar lower than every other is outlined, a tie is not; a requirement's
+    limit (limits: metric -> upper limit) is a dashed line on its panel."""
     panels = [(m, {n: stats[n].get(m, {}).get("mean", np.nan) for n in stats}) for m in metrics]
     panels.append(("failed_share", dict(failed_share)))
     ncols = 4
@@ -335,6 +384,8 @@ def plot_dashboard(
         best = unique_lowest(v)
         if best is not None:
             bars[best].set(edgecolor="k", linewidth=2)
+        if metric == "failed_share" and failed_intervals:
+            _share_error_bars(ax, v, [failed_intervals[n] for n in names])
         if not np.nan_to_num(v).any():  # all zero (nothing failed): a fixed axis, not a degenerate one
             ax.set_xlim(0.0, 1.0)
         for bar, value in zip(bars, v, strict=True):

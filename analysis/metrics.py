@@ -144,10 +144,29 @@ def metric_statistics(values: Iterable[float]) -> dict[str, float]:
     }
 
 
+def count_within(values: Iterable[float | None], limit: float) -> tuple[int, int]:
+    """(runs whose metric is <= limit, runs): a requirement met; a run without a value (a failed
+    run: None or NaN) does not meet it."""
+    v = list(values)
+    return sum(x is not None and x <= limit for x in v), len(v)
+
+
 def share_within(values: Iterable[float | None], limit: float) -> float:
-    """The share of runs whose metric is <= limit (a requirement met); a run without a value (a
-    failed run: None or NaN) does not meet it. NaN for no runs."""
-    v = [x for x in values]
-    if not v:
-        return math.nan
-    return sum(x is not None and x <= limit for x in v) / len(v)
+    """The share of runs whose metric is <= limit (count_within); NaN for no runs."""
+    met, n = count_within(values, limit)
+    return met / n if n else math.nan
+
+
+DEFAULT_CONFIDENCE = 0.95
+
+
+def share_interval(successes: int, n: int, confidence: float = DEFAULT_CONFIDENCE) -> tuple[float, float]:
+    """The exact (Clopper-Pearson) interval, at the given confidence level, of the share behind
+    `successes` of `n` runs: what a share of a campaign's runs says about all plants of the box.
+    (NaN, NaN) for no runs."""
+    if n == 0:
+        return math.nan, math.nan
+    from scipy.stats import binomtest
+
+    ci = binomtest(successes, n).proportion_ci(confidence_level=confidence, method="exact")
+    return float(ci.low), float(ci.high)

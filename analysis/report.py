@@ -25,7 +25,14 @@ from pathlib import Path
 import numpy as np
 
 from analysis import campaign_plots as cp
-from analysis.metrics import METRIC_NAMES, STATISTICS, metric_statistics, share_within
+from analysis.metrics import (
+    DEFAULT_CONFIDENCE,
+    METRIC_NAMES,
+    STATISTICS,
+    count_within,
+    metric_statistics,
+    share_interval,
+)
 from fmus.components.problem import CONTROLLER_KINDS, NOMINAL, PARAMETER_KIND
 
 METRICS = (*METRIC_NAMES, "wall_time_s")
@@ -265,6 +272,8 @@ class _Report:
         # The requirements (metric -> upper limit) come with summary.json ([campaign.requirements]
         # or the tune's); they are no setting of the runs.
         self.limits = {m: r["limit"] for m, r in ((campaign.summary or {}).get("requirements") or {}).items()}
+        level = (campaign.summary or {}).get("confidence", DEFAULT_CONFIDENCE)  # [campaign] confidence
+        self.confidence = level if isinstance(level, float) and 0 < level < 1 else DEFAULT_CONFIDENCE
         self._check_summary()
 
     # -- inputs
@@ -351,6 +360,17 @@ class _Report:
         rows = self.c.runs_of(name)
         failed = sum(r["status"] != "ok" for r in rows)
         return failed, len(rows), failed / len(rows) if rows else math.nan
+
+    def share(self, k: int, n: int) -> str:
+        """k of n runs as a share with its exact interval, e.g. "93.3% (77.9-99.2%)"; — for no runs."""
+        if not n:
+            return "—"
+        low, high = share_interval(k, n, self.confidence)
+        return f"{k / n:.1%} ({low:.1%}-{high:.1%})".replace("%-", "-")
+
+    def level(self) -> str:
+        """How the report names its intervals."""
+        return f"in brackets: the exact (Clopper-Pearson) {self.confidence:.0%} interval"
 
     @property
     def any_ok(self) -> bool:
@@ -462,8 +482,8 @@ class _Report:
         planned = self.planned()
         rows, failures = [], []
         for n in self.names:
-            failed, recorded, share = self.failures(n)
-            rows.append((n, recorded, planned, recorded - failed, failed, _share(share)))
+            failed, recorded, _ = self.failures(n)
+            rows.append((n, recorded, planned, recorded - failed, failed, self.share(failed, recorded)))
             for r in (r for r in self.c.runs_of(n) if r["status"] != "ok"):
                 path = self.trace_files[n].get(r["run"])
                 tr = self.trace(path) if path else None
@@ -471,7 +491,10 @@ class _Report:
                 failures.append(
                     (n, r["run"], r.get("Da"), r.get("b"), r.get("gamma"), r["status"], r["reason"] or "—", ends)
                 )
-        out = [table(["controller", "runs recorded", "planned", "ok", "failed", "failed share"], rows)]
+        out = [
+            table(["controller", "runs recorded", "planned", "ok", "failed", "failed share"], rows),
+            para(f"Failed share: {self.level()}, of the share over all plants the runs were drawn from."),
+        ]
         if planned is not None and any(len(self.c.runs_of(n)) < planned for n in self.names):
             out.append(warn("The campaign is partial: some controllers have fewer runs recorded than planned."))
         out.append(Html("<h3>Failed runs</h3>"))
@@ -487,37 +510,51 @@ class _Report:
     def dashboard(self) -> list[Html]:
         if not self.names:
             return [warn("No controllers: nothing to show.")]
-        share = {n: self.failures(n)[2] for n in self.names}
+        counts = {n: self.failures(n)[:2] for n in self.names}
+        share = {n: failed / runs if runs else math.nan for n, (failed, runs) in counts.items()}
+        intervals = {n: share_interval(failed, runs, self.confidence) for n, (failed, runs) in counts.items()}
         return [
             self.figure(
-                lambda p: cp.plot_dashboard(self.stats, share, DASHBOARD, self.palette, p, limits=self.limits),
+                lambda p: cp.plot_dashboard(
+                    self.stats, share, DASHBOARD, self.palette, p, limits=self.limits, failed_intervals=intervals
+                ),
                 "dashboard.png",
-                "Mean of the key metrics over the ok runs and the failed share per controller; lower is "
-                "better in every panel; a bar lower than every other is outlined (a tie is not)"
+                "Mean of the key metrics over the ok runs and the failed share per controller (its error bar: "
+                f"the exact {self.confidence:.0%} interval); lower is better in every panel; a bar lower than every "
+                "other is outlined (a tie is not)"
                 + ("; a dashed red line is a requirement's limit." if self.limits else "."),
             ),
             *self.requirements(),
         ]
 
     def requirements(self) -> list[Html]:
-        """Per requirement, the share of each controller's runs that meet it (a failed run does not)."""
+        """Per requirement, the share of each controller's runs that meet it (a failed run does not),
+        with its exact interval, as a table and as error bars."""
         if not self.limits:
             return []
+        counts = {
+            metric: {
+                n: count_within((r.get(metric) if r["status"] == "ok" else None for r in self.c.runs_of(n)), limit)
+                for n in self.names
+            }
+            for metric, limit in self.limits.items()
+        }
         rows = [
-            (
-                f"{cp.label(metric)} <= {limit:g}",
-                *(
-                    _share(
-                        share_within((r.get(metric) if r["status"] == "ok" else None for r in self.c.runs_of(n)), limit)
-                    )
-                    for n in self.names
-                ),
-            )
+            (f"{cp.label(metric)} <= {limit:g}", *(self.share(*counts[metric][n]) for n in self.names))
             for metric, limit in self.limits.items()
         ]
         return [
-            para("Requirements: the share of each controller's runs that meet them (a failed run does not)."),
+            para(
+                "Requirements: the share of each controller's runs that meet them (a failed run does not); "
+                f"{self.level()}."
+            ),
             table(["requirement", *self.names], rows),
+            self.figure(
+                lambda p: cp.plot_requirement_shares(self.limits, counts, self.confidence, self.palette, p),
+                "requirements.png",
+                f"The share of each controller's runs meeting each requirement, with its exact {self.confidence:.0%} "
+                "interval: the share over all plants of the box lies in it with that confidence.",
+            ),
         ]
 
     def paper(self) -> list[Html]:
@@ -690,9 +727,10 @@ class _Report:
             )
         ]
         for n in self.names:
-            failed, recorded, share = self.failures(n)
+            failed, recorded, _ = self.failures(n)
             out.append(Html(f"<h3>{esc(n)}</h3>"))
-            out.append(para(f"{recorded} runs, {failed} failed (failed share {_share(share)})."))
+            shares = f"failed share {self.share(failed, recorded)}; {self.level()}"
+            out.append(para(f"{recorded} runs, {failed} failed ({shares})."))
             out.append(
                 table(
                     ["metric", *STATISTICS, "n"],
@@ -861,10 +899,6 @@ def _verdict(value) -> Html:
     if value is None:
         return Html("not applicable")
     return Html('<span class="ok">robust</span>' if value else '<span class="bad">not certified</span>')
-
-
-def _share(share: float) -> str:
-    return "—" if math.isnan(share) else f"{share:.1%}"
 
 
 def _interval(pair: Sequence | None) -> str:

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from analysis.metrics import METRIC_NAMES
+from analysis.metrics import DEFAULT_CONFIDENCE, METRIC_NAMES
 from fmus.components.problem import CONTROLLER_KINDS, PLANT_BOX, interval, kind_named
 from orchestrator.controllers import DEFAULT_CONTROLLERS, ControllerSpec
 from orchestrator.cosim.errors import ConfigError
@@ -52,6 +52,7 @@ _KEYS = {
     "batch",
     "noise_std",
     "requirements",
+    "confidence",
 }
 
 
@@ -71,6 +72,7 @@ class CampaignSettings:
     batch: int | None = None  # runs per task; None: 1 on the local pool, 2 on Dask (its per-task cost)
     noise_std: float = 0.0  # sensor noise on y; each run gets a seed of its own (seed, run)
     requirements: dict = field(default_factory=dict)  # metric -> upper limit: the report's limit lines and shares
+    confidence: float = DEFAULT_CONFIDENCE  # the level of every share's exact (Clopper-Pearson) interval
     study: str | None = None  # the study file whose loop every run is (None: the built-in studies)
 
     def __post_init__(self) -> None:
@@ -104,6 +106,9 @@ class CampaignSettings:
         check_experiment("campaign", stop=self.stop, step=self.step, output_interval=self.output_interval)
         requirements = requirements_from_table(self.requirements, "campaign.requirements")
         object.__setattr__(self, "requirements", {r.metric: r.limit for r in requirements})
+        level = self.confidence
+        if isinstance(level, bool) or not isinstance(level, (int, float)) or not 0 < level < 1:
+            raise ConfigError(f"campaign.confidence = {self.confidence!r} must be a number between 0 and 1 (e.g. 0.95)")
         for k, case in enumerate(self.cases):
             if not isinstance(case, dict) or not all(
                 isinstance(v, (int, float)) and not isinstance(v, bool) for v in case.values()
@@ -181,10 +186,12 @@ class CampaignSettings:
         return 2 ** len(self.ranges) if self.sampler == "vertices" else self.runs
 
     def comparable(self) -> dict:
-        """The settings that define the table (JSON-shaped); batch size and requirements do not."""
+        """The settings that define the table (JSON-shaped); batch size, requirements and the
+        intervals' confidence do not."""
         data = json.loads(json.dumps(asdict(self)))
         data.pop("batch")
         data.pop("requirements")
+        data.pop("confidence")
         if data["study"] is None:  # the built-in studies' campaigns keep their ids
             data.pop("study")
         return data
@@ -427,8 +434,9 @@ class _Progress:
 def summarize(rows: list[dict], settings: CampaignSettings) -> dict:
     """Per controller: runs, failed share, and of each metric over the finished runs the
     statistics the report shows (analysis.metrics.metric_statistics: std is the sample std,
-    NaN, written as null, for a single run)."""
-    from analysis.metrics import metric_statistics, share_within
+    NaN, written as null, for a single run). Every share comes with its exact interval at
+    settings.confidence (`*_ci`: [low, high])."""
+    from analysis.metrics import count_within, metric_statistics, share_interval
 
     controllers = {}
     for controller in settings.controllers:
@@ -439,27 +447,33 @@ def summarize(rows: list[dict], settings: CampaignSettings) -> dict:
             statistics = metric_statistics(r[metric] for r in ok if r[metric] is not None)
             if statistics["n"]:
                 metrics[metric] = statistics
+        failed = len(mine) - len(ok)
         controllers[controller.name] = {
             "runs": len(mine),
-            "failed": len(mine) - len(ok),
-            "failed_share": (len(mine) - len(ok)) / len(mine) if mine else 0.0,
+            "failed": failed,
+            "failed_share": failed / len(mine) if mine else 0.0,
+            "failed_share_ci": list(share_interval(failed, len(mine), settings.confidence)),
             "metrics": metrics,
         }
-    requirements = {
-        metric: {
+    requirements = {}
+    for metric, limit in settings.requirements.items():
+        counts = {
+            c.name: count_within(
+                (r[metric] if r["status"] == "ok" else None for r in rows if r["controller"] == c.name), limit
+            )
+            for c in settings.controllers
+        }
+        requirements[metric] = {
             "limit": limit,
-            "share_met": {
-                c.name: share_within(
-                    (r[metric] if r["status"] == "ok" else None for r in rows if r["controller"] == c.name), limit
-                )
-                for c in settings.controllers
+            "share_met": {name: met / n if n else math.nan for name, (met, n) in counts.items()},
+            "share_met_ci": {
+                name: list(share_interval(met, n, settings.confidence)) for name, (met, n) in counts.items()
             },
         }
-        for metric, limit in settings.requirements.items()
-    }
     return {
         "campaign_id": settings.campaign_id,
         "settings": settings.comparable(),
         "controllers": controllers,
         "requirements": requirements,
+        "confidence": settings.confidence,
     }

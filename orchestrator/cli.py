@@ -755,13 +755,25 @@ def _campaign(args: argparse.Namespace) -> int:
             for key in ("rmse_after_2s", "max_abs_e_after_2s", "control_energy", "peak_abs_u")
             if key in m
         )
-        print(f"{name}: {entry['runs']} runs, {entry['failed']} failed; mean {figures}")
+        failed = f"{entry['failed']} failed ({_interval(entry['failed_share_ci'])})"
+        print(f"{name}: {entry['runs']} runs, {failed}; mean {figures}")
     for metric, record in summary.get("requirements", {}).items():
-        shares = ", ".join(f"{name} {share:.0%}" for name, share in record["share_met"].items())
+        shares = ", ".join(
+            f"{name} {share:.0%} ({_interval(record['share_met_ci'][name])})"
+            for name, share in record["share_met"].items()
+        )
         print(f"requirement {metric} <= {record['limit']:g}: met by {shares} of the runs")
+    if any(entry["runs"] for entry in summary["controllers"].values()):
+        print(f"(in brackets: each share's exact {summary['confidence']:.0%} interval)")
     report = None if args.no_report else _write_report(args.out)
     print(f"wrote {args.out / 'campaign.sqlite'}, runs.csv, summary.json" + (f", {report}" if report else ""))
     return 0
+
+
+def _interval(low_high: list[float]) -> str:
+    """A share's interval as the campaign summary prints it, e.g. "78-99%"; n/a without runs."""
+    low, high = low_high
+    return "n/a" if not (math.isfinite(low) and math.isfinite(high)) else f"{low:.0%}-{high:.0%}".replace("%-", "-")
 
 
 def _interrupted(args: argparse.Namespace, store: str, stored: str) -> int:

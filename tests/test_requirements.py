@@ -369,6 +369,7 @@ def test_the_report_draws_the_limits_and_tabulates_the_shares(tmp_path):
     """On a synthetic PID campaign (tests/test_report.py's; no design to certify, so it is quick)."""
     from test_report import PID, make_campaign
 
+    from analysis.metrics import share_interval
     from analysis.report import write_report
 
     rows = make_campaign(tmp_path, [PID], runs=4, failed={(PID["name"], 1)}, traces=False)
@@ -377,8 +378,10 @@ def test_the_report_draws_the_limits_and_tabulates_the_shares(tmp_path):
     summary["requirements"] = {"rmse": {"limit": limit, "share_met": {}}}
     (tmp_path / "summary.json").write_text(json.dumps(summary))
     page = write_report(tmp_path).read_text()
-    expected = sum(r["status"] == "ok" and r["rmse"] <= limit for r in rows) / len(rows)
-    assert f"<tr><td>RMSE &lt;= {limit:g}</td><td>{expected:.1%}</td></tr>" in page
+    met = sum(r["status"] == "ok" and r["rmse"] <= limit for r in rows)
+    low, high = share_interval(met, len(rows))
+    cell = f"{met / len(rows):.1%} ({low:.1%}-{high:.1%})".replace("%-", "-")
+    assert f"<tr><td>RMSE &lt;= {limit:g}</td><td>{cell}</td></tr>" in page
     assert "a dashed red line is a requirement&#x27;s limit" in page
 
 

@@ -118,6 +118,7 @@ def outputs(fmu_dir: Path, work: Path, figures: bool = True) -> dict[str, str]:
     summary = json.loads((out / "summary.json").read_text())
     for entry in summary["controllers"].values():
         entry["metrics"].pop("wall_time_s", None)
+        entry.pop("failed_share_ci", None)  # added after the base commit (issue 27), checked in test_campaign
     digests["campaign summary"] = _sha(summary["controllers"])
     return digests
 
