@@ -841,9 +841,9 @@ def sanitizing_gcc(tmp: Path) -> str:
     return gcc
 
 
-def sanitize_copies(gcc: str, extracted: dict[str, Path], root: Path) -> dict[str, Path]:
-    """model -> a copy of the extracted FMU whose linux64 binary is its shipped sources compiled
-    with ASan and UBSan. The shared sources (the same bytes in every FMU) are compiled once."""
+def sanitize_copies(gcc: str, extracted: dict[str, Path], root: Path, fmi: int = 2) -> dict[str, Path]:
+    """model -> a copy of the extracted FMI `fmi` FMU whose Linux binary is its shipped sources
+    compiled with ASan and UBSan. The shared sources (the same bytes in every FMU) are compiled once."""
 
     def compile_c(*args: str) -> None:
         proc = subprocess.run([gcc, *native_build.CFLAGS, *SANITIZERS, "-fPIC", *args], capture_output=True, text=True)
@@ -853,12 +853,15 @@ def sanitize_copies(gcc: str, extracted: dict[str, Path], root: Path) -> dict[st
     for model, folder in extracted.items():
         shutil.copytree(folder, folders[model])
     shared = folders[next(iter(folders))] / "sources"
-    objects = [str(root / f"{Path(f).stem}.o") for f in native_build.SHARED_SOURCES]
-    for source, obj in zip(native_build.SHARED_SOURCES, objects, strict=True):
+    shared_sources = native_build.source_files(next(iter(folders)), fmi)[1:]  # all but the model's own file
+    objects = [str(root / f"{Path(f).stem}.o") for f in shared_sources]
+    for source, obj in zip(shared_sources, objects, strict=True):
         compile_c("-c", f"-I{shared}", str(shared / source), "-o", obj)
+    platform = "linux64" if fmi == 2 else native_build.FMI3_PLATFORMS["linux64"]
     for model, folder in folders.items():
         sources = folder / "sources"
-        library = folder / "binaries" / "linux64" / f"{model}.so"
+        library = folder / "binaries" / platform / f"{model}.so"
+        library.parent.mkdir(parents=True, exist_ok=True)
         compile_c("-shared", f"-I{sources}", str(sources / f"{model}.c"), *objects, "-o", str(library), "-lm")
     return folders
 

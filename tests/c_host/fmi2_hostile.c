@@ -1,27 +1,17 @@
 /* A hostile FMI 2.0 host: every call of an FMU's co-simulation interface, with the arguments a
  * careless or broken importer passes (a NULL instance, NULL arrays, a wrong GUID, unknown value
- * references, steps <= 0 or from the wrong time, values it may not set), to check that the FMU
- * answers each with a status and never crashes. Built with AddressSanitizer and UBSan by
- * tests/test_native_hostile.py, which holds the statuses expected.
- *
- * usage: fmi2_hostile FMU_DIR MODEL_IDENTIFIER GUID OUTPUT_VR INPUT_VR FIXED_VR FIXED_TYPE
- *
- *   OUTPUT_VR, INPUT_VR  a Real output and a Real input (INPUT_VR -1: the FMU has none)
- *   FIXED_VR FIXED_TYPE  a parameter of variability fixed and its type, r, i, b or s (-1 -: none)
- *
- * One line per case to stdout: the case, the status the call returned (for fmi2Instantiate
- * "NULL" or "instance") and the last message the FMU logged during the call ("-" for none),
- * separated by tabs. Exit status 0 once every case ran, 2 on bad usage or a missing function.
- */
-#include <dlfcn.h>
+ * references, steps <= 0 or from the wrong time, values it may not set, another FMU's state), to
+ * check that the FMU answers each with a status and never crashes. Built with AddressSanitizer
+ * and UBSan by tests/test_native_hostile.py, which holds the statuses expected; the command line
+ * and the output are hostile_common.h's (fmi3_hostile.c is its FMI 3.0 twin). */
+#define HOST_NAME "fmi2_hostile"
+#define FMI_PREFIX "fmi2"
+#define BINARY "%s/binaries/linux64/%s.so"
+#include "hostile_common.h"
+
 #include <stdarg.h>
-#include <stdio.h>
-#include <stdlib.h>
-#include <string.h>
 
 #include "fmi2FunctionTypes.h"
-
-static char last_message[4096];
 
 static void logger(fmi2ComponentEnvironment env, fmi2String instance, fmi2Status status, fmi2String category,
                    fmi2String message, ...)
@@ -35,64 +25,51 @@ static void logger(fmi2ComponentEnvironment env, fmi2String instance, fmi2Status
 
 static void *lib;
 
-static void *symbol(const char *name)
+#define FUNCTION(name) fmi2##name##TYPE *name = (fmi2##name##TYPE *)symbol(lib, "fmi2" #name)
+
+static const fmi2CallbackFunctions callbacks = {logger, calloc, free, NULL, NULL};
+
+/* A serialized state of the other FMU, initialized (its size in *size); the caller frees it. */
+static fmi2Byte *foreign_state(const Hostile *h, size_t *size)
 {
-    void *f = dlsym(lib, name);
-    if (!f) {
-        fprintf(stderr, "fmi2_hostile: no function %s\n", name);
-        exit(2);
-    }
-    return f;
-}
-
-#define FUNCTION(name) fmi2##name##TYPE *name = (fmi2##name##TYPE *)symbol("fmi2" #name)
-
-static void start_case(void)
-{
-    last_message[0] = '\0';
-}
-
-static void report(const char *name, int status)
-{
-    for (char *c = last_message; *c; c++)
-        if (*c == '\t' || *c == '\n')
-            *c = ' ';
-    printf("%s\t%d\t%s\n", name, status, last_message[0] ? last_message : "-");
-    fflush(stdout);
-}
-
-#define CASE(name, call)        \
-    do {                        \
-        start_case();           \
-        report(name, (call));   \
-    } while (0)
-
-/* fmi2Instantiate as a case: "instance" or "NULL", and the message logged. */
-static fmi2Component instantiate_case(const char *name, fmi2InstantiateTYPE *instantiate, const char *model,
-                                      fmi2Type type, const char *guid, const fmi2CallbackFunctions *callbacks)
-{
-    start_case();
-    fmi2Component c = instantiate(model, type, guid, NULL, callbacks, fmi2False, fmi2False);
-    printf("%s\t%s\t%s\n", name, c ? "instance" : "NULL", last_message[0] ? last_message : "-");
-    fflush(stdout);
-    return c;
+    void *other = open_fmu(h->other_dir, h->other_model);
+#define OTHER(name) fmi2##name##TYPE *name = (fmi2##name##TYPE *)symbol(other, "fmi2" #name)
+    OTHER(Instantiate);
+    OTHER(SetupExperiment);
+    OTHER(EnterInitializationMode);
+    OTHER(ExitInitializationMode);
+    OTHER(GetFMUstate);
+    OTHER(SerializedFMUstateSize);
+    OTHER(SerializeFMUstate);
+    OTHER(FreeFMUstate);
+    OTHER(FreeInstance);
+#undef OTHER
+    fmi2Component c = Instantiate(h->other_model, fmi2CoSimulation, h->other_guid, NULL, &callbacks, fmi2False,
+                                  fmi2False);
+    if (!c)
+        fail("cannot instantiate the other FMU", h->other_model);
+    fmi2FMUstate state = NULL;
+    check(SetupExperiment(c, fmi2False, 0.0, 0.0, fmi2False, 1.0), "fmi2SetupExperiment", 0.0);
+    check(EnterInitializationMode(c), "fmi2EnterInitializationMode", 0.0);
+    check(ExitInitializationMode(c), "fmi2ExitInitializationMode", 0.0);
+    check(GetFMUstate(c, &state), "fmi2GetFMUstate", 0.0);
+    check(SerializedFMUstateSize(c, state, size), "fmi2SerializedFMUstateSize", 0.0);
+    fmi2Byte *bytes = malloc(*size);
+    if (!bytes)
+        fail("out of memory", NULL);
+    check(SerializeFMUstate(c, state, bytes, *size), "fmi2SerializeFMUstate", 0.0);
+    check(FreeFMUstate(c, &state), "fmi2FreeFMUstate", 0.0);
+    FreeInstance(c);
+    if (close_library(other))
+        fail("cannot unload the other FMU", library_error());
+    return bytes;
 }
 
 int main(int argc, char **argv)
 {
-    if (argc != 8) {
-        fprintf(stderr, "usage: fmi2_hostile FMU_DIR MODEL_IDENTIFIER GUID OUTPUT_VR INPUT_VR FIXED_VR FIXED_TYPE\n");
-        return 2;
-    }
-    const char *model = argv[2], *guid = argv[3], fixed_type = argv[7][0];
-    const long output = atol(argv[4]), input = atol(argv[5]), fixed = atol(argv[6]);
-    char path[4096];
-    snprintf(path, sizeof path, "%s/binaries/linux64/%s.so", argv[1], model);
-    lib = dlopen(path, RTLD_NOW | RTLD_LOCAL);
-    if (!lib) {
-        fprintf(stderr, "fmi2_hostile: %s\n", dlerror());
-        return 2;
-    }
+    const Hostile h = parse_hostile(argc, argv);
+    const char *model = h.model, *guid = h.guid;
+    lib = open_fmu(h.fmu_dir, model);
     FUNCTION(Instantiate);
     FUNCTION(FreeInstance);
     FUNCTION(SetDebugLogging);
@@ -120,9 +97,7 @@ int main(int argc, char **argv)
     FUNCTION(GetDirectionalDerivative);
     FUNCTION(SetRealInputDerivatives);
     FUNCTION(GetRealOutputDerivatives);
-
-    const fmi2CallbackFunctions callbacks = {logger, calloc, free, NULL, NULL};
-    fmi2ValueReference vr[1] = {(fmi2ValueReference)output};
+    fmi2ValueReference vr[1] = {h.output};
     fmi2Real real[1] = {1.0};
     fmi2Integer integer[1] = {1};
     fmi2Boolean boolean[1] = {fmi2False};
@@ -163,13 +138,21 @@ int main(int argc, char **argv)
 
     /* --- instantiation with a wrong or NULL GUID, for model exchange, without callbacks ------- */
     const char *zero = "{00000000-0000-0000-0000-000000000000}";
-    FreeInstance(instantiate_case("wrong GUID", Instantiate, model, fmi2CoSimulation, zero, &callbacks));
-    FreeInstance(instantiate_case("NULL GUID", Instantiate, model, fmi2CoSimulation, NULL, &callbacks));
-    FreeInstance(instantiate_case("model exchange", Instantiate, model, fmi2ModelExchange, guid, &callbacks));
-    FreeInstance(instantiate_case("NULL callbacks", Instantiate, model, fmi2CoSimulation, guid, NULL));
+    INSTANCE_CASE("wrong GUID", c, Instantiate(model, fmi2CoSimulation, zero, NULL, &callbacks, fmi2False, fmi2False));
+    FreeInstance(c);
+    INSTANCE_CASE("NULL GUID", c, Instantiate(model, fmi2CoSimulation, NULL, NULL, &callbacks, fmi2False, fmi2False));
+    FreeInstance(c);
+    INSTANCE_CASE("model exchange",
+                  c, Instantiate(model, fmi2ModelExchange, guid, NULL, &callbacks, fmi2False, fmi2False));
+    FreeInstance(c);
+    INSTANCE_CASE("NULL callbacks", c, Instantiate(model, fmi2CoSimulation, guid, NULL, NULL, fmi2False, fmi2False));
+    FreeInstance(c);
 
     /* --- a good instance, initialized, given what it must refuse ----------------------------- */
-    c = instantiate_case("right GUID", Instantiate, model, fmi2CoSimulation, guid, &callbacks);
+    char *resources = resources_path(h.fmu_dir, "file://", ""); /* NULL without resources/ */
+    INSTANCE_CASE("right GUID", c,
+                  Instantiate(model, fmi2CoSimulation, guid, resources, &callbacks, fmi2False, fmi2False));
+    free(resources);
     if (!c)
         return 1;
     CASE("fmi2SetupExperiment", SetupExperiment(c, fmi2False, 0.0, 0.0, fmi2False, 1.0));
@@ -193,17 +176,14 @@ int main(int argc, char **argv)
     CASE("fmi2SetReal unknown vr", SetReal(c, unknown, 1, real));
     CASE("fmi2GetReal unknown vr", GetReal(c, unknown, 1, real));
     CASE("fmi2SetReal output", SetReal(c, vr, 1, real));
-    if (input >= 0) {
-        fmi2ValueReference in[1] = {(fmi2ValueReference)input};
-        CASE("fmi2SetReal input", SetReal(c, in, 1, real));
-    }
-    if (fixed >= 0) {
-        fmi2ValueReference f[1] = {(fmi2ValueReference)fixed};
-        fmi2Status status = fixed_type == 'r'   ? SetReal(c, f, 1, real)
-                            : fixed_type == 'i' ? SetInteger(c, f, 1, integer)
-                            : fixed_type == 'b' ? SetBoolean(c, f, 1, boolean)
-                                                : SetString(c, f, 1, string);
-        report("set fixed parameter in Step Complete", status);
+    if (h.has_input)
+        CASE("fmi2SetReal input", SetReal(c, &h.input, 1, real));
+    if (h.has_fixed) {
+        const fmi2ValueReference *f = &h.fixed;
+        CASE("set fixed parameter in Step Complete", h.fixed_type == 'r'   ? SetReal(c, f, 1, real)
+                                                     : h.fixed_type == 'i' ? SetInteger(c, f, 1, integer)
+                                                     : h.fixed_type == 'b' ? SetBoolean(c, f, 1, boolean)
+                                                                           : SetString(c, f, 1, string));
     }
     CASE("fmi2DoStep h = 0", DoStep(c, 0.0, 0.0, fmi2True));
     CASE("fmi2DoStep h = -1", DoStep(c, 0.0, -1.0, fmi2True));
@@ -231,6 +211,10 @@ int main(int argc, char **argv)
     CASE("fmi2SerializeFMUstate", SerializeFMUstate(c, state, serialized, size));
     CASE("fmi2DeSerializeFMUstate truncated", DeSerializeFMUstate(c, serialized, size - 1, &other));
     CASE("fmi2DeSerializeFMUstate NULL bytes", DeSerializeFMUstate(c, NULL, size, &other));
+    size_t foreign_size = 0;
+    fmi2Byte *foreign = foreign_state(&h, &foreign_size);
+    CASE("fmi2DeSerializeFMUstate of another FMU", DeSerializeFMUstate(c, foreign, foreign_size, &other));
+    free(foreign);
     CASE("fmi2DeSerializeFMUstate", DeSerializeFMUstate(c, serialized, size, &other));
     CASE("fmi2SetFMUstate", SetFMUstate(c, other));
     CASE("fmi2DoStep at t = 0.002 after fmi2SetFMUstate", DoStep(c, 0.002, 0.001, fmi2True));
@@ -242,6 +226,7 @@ int main(int argc, char **argv)
     CASE("fmi2Reset", Reset(c));
     CASE("fmi2DoStep after fmi2Reset", DoStep(c, 0.0, 0.001, fmi2True));
     FreeInstance(c);
-    dlclose(lib);
+    if (close_library(lib))
+        fail("cannot unload the FMU", library_error());
     return 0;
 }

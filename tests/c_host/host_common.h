@@ -1,7 +1,7 @@
 /* What the C hosts fmi2_host.c and fmi3_host.c share: loading the FMU's library, failing with a
  * message, and the command line (see fmi2_host.c for its usage). Each host defines HOST_NAME
  * ("fmi2_host"), FMI_PREFIX ("fmi2") and BINARY (the library's path from FMU_DIR and the model
- * identifier, by platform) before including it. */
+ * identifier, by platform), and may define USAGE (a command line of its own), before including it. */
 #ifndef HOST_COMMON_H
 #define HOST_COMMON_H
 
@@ -49,10 +49,15 @@ static void fail(const char *what, const char *detail)
     exit(1);
 }
 
+#ifdef USAGE /* the host's own command line (the hostile hosts): the run hosts' parsing below is left out */
+#define OWN_COMMAND_LINE
+#else
+#define USAGE "[-q] [-r RUNS] FMU_DIR MODEL_IDENTIFIER GUID STEP N_STEPS OUTPUT_VRS [[r|i|b|s]VR=VALUE ...]"
+#endif
+
 static void usage(const char *message)
 {
-    fprintf(stderr, HOST_NAME ": %s\nusage: " HOST_NAME " [-q] [-r RUNS] FMU_DIR MODEL_IDENTIFIER GUID STEP N_STEPS "
-                    "OUTPUT_VRS [[r|i|b|s]VR=VALUE ...]\n", message);
+    fprintf(stderr, HOST_NAME ": %s\nusage: " HOST_NAME " " USAGE "\n", message);
     exit(2);
 }
 
@@ -81,6 +86,7 @@ static unsigned parse_vr(const char *text, char **end)
     return (unsigned)vr;
 }
 
+#ifndef OWN_COMMAND_LINE
 /* The command line, parsed. */
 typedef struct {
     long runs;
@@ -168,6 +174,7 @@ static Setting parse_setting(const char *argument)
     }
     return s;
 }
+#endif
 
 /* prefix + the absolute path of DIR/resources + suffix, or NULL when the FMU has no resources folder. */
 static char *resources_path(const char *fmu_dir, const char *prefix, const char *suffix)
