@@ -4,11 +4,13 @@ buildDescription.xml, declare the 2.0 FMUs' variables in 3.0's terms, run alone 
 fmpy.simulate_fmu, give the 2.0 FMUs' samples bit for bit through fmpy's FMU3Slave, save, restore
 and serialize their state, and refuse a hostile host's calls with fmi3Error and a message that
 names the 3.0 call; in our master the paper's loop of 3.0 FMUs, and one mixing 3.0 and 2.0 FMUs,
-gives the 2.0 loop's samples bit for bit; tests/c_host/fmi3_host.c runs them on Linux as
-fmi2_host.c runs the 2.0 ones (tests/test_native.py runs it under Wine, sharing its prefix)."""
+gives the 2.0 loop's samples bit for bit, and export-fmu's container of them (or of a mix) the 2.0
+loop's container's; tests/c_host/fmi3_host.c runs them on Linux as fmi2_host.c runs the 2.0 ones
+(tests/test_native.py runs it under Wine, sharing its prefix)."""
 
 import ctypes
 import dataclasses
+import json
 import math
 import shutil
 import subprocess
@@ -400,9 +402,28 @@ def test_export_ssp_takes_fmi3_fmus_and_the_archive_runs_the_2_0_loops_samples(n
     assert results[0].ok and results[0].samples.tobytes() == results[1].samples.tobytes()
 
 
-def test_export_fmu_refuses_fmi3_fmus_in_one_line(native3_dir, tmp_path, capsys):
-    out = tmp_path / "loop.fmu"
-    assert main(["export-fmu", "--fmu-dir", str(native3_dir), "--out", str(out)]) == 2
-    error = capsys.readouterr().err
-    assert error.count("\n") == 1 and "is FMI 3.0; the container FMU (FMI 2.0) nests FMI 2.0 FMUs only" in error
-    assert not out.exists()
+def test_export_fmu_nests_fmi3_fmus_and_the_container_gives_the_2_0_containers_samples(
+    native3_dir, native_dir, tmp_path
+):
+    """`orchestrator export-fmu --fmu-dir <native3>`: the container (an FMI 2.0 FMU) nests the 3.0
+    FMUs, which fmpy's container loads through their 3.0 API, and carries its binaries for the
+    platforms they are built for; run in fmpy.simulate_fmu it gives the 2.0 loop's container's
+    samples bit for bit, and so does a container of a loop that mixes 3.0 and 2.0 FMUs."""
+    from orchestrator.interop.container import export_closed_loop_fmu
+
+    containers = {2: tmp_path / "loop2.fmu", 3: tmp_path / "loop3.fmu", "mixed": tmp_path / "mixed.fmu"}
+    for version, folder in ((2, native_dir), (3, native3_dir)):
+        assert main(["export-fmu", "--fmu-dir", str(folder), "--out", str(containers[version])]) == 0
+    mixed = _loop("fl", {"plant": native3_dir, "observer": native3_dir}, native_dir)
+    export_closed_loop_fmu(mixed, containers["mixed"])
+    for version, nested in ((3, ["3"] * 4), ("mixed", ["2", "2", "3", "3"])):
+        with zipfile.ZipFile(containers[version]) as archive:
+            config = json.loads(archive.read("resources/container.json"))
+            binaries = {name for name in archive.namelist() if name.startswith("binaries/")}
+        assert [c["fmiMajorVersion"] for c in config["components"]] == nested
+        assert [c["name"] for c in config["components"]] == ["signals", "controller", "plant", "observer"]
+        assert binaries == {"binaries/linux64/container_fmu.so", "binaries/win64/container_fmu.dll"}, version
+    results = {v: simulate_fmu(str(path), stop_time=0.5, output_interval=0.01) for v, path in containers.items()}
+    assert np.ptp(results[2]["y"]) > 0.1 and len(results[2]) == 51
+    assert results[3].tobytes() == results[2].tobytes()
+    assert results["mixed"].tobytes() == results[2].tobytes()

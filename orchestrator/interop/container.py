@@ -4,7 +4,9 @@ A tool that cannot wire four FMUs (or should not have to) gets one: `export_clos
 packs a system's FMUs, its connections and its parameter values into a container FMU that
 fmpy 0.3.32 ships (a Rust implementation of the FMI 2.0 co-simulation API, binaries in
 fmpy/container_fmu/binaries; it reads resources/container.json and instantiates the nested
-FMUs from resources/<instance>/).
+FMUs from resources/<instance>/). The nested FMUs may be FMI 2.0 or FMI 3.0, mixed: the container
+loads each through its own version's API (container.json's fmiMajorVersion) and copies Real and
+Float64 values alike; the container itself is FMI 2.0, its variables typed in 2.0's words.
 
 What one container doStep does (fmpy's container-fmu, lib.rs `doFixedStep`): it steps every
 nested FMU from t to t + h with the inputs it holds (one after another; `parallelDoStep` would
@@ -52,14 +54,14 @@ from pathlib import Path
 
 from fmus.archive import ArchiveError, read_entries, write_zip
 from orchestrator.cosim.errors import ConfigError, RunError
-from orchestrator.cosim.master import distinct_units
+from orchestrator.cosim.master import distinct_units, kind
 from orchestrator.cosim.system import Connection, SystemDescription, split_name
 
 # The words of the true states of our plant FMU (model.variable) in the container's descriptions.
 _STATE_WORDS = {"CSTRPlant.x1": "plant concentration", "CSTRPlant.x2": "plant temperature"}
 # FMI 2 type of a variable -> the container's type name (container.json uses FMI 3's names).
 _CONTAINER_TYPES = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean", "String": "String"}
-# fmpy's container binaries: fmpy folder -> FMI 2 platform folder, file.
+# fmpy's container binaries: fmpy folder (FMI 3's platform name) -> FMI 2 platform folder, file.
 _BINARIES = {
     "x86_64-linux": ("linux64", "container_fmu.so"),
     "x86_64-windows": ("win64", "container_fmu.dll"),
@@ -100,12 +102,6 @@ def export_closed_loop_fmu(
     # loops and parameter names and values, with the master's messages; it also gives each
     # output's direct feedthrough from the ModelStructure.
     with CoSimulation(merged) as cosim:
-        newer = [name for name, component in cosim.components.items() if component.fmi3]
-        if newer:
-            raise ConfigError(
-                f"component {newer[0]}: {cosim.components[newer[0]].path} is FMI 3.0; the container FMU "
-                f"(FMI 2.0) nests FMI 2.0 FMUs only (build them with `orchestrator build --native`)"
-            )
         descriptions = {name: component.md for name, component in cosim.components.items()}
         feedthrough = {name: component.feedthrough for name, component in cosim.components.items()}
         fed = set(cosim.fed)
@@ -205,7 +201,7 @@ def _real_output(descriptions: dict, source: str) -> bool:
     component, _, variable = source.partition(".")
     md = descriptions.get(component)
     return md is not None and any(
-        v.name == variable and v.causality == "output" and v.type == "Real" for v in md.modelVariables
+        v.name == variable and v.causality == "output" and kind(v) == "Real" for v in md.modelVariables
     )
 
 
@@ -272,7 +268,7 @@ def _container_entries(
             value = values.get((component, v.name), _start(v))
             container_variable = ModelVariable(
                 name=f"{component}.{v.name}",
-                type=v.type,
+                type=kind(v),  # the container is FMI 2.0, whatever the nested FMU's version
                 causality=v.causality,
                 variability=v.variability,
                 unit=v.unit,
@@ -359,6 +355,7 @@ def _container_entries(
             raise ConfigError(f"component {name}: {error}") from None
         entries.update({f"resources/{name}/{filename}": data for filename, data in files.items()})
         platforms = {n.split("/")[1] for n in files if n.startswith("binaries/") and n.count("/") >= 2}
+        platforms = {_BINARIES[p][0] if p in _BINARIES else p for p in platforms}  # FMI 3.0's names as 2.0's
         nested_platforms = platforms if nested_platforms is None else nested_platforms & platforms
     binaries = Path(container_fmu.__file__).parent / "binaries"
     for folder, (platform, library) in _BINARIES.items():
@@ -369,9 +366,9 @@ def _container_entries(
 
 def _start(v):
     """A variable's start value as Python value."""
-    if v.type == "Real":
+    if kind(v) == "Real":
         return float(v.start)
-    if v.type == "Integer":
+    if kind(v) == "Integer":
         return int(v.start)
     if v.type == "Boolean":
         return v.start in ("true", "1", True)
