@@ -1,7 +1,9 @@
 """Build the six FMUs as native (compiled C) FMI 2.0 or FMI 3.0 co-simulation FMUs.
 
 The C sources live in fmus/native/: the FMI layer (fmi2_cosim.c, cosim.h), the equations
-(cstr_model.c, .h: a translation of fmus/components/equations.py) and one model file per FMU.
+(cstr_model.c, .h: a translation of fmus/components/equations.py), what they borrow from CPython
+bit for bit (pycompat.c, .h: its exceptions, float() of a str, repr, random.gauss) and one model
+file per FMU.
 What the C must agree on with the pythonfmu FMUs is derived here from the same declaration the
 pythonfmu build reads: each FMU's `config.h` (value references, types, causalities, start values)
 from the slave class's VARIABLES, and modelDescription.xml from pythonfmu's own XML of the slave
@@ -49,8 +51,8 @@ from fmus.toolchain import (
 
 NATIVE_DIR = Path(__file__).parent / "native"
 DEFAULT_OUT = Path("build/native")
-SHARED_SOURCES = ("fmi2_cosim.c", "cstr_model.c")  # compiled with the model's own file
-SHARED_HEADERS = ("cosim.h", "cstr_model.h")
+SHARED_SOURCES = ("fmi2_cosim.c", "cstr_model.c", "pycompat.c")  # compiled with the model's own file
+SHARED_HEADERS = ("cosim.h", "cstr_model.h", "pycompat.h")
 DEFAULT_OUT3 = Path("build/native3")
 FMI3_PLATFORMS = {"linux64": "x86_64-linux", "win64": "x86_64-windows"}  # built for 3.0, as 3.0 names them
 FMI3_TYPES = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean", "String": "String"}

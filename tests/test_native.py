@@ -3,9 +3,10 @@ pythonfmu loop, the FMI behaviour (refusals, messages, reset, many instances), c
 the archive, a binary compiled by fmpy from the shipped sources, and the C host on Linux, under
 Wine and under AddressSanitizer/UBSan.
 
-The C equations (fmus/native/cstr_model.c) are compiled here into a test library and called
-through ctypes on random inputs; Python's exceptions there (math range errors, divisions by
-zero) must come back as the same error. Tests that need a tool missing here (cmake, wine)
+The C equations (fmus/native/cstr_model.c) and what they borrow from CPython (pycompat.c: float()
+of a str, repr, random.gauss) are compiled here into a test library and called through ctypes on
+random inputs; Python's exceptions there (math range errors, divisions by zero) must come back as
+the same error. Tests that need a tool missing here (cmake, wine)
 skip with the reason, and fail instead when CI=true.
 """
 
@@ -14,6 +15,7 @@ import io
 import math
 import os
 import random
+import re
 import shutil
 import struct
 import subprocess
@@ -39,6 +41,7 @@ N = 10_000
 RTOL = 1e-13
 IN_CI = os.environ.get("CI", "").lower() == "true"
 HOST_SOURCE = Path(__file__).parent / "c_host" / "fmi2_host.c"
+MODEL_SOURCES = ("cstr_model.c", "pycompat.c")  # the equations and the CPython they need, without an FMI layer
 DEBIAN_WINE64 = "/usr/lib/wine/wine64"
 
 
@@ -55,26 +58,35 @@ def need(tool_ok: bool, reason: str) -> None:
 
 @pytest.fixture(scope="module")
 def model_lib(tmp_path_factory):
-    """fmus/native/cstr_model.c as a shared library of its own, with the FMUs' flags."""
+    """fmus/native/cstr_model.c and pycompat.c as a shared library of their own, with the FMUs' flags."""
     cc = shutil.which("cc") or shutil.which("gcc")
     need(cc is not None, "no C compiler on PATH")
     out = tmp_path_factory.mktemp("model_lib") / "libcstr_model.so"
     flags = [flag for flag in native_build.CFLAGS if flag != "-fvisibility=hidden"]  # ctypes needs the symbols
     proc = subprocess.run(
-        [cc, *flags, "-shared", "-fPIC", str(native_build.NATIVE_DIR / "cstr_model.c"), "-o", str(out), "-lm"],
+        [
+            cc,
+            *flags,
+            "-shared",
+            "-fPIC",
+            *(str(native_build.NATIVE_DIR / f) for f in MODEL_SOURCES),
+            "-o",
+            str(out),
+            "-lm",
+        ],
         capture_output=True,
         text=True,
     )
     assert proc.returncode == 0, proc.stderr
     lib = ctypes.CDLL(str(out))
-    lib.cstr_error_type.restype = lib.cstr_error_text.restype = ctypes.c_char_p
+    lib.py_error_type.restype = lib.py_error_text.restype = ctypes.c_char_p
     for name in (
         "cstr_arrhenius",
         "cstr_reaction",
         "cstr_fl_control",
         "cstr_disturbance",
-        "cstr_random_gauss",
-        "cstr_random_random",
+        "py_random_gauss",
+        "py_random_random",
     ):
         getattr(lib, name).restype = ctypes.c_double
     return lib
@@ -90,7 +102,7 @@ class C:
         self.lib = lib
 
     def error(self, err):
-        return None if err == 0 else (self.lib.cstr_error_type(err).decode(), self.lib.cstr_error_text(err).decode())
+        return None if err == 0 else (self.lib.py_error_type(err).decode(), self.lib.py_error_text(err).decode())
 
     def call(self, name, *args, out=0, restype=None):
         err = ctypes.c_int(0)
@@ -360,6 +372,24 @@ def test_step_schedule_parser_matches_python(model_lib):
             assert [(steps[2 * k], steps[2 * k + 1]) for k in range(n)] == expected, text
 
 
+def _exported_functions(source: str) -> set[str]:
+    """The names of the functions a C file defines without `static`."""
+    text = (native_build.NATIVE_DIR / source).read_text()
+    return set(re.findall(r"^(?!static)[a-z][\w ]*?\**\b(\w+)\([^;]*?$", text, flags=re.MULTILINE))
+
+
+def test_the_model_file_holds_the_equations_and_pycompat_what_they_borrow_from_cpython():
+    """cstr_model.c reads as equations.py does: each function it exports is equations.py's of the
+    same name (count_steps aside: the room parse_steps needs); the CPython it needs, pycompat.c's."""
+    twins = {name for name in dir(eq) if callable(getattr(eq, name))}
+    model = _exported_functions("cstr_model.c")
+    assert model and {name.removeprefix("cstr_") for name in model} - twins == {"count_steps"}
+    assert all(name.startswith("cstr_") for name in model), model
+    borrowed = _exported_functions("pycompat.c")
+    assert {"py_float", "py_repr_float", "py_repr_str", "py_random_gauss", "py_error_text"} <= borrowed
+    assert all(name.startswith("py_") for name in borrowed), borrowed
+
+
 def test_repr_and_random_match_python(model_lib):
     """Messages quote values as Python's repr() does; the sensor noise is random.Random's."""
     rng = random.Random(6)
@@ -390,18 +420,18 @@ def test_repr_and_random_match_python(model_lib):
         + [round(rng.uniform(-1e3, 1e3), rng.randrange(8)) for _ in range(N)]
     )
     for value in values:
-        model_lib.cstr_repr_double(D(value), out, ctypes.c_size_t(128))
+        model_lib.py_repr_float(D(value), out, ctypes.c_size_t(128))
         assert out.value.decode() == repr(value)
     alphabet = "ab '\"\\\n\t\x01\x7f:,;"
     for _ in range(N // 10):
         text = "".join(rng.choice(alphabet) for _ in range(rng.randrange(8)))
-        model_lib.cstr_repr_string(text.encode(), out, ctypes.c_size_t(128))
+        model_lib.py_repr_str(text.encode(), out, ctypes.c_size_t(128))
         assert out.value.decode() == repr(text)
     state = ctypes.create_string_buffer(8192)
     for seed in (0, 1, 7, -5, 2**31 - 1, -(2**31), 123456789):
-        model_lib.cstr_random_seed(state, ctypes.c_longlong(seed))
+        model_lib.py_random_seed(state, ctypes.c_longlong(seed))
         reference = random.Random(seed)
-        draws = [model_lib.cstr_random_gauss(state) for _ in range(1500)]
+        draws = [model_lib.py_random_gauss(state) for _ in range(1500)]
         assert draws == [reference.gauss(0.0, 1.0) for _ in range(1500)], seed
 
 
@@ -451,7 +481,7 @@ def test_model_description_equals_the_pythonfmu_one(fmu_dir, native_dir):
             and python_md.find("CoSimulation").get("needsExecutionTool") == "true"
         )
         listed = [f.get("name") for f in cosim.find("SourceFiles")]
-        assert listed == [f"{name}.c", "fmi2_cosim.c", "cstr_model.c"]
+        assert listed == [f"{name}.c", "fmi2_cosim.c", "cstr_model.c", "pycompat.c"]
         cosim.remove(cosim.find("SourceFiles"))
         for attribute in ("guid", "generationTool"):
             native_md.set(attribute, python_md.get(attribute))

@@ -5,9 +5,10 @@
 #include "config.h"
 #include "cosim.h"
 #include "cstr_model.h"
+#include "pycompat.h"
 
 typedef struct {
-    cstr_random noise; /* random.Random(noise_seed) */
+    py_random noise; /* random.Random(noise_seed) */
 } Model;
 
 MODEL_DEFINITIONS
@@ -16,7 +17,7 @@ int model_validate(Instance *inst, char *message, size_t size)
 {
     char text[64];
     if (R(gamma) <= 0.0) {
-        cstr_repr_double(R(gamma), text, sizeof text);
+        py_repr_float(R(gamma), text, sizeof text);
         snprintf(message, size, "parameter gamma = %s must be > 0", text);
         return 1;
     }
@@ -27,7 +28,7 @@ int model_validate(Instance *inst, char *message, size_t size)
 static double measure(Instance *inst, double x2)
 {
     Model *model = inst->model;
-    return R(noise_std) > 0.0 ? x2 + R(noise_std) * cstr_random_gauss(&model->noise) : x2;
+    return R(noise_std) > 0.0 ? x2 + R(noise_std) * py_random_gauss(&model->noise) : x2;
 }
 
 int model_initialize(Instance *inst, double start_time, char *message, size_t size)
@@ -36,7 +37,7 @@ int model_initialize(Instance *inst, double start_time, char *message, size_t si
     (void)start_time, (void)message, (void)size;
     R(x1) = R(x1_0);
     R(x2) = R(x2_0);
-    cstr_random_seed(&model->noise, I(noise_seed));
+    py_random_seed(&model->noise, I(noise_seed));
     R(y) = measure(inst, R(x2));
     return 0;
 }
@@ -50,11 +51,11 @@ int model_advance(Instance *inst, double t, double h, char *message, size_t size
 {
     static const char *const names[] = {"x1", "x2"};
     double x[2];
-    int err = CSTR_OK;
+    int err = PY_OK;
     (void)t;
     cstr_rk4_plant(R(x1), R(x2), R(u), R(d), R(Da), R(b), R(gamma), h, I(nsub), x, &err);
     if (err) {
-        snprintf(message, size, "%s: %s", cstr_error_type(err), cstr_error_text(err));
+        snprintf(message, size, "%s: %s", py_error_type(err), py_error_text(err));
         return 1;
     }
     if (cosim_non_finite(names, x, 2, message, size))

@@ -6,6 +6,7 @@
 #include "config.h"
 #include "cosim.h"
 #include "cstr_model.h"
+#include "pycompat.h"
 
 typedef struct {
     int unused;
@@ -19,7 +20,7 @@ int model_validate(Instance *inst, char *message, size_t size)
     if (cosim_crossed_limits(R(u_min), R(u_max), message, size))
         return 1;
     if (R(gamma) <= 0.0) {
-        cstr_repr_double(R(gamma), a, sizeof a);
+        py_repr_float(R(gamma), a, sizeof a);
         snprintf(message, size, "parameter gamma = %s must be > 0", a);
         return 1;
     }
@@ -36,14 +37,14 @@ void model_update_outputs(Instance *inst)
 {
     if (inst->problem)
         return;
-    int err = CSTR_OK;
+    int err = PY_OK;
     double u = cstr_fl_control(R(xhat1), R(xhat2), R(yr), R(dyr), R(Da), R(b), R(gamma), R(k_e), R(u_min),
                                R(u_max), R(sigmahat), &err);
     if (err) {
         char message[MESSAGE_SIZE], a[64], b[64];
-        cstr_repr_double(R(xhat1), a, sizeof a);
-        cstr_repr_double(R(xhat2), b, sizeof b);
-        snprintf(message, sizeof message, "control law failed at xhat = (%s, %s): %s", a, b, cstr_error_text(err));
+        py_repr_float(R(xhat1), a, sizeof a);
+        py_repr_float(R(xhat2), b, sizeof b);
+        snprintf(message, sizeof message, "control law failed at xhat = (%s, %s): %s", a, b, py_error_text(err));
         cosim_reject(inst, message);
         return;
     }

@@ -6,6 +6,7 @@
 #include "config.h"
 #include "cosim.h"
 #include "cstr_model.h"
+#include "pycompat.h"
 
 typedef struct {
     double l1, l2;
@@ -24,10 +25,10 @@ int model_validate(Instance *inst, char *message, size_t size)
     if (cosim_observer_problem(R(epsilon), S(scaling), R(gamma), &scaling, message, size))
         return 1;
     double gains[2];
-    int err = CSTR_OK;
+    int err = PY_OK;
     cstr_observer_gains(R(epsilon), R(L1), R(L2), scaling, gains, &err);
     if (err) {
-        snprintf(message, size, "%s: %s", cstr_error_type(err), cstr_error_text(err));
+        snprintf(message, size, "%s: %s", py_error_type(err), py_error_text(err));
         return 1;
     }
     model->l1 = gains[0];
@@ -53,7 +54,7 @@ int model_advance(Instance *inst, double t, double h, char *message, size_t size
 {
     static const char *const names[] = {"xhat1", "xhat2"};
     Model *model = inst->model;
-    int err = CSTR_OK;
+    int err = PY_OK;
     (void)t;
     if (!model->planned || h != model->plan_step) {
         int etd;
@@ -72,7 +73,7 @@ int model_advance(Instance *inst, double t, double h, char *message, size_t size
         cstr_advance_observer(R(xhat1), R(xhat2), R(y), R(u), R(Da), R(b), R(gamma), model->l1, model->l2, h,
                               model->substeps, model->etd, model->coefficients, x, &err);
     if (err) {
-        snprintf(message, size, "%s: %s", cstr_error_type(err), cstr_error_text(err));
+        snprintf(message, size, "%s: %s", py_error_type(err), py_error_text(err));
         return 1;
     }
     if (cosim_non_finite(names, x, 2, message, size))

@@ -5,6 +5,7 @@
 #include "config.h"
 #include "cosim.h"
 #include "cstr_model.h"
+#include "pycompat.h"
 
 typedef struct {
     double integral, e_filtered;
@@ -32,7 +33,7 @@ void model_update_outputs(Instance *inst)
     Model *model = inst->model;
     if (inst->problem)
         return;
-    int err = CSTR_OK;
+    int err = PY_OK;
     model->saturation = cstr_pid_output(R(yr) - R(y), model->integral, model->e_filtered, R(Kp), R(Ki), R(Kd),
                                         R(Tf), R(u_min), R(u_max), &R(u), &err);
 }
@@ -42,12 +43,12 @@ int model_advance(Instance *inst, double t, double h, char *message, size_t size
     static const char *const names[] = {"integral"};
     Model *model = inst->model;
     double next[2];
-    int err = CSTR_OK;
+    int err = PY_OK;
     (void)t;
     cstr_pid_advance(R(yr) - R(y), model->integral, model->e_filtered, model->saturation, R(Ki), R(Tf), h,
                      I(anti_windup), next, &err);
     if (err) {
-        snprintf(message, size, "%s: %s", cstr_error_type(err), cstr_error_text(err));
+        snprintf(message, size, "%s: %s", py_error_type(err), py_error_text(err));
         return 1;
     }
     model->integral = next[0];

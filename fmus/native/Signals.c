@@ -5,6 +5,7 @@
 #include "config.h"
 #include "cosim.h"
 #include "cstr_model.h"
+#include "pycompat.h"
 
 typedef struct {
     double *steps; /* (time, level) pairs, sorted */
@@ -38,7 +39,7 @@ static int evaluate(Instance *inst, double t, char *message, size_t size)
 {
     Model *model = inst->model;
     double reference[2];
-    int err = CSTR_OK;
+    int err = PY_OK;
     cstr_reference(t, R(yr_offset), R(yr_amplitude), R(yr_omega), model->steps, model->n_steps, reference, &err);
     if (!err) {
         R(yr) = reference[0];
@@ -48,8 +49,8 @@ static int evaluate(Instance *inst, double t, char *message, size_t size)
             R(d) = d;
     }
     if (err)
-        snprintf(message, size, "%s: %s", cstr_error_type(err), cstr_error_text(err));
-    return err != CSTR_OK;
+        snprintf(message, size, "%s: %s", py_error_type(err), py_error_text(err));
+    return err != PY_OK;
 }
 
 int model_initialize(Instance *inst, double start_time, char *message, size_t size)

@@ -2,34 +2,19 @@
  *
  * Every function takes the same arguments as its Python twin and evaluates the same operations
  * in the same order, so that the results agree to the last bit on the same libm. Where Python
- * raises (math.exp overflowing, a float division by zero, math.ceil of a non-finite value), the
- * C function records the first such error in *err (sticky: later errors keep the first) and
- * goes on with a harmless value; the caller then discards the result, as the exception would.
+ * raises, the C function records the first such error in *err (a pycompat.h py_error, sticky)
+ * and goes on with a harmless value; the caller then discards the result, as the exception would.
  * tests/test_native.py pins every function to the Python one on random inputs.
  */
 #ifndef CSTR_MODEL_H
 #define CSTR_MODEL_H
 
 #include <stddef.h>
-#include <stdint.h>
 
-/* Python exceptions, by the message Python gives them (cstr_error_text). */
-enum cstr_error {
-    CSTR_OK = 0,
-    CSTR_RANGE,        /* OverflowError: math range error */
-    CSTR_DOMAIN,       /* ValueError: math domain error */
-    CSTR_ZERO_DIVISION, /* ZeroDivisionError: float division by zero */
-    CSTR_CEIL_INF,     /* OverflowError: cannot convert float infinity to integer */
-    CSTR_CEIL_NAN,     /* ValueError: cannot convert float NaN to integer */
-    CSTR_TOO_MANY      /* OverflowError: more substeps than a C int holds (Python would loop for ever) */
-};
+#include "pycompat.h"
 
 #define CSTR_RK4_STEP_LIMIT 2.0
 #define CSTR_ETD_STEP 0.02
-
-/* The Python exception's type and text: "OverflowError", "math range error". */
-const char *cstr_error_type(int err);
-const char *cstr_error_text(int err);
 
 double cstr_arrhenius(double x2, double gamma, int *err);
 double cstr_reaction(double x1, double x2, double Da, double gamma, int *err);
@@ -80,21 +65,5 @@ void cstr_pid_advance(double e, double integral, double e_filtered, int saturati
  * ValueError's text ("step entry '2:five' is not 'time:value' with numbers"). */
 size_t cstr_count_steps(const char *text);
 long cstr_parse_steps(const char *text, double *steps, char *message, size_t size);
-
-/* Python's repr() of a float and of a str, for messages that read as the Python FMUs' do. */
-void cstr_repr_double(double value, char *out, size_t size);
-void cstr_repr_string(const char *text, char *out, size_t size);
-
-/* random.Random(seed).gauss(0.0, 1.0), bit for bit: MT19937 seeded as CPython seeds an int. */
-typedef struct {
-    uint32_t mt[624];
-    int index;
-    int has_next;
-    double next;
-} cstr_random;
-
-void cstr_random_seed(cstr_random *random, long long seed);
-double cstr_random_random(cstr_random *random);
-double cstr_random_gauss(cstr_random *random);
 
 #endif

@@ -22,6 +22,7 @@
 
 #include "cosim.h"
 #include "cstr_model.h"
+#include "pycompat.h"
 
 #define MASK(state) (1u << (state))
 #define ANY_SETTABLE (MASK(STATE_INSTANTIATED) | MASK(STATE_INITIALIZATION_MODE) | MASK(STATE_STEP_COMPLETE))
@@ -78,7 +79,7 @@ int cosim_non_finite(const char *const *names, const double *values, int n, char
     for (int i = 0; i < n; i++) {
         if (!isfinite(values[i])) {
             char text[64];
-            cstr_repr_double(values[i], text, sizeof text);
+            py_repr_float(values[i], text, sizeof text);
             snprintf(message, size, "state %s became non-finite (%s)", names[i], text);
             return 1;
         }
@@ -91,8 +92,8 @@ int cosim_crossed_limits(double u_min, double u_max, char *message, size_t size)
     if (!(u_min > u_max))
         return 0;
     char low[64], high[64];
-    cstr_repr_double(u_min, low, sizeof low);
-    cstr_repr_double(u_max, high, sizeof high);
+    py_repr_float(u_min, low, sizeof low);
+    py_repr_float(u_max, high, sizeof high);
     snprintf(message, size, "parameters u_min = %s > u_max = %s (u_min <= u_max required)", low, high);
     return 1;
 }
@@ -102,18 +103,18 @@ int cosim_observer_problem(double epsilon, const char *scaling_name, double gamm
 {
     char text[256];
     if (!(epsilon > 0.0)) {
-        cstr_repr_double(epsilon, text, sizeof text);
+        py_repr_float(epsilon, text, sizeof text);
         snprintf(message, size, "parameter epsilon = %s must be > 0", text);
         return 1;
     }
     *scaling = strcmp(scaling_name, "paper") == 0 ? 0 : strcmp(scaling_name, "khalil") == 0 ? 1 : -1;
     if (*scaling < 0) {
-        cstr_repr_string(scaling_name, text, sizeof text);
+        py_repr_str(scaling_name, text, sizeof text);
         snprintf(message, size, "parameter scaling = %s must be one of paper, khalil", text);
         return 1;
     }
     if (gamma <= 0.0) {
-        cstr_repr_double(gamma, text, sizeof text);
+        py_repr_float(gamma, text, sizeof text);
         snprintf(message, size, "parameter gamma = %s must be > 0", text);
         return 1;
     }
@@ -186,7 +187,7 @@ static void check_parameters(Instance *inst)
             continue;
         const double number = v->type == TYPE_REAL ? inst->real[vr] : (double)inst->integer[vr];
         if (v->type == TYPE_REAL)
-            cstr_repr_double(number, value, sizeof value);
+            py_repr_float(number, value, sizeof value);
         else
             snprintf(value, sizeof value, "%d", inst->integer[vr]);
         if (!isfinite(number)) {
@@ -243,7 +244,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     }
     if (!fmuGUID || strcmp(fmuGUID, MODEL_GUID) != 0) {
         char guid[256];
-        cstr_repr_string(fmuGUID ? fmuGUID : "", guid, sizeof guid);
+        py_repr_str(fmuGUID ? fmuGUID : "", guid, sizeof guid);
         log_error(&probe, "%s '%s': fmi2Instantiate: GUID %s is not this FMU's %s (another FMU, or another version)",
                   MODEL_NAME, name, fmuGUID ? guid : "NULL", MODEL_GUID);
         return NULL;
@@ -289,7 +290,7 @@ fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fm
         return fmi2Error;
     if (!isfinite(startTime)) {
         char text[64];
-        cstr_repr_double(startTime, text, sizeof text);
+        py_repr_float(startTime, text, sizeof text);
         log_error(inst, "%s '%s': fmi2SetupExperiment: startTime = %s is not finite", MODEL_NAME, inst->name, text);
         return fmi2Error;
     }
@@ -452,7 +453,7 @@ fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
     for (size_t i = 0; i < nvr; i++) {
         const Variable *v = &MODEL_VARIABLES[vr[i]];
         if (!isfinite(value[i])) {
-            cstr_repr_double(value[i], text, sizeof text);
+            py_repr_float(value[i], text, sizeof text);
             snprintf(message, sizeof message, "%s %s = %s is not finite", KIND_NAMES[v->causality], v->name, text);
             cosim_reject(inst, message);
         } else {
@@ -518,7 +519,7 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2R
     double t = currentCommunicationPoint, h = communicationStepSize;
     char text[64], expected[64];
     if (!(h > 0.0) || !isfinite(h)) { /* h <= 0 would integrate backwards or not at all */
-        cstr_repr_double(h, text, sizeof text);
+        py_repr_float(h, text, sizeof text);
         log_error(inst, "%s '%s': fmi2DoStep: communicationStepSize = %s must be > 0 and finite", MODEL_NAME,
                   inst->name, text);
         return fmi2Error;
@@ -530,8 +531,8 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2R
     }
     /* The host's time is the FMU's, up to the rounding of a host that computes t0 + k h. */
     if (!(fabs(t - inst->time) <= 1e-9 * h + 16 * DBL_EPSILON * fabs(inst->time))) {
-        cstr_repr_double(t, text, sizeof text);
-        cstr_repr_double(inst->time, expected, sizeof expected);
+        py_repr_float(t, text, sizeof text);
+        py_repr_float(inst->time, expected, sizeof expected);
         log_error(inst, "%s '%s': fmi2DoStep: currentCommunicationPoint = %s is not the FMU's time %s", MODEL_NAME,
                   inst->name, text, expected);
         return fmi2Error;
@@ -672,7 +673,7 @@ static int decode(Instance *fresh, const unsigned char *bytes, size_t size, char
     int same = take_string(fresh, &r, &guid) && guid && strcmp(guid, MODEL_GUID) == 0;
     if (!same) {
         char text[128];
-        cstr_repr_string(guid ? guid : "", text, sizeof text);
+        py_repr_str(guid ? guid : "", text, sizeof text);
         snprintf(why, n, "a state of another FMU (GUID %s, not %s)", text, MODEL_GUID);
     }
     cosim_free(fresh, guid);
