@@ -1,7 +1,13 @@
-"""Files a user opens are valid: strict JSON everywhere, checkpoints that restore exactly."""
+"""Files a user opens are valid: strict JSON everywhere, checkpoints that restore exactly, and the
+README and docs/ pages with no dead link and no command the CLI would refuse."""
 
 import json
 import math
+import re
+import shlex
+from pathlib import Path
+
+import pytest
 
 from orchestrator.outputs import read_json, write_json
 from orchestrator.tune import TuneSettings, read_checkpoint, run_tune
@@ -113,3 +119,64 @@ def test_the_repository_stands_on_its_own():
     for fact in ("dx2/dt   = -x2 - b*Da*(1 - x1)*phi(x2) + u + d(t)", "Table 2", "Kharitonov", "Section 5.2"):
         assert fact in model, fact
     assert "*.ssp" in (root / ".gitignore").read_text().split()
+
+
+ROOT = Path(__file__).resolve().parent.parent
+PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+FENCE = re.compile(r"^```[^\n]*\n(.*?)^```", re.M | re.S)
+
+
+def _prose(text: str) -> str:
+    """The page without its fenced blocks (whose `# comments` are no headings, `[x](y)` no links)."""
+    return FENCE.sub("", text)
+
+
+def _anchors(text: str) -> set[str]:
+    """The #anchors GitHub gives a page's headings: lower case, punctuation dropped, spaces to '-'."""
+    headings = re.findall(r"^#+ (.+)$", _prose(text), re.M)
+    return {re.sub(r"[^\w\- ]", "", heading.strip().lower()).replace(" ", "-") for heading in headings}
+
+
+@pytest.mark.parametrize("page", PAGES, ids=lambda page: page.name)
+def test_every_relative_link_resolves_to_a_file_and_its_anchor(page):
+    broken = []
+    for target in re.findall(r"\]\(([^)\s]+)\)", _prose(page.read_text())):
+        if re.match(r"[a-z]+:", target):
+            continue  # a web address
+        path, _, anchor = target.partition("#")
+        linked = (page.parent / path).resolve() if path else page
+        if not linked.is_file() or (anchor and anchor not in _anchors(linked.read_text())):
+            broken.append(target)
+    assert broken == [], f"{page.relative_to(ROOT)}: dead links {broken}"
+
+
+@pytest.mark.parametrize("page", PAGES, ids=lambda page: page.name)
+def test_every_orchestrator_command_a_page_shows_parses(page):
+    """Each `orchestrator ...` (or `.venv/bin/orchestrator ...`) in a fenced block, up to a `&&`,
+    `|`, `)` or `# comment`, is accepted by the CLI's own argparse parser."""
+    from orchestrator.cli import _parser
+
+    commands = [
+        shlex.split(command)
+        for block in FENCE.findall(page.read_text())
+        for command in re.findall(r"(?:^|[\s(/])orchestrator ([^&|;)#\n]*)", block)
+    ]
+    for argv in commands:
+        try:
+            _parser().parse_args(argv)
+        except SystemExit:
+            pytest.fail(f"{page.relative_to(ROOT)}: `orchestrator {shlex.join(argv)}` does not parse")
+    if page.name == "README.md":
+        assert len(commands) >= 4  # the Quickstart's build, simulate, tune and campaign
+
+
+def test_the_readme_fits_on_a_screen_and_reaches_every_page():
+    """README: at most 200 lines, the Quickstart's block first under its heading, the two figures
+    small PNGs in docs/, and every page of docs/ linked from it."""
+    readme = (ROOT / "README.md").read_text()
+    assert len(readme.splitlines()) <= 200
+    assert readme.split("## Quickstart\n\n", 1)[1].startswith("```\npython3 -m venv .venv && ")
+    for figure in ("docs/loop.png", "docs/result.png"):
+        assert f"]({figure})" in readme and (ROOT / figure).stat().st_size < 100_000, figure
+    linked = {(ROOT / target).resolve() for target in re.findall(r"\]\((docs/[^)#\s]+)", readme)}
+    assert set((ROOT / "docs").glob("*.md")) <= linked
