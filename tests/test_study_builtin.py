@@ -5,8 +5,10 @@ study existed) by running this file as a script: `python tests/test_study_builti
 Each is the SHA-256 of a command's outputs with what may differ between runs left out (wall
 times, FMU GUIDs, folders, the settings record, which the study adds keys to): simulate's
 result.csv and metrics, a small tune's tune.json results, convergence.csv and evaluations.csv,
-and a small campaign's runs.csv and summary.json. The native and the pythonfmu FMUs give the same
-samples to the bit (README, "Native FMUs"), so the native ones serve here.
+and a small campaign's runs.csv and summary.json. RECORDS are the same for every file a smaller
+tune and campaign write, whole (`python tests/test_study_builtin.py FMU_DIR --records`), recorded on
+9b3e040 before the tune's and campaign's records were typed. The native and the pythonfmu FMUs give
+the same samples to the bit (docs/fmus.md, "Native FMUs"), so the native ones serve here.
 """
 
 from __future__ import annotations
@@ -122,26 +124,99 @@ def outputs(fmu_dir: Path, work: Path, figures: bool = True) -> dict[str, str]:
     return digests
 
 
-def test_the_builtin_studies_give_the_base_commits_outputs(native_dir, tmp_path):
-    """Every digest as recorded on the base commit; the recording runs in one fresh interpreter."""
+def _recorded(native_dir: Path, work: Path, what: str) -> dict[str, str]:
+    """The digests this file prints as a script (`what`: --no-figures or --records), in one fresh
+    interpreter, as the CLI runs."""
     run = subprocess.run(
-        [sys.executable, __file__, str(native_dir), "--no-figures"],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        timeout=600,
+        [sys.executable, __file__, str(native_dir), what], cwd=work, capture_output=True, text=True, timeout=600
     )
     assert run.returncode == 0, run.stderr[-2000:]
-    digests = json.loads(run.stdout)
+    return json.loads(run.stdout)
+
+
+def test_the_builtin_studies_give_the_base_commits_outputs(native_dir, tmp_path):
+    """Every digest as recorded on the base commit."""
+    digests = _recorded(native_dir, tmp_path, "--no-figures")
     assert {k: v for k, v in digests.items() if BASELINE[k] != v} == {}
     assert set(digests) == set(BASELINE)
 
 
-if __name__ == "__main__":  # record: python tests/test_study_builtin.py FMU_DIR [--no-figures]
+# What differs between two runs of the same command: times, the FMUs' GUIDs (of their sources),
+# folders and the campaign's id (a hash of its settings, which hold the tune.json paths).
+VARYING = {"wall_time_s", "evaluations_per_s", "wall_time_saved_s_estimate", "elapsed_s", "fmu_guids", "folder"}
+VARYING |= {"campaign", "campaign_id"}
+RECORDS = {
+    "tune-worst tune.json": "395a11ca3eef3e1b2de9280ed42266352774df8f227abac2268a91c3d8852d13",
+    "tune-worst iterations.jsonl": "0448eb5402ac18585522c63ec9d510977da545c66690e48128126ac6a551c5ed",
+    "tune-worst checkpoint.json": "18d170973d17fb25325de0822580b2a0c66a8c39e4ee2bac6b6238fc16d2b4a0",
+    "tune-worst evaluations.csv": "5c40b937c8eedeac8a3f3601d14d0c47058c402c5d591ea516176e6b3fc6fbfd",
+    "tune-worst convergence.csv": "dd4007c8d595694d07f64cc000f25f6db9890fbff67eb3c9c9efdf7a90e3a446",
+    "tune-effective tune.json": "b41166677309df14cd6301a60934649c76b2f8549103cdd5d6f0f7531e4c79c4",
+    "tune-effective iterations.jsonl": "863ecb46335ba03ced6c862e09261158bc86ee6df5cb513d5a95f7007ea223f9",
+    "tune-effective checkpoint.json": "5d0138f9cb3af987d1b618437c7e99cf2b683fc9e3c4e20d554576bcc0f15060",
+    "tune-effective evaluations.csv": "b65583ac751f5ef655d3b3c6347049824945ce5e8eede6cb580df1aee9d14afc",
+    "tune-effective convergence.csv": "0152174b45a6ca632478c028526ab4e7d3c6af53916d23587b393c5920bdf351",
+    "campaign runs.csv": "0d0c418f4a6ffd424711027e4053b33bf0887986eb6b7a0de82b128f53e8c6f7",
+    "campaign summary.json": "238ab97a91e596304eab3c3fdac19609b683dc4d9c9b4d59870d63c5da0b12ed",
+}
+
+
+def _steady(data: object) -> object:
+    """JSON data without what differs between two runs of the same command (VARYING's keys)."""
+    if isinstance(data, dict):
+        return {k: _steady(v) for k, v in data.items() if k not in VARYING}
+    return [_steady(v) for v in data] if isinstance(data, list) else data
+
+
+def records(fmu_dir: Path, work: Path) -> dict[str, str]:
+    """The digests of every file a small tune and campaign write, whole but for VARYING, run in
+    `work` with relative folders: a worst-case tune with requirements, one in the effective space,
+    and a campaign of both tunes' designs (the requirements the tunes carry)."""
+    os.chdir(work)
+    fmus = ["--fmu-dir", str(fmu_dir)]
+    Path("worst.toml").write_text(
+        '[tune]\nstop = 2.0\nrobust = "worst"\nscenarios = [{Da = 0.06, b = 7.5, gamma = 18.0}, {Da = 0.08}]\n'
+        "[tune.requirements]\npeak_abs_u = 30\nmax_abs_e_after_2s = 0.5\n"
+    )
+    Path("effective.toml").write_text('[tune]\nstop = 2.0\nspace = "effective"\n')
+    budget = ["--wolves", "4", "--iterations", "2", "--workers", "1", "--no-figures"]
+    for name in ("worst", "effective"):
+        orchestrator("tune", *fmus, "--config", f"{name}.toml", *budget, "--out", f"tune-{name}")
+    Path("campaign.toml").write_text('[campaign]\nstop = 2.0\nsampler = "lhs"\n')
+    tunes = ["--tune", "tune-worst/tune.json", "--tune", "tune-effective/tune.json"]
+    orchestrator("campaign", *fmus, "--config", "campaign.toml", *tunes, "--runs", "2", "--workers", "1",
+                 "--no-report", "--out", "campaign")  # fmt: skip
+    digests = {}
+    for key in RECORDS:
+        folder, name = key.split()
+        path = work / folder / name
+        if name.endswith(".csv"):
+            text = _csv_without(path, VARYING)
+        elif name.endswith(".jsonl"):
+            text = json.dumps([_steady(json.loads(line)) for line in path.read_text().splitlines()])
+        else:
+            text = json.dumps(_steady(json.loads(path.read_text())))  # in the file's order of keys
+        digests[key] = _sha(text.replace(str(work), "WORK"))  # the tunes' paths in the campaign's settings
+    return digests
+
+
+def test_a_small_tune_and_campaign_write_the_files_they_wrote_before(native_dir, tmp_path):
+    """tune.json, the history (iterations.jsonl, checkpoint.json, the CSVs), runs.csv and
+    summary.json, whole but for times, GUIDs and folders, as recorded on 9b3e040 before the
+    application layer's records were typed."""
+    digests = _recorded(native_dir, tmp_path, "--records")
+    assert {k: v for k, v in digests.items() if RECORDS[k] != v} == {}
+    assert set(digests) == set(RECORDS)
+
+
+if __name__ == "__main__":  # record: python tests/test_study_builtin.py FMU_DIR [--no-figures | --records]
     import tempfile
 
     with tempfile.TemporaryDirectory() as tmp:
-        result = outputs(Path(sys.argv[1]).resolve(), Path(tmp), figures="--no-figures" not in sys.argv)
+        if "--records" in sys.argv:
+            result = records(Path(sys.argv[1]).resolve(), Path(tmp).resolve())
+        else:
+            result = outputs(Path(sys.argv[1]).resolve(), Path(tmp), figures="--no-figures" not in sys.argv)
     print(json.dumps(result, indent=4), flush=True)
     sys.stderr.flush()
     os._exit(0)  # without interpreter finalization, as the CLI (orchestrator.cli.console)
