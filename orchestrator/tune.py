@@ -32,6 +32,7 @@ from fmus.components.problem import (
     parameter_kind,
     search_space,
 )
+from orchestrator.checks import non_negative, whole_number
 from orchestrator.cosim.errors import ConfigError
 from orchestrator.cosim.system import SystemDescription, check_experiment, check_seed, read_settings_table
 from orchestrator.interrupt import deferred_interrupts
@@ -122,87 +123,10 @@ class TuneSettings:
     gains: dict = field(default_factory=dict)  # a study's [tune.gains]: "component.parameter" -> [low, high]
 
     def __post_init__(self) -> None:
-        if self.gains:  # a study's gains by FMU parameter: the design kind they are (or PARAMETER_KIND), its bounds
-            name, bounds = kind_of_gains(self.gains)
-            object.__setattr__(self, "controller", name)
-            object.__setattr__(self, "bounds", {**bounds, **self.bounds})
-        elif self.controller == PARAMETER_KIND:
-            raise ConfigError(f"tune.controller = {PARAMETER_KIND!r}: give the parameters tuned in [tune.gains]")
-        try:
-            kind = self.kind
-        except ValueError as error:
-            raise ConfigError(str(error)) from None
-        if self.step is None:
-            object.__setattr__(self, "step", kind.tuning_step)
-        # The horizon and the steps, each at least one whole step; a step given is never replaced
-        # by a default (a step of 0 is refused, not tuned at 0.02).
-        check_experiment("tune", stop=self.stop, step=self.step, output_interval=self.step)
-        check_experiment(
-            "tune", {"step": "fine_step"}, stop=self.stop, step=self.fine_step, output_interval=self.fine_step
-        )
-        if self.optimizer not in OPTIMIZERS:
-            raise ConfigError(f"tune.optimizer = {self.optimizer!r} must be one of {', '.join(OPTIMIZERS)}")
-        check_workers(self.workers, "tune.workers")
-        for key, low in (("population", 4), ("iterations", 1)):
-            value = getattr(self, key)
-            if isinstance(value, bool) or not isinstance(value, int) or value < low:
-                raise ConfigError(f"tune.{key} = {value!r} must be a whole number >= {low}")
-        check_seed(self.seed, "tune.seed")
-        if self.robust not in ROBUST:
-            raise ConfigError(f"tune.robust = {self.robust!r} must be one of {', '.join(ROBUST)}")
-        if self.space not in SPACES:
-            raise ConfigError(f"tune.space = {self.space!r} must be one of {', '.join(SPACES)}")
-        if self.epsilon is not None:
-            if self.space != "effective":
-                raise ConfigError("tune.epsilon applies to tune.space = 'effective' (the paper's space searches it)")
-            if isinstance(self.epsilon, bool) or not isinstance(self.epsilon, (int, float)) or not self.epsilon > 0:
-                raise ConfigError(f"tune.epsilon = {self.epsilon!r} must be a number > 0")
-            if not math.isfinite(self.epsilon):
-                raise ConfigError(f"tune.epsilon = {self.epsilon!r} must be finite")
-        try:
-            names = search_space(kind, self.space, epsilon=self.epsilon, scaling=self.scaling).names
-        except ValueError as error:
-            raise ConfigError(f"tune.{error}") from None
-        bounds = {}
-        for name, pair in self.bounds.items():
-            if name not in names:
-                raise ConfigError(
-                    f"tune.bounds.{name}: not a gain searched in the {self.space} space of the {self.controller} "
-                    f"design (searched: {', '.join(names)})"
-                )
-            bounds[name] = interval(pair, f"tune.bounds.{name}", ConfigError)
-        if self.space == "paper" and {**kind.bounds, **bounds}.get("epsilon", (1.0,))[0] <= 0:
-            raise ConfigError(f"tune.bounds.epsilon: the lower bound {bounds['epsilon'][0]!r} must be > 0")
-        object.__setattr__(self, "bounds", bounds)
-        object.__setattr__(self, "bounds", dict(self.search_space().bounds))
-        requirements = requirements_from_table(self.requirements, "tune.requirements")
-        object.__setattr__(self, "requirements", {r.metric: r.limit for r in requirements})
-        if isinstance(self.samples, bool) or not isinstance(self.samples, int) or self.samples < 1:
-            raise ConfigError(f"tune.samples = {self.samples!r} must be a whole number >= 1")
-        if (
-            isinstance(self.noise_std, bool)
-            or not isinstance(self.noise_std, (int, float))
-            or not (math.isfinite(self.noise_std) and self.noise_std >= 0)
-        ):
-            raise ConfigError(f"tune.noise_std = {self.noise_std!r} must be a finite number >= 0")
-        seeds = tuple(self.noise_seeds) if isinstance(self.noise_seeds, (list, tuple)) else None
-        if seeds is None or not all(isinstance(k, int) and not isinstance(k, bool) and k >= 0 for k in seeds):
-            raise ConfigError(f"tune.noise_seeds = {self.noise_seeds!r} must be a list of whole numbers >= 0")
-        if seeds and not self.noise_std:
-            raise ConfigError("tune.noise_seeds: give tune.noise_std > 0 too (without noise the seeds change nothing)")
-        object.__setattr__(self, "noise_seeds", seeds)
-        if isinstance(self.scenarios, str) and self.scenarios != "sample":
-            raise ConfigError(f'tune.scenarios = {self.scenarios!r} must be a list of plant tables or "sample"')
-        for term, weight in self.weights.items():
-            if term not in TERMS:
-                raise ConfigError(f"tune.weights.{term}: unknown term (terms: {', '.join(TERMS)})")
-            if (
-                isinstance(weight, bool)
-                or not isinstance(weight, (int, float))
-                or not (math.isfinite(weight) and weight >= 0)
-            ):  # a negative weight rewards the term, nan or inf make every J alike: J means nothing
-                raise ConfigError(f"tune.weights.{term} = {weight!r} must be a finite number >= 0")
-        object.__setattr__(self, "weights", {t: float(self.weights.get(t, 0.0)) for t in TERMS})
+        """Refuse a bad value naming its key, and store the normalized ones (`_checked`): the
+        one place a tune's settings are validated. Valid settings pass unchanged (`replace`)."""
+        for name, value in _checked(self).items():
+            object.__setattr__(self, name, value)  # a frozen dataclass sets its fields this way
 
     @classmethod
     def from_toml(cls, path: Path, **overrides) -> TuneSettings:
@@ -261,9 +185,7 @@ class TuneSettings:
     def kind(self) -> ControllerKind:
         """The kind of the tuned design: a design kind, or the parameters kind of [tune.gains]
         (searched linearly in their ranges); ValueError for an unknown controller."""
-        if self.controller == PARAMETER_KIND:
-            return parameter_kind(self.gains, {p: (float(low), float(high)) for p, (low, high) in self.gains.items()})
-        return controller_kind(self.controller, "tune.controller")
+        return _kind(self.controller, self.gains)
 
     @property
     def scaling(self) -> str:
@@ -307,6 +229,110 @@ class TuneSettings:
                     f"tune.scenarios[{k}] must be a table of component.parameter (or {', '.join(PLANT_BOX)}) values"
                 )
         return [dict(s) for s in self.scenarios if isinstance(s, dict)]
+
+
+def _kind(controller: str, gains: dict) -> ControllerKind:
+    if controller == PARAMETER_KIND:
+        return parameter_kind(gains, {p: (float(low), float(high)) for p, (low, high) in gains.items()})
+    return controller_kind(controller, "tune.controller")
+
+
+def _checked(s: TuneSettings) -> dict[str, Any]:
+    """The tune's settings checked in the order of their keys, each refusal naming its key, and
+    the values derived from them: the controller a study's gains are, the tuning step the kind
+    defaults to, the whole search box, the requirements, seeds and weights in their stored form."""
+    controller, bounds = s.controller, s.bounds
+    if s.gains:  # a study's gains by FMU parameter: the design kind they are (or PARAMETER_KIND), its bounds
+        controller, gain_bounds = kind_of_gains(s.gains)
+        bounds = {**gain_bounds, **bounds}
+    elif controller == PARAMETER_KIND:
+        raise ConfigError(f"tune.controller = {PARAMETER_KIND!r}: give the parameters tuned in [tune.gains]")
+    try:
+        kind = _kind(controller, s.gains)
+    except ValueError as error:
+        raise ConfigError(str(error)) from None
+    step = kind.tuning_step if s.step is None else s.step
+    # The horizon and the steps, each at least one whole step; a step given is never replaced
+    # by a default (a step of 0 is refused, not tuned at 0.02).
+    check_experiment("tune", stop=s.stop, step=step, output_interval=step)
+    check_experiment("tune", {"step": "fine_step"}, stop=s.stop, step=s.fine_step, output_interval=s.fine_step)
+    _one_of("optimizer", s.optimizer, OPTIMIZERS)
+    check_workers(s.workers, "tune.workers")
+    whole_number(s.population, "tune.population", 4)
+    whole_number(s.iterations, "tune.iterations", 1)
+    check_seed(s.seed, "tune.seed")
+    _one_of("robust", s.robust, ROBUST)
+    _one_of("space", s.space, SPACES)
+    _check_epsilon(s.space, s.epsilon)
+    return {
+        "controller": controller,
+        "step": step,
+        "bounds": _search_box(kind, controller, s.space, bounds, s.epsilon, s.scaling),
+        "requirements": {r.metric: r.limit for r in requirements_from_table(s.requirements, "tune.requirements")},
+        "noise_seeds": _noise(s.samples, s.noise_std, s.noise_seeds, s.scenarios),
+        "weights": _weights(s.weights),
+    }
+
+
+def _one_of(key: str, value: object, choices: tuple[str, ...]) -> None:
+    if value not in choices:
+        raise ConfigError(f"tune.{key} = {value!r} must be one of {', '.join(choices)}")
+
+
+def _check_epsilon(space: str, epsilon: object) -> None:
+    """The effective space's epsilon: a finite number > 0, and only for that space."""
+    if epsilon is None:
+        return
+    if space != "effective":
+        raise ConfigError("tune.epsilon applies to tune.space = 'effective' (the paper's space searches it)")
+    if isinstance(epsilon, bool) or not isinstance(epsilon, (int, float)) or not epsilon > 0:
+        raise ConfigError(f"tune.epsilon = {epsilon!r} must be a number > 0")
+    if not math.isfinite(epsilon):
+        raise ConfigError(f"tune.epsilon = {epsilon!r} must be finite")
+
+
+def _search_box(kind: ControllerKind, controller: str, space: str, given: dict, epsilon, scaling: str) -> dict:
+    """The whole box searched: the bounds given (each a gain of the space, a checked [low, high])
+    over the space's defaults."""
+    try:
+        names = search_space(kind, space, epsilon=epsilon, scaling=scaling).names
+    except ValueError as error:
+        raise ConfigError(f"tune.{error}") from None
+    bounds = {}
+    for name, pair in given.items():
+        if name not in names:
+            raise ConfigError(
+                f"tune.bounds.{name}: not a gain searched in the {space} space of the {controller} "
+                f"design (searched: {', '.join(names)})"
+            )
+        bounds[name] = interval(pair, f"tune.bounds.{name}", ConfigError)
+    if space == "paper" and {**kind.bounds, **bounds}.get("epsilon", (1.0,))[0] <= 0:
+        raise ConfigError(f"tune.bounds.epsilon: the lower bound {bounds['epsilon'][0]!r} must be > 0")
+    return dict(search_space(kind, space, bounds, epsilon, scaling).bounds)
+
+
+def _noise(samples: object, noise_std: object, noise_seeds: object, scenarios: object) -> tuple:
+    """Check the scenario keys (samples, noise, a scenarios string); the noise seeds as a tuple."""
+    whole_number(samples, "tune.samples", 1)
+    non_negative(noise_std, "tune.noise_std")
+    seeds = tuple(noise_seeds) if isinstance(noise_seeds, (list, tuple)) else None
+    if seeds is None or not all(isinstance(k, int) and not isinstance(k, bool) and k >= 0 for k in seeds):
+        raise ConfigError(f"tune.noise_seeds = {noise_seeds!r} must be a list of whole numbers >= 0")
+    if seeds and not noise_std:
+        raise ConfigError("tune.noise_seeds: give tune.noise_std > 0 too (without noise the seeds change nothing)")
+    if isinstance(scenarios, str) and scenarios != "sample":
+        raise ConfigError(f'tune.scenarios = {scenarios!r} must be a list of plant tables or "sample"')
+    return seeds
+
+
+def _weights(weights: dict) -> dict[str, float]:
+    """Every term's weight, 0 for a term not given; a negative weight would reward its term, nan
+    or inf make every J alike: J would mean nothing."""
+    for term, weight in weights.items():
+        if term not in TERMS:
+            raise ConfigError(f"tune.weights.{term}: unknown term (terms: {', '.join(TERMS)})")
+        non_negative(weight, f"tune.weights.{term}")
+    return {t: float(weights.get(t, 0.0)) for t in TERMS}
 
 
 @dataclass

@@ -1,0 +1,21 @@
+"""The value checks of the settings tables ([tune], [campaign]): one line naming the key, as ConfigError."""
+
+from __future__ import annotations
+
+import math
+
+from orchestrator.cosim.errors import ConfigError
+
+
+def whole_number(value: object, where: str, low: int) -> int:
+    """`value` if it is a whole number >= low (a bool is not), else ConfigError naming `where`."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < low:
+        raise ConfigError(f"{where} = {value!r} must be a whole number >= {low}")
+    return value
+
+
+def non_negative(value: object, where: str) -> float:
+    """`value` if it is a finite number >= 0 (a bool is not), else ConfigError naming `where`."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value >= 0):
+        raise ConfigError(f"{where} = {value!r} must be a finite number >= 0")
+    return value
