@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
 
@@ -79,7 +79,14 @@ class Evaluation:
         return score(self.J, self.violation)
 
     def to_dict(self) -> dict:
+        """The journal's form (iterations.jsonl, checkpoint.json): every field by name."""
         return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> Evaluation:
+        """An evaluation read back from the journal; a key an earlier version did not write
+        (violation, values) takes its default."""
+        return cls(**{f.name: data[f.name] for f in fields(cls) if f.name in data})
 
 
 @dataclass

@@ -13,7 +13,7 @@ import json
 import math
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
@@ -539,7 +539,7 @@ def _run_tune(
     space = settings.search_space()
     bounds = space.optimizer_bounds()
     optimizer = make_optimizer(settings.optimizer, bounds, settings.population, settings.iterations, settings.seed)
-    log: list[list[dict]] = []
+    log: list[list[Evaluation]] = []
     elapsed_before = 0.0
     if resume:
         if not checkpoint_path.exists():
@@ -553,7 +553,8 @@ def _run_tune(
             raise ConfigError(
                 f"--resume: {checkpoint_path}: the optimizer's state is damaged ({type(error).__name__}: {error})"
             ) from None
-        log, elapsed_before = checkpoint["evaluations"], checkpoint["wall_time_s"]
+        log = [[Evaluation.from_dict(e) for e in iteration] for iteration in checkpoint["evaluations"]]
+        elapsed_before = checkpoint["wall_time_s"]
     elif checkpoint_path.exists() or (out_dir / "tune.json").exists():
         raise ConfigError(f"{out_dir} already holds a tune; pass --resume to continue it or choose another --out")
     with Objective(spec) as objective:  # refuse bad names or values before any worker starts
@@ -593,22 +594,16 @@ def _run_tune(
             while scores is not None:
                 evaluations = scores()
                 optimizer.tell(np.array([e.score for e in evaluations]))
-                log.append([e.to_dict() for e in evaluations])
-                found.update(_by_theta(log[-1]))
+                log.append(evaluations)
+                found.update(_by_theta(evaluations))
                 new_evaluations += len(evaluations)
                 state = optimizer.get_state(history=False)  # before the next ask: a resume asks the same again
                 scores = submit()  # the workers score the next iteration while this one is written
                 wall = elapsed_before + time.perf_counter() - started
-                _checkpoint(out_dir, settings, state, record_state(optimizer.history[-1]), log[-1], wall)
+                _checkpoint(out_dir, settings, state, record_state(optimizer.history[-1]), evaluations, wall)
                 best = found[tuple(np.asarray(optimizer.best_x).tolist())]
-                progress(
-                    optimizer.nit,
-                    best["J"],
-                    optimizer.nfev,
-                    new_evaluations,
-                    sum(e["status"] == "pruned" for it in log for e in it),
-                    best.get("violation", 0.0),
-                )
+                pruned = sum(e.status == "pruned" for it in log for e in it)
+                progress(optimizer.nit, best.J, optimizer.nfev, new_evaluations, pruned, best.violation)
                 interrupt.check()
     finally:
         evaluator.close()
@@ -616,18 +611,20 @@ def _run_tune(
     return _finish(settings, spec, optimizer, log, wall_time, out_dir, figures)
 
 
-def _by_theta(evaluations) -> dict[tuple, dict]:
-    """Evaluations (journal dicts) by the point scored: the optimizer reports its best as a point."""
-    return {tuple(e["theta"]): e for e in evaluations}
+def _by_theta(evaluations: Iterable[Evaluation]) -> dict[tuple, Evaluation]:
+    """Evaluations by the point scored: the optimizer reports its best as a point."""
+    return {tuple(e.theta): e for e in evaluations}
 
 
-def _checkpoint(out_dir: Path, settings: TuneSettings, state: dict, record: list, evaluations: list, wall: float):
+def _checkpoint(
+    out_dir: Path, settings: TuneSettings, state: dict, record: list, evaluations: list[Evaluation], wall: float
+) -> None:
     """Journal a finished iteration: its record and evaluations appended to iterations.jsonl,
     then checkpoint.json (the optimizer's state without its history, and how many journal lines
     it covers) replaced atomically. Each iteration writes only its own data, so the cost does not
     grow with the tune (rewriting every evaluation each time cost more than the native FMUs' runs)."""
     with open(out_dir / ITERATIONS, "a") as journal:
-        journal.write(dumps({"record": record, "evaluations": evaluations}, exact=True) + "\n")
+        journal.write(dumps({"record": record, "evaluations": [e.to_dict() for e in evaluations]}, exact=True) + "\n")
     write_json(
         out_dir / CHECKPOINT,
         {"settings": settings.comparable(), "optimizer": state, "iterations": state["nit"], "wall_time_s": wall},
@@ -718,15 +715,15 @@ def _finish(settings, spec, optimizer, log, wall_time, out_dir: Path, figures: b
     result = TuneResult(
         **{f.name: getattr(base, f.name) for f in fields(OptimizeResult)},
         best=best,
-        terms=best_eval["terms"] if best_eval["status"] == "ok" else dict.fromkeys(TERMS, math.inf),
+        terms=best_eval.terms if best_eval.status == "ok" else dict.fromkeys(TERMS, math.inf),
         wall_time_s=wall_time,
-        failed_runs=sum(e["status"] == "failed" for e in flat),
+        failed_runs=sum(e.status == "failed" for e in flat),
         pruning=pruning,
         certificate=certificate,
         fine_step=fine,
         settings=asdict(settings),
-        J=float(best_eval["J"]),
-        violation=float(best_eval.get("violation", 0.0)),
+        J=float(best_eval.J),
+        violation=float(best_eval.violation),
         requirements=requirements,
         feasible=all(r["met"] for r in requirements.values()),
         space=_space_record(space, optimizer.best_x),
@@ -744,13 +741,13 @@ def _finish(settings, spec, optimizer, log, wall_time, out_dir: Path, figures: b
     return result
 
 
-def _requirements_record(settings: TuneSettings, spec: ObjectiveSpec, best: dict, best_eval: dict) -> dict:
+def _requirements_record(settings: TuneSettings, spec: ObjectiveSpec, best: dict, best_eval: Evaluation) -> dict:
     """Per requirement: its limit, the best design's worst (or mean) value over the scenarios at
     the tuning step and re-simulated at the fine step, and whether the fine-step value meets it."""
     if not settings.requirements:
         return {}
     fine = _fine_values(settings, spec, best)
-    tuning = best_eval.get("values") or {}
+    tuning = best_eval.values or {}
     return {
         metric: {
             "limit": limit,
@@ -819,13 +816,13 @@ def _where(settings: TuneSettings, space: SearchSpace, best: dict, x) -> dict:
     }
 
 
-def _pruning_figures(flat: list[dict], spec: ObjectiveSpec, enabled: bool) -> dict:
+def _pruning_figures(flat: list[Evaluation], spec: ObjectiveSpec, enabled: bool) -> dict:
     experiment = spec.experiment or spec.system.experiment
     horizon = (experiment.stop - experiment.start) * max(1, len(spec.scenarios))
-    full = [e for e in flat if e["status"] == "ok" and e["simulated_s"] > 0]
-    wall_per_simulated_s = sum(e["wall_time_s"] for e in full) / sum(e["simulated_s"] for e in full) if full else 0.0
-    pruned = [e for e in flat if e["status"] == "pruned"]
-    saved = sum(horizon - e["simulated_s"] for e in pruned)
+    full = [e for e in flat if e.status == "ok" and e.simulated_s > 0]
+    wall_per_simulated_s = sum(e.wall_time_s for e in full) / sum(e.simulated_s for e in full) if full else 0.0
+    pruned = [e for e in flat if e.status == "pruned"]
+    saved = sum(horizon - e.simulated_s for e in pruned)
     return {
         "runs_pruned": len(pruned),
         "share_pruned": len(pruned) / len(flat) if flat else 0.0,
@@ -884,14 +881,14 @@ def _write_convergence(out_dir: Path, optimizer, space: SearchSpace, found: dict
             writer.writerow(
                 [
                     k,
-                    repr(float(best["J"])),
-                    *([repr(float(best.get("violation", 0.0)))] if violations else []),
+                    repr(float(best.J)),
+                    *([repr(float(best.violation))] if violations else []),
                     *[repr(v) for v in space.natural(record.best_x).values()],
                 ]
             )
 
 
-def _write_evaluations(path: Path, log: list[list[dict]], space: SearchSpace, required: list[str]) -> None:
+def _write_evaluations(path: Path, log: list[list[Evaluation]], space: SearchSpace, required: list[str]) -> None:
     with open(path, "w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(
@@ -910,18 +907,18 @@ def _write_evaluations(path: Path, log: list[list[dict]], space: SearchSpace, re
         )
         for k, iteration in enumerate(log, start=1):
             for e in iteration:
-                values = e.get("values") or {}
+                values = e.values or {}
                 writer.writerow(
                     [
                         k,
-                        *space.natural(e["theta"]).values(),
-                        e["J"],
-                        *[e["terms"][t] for t in TERMS],
-                        e.get("violation", 0.0),
+                        *space.natural(e.theta).values(),
+                        e.J,
+                        *[e.terms[t] for t in TERMS],
+                        e.violation,
                         *[values.get(m, "") for m in required],
-                        e["status"],
-                        e["reason"],
-                        e["simulated_s"],
-                        e["wall_time_s"],
+                        e.status,
+                        e.reason,
+                        e.simulated_s,
+                        e.wall_time_s,
                     ]
                 )
