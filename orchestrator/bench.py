@@ -218,7 +218,7 @@ def run_tune_bench(fmu_dir: Path, iterations: int = 50, naive_evaluations: int =
         "tune_naive_paper_budget_s": naive_s,
         "tune_naive_s_per_evaluation": statistics.mean(naive),
         "tune_speedup_vs_naive": naive_s / tune_s,
-        "tune_runs_pruned": result.pruning["runs_pruned"],
+        "tune_runs_pruned": result.pruning.runs_pruned,
         "tune_best_J": result.fun,
     }
 

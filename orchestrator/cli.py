@@ -612,27 +612,25 @@ def tune_summary(result, settings) -> list[str]:
     scope = result.certificate.get("scope")
     verdict += f" ({scope})" if scope else ""
     lines = [
-        f"best {best}: J = {result.J:.6g} at step {settings.step:g}, J = {result.fine_step['J']:.6g} at step "
+        f"best {best}: J = {result.J:.6g} at step {settings.step:g}, J = {result.fine_step.J:.6g} at step "
         f"{settings.fine_step:g}; {result.nfev} evaluations in {result.wall_time_s:.1f} s "
-        f"({result.evaluations_per_s or 0.0:.1f}/s), {result.pruning['runs_pruned']} runs pruned "
-        f"(~{result.pruning['wall_time_saved_s_estimate']:.0f} s saved); Kharitonov: {verdict}"
+        f"({result.evaluations_per_s or 0.0:.1f}/s), {result.pruning.runs_pruned} runs pruned "
+        f"(~{result.pruning.wall_time_saved_s_estimate:.0f} s saved); Kharitonov: {verdict}"
     ]
     where = []
-    if result.space.get("name") == "effective":
-        where.append("searched " + ", ".join(f"{k} = {v:.6g}" for k, v in result.space["best"].items()))
+    if result.space.name == "effective":
+        where.append("searched " + ", ".join(f"{k} = {v:.6g}" for k, v in result.space.best.items()))
     if result.observer:
-        where.append(
-            f"observer l1 = {result.observer['l1']:.6g}, l2 = {result.observer['l2']:.6g} "
-            f"({result.observer['scaling']} scaling)"
-        )
+        observer = result.observer
+        where.append(f"observer l1 = {observer.l1:.6g}, l2 = {observer.l2:.6g} ({observer.scaling} scaling)")
     if result.poles:
         where.append("closed-loop poles at the nominal equilibrium " + ", ".join(_pole(p) for p in result.poles))
     if where:
         lines.append("; ".join(where))
     for entry in result.at_bounds:
         lines.append(
-            f"warning: {entry['name']} = {entry['value']:.6g} is within 1 % of its {entry['bound']} bound "
-            f"{entry['limit']:g} (tune.bounds.{entry['name']} = {list(result.space['bounds'][entry['name']])}): "
+            f"warning: {entry.name} = {entry.value:.6g} is within 1 % of its {entry.bound} bound "
+            f"{entry.limit:g} (tune.bounds.{entry.name} = {list(result.space.bounds[entry.name])}): "
             f"the optimum may lie outside the box; consider widening it"
         )
     if result.requirements:
@@ -654,16 +652,15 @@ def requirements_verdict(result, settings) -> str:
         "the nominal plant" if scenarios == 1 and settings.robust == "nominal" else f"{how} over {scenarios} scenarios"
     )
     figures = ", ".join(
-        f"{metric} {r['fine_step']:.4g} {'<=' if r['met'] else '>'} {r['limit']:g}"
-        for metric, r in result.requirements.items()
+        f"{metric} {r.fine_step:.4g} {'<=' if r.met else '>'} {r.limit:g}" for metric, r in result.requirements.items()
     )
     if result.feasible:
         return f"requirements met at step {settings.fine_step:g} ({over}): {figures}"
     if result.violation > 0:
         violated = {
-            m: (r["tuning_step"] - r["limit"]) / (abs(r["limit"]) or 1.0)
+            m: (r.tuning_step - r.limit) / (abs(r.limit) or 1.0)
             for m, r in result.requirements.items()
-            if not r["tuning_step"] <= r["limit"]
+            if not r.tuning_step <= r.limit
         }
         least = min(violated, key=lambda m: violated[m]) if violated else next(iter(result.requirements))
         return (

@@ -335,6 +335,77 @@ def _weights(weights: dict) -> dict[str, float]:
     return {t: float(weights.get(t, 0.0)) for t in TERMS}
 
 
+@dataclass(frozen=True)
+class Pruning:
+    """The runs a tune stopped early (their partial J past the optimizer's bound) and what that saved."""
+
+    runs_pruned: int = 0
+    share_pruned: float = 0.0
+    simulated_time_saved_s: float = 0.0
+    wall_time_saved_s_estimate: float = 0.0
+    enabled: bool = True
+
+
+@dataclass(frozen=True)
+class FineRun:
+    """The best design re-simulated at the fine step (tune.json's `fine_step`)."""
+
+    step: float
+    status: str
+    message: str
+    J: float
+    terms: dict[str, float]
+    metrics: dict | None
+    folder: str
+    fmu_guids: dict[str, str]
+
+
+@dataclass(frozen=True)
+class RequirementRecord:
+    """One requirement on the best design: its limit, the design's value (worst or mean over the
+    scenarios) at the tuning and at the fine step, and whether the fine-step value meets it."""
+
+    limit: float
+    tuning_step: float
+    fine_step: float
+    met: bool
+
+
+@dataclass(frozen=True)
+class SpaceRecord:
+    """The space searched: its name, variables, box, the log-scaled ones and the best point in it."""
+
+    name: str
+    variables: list[str]
+    bounds: dict[str, list[float]]
+    log_scaled: list[str]
+    best: dict[str, float]
+
+
+@dataclass(frozen=True)
+class ObserverGains:
+    """The HGO-FL design's effective injection gains under its scaling."""
+
+    scaling: str
+    l1: float
+    l2: float
+
+
+@dataclass(frozen=True)
+class AtBound:
+    """A searched variable within 1 % of a bound of its box."""
+
+    name: str
+    value: float
+    bound: str  # "lower" or "upper"
+    limit: float
+
+
+def _record(value: Any) -> dict:
+    """A part of TuneResult in tune.json's form: a record as a dict of its fields, None as {}."""
+    return {} if value is None else asdict(value)
+
+
 @dataclass
 class TuneResult(OptimizeResult):
     """A finished tune: the optimizer's result (x, fun, nfev, nit, ...; as python-control's
@@ -342,22 +413,22 @@ class TuneResult(OptimizeResult):
     its J terms, the run counts, the pruning figures, the certificate and the fine-step re-run.
     `to_dict()` is tune.json."""
 
-    best: dict[str, float] = field(default_factory=dict)
-    terms: dict[str, float] = field(default_factory=dict)
+    best: dict[str, float] = field(default_factory=dict)  # the design's gains by name
+    terms: dict[str, float] = field(default_factory=dict)  # its J's terms by name
     wall_time_s: float = 0.0
     failed_runs: int = 0
-    pruning: dict = field(default_factory=dict)
-    certificate: dict = field(default_factory=dict)
-    fine_step: dict = field(default_factory=dict)
-    settings: dict = field(default_factory=dict)
+    pruning: Pruning = field(default_factory=Pruning)
+    certificate: dict = field(default_factory=dict)  # tuning.robust's record (its to_dict())
+    fine_step: FineRun | None = None
+    settings: TuneSettings | None = None
     J: float = math.nan  # the best design's J (`fun` is its score: with requirements, Deb's scalar)
     violation: float = 0.0  # its total normalized violation at the tuning step
-    requirements: dict = field(default_factory=dict)  # per metric: limit, tuning_step, fine_step, met
+    requirements: dict[str, RequirementRecord] = field(default_factory=dict)  # by metric
     feasible: bool = True  # every requirement met at the fine step
-    space: dict = field(default_factory=dict)  # the space searched and the best point in it
-    observer: dict = field(default_factory=dict)  # the effective observer gains l1, l2 (HGO-FL)
-    poles: list = field(default_factory=list)  # closed-loop poles at the nominal equilibrium, [re, im]
-    at_bounds: list = field(default_factory=list)  # searched variables within 1 % of a bound
+    space: SpaceRecord | None = None
+    observer: ObserverGains | None = None  # None: not an HGO-FL design
+    poles: list[list[float]] = field(default_factory=list)  # at the nominal equilibrium, [re, im]
+    at_bounds: list[AtBound] = field(default_factory=list)
 
     @property
     def evaluations_per_s(self) -> float | None:
@@ -365,7 +436,7 @@ class TuneResult(OptimizeResult):
 
     @property
     def fmu_guids(self) -> dict[str, str]:
-        return self.fine_step.get("fmu_guids", {})
+        return self.fine_step.fmu_guids if self.fine_step else {}
 
     def to_dict(self) -> dict:
         """tune.json's content (its keys are the file format: kept as they were)."""
@@ -378,18 +449,18 @@ class TuneResult(OptimizeResult):
             "wall_time_s": self.wall_time_s,
             "evaluations_per_s": self.evaluations_per_s,
             "failed_runs": self.failed_runs,
-            "pruning": self.pruning,
+            "pruning": _record(self.pruning),
             "certificate": self.certificate,
-            "fine_step": self.fine_step,
-            "settings": self.settings,
+            "fine_step": _record(self.fine_step),
+            "settings": _record(self.settings),
             "fmu_guids": self.fmu_guids,
             "violation": self.violation,
-            "requirements": self.requirements,
+            "requirements": {metric: _record(r) for metric, r in self.requirements.items()},
             "feasible": self.feasible,
-            "space": self.space,
-            "observer": self.observer,
+            "space": _record(self.space),
+            "observer": _record(self.observer),
             "poles": self.poles,
-            "at_bounds": self.at_bounds,
+            "at_bounds": [_record(entry) for entry in self.at_bounds],
         }
 
 
@@ -721,11 +792,11 @@ def _finish(settings, spec, optimizer, log, wall_time, out_dir: Path, figures: b
         pruning=pruning,
         certificate=certificate,
         fine_step=fine,
-        settings=asdict(settings),
+        settings=settings,
         J=float(best_eval.J),
         violation=float(best_eval.violation),
         requirements=requirements,
-        feasible=all(r["met"] for r in requirements.values()),
+        feasible=all(r.met for r in requirements.values()),
         space=_space_record(space, optimizer.best_x),
         **_where(settings, space, best, optimizer.best_x),
     )
@@ -741,7 +812,9 @@ def _finish(settings, spec, optimizer, log, wall_time, out_dir: Path, figures: b
     return result
 
 
-def _requirements_record(settings: TuneSettings, spec: ObjectiveSpec, best: dict, best_eval: Evaluation) -> dict:
+def _requirements_record(
+    settings: TuneSettings, spec: ObjectiveSpec, best: dict, best_eval: Evaluation
+) -> dict[str, RequirementRecord]:
     """Per requirement: its limit, the best design's worst (or mean) value over the scenarios at
     the tuning step and re-simulated at the fine step, and whether the fine-step value meets it."""
     if not settings.requirements:
@@ -749,12 +822,7 @@ def _requirements_record(settings: TuneSettings, spec: ObjectiveSpec, best: dict
     fine = _fine_values(settings, spec, best)
     tuning = best_eval.values or {}
     return {
-        metric: {
-            "limit": limit,
-            "tuning_step": tuning.get(metric, math.nan),
-            "fine_step": fine[metric],
-            "met": bool(fine[metric] <= limit),
-        }
+        metric: RequirementRecord(limit, tuning.get(metric, math.nan), fine[metric], bool(fine[metric] <= limit))
         for metric, limit in settings.requirements.items()
     }
 
@@ -781,15 +849,14 @@ def _fine_values(settings: TuneSettings, spec: ObjectiveSpec, best: dict) -> dic
     return aggregate(per_scenario, list(settings.requirements), spec.aggregate)
 
 
-def _space_record(space: SearchSpace, x) -> dict:
-    """The space searched: its name, variables, box, the log-scaled ones and the best point in it."""
-    return {
-        "name": space.name,
-        "variables": list(space.names),
-        "bounds": {n: list(space.bounds[n]) for n in space.names},
-        "log_scaled": sorted(space.log),
-        "best": space.natural(x),
-    }
+def _space_record(space: SearchSpace, x) -> SpaceRecord:
+    return SpaceRecord(
+        name=space.name,
+        variables=list(space.names),
+        bounds={n: list(space.bounds[n]) for n in space.names},
+        log_scaled=sorted(space.log),
+        best=space.natural(x),
+    )
 
 
 def _where(settings: TuneSettings, space: SearchSpace, best: dict, x) -> dict:
@@ -800,9 +867,9 @@ def _where(settings: TuneSettings, space: SearchSpace, best: dict, x) -> dict:
         for side, limit in (("lower", low), ("upper", high)):
             if abs(float(value) - limit) <= 0.01 * (high - low):
                 natural = space.bounds[name][0 if side == "lower" else 1]
-                at_bounds.append({"name": name, "value": space.natural(x)[name], "bound": side, "limit": natural})
+                at_bounds.append(AtBound(name, space.natural(x)[name], side, natural))
     if not settings.kind.certified:
-        return {"observer": {}, "poles": [], "at_bounds": at_bounds}
+        return {"observer": None, "poles": [], "at_bounds": at_bounds}
     from tuning.robust import LoopGains, closed_loop_jacobian, nominal_equilibrium
 
     gains = LoopGains.from_design(best["epsilon"], best["L1"], best["L2"], best["k_e"], scaling=settings.scaling)
@@ -810,29 +877,29 @@ def _where(settings: TuneSettings, space: SearchSpace, best: dict, x) -> dict:
     jacobian = closed_loop_jacobian(nominal_equilibrium(yr, gains), yr, gains.nominal, gains)
     poles = sorted(np.linalg.eigvals(jacobian), key=lambda p: (p.real, p.imag))
     return {
-        "observer": {"scaling": settings.scaling, "l1": gains.l1, "l2": gains.l2},
+        "observer": ObserverGains(settings.scaling, gains.l1, gains.l2),
         "poles": [[float(p.real), float(p.imag)] for p in poles],
         "at_bounds": at_bounds,
     }
 
 
-def _pruning_figures(flat: list[Evaluation], spec: ObjectiveSpec, enabled: bool) -> dict:
+def _pruning_figures(flat: list[Evaluation], spec: ObjectiveSpec, enabled: bool) -> Pruning:
     experiment = spec.experiment or spec.system.experiment
     horizon = (experiment.stop - experiment.start) * max(1, len(spec.scenarios))
     full = [e for e in flat if e.status == "ok" and e.simulated_s > 0]
     wall_per_simulated_s = sum(e.wall_time_s for e in full) / sum(e.simulated_s for e in full) if full else 0.0
     pruned = [e for e in flat if e.status == "pruned"]
     saved = sum(horizon - e.simulated_s for e in pruned)
-    return {
-        "runs_pruned": len(pruned),
-        "share_pruned": len(pruned) / len(flat) if flat else 0.0,
-        "simulated_time_saved_s": saved,
-        "wall_time_saved_s_estimate": saved * wall_per_simulated_s,
-        "enabled": enabled,
-    }
+    return Pruning(
+        runs_pruned=len(pruned),
+        share_pruned=len(pruned) / len(flat) if flat else 0.0,
+        simulated_time_saved_s=saved,
+        wall_time_saved_s_estimate=saved * wall_per_simulated_s,
+        enabled=enabled,
+    )
 
 
-def _fine_run(settings: TuneSettings, spec: ObjectiveSpec, best: dict, out_dir: Path, figures: bool) -> dict:
+def _fine_run(settings: TuneSettings, spec: ObjectiveSpec, best: dict, out_dir: Path, figures: bool) -> FineRun:
     """Re-simulate the best design at the fine step; write its result (and figures)."""
     from orchestrator.cosim.master import CoSimulation
     from orchestrator.objective import cost_terms
@@ -845,16 +912,16 @@ def _fine_run(settings: TuneSettings, spec: ObjectiveSpec, best: dict, out_dir: 
         result = cosim.run()
     summary, metrics, _ = write_run(out_dir, result, system, figures=figures)
     terms = cost_terms(result.samples, cosim.roles) if result.ok else dict.fromkeys(TERMS, math.inf)
-    return {
-        "step": settings.fine_step,
-        "status": result.status,
-        "message": result.message,
-        "J": sum(settings.weights[t] * terms[t] for t in TERMS),
-        "terms": terms,
-        "metrics": summary.get("metrics"),
-        "folder": str(out_dir),
-        "fmu_guids": result.guids,
-    }
+    return FineRun(
+        step=settings.fine_step,
+        status=result.status,
+        message=result.message,
+        J=sum(settings.weights[t] * terms[t] for t in TERMS),
+        terms=terms,
+        metrics=summary.get("metrics"),
+        folder=str(out_dir),
+        fmu_guids=result.guids,
+    )
 
 
 def _certificate(settings: TuneSettings, best: dict, system: SystemDescription | None = None) -> dict:

@@ -178,7 +178,7 @@ def test_sampled_scenarios_are_seeded_draws_inside_the_box():
 def test_pruning_stays_exact_with_requirements(fmu_dir, tmp_path, settings):
     pruned = run_tune(replace(settings, prune=True), tmp_path / "p", fmu_dir=fmu_dir, figures=False)
     full = run_tune(replace(settings, prune=False), tmp_path / "f", fmu_dir=fmu_dir, figures=False)
-    assert pruned.pruning["runs_pruned"] > 0 and full.pruning["runs_pruned"] == 0
+    assert pruned.pruning.runs_pruned > 0 and full.pruning.runs_pruned == 0
     assert pruned.best == full.best and pruned.fun == full.fun
     assert (tmp_path / "p" / "convergence.csv").read_text() == (tmp_path / "f" / "convergence.csv").read_text()
     with open(tmp_path / "f" / "evaluations.csv") as f:
@@ -252,7 +252,7 @@ def test_gains_at_a_bound_are_reported(fmu_dir, tmp_path):
     value = result.best["k_e"]
     expected = [side for side, limit in (("lower", 0.5), ("upper", 0.55)) if abs(value - limit) <= 0.01 * 0.05]
     assert expected, value  # a stiffer tracking gain is better here: it sits on the upper bound
-    assert [(e["name"], e["bound"]) for e in result.at_bounds if e["name"] == "k_e"] == [("k_e", expected[0])]
+    assert [(e.name, e.bound) for e in result.at_bounds if e.name == "k_e"] == [("k_e", expected[0])]
 
 
 def test_no_feasible_design_records_the_least_violating_one(fmu_dir, tmp_path, settings):

@@ -147,8 +147,8 @@ def test_tune_writes_its_results(fmu_dir, tmp_path):
 def test_pruning_never_changes_the_leaders(fmu_dir, tmp_path):
     pruned = _tune(tmp_path, fmu_dir, "p", prune=True, iterations=4)
     full = _tune(tmp_path, fmu_dir, "f", prune=False, iterations=4)
-    assert pruned.pruning["runs_pruned"] > 0 and full.pruning["runs_pruned"] == 0
-    assert pruned.pruning["enabled"] and not full.pruning["enabled"]
+    assert pruned.pruning.runs_pruned > 0 and full.pruning.runs_pruned == 0
+    assert pruned.pruning.enabled and not full.pruning.enabled
     assert pruned.best == full.best and pruned.fun == full.fun
     assert (tmp_path / "p" / "convergence.csv").read_text() == (tmp_path / "f" / "convergence.csv").read_text()
 
@@ -443,9 +443,9 @@ def test_an_igwo_tune_killed_in_either_phase_resumes_to_the_same_history(fmu_dir
     settings = TuneSettings.from_toml(tmp_path / "t.toml", workers=1)
     whole = run_tune(settings, tmp_path / "whole", fmu_dir=fmu_dir, figures=False)
     unpruned = run_tune(replace(settings, prune=False), tmp_path / "unpruned", fmu_dir=fmu_dir, figures=False)
-    assert whole.pruning["runs_pruned"] > 0 and unpruned.pruning["runs_pruned"] == 0
+    assert whole.pruning.runs_pruned > 0 and unpruned.pruning.runs_pruned == 0
     assert whole.best == unpruned.best and whole.J == unpruned.J
-    assert whole.settings["optimizer"] == "igwo"
+    assert whole.settings.optimizer == "igwo"
 
     def stored():
         try:
