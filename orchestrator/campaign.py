@@ -23,7 +23,6 @@ from typing import Any
 
 import numpy as np
 
-from analysis.metrics import METRIC_NAMES
 from fmus.components.problem import CONTROLLER_KINDS, PLANT_BOX, interval, kind_named
 from orchestrator.controllers import DEFAULT_CONTROLLERS, ControllerSpec
 from orchestrator.cosim.errors import ConfigError
@@ -33,7 +32,7 @@ from orchestrator.pool import check_workers, worker_pool
 from orchestrator.requirements import requirements_from_table
 from orchestrator.resume import FolderLock
 from orchestrator.runs import release_worker_state, run_batch, worker_state
-from orchestrator.store import ResultStore
+from orchestrator.store import RUN_METRICS, ResultStore, StoredRun
 from orchestrator.study import Study, certificate_scope, check_roles_for, load_study, study_kind
 from orchestrator.systems import builtin_system
 
@@ -424,7 +423,7 @@ class _Progress:
         )
 
 
-def summarize(rows: list[dict], settings: CampaignSettings) -> dict:
+def summarize(rows: list[StoredRun], settings: CampaignSettings) -> dict:
     """Per controller: runs, failed share, and of each metric over the finished runs the
     statistics the report shows (analysis.metrics.metric_statistics: std is the sample std,
     NaN, written as null, for a single run)."""
@@ -432,11 +431,11 @@ def summarize(rows: list[dict], settings: CampaignSettings) -> dict:
 
     controllers = {}
     for controller in settings.controllers:
-        mine = [r for r in rows if r["controller"] == controller.name]
-        ok = [r for r in mine if r["status"] == "ok"]
+        mine = [r for r in rows if r.controller == controller.name]
+        ok = [r for r in mine if r.status == "ok"]
         metrics = {}
-        for metric in (*METRIC_NAMES, "wall_time_s"):
-            statistics = metric_statistics(r[metric] for r in ok if r[metric] is not None)
+        for metric in RUN_METRICS:
+            statistics = metric_statistics(r.metrics[metric] for r in ok if r.metrics[metric] is not None)
             if statistics["n"]:
                 metrics[metric] = statistics
         controllers[controller.name] = {
@@ -450,7 +449,7 @@ def summarize(rows: list[dict], settings: CampaignSettings) -> dict:
             "limit": limit,
             "share_met": {
                 c.name: share_within(
-                    (r[metric] if r["status"] == "ok" else None for r in rows if r["controller"] == c.name), limit
+                    (r.metrics[metric] if r.status == "ok" else None for r in rows if r.controller == c.name), limit
                 )
                 for c in settings.controllers
             },

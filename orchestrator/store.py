@@ -15,8 +15,9 @@ import json
 import sqlite3
 from collections.abc import Callable, Collection, Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
-from typing import TypeVar
+from typing import Any, TypeVar
 
 from analysis.metrics import METRIC_NAMES
 from fmus.components.problem import CONTROLLER_KINDS
@@ -43,6 +44,7 @@ COLUMNS = (
     *GAIN_COLUMNS,
 )
 STATUSES = ("ok", "failed")  # a run's status: finished, or failed (its reason says how)
+RUN_METRICS = (*METRIC_NAMES, "wall_time_s")  # the numbers of a finished run, summarized per controller
 _TYPES = {
     "campaign": "TEXT",
     "controller": "TEXT",
@@ -85,6 +87,50 @@ def _guarded(method: _Method) -> _Method:
 
 
 _NUMBERS = [c for c in COLUMNS if _TYPES.get(c, "REAL") == "REAL"]
+
+
+@dataclass(frozen=True)
+class StoredRun:
+    """One run as the store holds it (a row of runs.csv): which controller ran which draw, how it
+    ended, its numbers and the design it ran."""
+
+    campaign: str
+    controller: str
+    run: int
+    plant: dict[str, Any]  # Da, b and gamma of the run: drawn, else nominal
+    draws: str  # every drawn value, as JSON
+    status: str  # one of STATUSES
+    reason: str
+    metrics: dict[str, Any]  # RUN_METRICS by name; None where a metric is undefined or the run failed
+    design: dict[str, Any]  # GAIN_COLUMNS by name; None where the design has no such gain or setting
+
+    @classmethod
+    def from_columns(cls, values: dict[str, Any]) -> StoredRun:
+        return cls(
+            campaign=values["campaign"],
+            controller=values["controller"],
+            run=values["run"],
+            plant={name: values[name] for name in ("Da", "b", "gamma")},
+            draws=values["draws"],
+            status=values["status"],
+            reason=values["reason"],
+            metrics={metric: values[metric] for metric in RUN_METRICS},
+            design={name: values[name] for name in GAIN_COLUMNS},
+        )
+
+    def columns(self) -> dict[str, Any]:
+        """The row by column, in COLUMNS' order."""
+        return {
+            "campaign": self.campaign,
+            "controller": self.controller,
+            "run": self.run,
+            **self.plant,
+            "draws": self.draws,
+            "status": self.status,
+            "reason": self.reason,
+            **self.metrics,
+            **self.design,
+        }
 
 
 class ResultStore:
@@ -131,7 +177,7 @@ class ResultStore:
     @_guarded
     def done(self, campaign_id: str) -> set[tuple[str, int]]:
         """(controller, run) pairs already stored."""
-        return {(row["controller"], row["run"]) for row in self.rows(campaign_id)}  # read back, so checked
+        return {(row.controller, row.run) for row in self.rows(campaign_id)}  # read back, so checked
 
     @_guarded
     def check_rows(self, campaign_id: str, controllers: Collection[str], runs: int) -> None:
@@ -143,23 +189,21 @@ class ResultStore:
         after-2 s figures of a shorter horizon, the estimation figures of a loop without an
         observer, a column added to the store after its first runs.)"""
         rows = self.rows(campaign_id)
-        metrics = (*METRIC_NAMES, "wall_time_s")
-        valued = {(r["controller"], m) for r in rows if r["status"] == "ok" for m in metrics if r[m] is not None}
+        valued = {(r.controller, m) for r in rows if r.status == "ok" for m, v in r.metrics.items() if v is not None}
         for row in rows:
-            where = f"{self.path}: the row of controller {row['controller']!r}, run {row['run']!r}"
-            if row["controller"] not in controllers:
+            where = f"{self.path}: the row of controller {row.controller!r}, run {row.run!r}"
+            if row.controller not in controllers:
                 raise ConfigError(f"{where}: not a controller of this campaign ({', '.join(controllers)})")
-            if isinstance(row["run"], bool) or not isinstance(row["run"], int) or not 0 <= row["run"] < runs:
+            if isinstance(row.run, bool) or not isinstance(row.run, int) or not 0 <= row.run < runs:
                 raise ConfigError(f"{where}: run must be a whole number from 0 to {runs - 1} (the campaign's draws)")
-            if row["status"] not in STATUSES:
-                raise ConfigError(f"{where}: status = {row['status']!r} must be one of {', '.join(STATUSES)}")
-            for metric in metrics:
-                value = row[metric]
-                if value is None and not (row["status"] == "ok" and (row["controller"], metric) in valued):
+            if row.status not in STATUSES:
+                raise ConfigError(f"{where}: status = {row.status!r} must be one of {', '.join(STATUSES)}")
+            for metric, value in row.metrics.items():
+                if value is None and not (row.status == "ok" and (row.controller, metric) in valued):
                     continue
                 if isinstance(value, bool) or not isinstance(value, (int, float)):
                     raise ConfigError(
-                        f"{where}: {metric} = {value!r} must be a number (the row is marked {row['status']}"
+                        f"{where}: {metric} = {value!r} must be a number (the row is marked {row.status}"
                         + (", and the controller's other finished runs have one)" if value is None else ")")
                     )
 
@@ -176,7 +220,8 @@ class ResultStore:
             return self.db.total_changes - before
 
     @_guarded
-    def rows(self, campaign_id: str) -> list[dict]:
+    def rows(self, campaign_id: str) -> list[StoredRun]:
+        """The campaign's stored runs by controller and run; ConfigError for text in a number's column."""
         cursor = self.db.execute(
             f"SELECT {', '.join(COLUMNS)} FROM runs WHERE campaign = ? ORDER BY controller, run", (campaign_id,)
         )
@@ -188,13 +233,13 @@ class ResultStore:
                     f"{self.path}: the row of controller {row['controller']!r}, run {row['run']!r}: "
                     f"{bad} = {row[bad]!r} must be a number"
                 )
-        return rows
+        return [StoredRun.from_columns(row) for row in rows]
 
     def export_csv(self, campaign_id: str, path: Path) -> Path:
         with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
             writer = csv.DictWriter(f, fieldnames=COLUMNS)
             writer.writeheader()
-            writer.writerows(self.rows(campaign_id))
+            writer.writerows(row.columns() for row in self.rows(campaign_id))
         return path
 
     def close(self) -> None:
