@@ -384,11 +384,17 @@ class SpaceRecord:
 
 @dataclass(frozen=True)
 class ObserverGains:
-    """The HGO-FL design's effective injection gains under its scaling."""
+    """The design's effective observer injection gains under its scaling (l3: the extended
+    observer's, None for the HGO)."""
 
     scaling: str
     l1: float
     l2: float
+    l3: float | None = None
+
+    def to_dict(self) -> dict:
+        """tune.json's `observer`: the gains the observer has (no l3 for the HGO)."""
+        return {k: v for k, v in asdict(self).items() if v is not None}
 
 
 @dataclass(frozen=True)
@@ -458,7 +464,7 @@ class TuneResult(OptimizeResult):
             "requirements": {metric: _record(r) for metric, r in self.requirements.items()},
             "feasible": self.feasible,
             "space": _record(self.space),
-            "observer": _record(self.observer),
+            "observer": self.observer.to_dict() if self.observer else {},
             "poles": self.poles,
             "at_bounds": [_record(entry) for entry in self.at_bounds],
         }

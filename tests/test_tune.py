@@ -472,3 +472,11 @@ def test_an_igwo_tune_killed_in_either_phase_resumes_to_the_same_history(fmu_dir
     history = (tmp_path / "whole" / "convergence.csv").read_text()
     assert (tmp_path / "cut" / "convergence.csv").read_text() == history
     assert (tmp_path / "unpruned" / "convergence.csv").read_text() == history
+
+
+def test_tune_json_holds_the_observer_gains_the_observer_has():
+    """tune.json's `observer`: scaling, l1 and l2 for the HGO, and l3 only for the extended observer."""
+    from orchestrator.tune import ObserverGains
+
+    assert ObserverGains("paper", 100.0, 1998.2).to_dict() == {"scaling": "paper", "l1": 100.0, "l2": 1998.2}
+    assert ObserverGains("khalil", 1.0, 2.0, 3e4).to_dict() == {"scaling": "khalil", "l1": 1.0, "l2": 2.0, "l3": 3e4}
