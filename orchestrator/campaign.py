@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from fmus.components.problem import CONTROLLER_KINDS, PLANT_BOX, interval, kind_named
+from orchestrator.checks import non_negative, whole_number
 from orchestrator.controllers import DEFAULT_CONTROLLERS, ControllerSpec
 from orchestrator.cosim.errors import ConfigError
 from orchestrator.cosim.system import check_experiment, check_seed, default_fmu_dir, read_settings_table
@@ -75,12 +76,9 @@ class CampaignSettings:
     def __post_init__(self) -> None:
         if self.sampler not in SAMPLERS:
             raise ConfigError(f"campaign.sampler = {self.sampler!r} must be one of {', '.join(SAMPLERS)}")
-        for key in ("runs", "batch"):
-            value = getattr(self, key)
-            if key == "batch" and value is None:
-                continue
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ConfigError(f"campaign.{key} = {value!r} must be a whole number >= 1")
+        whole_number(self.runs, "campaign.runs", 1)
+        if self.batch is not None:
+            whole_number(self.batch, "campaign.batch", 1)
         if self.runs > MAX_RUNS:
             raise ConfigError(f"campaign.runs = {self.runs!r}: at most {MAX_RUNS:,} (the draws are held in memory)")
         check_seed(self.seed, "campaign.seed")
@@ -93,13 +91,7 @@ class CampaignSettings:
                 raise ConfigError(f"campaign.ranges.{name}: write component.parameter (e.g. plant.Da)")
             interval(pair, f"campaign.ranges.{name}", ConfigError)
         object.__setattr__(self, "ranges", {k: [float(v) for v in pair] for k, pair in self.ranges.items()})
-        if (
-            isinstance(self.noise_std, bool)
-            or not isinstance(self.noise_std, (int, float))
-            or not self.noise_std >= 0
-            or not math.isfinite(self.noise_std)
-        ):
-            raise ConfigError(f"campaign.noise_std = {self.noise_std!r} must be a finite number >= 0")
+        non_negative(self.noise_std, "campaign.noise_std")
         check_experiment("campaign", stop=self.stop, step=self.step, output_interval=self.output_interval)
         requirements = requirements_from_table(self.requirements, "campaign.requirements")
         object.__setattr__(self, "requirements", {r.metric: r.limit for r in requirements})

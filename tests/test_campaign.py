@@ -332,3 +332,21 @@ def test_every_controller_sees_the_same_sensor_noise_in_a_run(fmu_dir, tmp_path)
     for run in (0, 1):
         np.testing.assert_allclose(noise["HGO_FL__Table_2_", run], noise["PID", run], atol=2e-7)  # %.8g traces
     assert np.std(noise["PID", 0] - noise["PID", 1]) > 0.05  # another run, other noise
+
+
+@pytest.mark.parametrize(
+    "values, line",
+    [
+        ({"runs": 0}, "campaign.runs = 0 must be a whole number >= 1"),
+        ({"runs": True}, "campaign.runs = True must be a whole number >= 1"),
+        ({"batch": 2.0}, "campaign.batch = 2.0 must be a whole number >= 1"),
+        ({"noise_std": -0.1}, "campaign.noise_std = -0.1 must be a finite number >= 0"),
+        ({"noise_std": float("nan")}, "campaign.noise_std = nan must be a finite number >= 0"),
+    ],
+)
+def test_bad_counts_and_noise_are_refused_naming_the_key(values, line):
+    from orchestrator.cosim.errors import ConfigError
+
+    with pytest.raises(ConfigError) as refused:
+        CampaignSettings(**values)
+    assert str(refused.value) == line
