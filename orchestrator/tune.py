@@ -96,7 +96,7 @@ class TuneSettings:
     """What a tune does; the defaults are the paper's budget (30 wolves, 50 iterations, 20 s)."""
 
     controller: str = "fl"
-    optimizer: str = "igwo"  # "gwo" is the paper's Algorithm 1 (README: the bench's comparison)
+    optimizer: str = "igwo"  # "gwo" is the paper's Algorithm 1 (docs/tuning.md, Optimizers)
     population: int = 30
     iterations: int = 50
     seed: int = 0

@@ -307,7 +307,7 @@ def _trace(folder, controller, run):
 
 
 def test_any_component_parameter_takes_a_range_and_reaches_its_fmu(fmu_dir, tmp_path):
-    """README: any component.parameter can get a range (observer start, disturbance amplitude)."""
+    """docs/campaigns.md: any component.parameter can get a range (observer start, disturbance amplitude)."""
     ranges = {"plant.Da": (0.06, 0.08), "observer.xhat1_0": (0.0, 0.3), "signals.d_amplitude": (0.1, 0.5)}
     settings = CampaignSettings(runs=3, stop=1.0, ranges=ranges, controllers=CampaignSettings().controllers[:1])
     run_campaign(settings, tmp_path / "r", fmu_dir=fmu_dir)
@@ -323,7 +323,7 @@ def test_any_component_parameter_takes_a_range_and_reaches_its_fmu(fmu_dir, tmp_
 
 
 def test_every_controller_sees_the_same_sensor_noise_in_a_run(fmu_dir, tmp_path):
-    """README: noise_std gives each run a noise seed of its own, the same for every controller:
+    """docs/campaigns.md: noise_std gives each run a noise seed of its own, the same for every controller:
     the sampled noise y - x2 is the same sequence under the FL loop and the PID."""
     settings = CampaignSettings(runs=2, stop=1.0, noise_std=0.05)
     run_campaign(settings, tmp_path / "n", fmu_dir=fmu_dir)

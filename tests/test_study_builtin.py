@@ -83,7 +83,7 @@ def _csv_without(path: Path, dropped: set[str]) -> str:
 
 
 def outputs(fmu_dir: Path, work: Path, figures: bool = True) -> dict[str, str]:
-    """The digests of the README's main commands on a reduced budget, run in `work`; without
+    """The digests of the Quickstart's main commands on a reduced budget, run in `work`; without
     `figures` with --no-figures and --no-report (no digest reads them: CPU saved; the baseline was
     recorded on the base commit with the figures and the report patched out, before these flags)."""
     bare = [] if figures else ["--no-figures"]

@@ -82,10 +82,10 @@ def test_a_diverging_or_refused_candidate_scores_inf_with_its_reason(objective):
 
 
 def test_tuning_step_ranks_designs_like_the_fine_step(fmu_dir, objective):
-    """The README's figures for the default tuning step (0.02) against step 0.001 on the first 6
+    """docs/tuning.md's figures for the default tuning step (0.02) against step 0.001 on the first 6
     designs of this generator: the same order, J up to 19 % higher (measured 18.3 %), never lower by
     more than 1 % (measured -0.5 % over 40). A step-0.001 run costs 1-5 s, so the wider figures
-    the README gives were measured once: 20 designs Spearman 0.9985 (one adjacent pair swapped),
+    docs/tuning.md gives were measured once: 20 designs Spearman 0.9985 (one adjacent pair swapped),
     40 designs 0.9987, up to 28.7 % higher; step 0.005 orders all 40 exactly, within 1.8 %."""
     rng = np.random.default_rng(7)
     bounds = TuneSettings().bounds
@@ -364,7 +364,7 @@ def test_the_objective_integrates_exactly_as_numpy_trapezoid():
 
 
 def test_robust_mean_and_fixed_from_a_config(fmu_dir, tmp_path):
-    """README's [tune] table: robust = "mean" over the given scenarios, with `fixed` parameters
+    """docs/tuning.md's [tune] table: robust = "mean" over the given scenarios, with `fixed` parameters
     set in every run: J is the mean of the scenarios' weighted terms from plain co-simulations."""
     (tmp_path / "t.toml").write_text(
         '[tune]\nrobust = "mean"\nstop = 5.0\nstep = 0.02\noutput_interval = 0.02\n'

@@ -25,7 +25,7 @@ spread and adapted by Rechenberg's 1/5 success rule in the form Kern et al. (200
 (1 + 1)-ES, here with p the share of the batch that beats the best: sigma *= exp((p - 1/5) / (4/5)).
 The settings are the same for every problem; the 60 % share, the Cauchy steps and the rule were
 chosen among a few variants measured on shifted sphere, Rosenbrock, Rastrigin and Ackley in 4 and
-10 dimensions (`tuning.benchmarks.compare_gwo`; README, Benchmark).
+10 dimensions (`tuning.benchmarks.compare_gwo`; docs/benchmark.md).
 
 Pruning: in the I-GWO phase a candidate counts only when it beats its wolf's score, and in the
 refinement only when it beats the best score, so those scores bound the candidates exactly.
