@@ -23,8 +23,9 @@ from typing import Any
 
 import numpy as np
 
-from analysis.metrics import DEFAULT_CONFIDENCE, METRIC_NAMES
+from analysis.metrics import DEFAULT_CONFIDENCE
 from fmus.components.problem import CONTROLLER_KINDS, PLANT_BOX, interval, kind_named
+from orchestrator.checks import level, non_negative, whole_number
 from orchestrator.controllers import DEFAULT_CONTROLLERS, ControllerSpec
 from orchestrator.cosim.errors import ConfigError
 from orchestrator.cosim.system import check_experiment, check_seed, default_fmu_dir, read_settings_table
@@ -33,7 +34,7 @@ from orchestrator.pool import check_workers, worker_pool
 from orchestrator.requirements import requirements_from_table
 from orchestrator.resume import FolderLock
 from orchestrator.runs import release_worker_state, run_batch, worker_state
-from orchestrator.store import ResultStore
+from orchestrator.store import RUN_METRICS, ResultStore, StoredRun
 from orchestrator.study import Study, certificate_scope, check_roles_for, load_study, study_kind
 from orchestrator.systems import builtin_system
 
@@ -78,12 +79,9 @@ class CampaignSettings:
     def __post_init__(self) -> None:
         if self.sampler not in SAMPLERS:
             raise ConfigError(f"campaign.sampler = {self.sampler!r} must be one of {', '.join(SAMPLERS)}")
-        for key in ("runs", "batch"):
-            value = getattr(self, key)
-            if key == "batch" and value is None:
-                continue
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ConfigError(f"campaign.{key} = {value!r} must be a whole number >= 1")
+        whole_number(self.runs, "campaign.runs", 1)
+        if self.batch is not None:
+            whole_number(self.batch, "campaign.batch", 1)
         if self.runs > MAX_RUNS:
             raise ConfigError(f"campaign.runs = {self.runs!r}: at most {MAX_RUNS:,} (the draws are held in memory)")
         check_seed(self.seed, "campaign.seed")
@@ -96,19 +94,11 @@ class CampaignSettings:
                 raise ConfigError(f"campaign.ranges.{name}: write component.parameter (e.g. plant.Da)")
             interval(pair, f"campaign.ranges.{name}", ConfigError)
         object.__setattr__(self, "ranges", {k: [float(v) for v in pair] for k, pair in self.ranges.items()})
-        if (
-            isinstance(self.noise_std, bool)
-            or not isinstance(self.noise_std, (int, float))
-            or not self.noise_std >= 0
-            or not math.isfinite(self.noise_std)
-        ):
-            raise ConfigError(f"campaign.noise_std = {self.noise_std!r} must be a finite number >= 0")
+        non_negative(self.noise_std, "campaign.noise_std")
         check_experiment("campaign", stop=self.stop, step=self.step, output_interval=self.output_interval)
         requirements = requirements_from_table(self.requirements, "campaign.requirements")
         object.__setattr__(self, "requirements", {r.metric: r.limit for r in requirements})
-        level = self.confidence
-        if isinstance(level, bool) or not isinstance(level, (int, float)) or not 0 < level < 1:
-            raise ConfigError(f"campaign.confidence = {self.confidence!r} must be a number between 0 and 1 (e.g. 0.95)")
+        level(self.confidence, "campaign.confidence")
         for k, case in enumerate(self.cases):
             if not isinstance(case, dict) or not all(
                 isinstance(v, (int, float)) and not isinstance(v, bool) for v in case.values()
@@ -431,7 +421,7 @@ class _Progress:
         )
 
 
-def summarize(rows: list[dict], settings: CampaignSettings) -> dict:
+def summarize(rows: list[StoredRun], settings: CampaignSettings) -> dict:
     """Per controller: runs, failed share, and of each metric over the finished runs the
     statistics the report shows (analysis.metrics.metric_statistics: std is the sample std,
     NaN, written as null, for a single run). Every share comes with its exact interval at
@@ -440,11 +430,11 @@ def summarize(rows: list[dict], settings: CampaignSettings) -> dict:
 
     controllers = {}
     for controller in settings.controllers:
-        mine = [r for r in rows if r["controller"] == controller.name]
-        ok = [r for r in mine if r["status"] == "ok"]
+        mine = [r for r in rows if r.controller == controller.name]
+        ok = [r for r in mine if r.status == "ok"]
         metrics = {}
-        for metric in (*METRIC_NAMES, "wall_time_s"):
-            statistics = metric_statistics(r[metric] for r in ok if r[metric] is not None)
+        for metric in RUN_METRICS:
+            statistics = metric_statistics(r.metrics[metric] for r in ok if r.metrics[metric] is not None)
             if statistics["n"]:
                 metrics[metric] = statistics
         failed = len(mine) - len(ok)
@@ -459,7 +449,7 @@ def summarize(rows: list[dict], settings: CampaignSettings) -> dict:
     for metric, limit in settings.requirements.items():
         counts = {
             c.name: count_within(
-                (r[metric] if r["status"] == "ok" else None for r in rows if r["controller"] == c.name), limit
+                (r.metrics[metric] if r.status == "ok" else None for r in rows if r.controller == c.name), limit
             )
             for c in settings.controllers
         }

@@ -13,7 +13,7 @@ import json
 import math
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
@@ -32,6 +32,7 @@ from fmus.components.problem import (
     parameter_kind,
     search_space,
 )
+from orchestrator.checks import non_negative, whole_number
 from orchestrator.cosim.errors import ConfigError
 from orchestrator.cosim.system import SystemDescription, check_experiment, check_seed, read_settings_table
 from orchestrator.interrupt import deferred_interrupts
@@ -95,7 +96,7 @@ class TuneSettings:
     """What a tune does; the defaults are the paper's budget (30 wolves, 50 iterations, 20 s)."""
 
     controller: str = "fl"
-    optimizer: str = "igwo"  # "gwo" is the paper's Algorithm 1 (README: the bench's comparison)
+    optimizer: str = "igwo"  # "gwo" is the paper's Algorithm 1 (docs/tuning.md, Optimizers)
     population: int = 30
     iterations: int = 50
     seed: int = 0
@@ -122,87 +123,10 @@ class TuneSettings:
     gains: dict = field(default_factory=dict)  # a study's [tune.gains]: "component.parameter" -> [low, high]
 
     def __post_init__(self) -> None:
-        if self.gains:  # a study's gains by FMU parameter: the design kind they are (or PARAMETER_KIND), its bounds
-            name, bounds = kind_of_gains(self.gains)
-            object.__setattr__(self, "controller", name)
-            object.__setattr__(self, "bounds", {**bounds, **self.bounds})
-        elif self.controller == PARAMETER_KIND:
-            raise ConfigError(f"tune.controller = {PARAMETER_KIND!r}: give the parameters tuned in [tune.gains]")
-        try:
-            kind = self.kind
-        except ValueError as error:
-            raise ConfigError(str(error)) from None
-        if self.step is None:
-            object.__setattr__(self, "step", kind.tuning_step)
-        # The horizon and the steps, each at least one whole step; a step given is never replaced
-        # by a default (a step of 0 is refused, not tuned at 0.02).
-        check_experiment("tune", stop=self.stop, step=self.step, output_interval=self.step)
-        check_experiment(
-            "tune", {"step": "fine_step"}, stop=self.stop, step=self.fine_step, output_interval=self.fine_step
-        )
-        if self.optimizer not in OPTIMIZERS:
-            raise ConfigError(f"tune.optimizer = {self.optimizer!r} must be one of {', '.join(OPTIMIZERS)}")
-        check_workers(self.workers, "tune.workers")
-        for key, low in (("population", 4), ("iterations", 1)):
-            value = getattr(self, key)
-            if isinstance(value, bool) or not isinstance(value, int) or value < low:
-                raise ConfigError(f"tune.{key} = {value!r} must be a whole number >= {low}")
-        check_seed(self.seed, "tune.seed")
-        if self.robust not in ROBUST:
-            raise ConfigError(f"tune.robust = {self.robust!r} must be one of {', '.join(ROBUST)}")
-        if self.space not in SPACES:
-            raise ConfigError(f"tune.space = {self.space!r} must be one of {', '.join(SPACES)}")
-        if self.epsilon is not None:
-            if self.space != "effective":
-                raise ConfigError("tune.epsilon applies to tune.space = 'effective' (the paper's space searches it)")
-            if isinstance(self.epsilon, bool) or not isinstance(self.epsilon, (int, float)) or not self.epsilon > 0:
-                raise ConfigError(f"tune.epsilon = {self.epsilon!r} must be a number > 0")
-            if not math.isfinite(self.epsilon):
-                raise ConfigError(f"tune.epsilon = {self.epsilon!r} must be finite")
-        try:
-            names = search_space(kind, self.space, epsilon=self.epsilon, scaling=self.scaling).names
-        except ValueError as error:
-            raise ConfigError(f"tune.{error}") from None
-        bounds = {}
-        for name, pair in self.bounds.items():
-            if name not in names:
-                raise ConfigError(
-                    f"tune.bounds.{name}: not a gain searched in the {self.space} space of the {self.controller} "
-                    f"design (searched: {', '.join(names)})"
-                )
-            bounds[name] = interval(pair, f"tune.bounds.{name}", ConfigError)
-        if self.space == "paper" and {**kind.bounds, **bounds}.get("epsilon", (1.0,))[0] <= 0:
-            raise ConfigError(f"tune.bounds.epsilon: the lower bound {bounds['epsilon'][0]!r} must be > 0")
-        object.__setattr__(self, "bounds", bounds)
-        object.__setattr__(self, "bounds", dict(self.search_space().bounds))
-        requirements = requirements_from_table(self.requirements, "tune.requirements")
-        object.__setattr__(self, "requirements", {r.metric: r.limit for r in requirements})
-        if isinstance(self.samples, bool) or not isinstance(self.samples, int) or self.samples < 1:
-            raise ConfigError(f"tune.samples = {self.samples!r} must be a whole number >= 1")
-        if (
-            isinstance(self.noise_std, bool)
-            or not isinstance(self.noise_std, (int, float))
-            or not (math.isfinite(self.noise_std) and self.noise_std >= 0)
-        ):
-            raise ConfigError(f"tune.noise_std = {self.noise_std!r} must be a finite number >= 0")
-        seeds = tuple(self.noise_seeds) if isinstance(self.noise_seeds, (list, tuple)) else None
-        if seeds is None or not all(isinstance(k, int) and not isinstance(k, bool) and k >= 0 for k in seeds):
-            raise ConfigError(f"tune.noise_seeds = {self.noise_seeds!r} must be a list of whole numbers >= 0")
-        if seeds and not self.noise_std:
-            raise ConfigError("tune.noise_seeds: give tune.noise_std > 0 too (without noise the seeds change nothing)")
-        object.__setattr__(self, "noise_seeds", seeds)
-        if isinstance(self.scenarios, str) and self.scenarios != "sample":
-            raise ConfigError(f'tune.scenarios = {self.scenarios!r} must be a list of plant tables or "sample"')
-        for term, weight in self.weights.items():
-            if term not in TERMS:
-                raise ConfigError(f"tune.weights.{term}: unknown term (terms: {', '.join(TERMS)})")
-            if (
-                isinstance(weight, bool)
-                or not isinstance(weight, (int, float))
-                or not (math.isfinite(weight) and weight >= 0)
-            ):  # a negative weight rewards the term, nan or inf make every J alike: J means nothing
-                raise ConfigError(f"tune.weights.{term} = {weight!r} must be a finite number >= 0")
-        object.__setattr__(self, "weights", {t: float(self.weights.get(t, 0.0)) for t in TERMS})
+        """Refuse a bad value naming its key, and store the normalized ones (`_checked`): the
+        one place a tune's settings are validated. Valid settings pass unchanged (`replace`)."""
+        for name, value in _checked(self).items():
+            object.__setattr__(self, name, value)  # a frozen dataclass sets its fields this way
 
     @classmethod
     def from_toml(cls, path: Path, **overrides) -> TuneSettings:
@@ -261,9 +185,7 @@ class TuneSettings:
     def kind(self) -> ControllerKind:
         """The kind of the tuned design: a design kind, or the parameters kind of [tune.gains]
         (searched linearly in their ranges); ValueError for an unknown controller."""
-        if self.controller == PARAMETER_KIND:
-            return parameter_kind(self.gains, {p: (float(low), float(high)) for p, (low, high) in self.gains.items()})
-        return controller_kind(self.controller, "tune.controller")
+        return _kind(self.controller, self.gains)
 
     @property
     def scaling(self) -> str:
@@ -309,6 +231,187 @@ class TuneSettings:
         return [dict(s) for s in self.scenarios if isinstance(s, dict)]
 
 
+def _kind(controller: str, gains: dict) -> ControllerKind:
+    if controller == PARAMETER_KIND:
+        return parameter_kind(gains, {p: (float(low), float(high)) for p, (low, high) in gains.items()})
+    return controller_kind(controller, "tune.controller")
+
+
+def _checked(s: TuneSettings) -> dict[str, Any]:
+    """The tune's settings checked in the order of their keys, each refusal naming its key, and
+    the values derived from them: the controller a study's gains are, the tuning step the kind
+    defaults to, the whole search box, the requirements, seeds and weights in their stored form."""
+    controller, bounds = s.controller, s.bounds
+    if s.gains:  # a study's gains by FMU parameter: the design kind they are (or PARAMETER_KIND), its bounds
+        controller, gain_bounds = kind_of_gains(s.gains)
+        bounds = {**gain_bounds, **bounds}
+    elif controller == PARAMETER_KIND:
+        raise ConfigError(f"tune.controller = {PARAMETER_KIND!r}: give the parameters tuned in [tune.gains]")
+    try:
+        kind = _kind(controller, s.gains)
+    except ValueError as error:
+        raise ConfigError(str(error)) from None
+    step = kind.tuning_step if s.step is None else s.step
+    # The horizon and the steps, each at least one whole step; a step given is never replaced
+    # by a default (a step of 0 is refused, not tuned at 0.02).
+    check_experiment("tune", stop=s.stop, step=step, output_interval=step)
+    check_experiment("tune", {"step": "fine_step"}, stop=s.stop, step=s.fine_step, output_interval=s.fine_step)
+    _one_of("optimizer", s.optimizer, OPTIMIZERS)
+    check_workers(s.workers, "tune.workers")
+    whole_number(s.population, "tune.population", 4)
+    whole_number(s.iterations, "tune.iterations", 1)
+    check_seed(s.seed, "tune.seed")
+    _one_of("robust", s.robust, ROBUST)
+    _one_of("space", s.space, SPACES)
+    _check_epsilon(s.space, s.epsilon)
+    return {
+        "controller": controller,
+        "step": step,
+        "bounds": _search_box(kind, controller, s.space, bounds, s.epsilon, s.scaling),
+        "requirements": {r.metric: r.limit for r in requirements_from_table(s.requirements, "tune.requirements")},
+        "noise_seeds": _noise(s.samples, s.noise_std, s.noise_seeds, s.scenarios),
+        "weights": _weights(s.weights),
+    }
+
+
+def _one_of(key: str, value: object, choices: tuple[str, ...]) -> None:
+    if value not in choices:
+        raise ConfigError(f"tune.{key} = {value!r} must be one of {', '.join(choices)}")
+
+
+def _check_epsilon(space: str, epsilon: object) -> None:
+    """The effective space's epsilon: a finite number > 0, and only for that space."""
+    if epsilon is None:
+        return
+    if space != "effective":
+        raise ConfigError("tune.epsilon applies to tune.space = 'effective' (the paper's space searches it)")
+    if isinstance(epsilon, bool) or not isinstance(epsilon, (int, float)) or not epsilon > 0:
+        raise ConfigError(f"tune.epsilon = {epsilon!r} must be a number > 0")
+    if not math.isfinite(epsilon):
+        raise ConfigError(f"tune.epsilon = {epsilon!r} must be finite")
+
+
+def _search_box(kind: ControllerKind, controller: str, space: str, given: dict, epsilon, scaling: str) -> dict:
+    """The whole box searched: the bounds given (each a gain of the space, a checked [low, high])
+    over the space's defaults."""
+    try:
+        names = search_space(kind, space, epsilon=epsilon, scaling=scaling).names
+    except ValueError as error:
+        raise ConfigError(f"tune.{error}") from None
+    bounds = {}
+    for name, pair in given.items():
+        if name not in names:
+            raise ConfigError(
+                f"tune.bounds.{name}: not a gain searched in the {space} space of the {controller} "
+                f"design (searched: {', '.join(names)})"
+            )
+        bounds[name] = interval(pair, f"tune.bounds.{name}", ConfigError)
+    if space == "paper" and {**kind.bounds, **bounds}.get("epsilon", (1.0,))[0] <= 0:
+        raise ConfigError(f"tune.bounds.epsilon: the lower bound {bounds['epsilon'][0]!r} must be > 0")
+    return dict(search_space(kind, space, bounds, epsilon, scaling).bounds)
+
+
+def _noise(samples: object, noise_std: object, noise_seeds: object, scenarios: object) -> tuple:
+    """Check the scenario keys (samples, noise, a scenarios string); the noise seeds as a tuple."""
+    whole_number(samples, "tune.samples", 1)
+    non_negative(noise_std, "tune.noise_std")
+    seeds = tuple(noise_seeds) if isinstance(noise_seeds, (list, tuple)) else None
+    if seeds is None or not all(isinstance(k, int) and not isinstance(k, bool) and k >= 0 for k in seeds):
+        raise ConfigError(f"tune.noise_seeds = {noise_seeds!r} must be a list of whole numbers >= 0")
+    if seeds and not noise_std:
+        raise ConfigError("tune.noise_seeds: give tune.noise_std > 0 too (without noise the seeds change nothing)")
+    if isinstance(scenarios, str) and scenarios != "sample":
+        raise ConfigError(f'tune.scenarios = {scenarios!r} must be a list of plant tables or "sample"')
+    return seeds
+
+
+def _weights(weights: dict) -> dict[str, float]:
+    """Every term's weight, 0 for a term not given; a negative weight would reward its term, nan
+    or inf make every J alike: J would mean nothing."""
+    for term, weight in weights.items():
+        if term not in TERMS:
+            raise ConfigError(f"tune.weights.{term}: unknown term (terms: {', '.join(TERMS)})")
+        non_negative(weight, f"tune.weights.{term}")
+    return {t: float(weights.get(t, 0.0)) for t in TERMS}
+
+
+@dataclass(frozen=True)
+class Pruning:
+    """The runs a tune stopped early (their partial J past the optimizer's bound) and what that saved."""
+
+    runs_pruned: int = 0
+    share_pruned: float = 0.0
+    simulated_time_saved_s: float = 0.0
+    wall_time_saved_s_estimate: float = 0.0
+    enabled: bool = True
+
+
+@dataclass(frozen=True)
+class FineRun:
+    """The best design re-simulated at the fine step (tune.json's `fine_step`)."""
+
+    step: float
+    status: str
+    message: str
+    J: float
+    terms: dict[str, float]
+    metrics: dict | None
+    folder: str
+    fmu_guids: dict[str, str]
+
+
+@dataclass(frozen=True)
+class RequirementRecord:
+    """One requirement on the best design: its limit, the design's value (worst or mean over the
+    scenarios) at the tuning and at the fine step, and whether the fine-step value meets it."""
+
+    limit: float
+    tuning_step: float
+    fine_step: float
+    met: bool
+
+
+@dataclass(frozen=True)
+class SpaceRecord:
+    """The space searched: its name, variables, box, the log-scaled ones and the best point in it."""
+
+    name: str
+    variables: list[str]
+    bounds: dict[str, list[float]]
+    log_scaled: list[str]
+    best: dict[str, float]
+
+
+@dataclass(frozen=True)
+class ObserverGains:
+    """The design's effective observer injection gains under its scaling (l3: the extended
+    observer's, None for the HGO)."""
+
+    scaling: str
+    l1: float
+    l2: float
+    l3: float | None = None
+
+    def to_dict(self) -> dict:
+        """tune.json's `observer`: the gains the observer has (no l3 for the HGO)."""
+        return {k: v for k, v in asdict(self).items() if v is not None}
+
+
+@dataclass(frozen=True)
+class AtBound:
+    """A searched variable within 1 % of a bound of its box."""
+
+    name: str
+    value: float
+    bound: str  # "lower" or "upper"
+    limit: float
+
+
+def _record(value: Any) -> dict:
+    """A part of TuneResult in tune.json's form: a record as a dict of its fields, None as {}."""
+    return {} if value is None else asdict(value)
+
+
 @dataclass
 class TuneResult(OptimizeResult):
     """A finished tune: the optimizer's result (x, fun, nfev, nit, ...; as python-control's
@@ -316,22 +419,22 @@ class TuneResult(OptimizeResult):
     its J terms, the run counts, the pruning figures, the certificate and the fine-step re-run.
     `to_dict()` is tune.json."""
 
-    best: dict[str, float] = field(default_factory=dict)
-    terms: dict[str, float] = field(default_factory=dict)
+    best: dict[str, float] = field(default_factory=dict)  # the design's gains by name
+    terms: dict[str, float] = field(default_factory=dict)  # its J's terms by name
     wall_time_s: float = 0.0
     failed_runs: int = 0
-    pruning: dict = field(default_factory=dict)
-    certificate: dict = field(default_factory=dict)
-    fine_step: dict = field(default_factory=dict)
-    settings: dict = field(default_factory=dict)
+    pruning: Pruning = field(default_factory=Pruning)
+    certificate: dict = field(default_factory=dict)  # tuning.robust's record (its to_dict())
+    fine_step: FineRun | None = None
+    settings: TuneSettings | None = None
     J: float = math.nan  # the best design's J (`fun` is its score: with requirements, Deb's scalar)
     violation: float = 0.0  # its total normalized violation at the tuning step
-    requirements: dict = field(default_factory=dict)  # per metric: limit, tuning_step, fine_step, met
+    requirements: dict[str, RequirementRecord] = field(default_factory=dict)  # by metric
     feasible: bool = True  # every requirement met at the fine step
-    space: dict = field(default_factory=dict)  # the space searched and the best point in it
-    observer: dict = field(default_factory=dict)  # the effective observer gains l1, l2 (HGO-FL)
-    poles: list = field(default_factory=list)  # closed-loop poles at the nominal equilibrium, [re, im]
-    at_bounds: list = field(default_factory=list)  # searched variables within 1 % of a bound
+    space: SpaceRecord | None = None
+    observer: ObserverGains | None = None  # None: not an HGO-FL design
+    poles: list[list[float]] = field(default_factory=list)  # at the nominal equilibrium, [re, im]
+    at_bounds: list[AtBound] = field(default_factory=list)
 
     @property
     def evaluations_per_s(self) -> float | None:
@@ -339,7 +442,7 @@ class TuneResult(OptimizeResult):
 
     @property
     def fmu_guids(self) -> dict[str, str]:
-        return self.fine_step.get("fmu_guids", {})
+        return self.fine_step.fmu_guids if self.fine_step else {}
 
     def to_dict(self) -> dict:
         """tune.json's content (its keys are the file format: kept as they were)."""
@@ -352,18 +455,18 @@ class TuneResult(OptimizeResult):
             "wall_time_s": self.wall_time_s,
             "evaluations_per_s": self.evaluations_per_s,
             "failed_runs": self.failed_runs,
-            "pruning": self.pruning,
+            "pruning": _record(self.pruning),
             "certificate": self.certificate,
-            "fine_step": self.fine_step,
-            "settings": self.settings,
+            "fine_step": _record(self.fine_step),
+            "settings": _record(self.settings),
             "fmu_guids": self.fmu_guids,
             "violation": self.violation,
-            "requirements": self.requirements,
+            "requirements": {metric: _record(r) for metric, r in self.requirements.items()},
             "feasible": self.feasible,
-            "space": self.space,
-            "observer": self.observer,
+            "space": _record(self.space),
+            "observer": self.observer.to_dict() if self.observer else {},
             "poles": self.poles,
-            "at_bounds": self.at_bounds,
+            "at_bounds": [_record(entry) for entry in self.at_bounds],
         }
 
 
@@ -513,7 +616,7 @@ def _run_tune(
     space = settings.search_space()
     bounds = space.optimizer_bounds()
     optimizer = make_optimizer(settings.optimizer, bounds, settings.population, settings.iterations, settings.seed)
-    log: list[list[dict]] = []
+    log: list[list[Evaluation]] = []
     elapsed_before = 0.0
     if resume:
         if not checkpoint_path.exists():
@@ -527,7 +630,8 @@ def _run_tune(
             raise ConfigError(
                 f"--resume: {checkpoint_path}: the optimizer's state is damaged ({type(error).__name__}: {error})"
             ) from None
-        log, elapsed_before = checkpoint["evaluations"], checkpoint["wall_time_s"]
+        log = [[Evaluation.from_dict(e) for e in iteration] for iteration in checkpoint["evaluations"]]
+        elapsed_before = checkpoint["wall_time_s"]
     elif checkpoint_path.exists() or (out_dir / "tune.json").exists():
         raise ConfigError(f"{out_dir} already holds a tune; pass --resume to continue it or choose another --out")
     with Objective(spec) as objective:  # refuse bad names or values before any worker starts
@@ -567,22 +671,16 @@ def _run_tune(
             while scores is not None:
                 evaluations = scores()
                 optimizer.tell(np.array([e.score for e in evaluations]))
-                log.append([e.to_dict() for e in evaluations])
-                found.update(_by_theta(log[-1]))
+                log.append(evaluations)
+                found.update(_by_theta(evaluations))
                 new_evaluations += len(evaluations)
                 state = optimizer.get_state(history=False)  # before the next ask: a resume asks the same again
                 scores = submit()  # the workers score the next iteration while this one is written
                 wall = elapsed_before + time.perf_counter() - started
-                _checkpoint(out_dir, settings, state, record_state(optimizer.history[-1]), log[-1], wall)
+                _checkpoint(out_dir, settings, state, record_state(optimizer.history[-1]), evaluations, wall)
                 best = found[tuple(np.asarray(optimizer.best_x).tolist())]
-                progress(
-                    optimizer.nit,
-                    best["J"],
-                    optimizer.nfev,
-                    new_evaluations,
-                    sum(e["status"] == "pruned" for it in log for e in it),
-                    best.get("violation", 0.0),
-                )
+                pruned = sum(e.status == "pruned" for it in log for e in it)
+                progress(optimizer.nit, best.J, optimizer.nfev, new_evaluations, pruned, best.violation)
                 interrupt.check()
     finally:
         evaluator.close()
@@ -590,18 +688,20 @@ def _run_tune(
     return _finish(settings, spec, optimizer, log, wall_time, out_dir, figures)
 
 
-def _by_theta(evaluations) -> dict[tuple, dict]:
-    """Evaluations (journal dicts) by the point scored: the optimizer reports its best as a point."""
-    return {tuple(e["theta"]): e for e in evaluations}
+def _by_theta(evaluations: Iterable[Evaluation]) -> dict[tuple, Evaluation]:
+    """Evaluations by the point scored: the optimizer reports its best as a point."""
+    return {tuple(e.theta): e for e in evaluations}
 
 
-def _checkpoint(out_dir: Path, settings: TuneSettings, state: dict, record: list, evaluations: list, wall: float):
+def _checkpoint(
+    out_dir: Path, settings: TuneSettings, state: dict, record: list, evaluations: list[Evaluation], wall: float
+) -> None:
     """Journal a finished iteration: its record and evaluations appended to iterations.jsonl,
     then checkpoint.json (the optimizer's state without its history, and how many journal lines
     it covers) replaced atomically. Each iteration writes only its own data, so the cost does not
     grow with the tune (rewriting every evaluation each time cost more than the native FMUs' runs)."""
     with open(out_dir / ITERATIONS, "a") as journal:
-        journal.write(dumps({"record": record, "evaluations": evaluations}, exact=True) + "\n")
+        journal.write(dumps({"record": record, "evaluations": [e.to_dict() for e in evaluations]}, exact=True) + "\n")
     write_json(
         out_dir / CHECKPOINT,
         {"settings": settings.comparable(), "optimizer": state, "iterations": state["nit"], "wall_time_s": wall},
@@ -692,17 +792,17 @@ def _finish(settings, spec, optimizer, log, wall_time, out_dir: Path, figures: b
     result = TuneResult(
         **{f.name: getattr(base, f.name) for f in fields(OptimizeResult)},
         best=best,
-        terms=best_eval["terms"] if best_eval["status"] == "ok" else dict.fromkeys(TERMS, math.inf),
+        terms=best_eval.terms if best_eval.status == "ok" else dict.fromkeys(TERMS, math.inf),
         wall_time_s=wall_time,
-        failed_runs=sum(e["status"] == "failed" for e in flat),
+        failed_runs=sum(e.status == "failed" for e in flat),
         pruning=pruning,
         certificate=certificate,
         fine_step=fine,
-        settings=asdict(settings),
-        J=float(best_eval["J"]),
-        violation=float(best_eval.get("violation", 0.0)),
+        settings=settings,
+        J=float(best_eval.J),
+        violation=float(best_eval.violation),
         requirements=requirements,
-        feasible=all(r["met"] for r in requirements.values()),
+        feasible=all(r.met for r in requirements.values()),
         space=_space_record(space, optimizer.best_x),
         **_where(settings, space, best, optimizer.best_x),
     )
@@ -718,20 +818,17 @@ def _finish(settings, spec, optimizer, log, wall_time, out_dir: Path, figures: b
     return result
 
 
-def _requirements_record(settings: TuneSettings, spec: ObjectiveSpec, best: dict, best_eval: dict) -> dict:
+def _requirements_record(
+    settings: TuneSettings, spec: ObjectiveSpec, best: dict, best_eval: Evaluation
+) -> dict[str, RequirementRecord]:
     """Per requirement: its limit, the best design's worst (or mean) value over the scenarios at
     the tuning step and re-simulated at the fine step, and whether the fine-step value meets it."""
     if not settings.requirements:
         return {}
     fine = _fine_values(settings, spec, best)
-    tuning = best_eval.get("values") or {}
+    tuning = best_eval.values or {}
     return {
-        metric: {
-            "limit": limit,
-            "tuning_step": tuning.get(metric, math.nan),
-            "fine_step": fine[metric],
-            "met": bool(fine[metric] <= limit),
-        }
+        metric: RequirementRecord(limit, tuning.get(metric, math.nan), fine[metric], bool(fine[metric] <= limit))
         for metric, limit in settings.requirements.items()
     }
 
@@ -758,15 +855,14 @@ def _fine_values(settings: TuneSettings, spec: ObjectiveSpec, best: dict) -> dic
     return aggregate(per_scenario, list(settings.requirements), spec.aggregate)
 
 
-def _space_record(space: SearchSpace, x) -> dict:
-    """The space searched: its name, variables, box, the log-scaled ones and the best point in it."""
-    return {
-        "name": space.name,
-        "variables": list(space.names),
-        "bounds": {n: list(space.bounds[n]) for n in space.names},
-        "log_scaled": sorted(space.log),
-        "best": space.natural(x),
-    }
+def _space_record(space: SearchSpace, x) -> SpaceRecord:
+    return SpaceRecord(
+        name=space.name,
+        variables=list(space.names),
+        bounds={n: list(space.bounds[n]) for n in space.names},
+        log_scaled=sorted(space.log),
+        best=space.natural(x),
+    )
 
 
 def _where(settings: TuneSettings, space: SearchSpace, best: dict, x) -> dict:
@@ -777,9 +873,9 @@ def _where(settings: TuneSettings, space: SearchSpace, best: dict, x) -> dict:
         for side, limit in (("lower", low), ("upper", high)):
             if abs(float(value) - limit) <= 0.01 * (high - low):
                 natural = space.bounds[name][0 if side == "lower" else 1]
-                at_bounds.append({"name": name, "value": space.natural(x)[name], "bound": side, "limit": natural})
+                at_bounds.append(AtBound(name, space.natural(x)[name], side, natural))
     if not settings.kind.certified:
-        return {"observer": {}, "poles": [], "at_bounds": at_bounds}
+        return {"observer": None, "poles": [], "at_bounds": at_bounds}
     from tuning.robust import LoopGains, closed_loop_jacobian, nominal_equilibrium
 
     gains = LoopGains.from_design(best["epsilon"], best["L1"], best["L2"], best["k_e"], scaling=settings.scaling)
@@ -787,29 +883,29 @@ def _where(settings: TuneSettings, space: SearchSpace, best: dict, x) -> dict:
     jacobian = closed_loop_jacobian(nominal_equilibrium(yr, gains), yr, gains.nominal, gains)
     poles = sorted(np.linalg.eigvals(jacobian), key=lambda p: (p.real, p.imag))
     return {
-        "observer": {"scaling": settings.scaling, "l1": gains.l1, "l2": gains.l2},
+        "observer": ObserverGains(settings.scaling, gains.l1, gains.l2),
         "poles": [[float(p.real), float(p.imag)] for p in poles],
         "at_bounds": at_bounds,
     }
 
 
-def _pruning_figures(flat: list[dict], spec: ObjectiveSpec, enabled: bool) -> dict:
+def _pruning_figures(flat: list[Evaluation], spec: ObjectiveSpec, enabled: bool) -> Pruning:
     experiment = spec.experiment or spec.system.experiment
     horizon = (experiment.stop - experiment.start) * max(1, len(spec.scenarios))
-    full = [e for e in flat if e["status"] == "ok" and e["simulated_s"] > 0]
-    wall_per_simulated_s = sum(e["wall_time_s"] for e in full) / sum(e["simulated_s"] for e in full) if full else 0.0
-    pruned = [e for e in flat if e["status"] == "pruned"]
-    saved = sum(horizon - e["simulated_s"] for e in pruned)
-    return {
-        "runs_pruned": len(pruned),
-        "share_pruned": len(pruned) / len(flat) if flat else 0.0,
-        "simulated_time_saved_s": saved,
-        "wall_time_saved_s_estimate": saved * wall_per_simulated_s,
-        "enabled": enabled,
-    }
+    full = [e for e in flat if e.status == "ok" and e.simulated_s > 0]
+    wall_per_simulated_s = sum(e.wall_time_s for e in full) / sum(e.simulated_s for e in full) if full else 0.0
+    pruned = [e for e in flat if e.status == "pruned"]
+    saved = sum(horizon - e.simulated_s for e in pruned)
+    return Pruning(
+        runs_pruned=len(pruned),
+        share_pruned=len(pruned) / len(flat) if flat else 0.0,
+        simulated_time_saved_s=saved,
+        wall_time_saved_s_estimate=saved * wall_per_simulated_s,
+        enabled=enabled,
+    )
 
 
-def _fine_run(settings: TuneSettings, spec: ObjectiveSpec, best: dict, out_dir: Path, figures: bool) -> dict:
+def _fine_run(settings: TuneSettings, spec: ObjectiveSpec, best: dict, out_dir: Path, figures: bool) -> FineRun:
     """Re-simulate the best design at the fine step; write its result (and figures)."""
     from orchestrator.cosim.master import CoSimulation
     from orchestrator.objective import cost_terms
@@ -822,16 +918,16 @@ def _fine_run(settings: TuneSettings, spec: ObjectiveSpec, best: dict, out_dir: 
         result = cosim.run()
     summary, metrics, _ = write_run(out_dir, result, system, figures=figures)
     terms = cost_terms(result.samples, cosim.roles) if result.ok else dict.fromkeys(TERMS, math.inf)
-    return {
-        "step": settings.fine_step,
-        "status": result.status,
-        "message": result.message,
-        "J": sum(settings.weights[t] * terms[t] for t in TERMS),
-        "terms": terms,
-        "metrics": summary.get("metrics"),
-        "folder": str(out_dir),
-        "fmu_guids": result.guids,
-    }
+    return FineRun(
+        step=settings.fine_step,
+        status=result.status,
+        message=result.message,
+        J=sum(settings.weights[t] * terms[t] for t in TERMS),
+        terms=terms,
+        metrics=summary.get("metrics"),
+        folder=str(out_dir),
+        fmu_guids=result.guids,
+    )
 
 
 def _certificate(settings: TuneSettings, best: dict, system: SystemDescription | None = None) -> dict:
@@ -858,14 +954,14 @@ def _write_convergence(out_dir: Path, optimizer, space: SearchSpace, found: dict
             writer.writerow(
                 [
                     k,
-                    repr(float(best["J"])),
-                    *([repr(float(best.get("violation", 0.0)))] if violations else []),
+                    repr(float(best.J)),
+                    *([repr(float(best.violation))] if violations else []),
                     *[repr(v) for v in space.natural(record.best_x).values()],
                 ]
             )
 
 
-def _write_evaluations(path: Path, log: list[list[dict]], space: SearchSpace, required: list[str]) -> None:
+def _write_evaluations(path: Path, log: list[list[Evaluation]], space: SearchSpace, required: list[str]) -> None:
     with open(path, "w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(
@@ -884,18 +980,18 @@ def _write_evaluations(path: Path, log: list[list[dict]], space: SearchSpace, re
         )
         for k, iteration in enumerate(log, start=1):
             for e in iteration:
-                values = e.get("values") or {}
+                values = e.values or {}
                 writer.writerow(
                     [
                         k,
-                        *space.natural(e["theta"]).values(),
-                        e["J"],
-                        *[e["terms"][t] for t in TERMS],
-                        e.get("violation", 0.0),
+                        *space.natural(e.theta).values(),
+                        e.J,
+                        *[e.terms[t] for t in TERMS],
+                        e.violation,
                         *[values.get(m, "") for m in required],
-                        e["status"],
-                        e["reason"],
-                        e["simulated_s"],
-                        e["wall_time_s"],
+                        e.status,
+                        e.reason,
+                        e.simulated_s,
+                        e.wall_time_s,
                     ]
                 )

@@ -307,7 +307,7 @@ def _trace(folder, controller, run):
 
 
 def test_any_component_parameter_takes_a_range_and_reaches_its_fmu(fmu_dir, tmp_path):
-    """README: any component.parameter can get a range (observer start, disturbance amplitude)."""
+    """docs/campaigns.md: any component.parameter can get a range (observer start, disturbance amplitude)."""
     ranges = {"plant.Da": (0.06, 0.08), "observer.xhat1_0": (0.0, 0.3), "signals.d_amplitude": (0.1, 0.5)}
     settings = CampaignSettings(runs=3, stop=1.0, ranges=ranges, controllers=CampaignSettings().controllers[:1])
     run_campaign(settings, tmp_path / "r", fmu_dir=fmu_dir)
@@ -323,7 +323,7 @@ def test_any_component_parameter_takes_a_range_and_reaches_its_fmu(fmu_dir, tmp_
 
 
 def test_every_controller_sees_the_same_sensor_noise_in_a_run(fmu_dir, tmp_path):
-    """README: noise_std gives each run a noise seed of its own, the same for every controller:
+    """docs/campaigns.md: noise_std gives each run a noise seed of its own, the same for every controller:
     the sampled noise y - x2 is the same sequence under the FL loop and the PID."""
     settings = CampaignSettings(runs=2, stop=1.0, noise_std=0.05)
     run_campaign(settings, tmp_path / "n", fmu_dir=fmu_dir)
@@ -332,3 +332,21 @@ def test_every_controller_sees_the_same_sensor_noise_in_a_run(fmu_dir, tmp_path)
     for run in (0, 1):
         np.testing.assert_allclose(noise["HGO_FL__Table_2_", run], noise["PID", run], atol=2e-7)  # %.8g traces
     assert np.std(noise["PID", 0] - noise["PID", 1]) > 0.05  # another run, other noise
+
+
+@pytest.mark.parametrize(
+    "values, line",
+    [
+        ({"runs": 0}, "campaign.runs = 0 must be a whole number >= 1"),
+        ({"runs": True}, "campaign.runs = True must be a whole number >= 1"),
+        ({"batch": 2.0}, "campaign.batch = 2.0 must be a whole number >= 1"),
+        ({"noise_std": -0.1}, "campaign.noise_std = -0.1 must be a finite number >= 0"),
+        ({"noise_std": float("nan")}, "campaign.noise_std = nan must be a finite number >= 0"),
+    ],
+)
+def test_bad_counts_and_noise_are_refused_naming_the_key(values, line):
+    from orchestrator.cosim.errors import ConfigError
+
+    with pytest.raises(ConfigError) as refused:
+        CampaignSettings(**values)
+    assert str(refused.value) == line

@@ -82,10 +82,10 @@ def test_a_diverging_or_refused_candidate_scores_inf_with_its_reason(objective):
 
 
 def test_tuning_step_ranks_designs_like_the_fine_step(fmu_dir, objective):
-    """The README's figures for the default tuning step (0.02) against step 0.001 on the first 6
+    """docs/tuning.md's figures for the default tuning step (0.02) against step 0.001 on the first 6
     designs of this generator: the same order, J up to 19 % higher (measured 18.3 %), never lower by
     more than 1 % (measured -0.5 % over 40). A step-0.001 run costs 1-5 s, so the wider figures
-    the README gives were measured once: 20 designs Spearman 0.9985 (one adjacent pair swapped),
+    docs/tuning.md gives were measured once: 20 designs Spearman 0.9985 (one adjacent pair swapped),
     40 designs 0.9987, up to 28.7 % higher; step 0.005 orders all 40 exactly, within 1.8 %."""
     rng = np.random.default_rng(7)
     bounds = TuneSettings().bounds
@@ -147,8 +147,8 @@ def test_tune_writes_its_results(fmu_dir, tmp_path):
 def test_pruning_never_changes_the_leaders(fmu_dir, tmp_path):
     pruned = _tune(tmp_path, fmu_dir, "p", prune=True, iterations=4)
     full = _tune(tmp_path, fmu_dir, "f", prune=False, iterations=4)
-    assert pruned.pruning["runs_pruned"] > 0 and full.pruning["runs_pruned"] == 0
-    assert pruned.pruning["enabled"] and not full.pruning["enabled"]
+    assert pruned.pruning.runs_pruned > 0 and full.pruning.runs_pruned == 0
+    assert pruned.pruning.enabled and not full.pruning.enabled
     assert pruned.best == full.best and pruned.fun == full.fun
     assert (tmp_path / "p" / "convergence.csv").read_text() == (tmp_path / "f" / "convergence.csv").read_text()
 
@@ -364,7 +364,7 @@ def test_the_objective_integrates_exactly_as_numpy_trapezoid():
 
 
 def test_robust_mean_and_fixed_from_a_config(fmu_dir, tmp_path):
-    """README's [tune] table: robust = "mean" over the given scenarios, with `fixed` parameters
+    """docs/tuning.md's [tune] table: robust = "mean" over the given scenarios, with `fixed` parameters
     set in every run: J is the mean of the scenarios' weighted terms from plain co-simulations."""
     (tmp_path / "t.toml").write_text(
         '[tune]\nrobust = "mean"\nstop = 5.0\nstep = 0.02\noutput_interval = 0.02\n'
@@ -443,9 +443,9 @@ def test_an_igwo_tune_killed_in_either_phase_resumes_to_the_same_history(fmu_dir
     settings = TuneSettings.from_toml(tmp_path / "t.toml", workers=1)
     whole = run_tune(settings, tmp_path / "whole", fmu_dir=fmu_dir, figures=False)
     unpruned = run_tune(replace(settings, prune=False), tmp_path / "unpruned", fmu_dir=fmu_dir, figures=False)
-    assert whole.pruning["runs_pruned"] > 0 and unpruned.pruning["runs_pruned"] == 0
+    assert whole.pruning.runs_pruned > 0 and unpruned.pruning.runs_pruned == 0
     assert whole.best == unpruned.best and whole.J == unpruned.J
-    assert whole.settings["optimizer"] == "igwo"
+    assert whole.settings.optimizer == "igwo"
 
     def stored():
         try:
@@ -472,3 +472,11 @@ def test_an_igwo_tune_killed_in_either_phase_resumes_to_the_same_history(fmu_dir
     history = (tmp_path / "whole" / "convergence.csv").read_text()
     assert (tmp_path / "cut" / "convergence.csv").read_text() == history
     assert (tmp_path / "unpruned" / "convergence.csv").read_text() == history
+
+
+def test_tune_json_holds_the_observer_gains_the_observer_has():
+    """tune.json's `observer`: scaling, l1 and l2 for the HGO, and l3 only for the extended observer."""
+    from orchestrator.tune import ObserverGains
+
+    assert ObserverGains("paper", 100.0, 1998.2).to_dict() == {"scaling": "paper", "l1": 100.0, "l2": 1998.2}
+    assert ObserverGains("khalil", 1.0, 2.0, 3e4).to_dict() == {"scaling": "khalil", "l1": 1.0, "l2": 2.0, "l3": 3e4}
