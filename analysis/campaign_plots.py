@@ -359,6 +359,61 @@ def plot_requirement_shares(
     return _save(fig, path)
 
 
+def plot_sobol(found: Mapping, metrics: Sequence[str], path: Path) -> Path:
+    """One panel per controller of a campaign's sensitivity.json: for each metric, a bar per
+    drawn parameter, the total Sobol index (first-order hatched beside it, both with their
+    bootstrap half-widths) or, without a Saltelli design, Spearman's rank correlation."""
+    sobol = found["method"] == "sobol"
+    names = list(found["parameters"])
+    controllers = list(found["controllers"])
+    fig, axes = plt.subplots(
+        1,
+        len(controllers),
+        figsize=(4.6 * len(controllers) + 0.6, 0.5 * len(metrics) * len(names) + 1.8),
+        squeeze=False,
+    )
+    height = 0.8 / len(names)
+    shades = plt.get_cmap("tab10")
+    for ax, controller in zip(axes.ravel(), controllers, strict=True):
+        for j, name in enumerate(names):
+            at = np.arange(len(metrics)) + (j - (len(names) - 1) / 2) * height
+            entries = [found["controllers"][controller].get(m, {}) for m in metrics]
+            if sobol:
+                for key, hatch, shift in (("ST", None, 0.0), ("S1", "//", height / 2)):
+                    v = np.array([e.get(key, {}).get(name, np.nan) for e in entries], dtype=float)
+                    err = np.array([e.get(key + "_conf", {}).get(name, np.nan) for e in entries], dtype=float)
+                    ax.barh(
+                        at + shift - height / 4,
+                        np.nan_to_num(v),
+                        height / 2,
+                        xerr=np.nan_to_num(err),
+                        color=shades(j),
+                        hatch=hatch,
+                        alpha=1.0 if hatch is None else 0.5,
+                        label=f"{name} {key}",
+                        error_kw={"lw": 0.8, "capsize": 2},
+                    )
+            else:
+                v = np.array([e.get("spearman", {}).get(name, np.nan) for e in entries], dtype=float)
+                ax.barh(at, np.nan_to_num(v), height, color=shades(j), label=name)
+        ax.set_yticks(np.arange(len(metrics)), [label(m) for m in metrics], fontsize=8)
+        if not sobol:
+            ax.set_xlim(-1.05, 1.05)
+        ax.axvline(0.0, color="k", lw=0.6)
+        ax.set_title(controller, fontsize=10)
+        ax.set_xlabel("Sobol index (ST solid, S1 hatched)" if sobol else "Spearman rank correlation", fontsize=8)
+        ax.invert_yaxis()
+        ax.tick_params(labelsize=8)
+    axes.ravel()[-1].legend(fontsize=7, loc="lower right")
+    _finish_axes(axes)
+    fig.suptitle(
+        "Which drawn parameter drives each metric: Sobol indices"
+        if sobol
+        else "Which drawn parameter each metric follows: rank correlations (an indicator, not Sobol indices)"
+    )
+    return _save(fig, path)
+
+
 def plot_dashboard(
     stats: Mapping[str, Mapping[str, Mapping[str, float]]],
     failed_share: Mapping[str, float],

@@ -47,6 +47,7 @@ DASHBOARD = (
     "rmse",
     "wall_time_s",
 )
+SENSITIVE = DASHBOARD[:5]  # the sensitivity section's metrics (wall time is no property of the plant)
 TEXT_COLUMNS = {"campaign", "controller", "draws", "status", "reason", "scaling"}
 RANKING = ("rmse_after_2s", "max_abs_e", "rmse")  # the worst run: first of these the run has
 # Section 5.2 (Figs. 12, 14): the reported error figures of the paper's best and worst strategy.
@@ -65,6 +66,7 @@ SECTIONS = (
     ("errors", "Error statistics (Fig. 12)"),
     ("cost", "Computational cost (Fig. 13)"),
     ("spread", "Spread of the metrics over the draws"),
+    ("sensitivity", "Sensitivity: which parameter drives each metric"),
     ("statistics", "Per-controller statistics"),
     ("worst", "Worst runs"),
     ("convergence", "Tuning convergence"),
@@ -686,6 +688,44 @@ class _Report:
                 ],
                 rows,
             ),
+        ]
+
+    def sensitivity(self) -> list[Html]:
+        """sensitivity.json as a figure and a table of the dashboard's metrics."""
+        path = self.c.folder / "sensitivity.json"
+        if not path.exists():
+            return [para("No sensitivity.json: the campaign drew no parameter.")]
+        try:
+            found = json.loads(path.read_text())
+            sobol, names = found["method"] == "sobol", list(found["parameters"])
+            controllers = {n: found["controllers"][n] for n in self.names if n in found["controllers"]}
+        except (ValueError, KeyError, TypeError) as exc:
+            return [warn(f"sensitivity.json cannot be read ({type(exc).__name__}: {exc}).")]
+        rows = []
+        for n, metrics in controllers.items():
+            for m in SENSITIVE:
+                entry = metrics.get(m) or {"error": "not analysed"}
+                if "error" in entry:
+                    rows.append((n, cp.label(m), *[f"n/a: {entry['error']}"] * len(names)))
+                elif sobol:
+                    cells = [
+                        f"{fmt(entry['ST'][p])} ± {fmt(entry['ST_conf'][p])} "
+                        f"(S1 {fmt(entry['S1'][p])} ± {fmt(entry['S1_conf'][p])})"
+                        for p in names
+                    ]
+                    rows.append((n, cp.label(m), *cells))
+                else:
+                    rows.append((n, cp.label(m), *[f"{fmt(entry['spearman'][p])}" for p in names]))
+        return [
+            para(f"{found.get('label', '')}."),
+            self.figure(
+                lambda p: cp.plot_sobol({**found, "controllers": controllers}, SENSITIVE, p),
+                "sensitivity.png",
+                "Total (and first-order) Sobol index of each metric per drawn parameter"
+                if sobol
+                else "Spearman's rank correlation of each metric with each drawn parameter (an indicator only)",
+            ),
+            table(["controller", "metric", *names], rows),
         ]
 
     def spread(self) -> list[Html]:

@@ -23,7 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from analysis.metrics import DEFAULT_CONFIDENCE
+from analysis.metrics import DEFAULT_CONFIDENCE, METRIC_NAMES
+from analysis.sensitivity import saltelli_points, saltelli_runs
 from fmus.components.problem import CONTROLLER_KINDS, PLANT_BOX, interval, kind_named
 from orchestrator.checks import level, non_negative, whole_number
 from orchestrator.controllers import DEFAULT_CONTROLLERS, ControllerSpec
@@ -38,7 +39,7 @@ from orchestrator.store import RUN_METRICS, ResultStore, StoredRun
 from orchestrator.study import Study, certificate_scope, check_roles_for, load_study, study_kind
 from orchestrator.systems import builtin_system
 
-SAMPLERS = ("random", "lhs", "sobol", "vertices", "cases")
+SAMPLERS = ("random", "lhs", "sobol", "vertices", "cases", "saltelli")  # saltelli: runs base samples, N(2k+2) runs
 MAX_RUNS = 1_000_000  # draws per campaign: each is held in memory as a task per controller, then a row
 _KEYS = {
     "runs",
@@ -106,6 +107,14 @@ class CampaignSettings:
                 raise ConfigError(f"campaign.cases[{k}] = {case!r} must be a table of component.parameter = number")
         if self.sampler == "cases" and not self.cases:
             raise ConfigError("campaign.cases: the cases sampler needs a list of cases")
+        if self.sampler == "saltelli":
+            if not self.ranges:
+                raise ConfigError("campaign.ranges: the saltelli sampler needs at least one range")
+            if self.runs & (self.runs - 1):
+                raise ConfigError(
+                    f"campaign.runs = {self.runs}: the saltelli sampler takes a power of 2 base samples "
+                    f"(e.g. {1 << (self.runs.bit_length() - 1)}), and runs N(2k+2) of them for k ranges"
+                )
         names = [c.name for c in self.controllers]
         if len(set(names)) != len(names):
             raise ConfigError(f"campaign.controllers: two controllers share a name ({names})")
@@ -170,9 +179,12 @@ class CampaignSettings:
 
     @property
     def n_draws(self) -> int:
-        """How many draws the sampler makes: the cases (at most runs), the box's corners, else runs."""
+        """How many draws the sampler makes: the cases (at most runs), the box's corners, Saltelli's
+        N(2k+2) for N = runs, else runs."""
         if self.sampler == "cases":
             return min(self.runs, len(self.cases))
+        if self.sampler == "saltelli":
+            return saltelli_runs(len(self.ranges), self.runs)
         return 2 ** len(self.ranges) if self.sampler == "vertices" else self.runs
 
     def comparable(self) -> dict:
@@ -192,7 +204,8 @@ class CampaignSettings:
 
 
 def draw(settings: CampaignSettings) -> list[dict[str, float]]:
-    """The parameter values of every run, from the sampler (scipy.stats.qmc for LHS and Sobol)."""
+    """The parameter values of every run, from the sampler (scipy.stats.qmc for LHS and Sobol,
+    SALib for Saltelli's scheme)."""
     from scipy.stats import qmc
 
     names = list(settings.ranges)
@@ -201,7 +214,9 @@ def draw(settings: CampaignSettings) -> list[dict[str, float]]:
     if settings.sampler == "cases":
         draws = [{str(k): float(v) for k, v in case.items()} for case in settings.cases][: settings.runs]
     else:
-        if settings.sampler == "vertices":
+        if settings.sampler == "saltelli":
+            points = saltelli_points(settings.ranges, settings.runs, settings.seed)
+        elif settings.sampler == "vertices":
             corners: list[list[float]] = [[]]
             for lo, hi in zip(low, high, strict=True):
                 corners = [c + [v] for c in corners for v in (lo, hi)]
@@ -358,6 +373,9 @@ def run_campaign(
         from orchestrator.outputs import write_json
 
         write_json(out_dir / "summary.json", summary)
+        found = sensitivity(store.rows(settings.campaign_id), settings, draws)
+        if found is not None:
+            write_json(out_dir / "sensitivity.json", found)
     finally:
         close = getattr(results, "close", None)
         if close is not None:  # a generator: its pool and FMUs go now, on every exit path
@@ -368,6 +386,49 @@ def run_campaign(
         if client is not None:
             client.close()
     return summary
+
+
+def sensitivity(rows: list[StoredRun], settings: CampaignSettings, draws: list[dict]) -> dict | None:
+    """Per controller and metric, which drawn parameter drives it: Sobol indices (first-order
+    and total, with their bootstrap intervals at settings.confidence) from a Saltelli design, or
+    for any other sampler Spearman's rank correlations, labelled as an indicator. A metric that
+    cannot be analysed holds the reason. None when nothing was drawn (no parameter varies)."""
+    from analysis.sensitivity import rank_correlations, sobol_indices
+
+    noise = {"plant.noise_std", "plant.noise_seed"}
+    names = [n for n in (draws[0] if draws else {}) if n not in noise and all(n in d for d in draws)]  # cases vary
+    if not names:
+        return None
+    sobol = settings.sampler == "saltelli"
+    controllers: dict[str, dict] = {}
+    for controller in settings.controllers:
+        by_run = {r.run: r for r in rows if r.controller == controller.name}
+        mine = [by_run.get(k) for k in range(len(draws))]
+        analysed: dict[str, dict] = {}
+        for metric in METRIC_NAMES:
+            values = [r.metrics[metric] if r is not None and r.status == "ok" else None for r in mine]
+            y = [math.nan if v is None else float(v) for v in values]
+            try:
+                if sobol:
+                    analysed[metric] = sobol_indices(settings.ranges, y, settings.confidence, settings.seed)
+                else:
+                    analysed[metric] = rank_correlations({n: [d[n] for d in draws] for n in names}, y)
+            except ValueError as why:
+                analysed[metric] = {"error": str(why)}
+        controllers[controller.name] = analysed
+    return {
+        "method": "sobol" if sobol else "rank_correlation",
+        "label": (
+            f"Sobol indices (Saltelli's scheme, {settings.runs} base samples, {len(draws)} runs; SALib), "
+            f"with the half-width of each one's {settings.confidence:.0%} bootstrap interval"
+            if sobol
+            else f"Spearman rank correlations over the {settings.sampler} sample: an indicator of which parameter "
+            "a metric follows, not Sobol indices (--sampler saltelli gives those)"
+        ),
+        "parameters": names,
+        "confidence": settings.confidence,
+        "controllers": controllers,
+    }
 
 
 def _run_local(fmu_dir: str | None, batches: list, workers: int, study: str | None = None):

@@ -219,7 +219,11 @@ def _parser() -> argparse.ArgumentParser:
         "--study", type=Path, help="a study file: its loop, roles and [campaign] table (ranges, controllers)"
     )
     campaign.add_argument("--runs", type=int, help="draws (default 30)")
-    campaign.add_argument("--sampler", help="random (default), lhs, sobol, vertices or cases")
+    campaign.add_argument(
+        "--sampler",
+        help="random (default), lhs, sobol, vertices, cases, or saltelli (--runs N base samples, N(2k+2) runs; "
+        "Sobol indices in sensitivity.json)",
+    )
     campaign.add_argument("--seed", type=int, help="random seed (default 0)")
     campaign.add_argument(
         "--tune",
