@@ -17,8 +17,10 @@ import hashlib
 import io
 import json
 import os
+import re
 import subprocess
 import sys
+import zipfile
 from pathlib import Path
 
 # The results of tune.json compared (its settings record, timings and folders are left out).
@@ -55,6 +57,33 @@ BASELINE = {
     "tune pid evaluations.csv": "7af41226cd28a364733e63134911c4143bf53f0714ef3a7e0c7a4d7e7f5701cf",
     "campaign runs.csv": "c12db9ee497c82f25f19d1b4cfefacca5de389d438a511d88025ce890c0b248f",
     "campaign summary": "97cdf82eecc7008059f10d1a478bbb62754495edb110b71713c36671e5948055",
+}
+
+# Recorded on 9b3e040 (before the engine was split by role, issue 25): the pythonfmu FMUs' and
+# the native FMUs' outputs of every command on a small budget, the Python loop's and Jacobi's,
+# and the archives export-ssp and export-fmu write (their descriptions, GUIDs left out: a GUID
+# names the FMUs' sources, which may change without changing what they compute).
+EXPORTS = {
+    "pythonfmu simulate compiled result.csv": "ddd585a9f7d26846433cf3152a92e4b419412c3ebd47b6295a683220a76c0d7d",
+    "pythonfmu simulate compiled metrics": "572642e1df5c9cc4fb440ed22d710d309965e7a9b80849c073bde267fe4d8210",
+    "pythonfmu simulate python result.csv": "ddd585a9f7d26846433cf3152a92e4b419412c3ebd47b6295a683220a76c0d7d",
+    "pythonfmu simulate python metrics": "572642e1df5c9cc4fb440ed22d710d309965e7a9b80849c073bde267fe4d8210",
+    "pythonfmu simulate jacobi result.csv": "4f4bb435746ab595e607f48938b4233039b1b49441511a24e786dc7be77b20b4",
+    "pythonfmu simulate jacobi metrics": "d5a0a45d82a01c17b8f8c0a21836e97648397ff03b395065bafc9fa2859404e1",
+    "pythonfmu tune tune.json": "0940229c2be3300037d63ff4e8531b755e09bb58e4652ee4529273d14ef58ef6",
+    "pythonfmu campaign runs.csv": "072f513ff51ac89fb1494c4ee8ca9e093364065a4ed0e6533a3dda58bb49e93d",
+    "pythonfmu export-ssp": "d60cf491fd5e9c84cfaaf197663ce5b402936266932ba1e78d439011c0db65aa",
+    "pythonfmu export-fmu": "57774d76c4e928bd05de281e051837daeec3bf24b0e931c7db26827e737115df",
+    "native simulate compiled result.csv": "ddd585a9f7d26846433cf3152a92e4b419412c3ebd47b6295a683220a76c0d7d",
+    "native simulate compiled metrics": "572642e1df5c9cc4fb440ed22d710d309965e7a9b80849c073bde267fe4d8210",
+    "native simulate python result.csv": "ddd585a9f7d26846433cf3152a92e4b419412c3ebd47b6295a683220a76c0d7d",
+    "native simulate python metrics": "572642e1df5c9cc4fb440ed22d710d309965e7a9b80849c073bde267fe4d8210",
+    "native simulate jacobi result.csv": "4f4bb435746ab595e607f48938b4233039b1b49441511a24e786dc7be77b20b4",
+    "native simulate jacobi metrics": "d5a0a45d82a01c17b8f8c0a21836e97648397ff03b395065bafc9fa2859404e1",
+    "native tune tune.json": "0940229c2be3300037d63ff4e8531b755e09bb58e4652ee4529273d14ef58ef6",
+    "native campaign runs.csv": "072f513ff51ac89fb1494c4ee8ca9e093364065a4ed0e6533a3dda58bb49e93d",
+    "native export-ssp": "d60cf491fd5e9c84cfaaf197663ce5b402936266932ba1e78d439011c0db65aa",
+    "native export-fmu": "57774d76c4e928bd05de281e051837daeec3bf24b0e931c7db26827e737115df",
 }
 
 
@@ -122,26 +151,80 @@ def outputs(fmu_dir: Path, work: Path, figures: bool = True) -> dict[str, str]:
     return digests
 
 
-def test_the_builtin_studies_give_the_base_commits_outputs(native_dir, tmp_path):
-    """Every digest as recorded on the base commit; the recording runs in one fresh interpreter."""
-    run = subprocess.run(
-        [sys.executable, __file__, str(native_dir), "--no-figures"],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
+_GUID = re.compile(r"[0-9a-f]{8}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{12}|_[0-9a-f]{12}\.py")
+
+
+def _archive(path: Path, names: tuple[str, ...]) -> str:
+    """The digest of an archive's text entries `names` (every .ssv too), GUIDs left out."""
+    with zipfile.ZipFile(path) as archive:
+        wanted = [n for n in archive.namelist() if n in names or n.endswith(".ssv")]
+        return _sha({n: _GUID.sub("GUID", archive.read(n).decode()) for n in sorted(wanted)})
+
+
+def export_outputs(folders: dict[str, Path], work: Path) -> dict[str, str]:
+    """The digests of simulate (both steppers, both couplings), tune, campaign, export-ssp and
+    export-fmu on the pythonfmu and the native FMUs, on a budget of half a second."""
+    digests = {}
+    (work / "tune.toml").write_text("[tune]\nstop = 0.5\n")
+    (work / "campaign.toml").write_text("[campaign]\nstop = 0.5\n")
+    for label, folder in folders.items():
+        fmus = ["--fmu-dir", str(folder)]
+        runs = {"compiled": [], "python": ["--stepper", "python"], "jacobi": ["--algorithm", "jacobi"]}
+        for run, flags in runs.items():
+            out = work / f"{label}-sim-{run}"
+            orchestrator("simulate", *fmus, "--stop", "0.5", "--no-figures", *flags, "--out", str(out))
+            digests[f"{label} simulate {run} result.csv"] = _sha((out / "result.csv").read_text())
+            digests[f"{label} simulate {run} metrics"] = _sha(json.loads((out / "metrics.json").read_text())["metrics"])
+        out = work / f"{label}-tune"
+        orchestrator(
+            "tune", *fmus, "--config", str(work / "tune.toml"), "--wolves", "4", "--iterations", "1",
+            "--workers", "1", "--no-figures", "--out", str(out),
+        )  # fmt: skip
+        tuned = json.loads((out / "tune.json").read_text())
+        tuned["certificate"].pop("elapsed_s", None)
+        digests[f"{label} tune tune.json"] = _sha({k: tuned[k] for k in TUNE_KEYS})
+        campaign = work / f"{label}-campaign"
+        orchestrator(
+            "campaign", *fmus, "--config", str(work / "campaign.toml"), "--tune", str(out / "tune.json"),
+            "--runs", "2", "--workers", "1", "--no-report", "--out", str(campaign),
+        )  # fmt: skip
+        digests[f"{label} campaign runs.csv"] = _sha(_csv_without(campaign / "runs.csv", {"wall_time_s", "campaign"}))
+        orchestrator("export-ssp", *fmus, "--tune", str(out / "tune.json"), "--out", str(work / f"{label}.ssp"))
+        digests[f"{label} export-ssp"] = _archive(work / f"{label}.ssp", ("SystemStructure.ssd",))
+        orchestrator("export-fmu", *fmus, "--tune", str(out / "tune.json"), "--out", str(work / f"{label}.fmu"))
+        container = ("modelDescription.xml", "resources/container.json")
+        digests[f"{label} export-fmu"] = _archive(work / f"{label}.fmu", container)
+    return digests
+
+
+def _matches_the_recording(baseline: dict[str, str], *args: str, cwd: Path) -> None:
+    """Run this file as the recording did (one fresh interpreter) and compare every digest."""
+    run = subprocess.run([sys.executable, __file__, *args], cwd=cwd, capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stderr[-2000:]
     digests = json.loads(run.stdout)
-    assert {k: v for k, v in digests.items() if BASELINE[k] != v} == {}
-    assert set(digests) == set(BASELINE)
+    assert {k: v for k, v in digests.items() if baseline[k] != v} == {}
+    assert set(digests) == set(baseline)
+
+
+def test_the_builtin_studies_give_the_base_commits_outputs(native_dir, tmp_path):
+    """Every digest as recorded on the base commit; the recording runs in one fresh interpreter."""
+    _matches_the_recording(BASELINE, str(native_dir), "--no-figures", cwd=tmp_path)
+
+
+def test_the_exports_and_both_kinds_of_fmus_give_the_base_commits_outputs(fmu_dir, native_dir, tmp_path):
+    """Every command's outputs and both exports as recorded before the engine was split."""
+    _matches_the_recording(EXPORTS, "--exports", str(fmu_dir), str(native_dir), cwd=tmp_path)
 
 
 if __name__ == "__main__":  # record: python tests/test_study_builtin.py FMU_DIR [--no-figures]
-    import tempfile
+    import tempfile  # or: python tests/test_study_builtin.py --exports PYTHONFMU_DIR NATIVE_DIR
 
     with tempfile.TemporaryDirectory() as tmp:
-        result = outputs(Path(sys.argv[1]).resolve(), Path(tmp), figures="--no-figures" not in sys.argv)
+        if sys.argv[1] == "--exports":
+            folders = {"pythonfmu": Path(sys.argv[2]).resolve(), "native": Path(sys.argv[3]).resolve()}
+            result = export_outputs(folders, Path(tmp))
+        else:
+            result = outputs(Path(sys.argv[1]).resolve(), Path(tmp), figures="--no-figures" not in sys.argv)
     print(json.dumps(result, indent=4), flush=True)
     sys.stderr.flush()
     os._exit(0)  # without interpreter finalization, as the CLI (orchestrator.cli.console)
