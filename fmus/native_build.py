@@ -36,7 +36,7 @@ from xml.etree import ElementTree
 
 from fmus.archive import write_zip
 from fmus.build import FMU_NAMES, complete_model_description, required_child
-from fmus.components import slaves
+from fmus.components import problem, slaves
 from fmus.toolchain import (
     CFLAGS,
     FMI3_HEADERS,
@@ -106,7 +106,7 @@ def config_header(name: str) -> str:
             ("INFINITY" if var.max is None else repr(float(var.max))),
         )
         declared = (
-            _c_string(slaves.value_range(var.min, var.max)) if var.min is not None or var.max is not None else "NULL"
+            _c_string(problem.value_range(var.min, var.max)) if var.min is not None or var.max is not None else "NULL"
         )
         fixed = var.causality == slaves.PARAMETER and (var.fixed or not isinstance(var.start, float))
         causality = _C_CAUSALITIES[var.causality]

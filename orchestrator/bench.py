@@ -52,29 +52,14 @@ TARGETS = {
 def _floor_loop(cosim: CoSimulation, n_steps: int, h: float) -> float:
     """Seconds for n_steps of the bare FMI calls the master issues, with the same copies of the
     outputs into the inputs (without them the plant runs open loop, diverges at t = 2.28 s and
-    every later step is a refusal)."""
-    calls = [
-        (
-            p.component.c_set_real,
-            p.component.c_get_real,
-            p.component.c_do_step,
-            p.component.handle,
-            p.in_vr,
-            p.in_val,
-            len(p.in_val),
-            p.out_vr,
-            p.out_val,
-            len(p.out_val),
-            p.transfers,
-        )
-        for p in cosim.plans
-    ]
+    every later step is a refusal): the master's own plan, its Python loop's calls."""
+    calls = cosim.plan.calls()
     started = time.perf_counter()
     for k in range(n_steps):
         t = k * h
-        for set_real, get_real, do_step, handle, in_vr, in_val, n_in, out_vr, out_val, n_out, transfers in calls:
-            for position, source, source_position in transfers:
-                in_val[position] = source[source_position]
+        for set_real, get_real, do_step, handle, in_vr, in_val, n_in, out_vr, out_val, n_out, transfers, _ in calls:
+            for position, source, index in transfers:
+                in_val[position] = source[index]
             if n_in:
                 set_real(handle, in_vr, n_in, in_val)
             do_step(handle, t, h, 1)
@@ -85,28 +70,26 @@ def _floor_loop(cosim: CoSimulation, n_steps: int, h: float) -> float:
 def _sample(cosim: CoSimulation, system, settings: list, experiment, samples: dict, prefix: str) -> None:
     """One co-simulation, floor, reset and fresh load on `cosim`, into samples[prefix + figure]."""
     n_steps = experiment.n_steps
-    result = cosim.run(experiment=experiment)
+    result = cosim.run(experiment=experiment, stepper="python")
     if not result.ok:
         raise RuntimeError(f"bench run failed: {result.describe()}")
     samples[prefix + "cosim"].append(result.wall_time_s / n_steps)
     if compiled_stepper_available():  # the same run through the compiled core, on the same instances
-        cosim.stepper = "compiled"
-        samples[prefix + "compiled"].append(cosim.run(experiment=experiment).wall_time_s / n_steps)
-        cosim.stepper = "python"
-    cosim._initialize(settings, experiment)
+        samples[prefix + "compiled"].append(cosim.run(experiment=experiment, stepper="compiled").wall_time_s / n_steps)
+    cosim.initialize(settings, experiment)
     samples[prefix + "floor"].append(_floor_loop(cosim, n_steps, experiment.step) / n_steps)
     started = time.perf_counter()
-    cosim._initialize(settings, experiment)
+    cosim.initialize(settings, experiment)
     samples[prefix + "reset"].append(time.perf_counter() - started)
     if all(c.can_save for c in cosim.components.values()):
         for _ in range(2):  # the second start repeats the first: it saves the states
-            cosim._start(settings, experiment)
+            cosim.start(settings, experiment)
         started = time.perf_counter()
-        cosim._start(settings, experiment)
+        cosim.start(settings, experiment)
         samples[prefix + "restore"].append(time.perf_counter() - started)
     started = time.perf_counter()
     fresh = CoSimulation(system)
-    fresh._initialize(fresh.check_parameters(system.parameters), experiment)
+    fresh.initialize(fresh.check_parameters(system.parameters), experiment)
     samples[prefix + "fresh_load"].append(time.perf_counter() - started)
     fresh.close()
 

@@ -155,7 +155,17 @@ def _no_figures_argument(command: argparse.ArgumentParser) -> None:
 def _parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="orchestrator", description=__doc__.splitlines()[0])
     commands = parser.add_subparsers(required=True, metavar="COMMAND")
+    _add_build(commands)
+    _add_simulate(commands)
+    _add_tune(commands)
+    _add_campaign(commands)
+    _add_others(commands)
+    _add_bench(commands)
+    return parser
 
+
+def _add_build(commands) -> None:
+    """`orchestrator build`."""
     build = commands.add_parser("build", help="build the FMUs")
     build.add_argument("--out", type=Path, help="folder for the FMUs (default build/fmus; build/native with --native)")
     build.add_argument(
@@ -172,6 +182,9 @@ def _parser() -> argparse.ArgumentParser:
     )
     build.set_defaults(command=_build, name="build")
 
+
+def _add_simulate(commands) -> None:
+    """`orchestrator simulate`."""
     simulate = commands.add_parser("simulate", help="co-simulate a system and write results and figures")
     _system_arguments(simulate)
     simulate.add_argument(
@@ -182,6 +195,9 @@ def _parser() -> argparse.ArgumentParser:
     _stepper_argument(simulate)
     simulate.set_defaults(command=_simulate, name="simulate")
 
+
+def _add_tune(commands) -> None:
+    """`orchestrator tune`."""
     tune = commands.add_parser("tune", help="tune the gains with I-GWO (or the paper's GWO, PSO, GA) through the FMUs")
     tune_source = tune.add_mutually_exclusive_group()
     tune_source.add_argument("--config", type=Path, help="TOML file with a [tune] table (bounds, weights, budget, ...)")
@@ -212,6 +228,9 @@ def _parser() -> argparse.ArgumentParser:
     _stepper_argument(tune)
     tune.set_defaults(command=_tune, name="tune")
 
+
+def _add_campaign(commands) -> None:
+    """`orchestrator campaign`."""
     campaign = commands.add_parser("campaign", help="Monte Carlo co-simulation campaign comparing controllers")
     campaign_source = campaign.add_mutually_exclusive_group()
     campaign_source.add_argument("--config", type=Path, help="TOML file with a [campaign] table")
@@ -249,6 +268,9 @@ def _parser() -> argparse.ArgumentParser:
     _stepper_argument(campaign)
     campaign.set_defaults(command=_campaign, name="campaign")
 
+
+def _add_others(commands) -> None:
+    """`orchestrator report`, `export-ssp`, `export-fmu` and `host-env`."""
     report = commands.add_parser("report", help="write DIR/report.html for a campaign folder")
     report.add_argument("dir", type=Path, metavar="DIR", help="the campaign folder (the --out of a campaign)")
     report.set_defaults(command=_report, name="report")
@@ -279,6 +301,9 @@ def _parser() -> argparse.ArgumentParser:
     )
     host_env.set_defaults(command=_host_env, name="host-env")
 
+
+def _add_bench(commands) -> None:
+    """`orchestrator bench`."""
     bench = commands.add_parser("bench", help="measure the master against the FMI-call floor and a monolithic RK4")
     bench.add_argument("--json", action="store_true", help="print one JSON object")
     bench.add_argument("--repeats", type=_count, default=5, help="runs per figure; the median is reported")
@@ -308,7 +333,6 @@ def _parser() -> argparse.ArgumentParser:
     )
     _stepper_argument(bench)
     bench.set_defaults(command=_bench, name="bench")
-    return parser
 
 
 def _stepper_argument(parser: argparse.ArgumentParser) -> None:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -21,6 +22,7 @@ from analysis.metrics import estimation_distance, tracking_metrics
 from fmus.components.problem import Roles, SearchSpace
 from orchestrator.cosim.errors import ConfigError
 from orchestrator.cosim.master import CoSimulation
+from orchestrator.cosim.observers import Monitor
 from orchestrator.cosim.result import RunStatus, Stop
 from orchestrator.cosim.system import Experiment, SystemDescription
 from orchestrator.requirements import Requirement, aggregate, lower_bounds, score, violation
@@ -159,26 +161,13 @@ class Objective:
                 values = {m: (v + sum(d[m] for d in done_metrics)) / n for m, v in partial_metrics.items()}
             return J, violation(values, [r for r in self.spec.requirements if r.metric in values])
 
-        def beyond(J: float, excess: float) -> bool:
-            return score(J, excess) > bound if excess > 0 else bound < J
-
         for scenario in self.scenarios:
-            seen = {"row": 0, "J": 0.0}  # the monitor adds the new rows' share: each call costs O(new rows)
-
-            def monitor(samples, seen=seen):
-                new = samples[max(seen["row"] - 1, 0) :]  # from the last row already counted
-                if np.max(np.abs(new[self.roles.output])) > self.roles.divergence:
-                    return Stop(f"|{self.roles.output}| > {self.roles.divergence:g}", RunStatus.DIVERGED)
-                seen["row"], seen["J"] = len(samples), seen["J"] + self.weighted(cost_terms(new, self.roles))
-                J, excess = lower(seen["J"], lower_bounds(samples, required, self.roles))  # trapezoid pieces add up
-                if beyond(J, excess):
-                    what = f"violation {excess:.6g}" if excess > 0 else f"partial J {J:.6g}"
-                    return f"pruned: {what} puts the score above the bound {bound:.6g}"
-                return None
-
             try:
                 result = self.cosim.run(
-                    {**parameters, **scenario}, self.experiment, monitor=monitor, monitor_every=self.monitor_every
+                    {**parameters, **scenario},
+                    self.experiment,
+                    monitor=self._monitor(lower, bound, required),
+                    monitor_every=self.monitor_every,
                 )
             except ConfigError as error:  # a candidate outside a declared range: refused, scored inf
                 return Evaluation(
@@ -214,6 +203,25 @@ class Objective:
         values = aggregate(done_metrics, required, self.spec.aggregate) if required else {}
         excess = violation(values, self.spec.requirements)
         return Evaluation(theta, J, totals, "ok", "", simulated, time.perf_counter() - started, excess, values)
+
+    def _monitor(self, lower: Callable, bound: float, required: list[str]) -> Monitor:
+        """A run's monitor: it stops the run once |output| leaves the roles' divergence bound
+        (diverged), or once the lower bounds of the score, given the samples so far, exceed
+        `bound` (pruned)."""
+        seen = {"row": 0, "J": 0.0}  # the monitor adds the new rows' share: each call costs O(new rows)
+
+        def monitor(samples: np.ndarray) -> Stop | None:
+            new = samples[max(seen["row"] - 1, 0) :]  # from the last row already counted
+            if np.max(np.abs(new[self.roles.output])) > self.roles.divergence:
+                return Stop(f"|{self.roles.output}| > {self.roles.divergence:g}", RunStatus.DIVERGED)
+            seen["row"], seen["J"] = len(samples), seen["J"] + self.weighted(cost_terms(new, self.roles))
+            J, excess = lower(seen["J"], lower_bounds(samples, required, self.roles))  # trapezoid pieces add up
+            if score(J, excess) > bound if excess > 0 else bound < J:
+                what = f"violation {excess:.6g}" if excess > 0 else f"partial J {J:.6g}"
+                return Stop(f"pruned: {what} puts the score above the bound {bound:.6g}")
+            return None
+
+        return monitor
 
     def close(self) -> None:
         self.cosim.close()

@@ -222,11 +222,8 @@ def test_one_set_dostep_and_get_per_component_per_step(fmu_dir, stepper):
             component.c_set_real = counting(component.c_set_real, "set")
             component.c_do_step = counting(component.c_do_step, "step")
             component.c_get_real = counting(component.c_get_real, "get")
-        wrappers = [
-            (values(p.component.c_set_real), values(p.component.c_get_real), step(p.component.c_do_step))
-            for p in cosim.plans
-        ]
-        for row, functions in zip(cosim._packed.functions, wrappers, strict=True):
+        wrappers = [(values(c.c_set_real), values(c.c_get_real), step(c.c_do_step)) for c in cosim.plan.components]
+        for row, functions in zip(cosim.plan.functions, wrappers, strict=True):
             row[:] = [ctypes.cast(f, ctypes.c_void_p).value for f in functions]
         n = 250
         assert cosim.run(experiment=replace(system.experiment, stop=n * system.experiment.step)).ok

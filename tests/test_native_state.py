@@ -19,6 +19,7 @@ from test_native import _set
 
 from fmus.build import FMU_NAMES
 from orchestrator.cosim.master import Component
+from orchestrator.cosim.result import Stop
 
 H = 0.001
 T1, STEPS = 50, 100  # the state is saved after T1 steps; each run then goes STEPS further
@@ -202,13 +203,13 @@ def test_the_master_restores_the_saved_states_for_a_repeated_run_with_the_same_s
         for component in cosim.components.values():  # count the master's fmi2SetFMUstate calls
             set_state = component.c_set_state
             component.c_set_state = lambda *args, f=set_state, n=component.name: restores.append(n) or f(*args)
-        stopped = cosim.run(noisy, experiment, monitor=lambda rows: "enough", monitor_every=10)
+        stopped = cosim.run(noisy, experiment, monitor=lambda rows: Stop("enough"), monitor_every=10)
         assert stopped.status.value == "stopped" and len(stopped.samples) == 10
         results = [cosim.run(noisy, experiment)]  # repeats the stopped run's settings: saves the states
         assert restores == []
         results.append(cosim.run(noisy, experiment))  # restores them
         assert restores == list(cosim.components)
-        results.append(cosim.run(noisy, experiment, monitor=lambda rows: "enough", monitor_every=10))  # restores
+        results.append(cosim.run(noisy, experiment, monitor=lambda rows: Stop("enough"), monitor_every=10))  # restores
         results.append(cosim.run(noisy, experiment))  # restores after a run stopped midway
         assert len(restores) == 3 * len(cosim.components)
         other = cosim.run({**noisy, "plant.noise_seed": 4}, experiment)

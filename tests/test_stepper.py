@@ -11,6 +11,7 @@ import pytest
 from orchestrator.cosim import master
 from orchestrator.cosim.errors import ConfigError
 from orchestrator.cosim.master import CoSimulation, compiled_stepper_available, resolve_stepper
+from orchestrator.cosim.result import Stop
 from orchestrator.systems import builtin_system
 
 pytestmark = pytest.mark.skipif(
@@ -79,7 +80,7 @@ def test_a_monitor_stops_both_at_the_same_row(loops):
     def monitor_for(name):
         def monitor(samples):
             seen[name].append(len(samples))
-            return "enough" if samples["time"][-1] >= 1.0 else None
+            return Stop("enough") if samples["time"][-1] >= 1.0 else None
 
         return monitor
 

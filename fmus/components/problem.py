@@ -139,6 +139,11 @@ CONTROLLER_KINDS: dict[str, ControllerKind] = {
 PARAMETER_KIND = "parameters"
 
 
+def value_range(low, high) -> str:
+    """A declared min/max as a user reads it: [0, inf), [1, 10], (-inf, 5]."""
+    return f"{'(-inf' if low is None else f'[{low:g}'}, {'inf)' if high is None else f'{high:g}]'}"
+
+
 def parameter_kind(names: Iterable[str], bounds: Mapping[str, tuple[float, float]] | None = None) -> ControllerKind:
     """The kind of a design of the FMU parameters `names` ("component.parameter"): each gain is
     named as its parameter and searched linearly in its range in `bounds`; no named design."""

@@ -41,11 +41,6 @@ class Var(NamedTuple):
     max: float | int | None = None
 
 
-def value_range(low, high) -> str:
-    """A declared min/max as a user reads it: [0, inf), [1, 10], (-inf, 5]."""
-    return f"{'(-inf' if low is None else f'[{low:g}'}, {'inf)' if high is None else f'{high:g}]'}"
-
-
 _TYPES = ((bool, Boolean), (int, Integer), (float, Real), (str, String))
 
 
@@ -181,7 +176,7 @@ class CstrComponent(Fmi2Slave):
                     self.reject(f"parameter {var.name} = {value!r} is not finite")
                 elif (var.min is not None and value < var.min) or (var.max is not None and value > var.max):
                     self.reject(
-                        f"parameter {var.name} = {value!r} is outside its range {value_range(var.min, var.max)}"
+                        f"parameter {var.name} = {value!r} is outside its range {problem.value_range(var.min, var.max)}"
                     )
             if self.problem is None:
                 message = self.validate()

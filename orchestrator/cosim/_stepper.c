@@ -1,9 +1,9 @@
-/* The master's compiled core: the hot loop of orchestrator.cosim.master in C, and a per-instance
-   logger proxy that formats an FMU's printf-style message.
+/* The master's compiled core: the hot loop of orchestrator.cosim.algorithm in C, and a
+   per-instance logger proxy that formats an FMU's printf-style message.
 
    The master (Python, fmpy) reads, extracts, instantiates and initializes every FMU and builds
-   the plan: the stepping order, each component's value references and buffers, the transfers
-   into its inputs. This core then runs steps k0 .. k1-1 of that plan by calling each FMU's
+   the plan (orchestrator.cosim.algorithm.Plan): the stepping order, each component's value
+   references and buffers, the transfers into its inputs. This core then runs steps k0 .. k1-1 of that plan by calling each FMU's
    fmi2SetReal, fmi2DoStep and fmi2GetReal through the function pointers of the libraries fmpy
    loaded, exactly as the Python loop does (same order, same arithmetic for time), recording a
    row (time and every output) every `record_every` steps and checking it is finite.
@@ -11,7 +11,7 @@
    It does not hold the GIL while stepping: a pythonfmu FMU takes it itself for each call, and a
    logger callback from an FMU (a ctypes callback) takes it too.
 
-   The plan is a set of flat arrays the Python side packs once per system (see run() below);
+   The plan is one object whose flat arrays the Python side builds once per system (see run() below);
    every output value lives in one array `values`, every input buffer in one array `in_val`, and
    each input names the index of its source in `values`. In Jacobi mode inputs read a copy of
    `values` taken at the communication point. */
@@ -28,7 +28,7 @@ typedef int (*get_real_t)(void *, const unsigned int *, size_t, double *);
 typedef int (*do_step_t)(void *, double, double, int);
 
 /* What stopped a run of steps; the Python side turns it into the same failure the Python
-   loop reports (component, time, message). */
+   loop reports (component, time, message): orchestrator.cosim.algorithm.FAILURES. */
 enum { DONE = 0, SET_FAILED = 1, STEP_FAILED = 2, GET_FAILED = 3, NON_FINITE = 4 };
 
 #define N_ARRAYS 11
@@ -44,39 +44,54 @@ static void release(Py_buffer *views, int n)
         PyBuffer_Release(&views[i]);
 }
 
-/* run(functions, handles, in_start, in_vr, in_source, in_val, out_start, out_vr, values, snapshot,
-       rows, t0, h, k0, k1, record_every, jacobi, row, row_stop) -> (k, row, code, component, index)
+/* run(plan, rows, stint) -> (k, row, code, component, index)
 
-   functions: uint64 [C][3] (fmi2SetReal, fmi2GetReal, fmi2DoStep), handles: uint64 [C];
-   in_start, out_start: int64 [C + 1], offsets into the inputs and into `values`;
-   in_vr: uint32 [I], in_source: int64 [I] (index into values), in_val: float64 [I];
-   out_vr: uint32 [V], values: float64 [V], snapshot: float64 [V] (Jacobi's copy);
-   rows: float64 [R][1 + V], row: the next row to write.
-   Runs steps k0 .. k1 - 1 and returns after a failure, or when row reaches row_stop. */
+   plan: an object with these arrays (orchestrator.cosim.algorithm.Plan):
+     functions: uint64 [C][3] (fmi2SetReal, fmi2GetReal, fmi2DoStep), handles: uint64 [C];
+     in_start, out_start: int64 [C + 1], offsets into the inputs and into `values`;
+     in_vr: uint32 [I], in_source: int64 [I] (index into values), in_val: float64 [I];
+     out_vr: uint32 [V], values: float64 [V], snapshot: float64 [V] (Jacobi's copy);
+   rows: float64 [R][1 + V];
+   stint: (t0, h, k0, k1, every, jacobi, row, row_stop) (orchestrator.cosim.algorithm.Stint).
+   Runs steps k0 .. k1 - 1, writing rows from `row`, and returns after a failure, or when row
+   reaches row_stop. */
 static PyObject *run(PyObject *self, PyObject *args)
 {
     (void)self;
-    PyObject *objects[N_ARRAYS];
+    PyObject *plan, *objects[N_ARRAYS], *stint;
     double t0, h;
     long long k0, k1, every, row, row_stop;
     int jacobi;
-    if (!PyArg_ParseTuple(args, "OOOOOOOOOOOddLLLpLL", &objects[0], &objects[1], &objects[2], &objects[3],
-                          &objects[4], &objects[5], &objects[6], &objects[7], &objects[8], &objects[9],
-                          &objects[10], &t0, &h, &k0, &k1, &every, &jacobi, &row, &row_stop))
+    if (!PyArg_ParseTuple(args, "OOO!", &plan, &objects[ROWS], &PyTuple_Type, &stint))
         return NULL;
+    if (!PyArg_ParseTuple(stint, "ddLLLpLL", &t0, &h, &k0, &k1, &every, &jacobi, &row, &row_stop))
+        return NULL;
+    for (int i = 0; i < ROWS; i++) {
+        objects[i] = PyObject_GetAttrString(plan, ARRAY_NAME[i]);
+        if (objects[i] == NULL) {
+            for (int j = 0; j < i; j++)
+                Py_DECREF(objects[j]);
+            return NULL;
+        }
+    }
     Py_buffer views[N_ARRAYS];
-    for (int i = 0; i < N_ARRAYS; i++) {
-        int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (WRITABLE[i] ? PyBUF_WRITABLE : 0);
-        if (PyObject_GetBuffer(objects[i], &views[i], flags) != 0) {
-            release(views, i);
-            return NULL;
+    int got = 0;
+    for (; got < N_ARRAYS; got++) {
+        int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (WRITABLE[got] ? PyBUF_WRITABLE : 0);
+        if (PyObject_GetBuffer(objects[got], &views[got], flags) != 0)
+            break;
+        if (views[got].itemsize != ITEM_SIZE[got]) {
+            PyErr_Format(PyExc_TypeError, "%s: items of %zd bytes expected, not %zd", ARRAY_NAME[got],
+                         ITEM_SIZE[got], views[got].itemsize);
+            PyBuffer_Release(&views[got]);
+            break;
         }
-        if (views[i].itemsize != ITEM_SIZE[i]) {
-            PyErr_Format(PyExc_TypeError, "%s: items of %zd bytes expected, not %zd", ARRAY_NAME[i], ITEM_SIZE[i],
-                         views[i].itemsize);
-            release(views, i + 1);
-            return NULL;
-        }
+    }
+    for (int i = 0; i < ROWS; i++) /* the views keep the arrays alive */
+        Py_DECREF(objects[i]);
+    if (got < N_ARRAYS) {
+        release(views, got);
+        return NULL;
     }
     const Py_ssize_t n_components = views[HANDLES].len / 8, n_values = views[VALUES].len / 8;
     const Py_ssize_t width = 1 + n_values, n_rows = views[ROWS].len / 8 / width;
@@ -179,7 +194,7 @@ static PyObject *logger_proxy_address(PyObject *self, PyObject *unused)
 }
 
 static PyMethodDef methods[] = {
-    {"run", run, METH_VARARGS, "Run steps k0..k1-1 of a co-simulation plan (see the module source)."},
+    {"run", run, METH_VARARGS, "run(plan, rows, stint): steps k0..k1-1 of a co-simulation plan (see the source)."},
     {"logger_proxy_address", logger_proxy_address, METH_NOARGS,
      "The address of the variadic FMI logger that formats a message for a per-instance target."},
     {NULL, NULL, 0, NULL},

@@ -25,10 +25,14 @@ class RunStatus(StrEnum):
 @dataclass(frozen=True)
 class Stop:
     """What a run's monitor returns to end it early: the reason, and whether the run counts as
-    stopped (on purpose) or diverged. A monitor may also return a plain reason (stopped)."""
+    stopped (on purpose, e.g. pruned) or diverged."""
 
     reason: str
     status: RunStatus = RunStatus.STOPPED
+
+    def failure(self, t: float) -> Failure:
+        """The record of the run this Stop ended at time t (no component failed)."""
+        return Failure(self.status, float(t), None, self.reason)
 
 
 @dataclass(frozen=True)

@@ -90,29 +90,30 @@ def export_closed_loop_fmu(
     """
     from fmpy.validation import validate_fmu
 
-    from orchestrator.cosim.master import CoSimulation
+    from orchestrator.cosim.algorithm import check_structure
+    from orchestrator.cosim.master import check_runs
 
     out = Path(out)
     if out.suffix != ".fmu":
         raise ConfigError(f"{out}: the file name of an FMU must end in .fmu")
     merged = system.with_parameters(parameters or {})
-    # Loading the system checks FMUs, connections, causalities, unconnected inputs, algebraic
-    # loops and parameter names and values, with the master's messages; it also gives each
-    # output's direct feedthrough from the ModelStructure.
-    with CoSimulation(merged) as cosim:
-        newer = [name for name, component in cosim.components.items() if component.fmi3]
-        if newer:
-            raise ConfigError(
-                f"component {newer[0]}: {cosim.components[newer[0]].path} is FMI 3.0; the container FMU "
-                f"(FMI 2.0) nests FMI 2.0 FMUs only (build them with `orchestrator build --native`)"
-            )
-        descriptions = {name: component.md for name, component in cosim.components.items()}
-        feedthrough = {name: component.feedthrough for name, component in cosim.components.items()}
-        fed = set(cosim.fed)
-        # The master's checked and coerced values, in the order of merged.parameters.
-        resolved = cosim.check_parameters(merged.parameters)
-        keys = [(component, name) for component, params in merged.parameters.items() for name in params]
-        values = {key: setting[3] for key, setting in zip(keys, resolved, strict=True)}
+    # The system's structure from the FMUs' descriptions, no instance made: FMUs, connections,
+    # causalities, unconnected inputs, algebraic loops, each output's direct feedthrough.
+    structure = check_structure(merged)
+    newer = [name for name, component in structure.components.items() if component.fmi3]
+    if newer:
+        raise ConfigError(
+            f"component {newer[0]}: {structure.components[newer[0]].path} is FMI 3.0; the container FMU "
+            f"(FMI 2.0) nests FMI 2.0 FMUs only (build them with `orchestrator build --native`)"
+        )
+    check_runs(merged)  # parameter names and values, and the FMUs' own checks at initialization
+    descriptions = {name: component.md for name, component in structure.components.items()}
+    feedthrough = {name: component.feedthrough for name, component in structure.components.items()}
+    fed = set(structure.fed)
+    # The master's checked and coerced values, in the order of merged.parameters.
+    resolved = structure.check_parameters(merged.parameters)
+    keys = [(component, name) for component, params in merged.parameters.items() for name in params]
+    values = {key: setting[3] for key, setting in zip(keys, resolved, strict=True)}
     roles = loop_outputs(merged, {name: md.modelName for name, md in descriptions.items()})
     if outputs is None:  # the loop's roles this system has
         outputs = {name: source for name, (source, _) in roles.items() if _real_output(descriptions, source)}
@@ -222,20 +223,10 @@ def _container_entries(
 ) -> dict[str, bytes]:
     """The files of the container FMU: modelDescription.xml, resources/container.json, the
     nested FMUs extracted under resources/<instance>/, the container binaries."""
-    from fmpy import container_fmu
-    from fmpy.container_fmu import Configuration, write_configuration
+    from fmpy.container_fmu import Configuration
     from fmpy.container_fmu.config import Component
     from fmpy.container_fmu.config import Connection as ContainerConnection
-    from fmpy.model_description import (
-        CoSimulation,
-        DefaultExperiment,
-        ModelDescription,
-        ModelVariable,
-        Unknown,
-        write_model_description,
-    )
 
-    experiment = system.experiment
     # Each nested FMU under the name of its instance (fmpy names the folder after the file).
     components = {}
     for name, path in system.components.items():
@@ -244,10 +235,29 @@ def _container_entries(
         shutil.copyfile(path, copy)
         components[name] = Component(name=name, filename=copy, modelDescription=descriptions[name])
     inner = {name: {v.name: v for v in md.modelVariables} for name, md in descriptions.items()}
+    variables, mappings, inputs = _container_variables(components, inner, values, fed, outputs, described)
+    description = _container_description(system, descriptions, variables, len(outputs), inputs, connections, model_name)
+    configuration = Configuration(
+        parallelDoStep=False,
+        modelDescription=description,
+        components=list(components.values()),
+        connections=[
+            ContainerConnection(components[c.src], [inner[c.src][c.output]], components[c.dst], [inner[c.dst][c.input]])
+            for c in connections
+        ],
+        variableMappings=mappings,
+    )
+    return {**_configuration_entries(description, configuration, tmp), **_nested_entries(system, components)}
+
+
+def _container_variables(components: dict, inner: dict, values: dict, fed: set, outputs: dict, described: dict):
+    """The container's variables (its outputs first, then the nested parameters and unfed
+    inputs, numbered from 1), their mappings onto the nested variables, and its inputs."""
+    from fmpy.model_description import ModelVariable
 
     # No declared independent variable (FMI 2.0: then it is "time" implicitly); the container
     # answers value reference 0 with its time, variable i is container.json's variables[i - 1].
-    variables, mappings = [], {}
+    variables, mappings, inputs = [], {}, []
     for name, source in outputs.items():
         component, variable = split_name(source, "output")
         v = inner[component][variable]
@@ -263,13 +273,11 @@ def _container_entries(
         )
         variables.append(container_variable)
         mappings[container_variable] = [(components[component], v)]
-    inputs = []
-    for component, md in descriptions.items():
-        for v in md.modelVariables:
+    for component, by_name in inner.items():
+        for v in by_name.values():
             # Parameters, and inputs no connection feeds (they become the container's inputs).
             if v.causality != "parameter" and not (v.causality == "input" and (component, v.name) not in fed):
                 continue
-            value = values.get((component, v.name), _start(v))
             container_variable = ModelVariable(
                 name=f"{component}.{v.name}",
                 type=v.type,
@@ -277,7 +285,7 @@ def _container_entries(
                 variability=v.variability,
                 unit=v.unit,
                 initial="exact" if v.causality == "parameter" else None,
-                start=_literal(value),
+                start=_literal(values.get((component, v.name), _start(v))),
                 description=v.description,
                 canHandleMultipleSetPerTimeInstant=False,
             )
@@ -292,9 +300,23 @@ def _container_entries(
         seen_names.add(variable.name)
     for index, variable in enumerate(variables, start=1):
         variable.valueReference = index
+    return variables, mappings, inputs
 
-    units = distinct_units(descriptions.values())
-    output_variables = variables[: len(outputs)]
+
+def _container_description(
+    system: SystemDescription,
+    descriptions: dict,
+    variables: list,
+    n_outputs: int,
+    inputs: list,
+    connections: list[Connection],
+    model_name: str,
+):
+    """The container's model description, its GUID derived from what the FMU holds."""
+    from fmpy.model_description import CoSimulation, DefaultExperiment, ModelDescription, Unknown
+
+    experiment = system.experiment
+    output_variables = variables[:n_outputs]
     description = ModelDescription(
         fmiVersion="2.0",
         modelName=model_name,
@@ -308,22 +330,11 @@ def _container_entries(
             stepSize=repr(float(experiment.step)),
         ),
         coSimulation=CoSimulation(modelIdentifier=MODEL_IDENTIFIER, fixedInternalStepSize=float(experiment.step)),
-        unitDefinitions=units,
+        unitDefinitions=distinct_units(descriptions.values()),
         modelVariables=variables,
         # Without container inputs no output depends on one; with some, any may (not derived).
         outputs=[Unknown(variable=v, dependencies=None if inputs else []) for v in output_variables],
         initialUnknowns=[Unknown(variable=v) for v in output_variables],
-    )
-    container_connections = [
-        ContainerConnection(components[c.src], [inner[c.src][c.output]], components[c.dst], [inner[c.dst][c.input]])
-        for c in connections
-    ]
-    configuration = Configuration(
-        parallelDoStep=False,
-        modelDescription=description,
-        components=list(components.values()),
-        connections=container_connections,
-        variableMappings=mappings,
     )
     # The token ties container.json to the modelDescription: derived from what the FMU holds.
     digest = hashlib.sha256(
@@ -339,6 +350,13 @@ def _container_entries(
         ).encode()
     ).hexdigest()
     description.guid = "{" + str(uuid.UUID(digest[:32])) + "}"
+    return description
+
+
+def _configuration_entries(description, configuration, tmp: Path) -> dict[str, bytes]:
+    """modelDescription.xml and resources/container.json, as fmpy writes them."""
+    from fmpy.container_fmu import write_configuration
+    from fmpy.model_description import write_model_description
 
     write_model_description(description, tmp / "modelDescription.xml")
     write_configuration(configuration, tmp / "container.json")
@@ -347,11 +365,18 @@ def _container_entries(
     # "Float64" (and refuses to instantiate otherwise), "Int32" for Integer.
     for connection in config["connections"]:
         connection["variableType"] = _CONTAINER_TYPES.get(connection["variableType"], connection["variableType"])
-    entries = {
+    return {
         "modelDescription.xml": (tmp / "modelDescription.xml").read_bytes(),
         "resources/container.json": json.dumps(config, indent=2).encode(),
     }
-    nested_platforms = None
+
+
+def _nested_entries(system: SystemDescription, components: dict) -> dict[str, bytes]:
+    """The nested FMUs' files under resources/<instance>/, and the container's binaries for
+    the platforms every nested FMU has."""
+    from fmpy import container_fmu
+
+    entries, nested_platforms = {}, None
     for name, component in components.items():
         try:
             files = read_entries(component.filename, label=str(system.components[name]))

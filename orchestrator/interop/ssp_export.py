@@ -21,10 +21,11 @@ from pathlib import Path
 from xml.etree import ElementTree
 
 from fmus.archive import write_zip
+from orchestrator.cosim.algorithm import check_structure
 from orchestrator.cosim.errors import ConfigError
-from orchestrator.cosim.master import CoSimulation, distinct_units, kind
+from orchestrator.cosim.master import check_runs, distinct_units, kind
 from orchestrator.cosim.ssp import FMU_TYPE, OSP, OSP_TYPE, OUR_TYPE, OURS, SSC, SSD, SSD_NAME, SSV, tag
-from orchestrator.cosim.system import SystemDescription
+from orchestrator.cosim.system import Experiment, SystemDescription
 
 
 def export_ssp(
@@ -42,19 +43,11 @@ def export_ssp(
     if out.suffix != ".ssp":
         raise ConfigError(f"{out}: an SSP archive's name must end in .ssp")
     system = system.with_parameters(parameters or {})
-    with CoSimulation(system) as cosim:  # refuses a system that cannot run, naming what is wrong
-        models = {instance: component.md for instance, component in cosim.components.items()}
-        fed = set(cosim.fed)  # (component, input) pairs a connection feeds
-    entries, sources, source_of = {}, {}, {}
-    for instance, path in system.components.items():
-        key = Path(path).resolve()
-        if key not in sources:
-            target = f"resources/{Path(path).name}"
-            if target in entries:
-                target = f"resources/{instance}_{Path(path).name}"
-            entries[target] = Path(path).read_bytes()
-            sources[key] = target
-        source_of[instance] = sources[key]
+    check_runs(system)  # refuses a system that cannot run, naming what is wrong
+    structure = check_structure(system)
+    models = {instance: component.md for instance, component in structure.components.items()}
+    fed = set(structure.fed)  # (component, input) pairs a connection feeds
+    entries, source_of = _fmu_entries(system)
     root = ElementTree.Element(
         tag(SSD, "SystemStructureDescription"), version="1.0", name=name, generationTool="cstr-cosim"
     )
@@ -95,7 +88,29 @@ def export_ssp(
             endConnector=c.input,
         )
     _units(root, models)
-    experiment = system.experiment
+    _default_experiment(root, system.experiment)
+    entries[SSD_NAME] = _xml(root)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    return write_zip(out, entries)
+
+
+def _fmu_entries(system: SystemDescription) -> tuple[dict[str, bytes], dict[str, str]]:
+    """The archive's FMUs (each file once, however many instances use it) and each instance's."""
+    entries, sources, source_of = {}, {}, {}
+    for instance, path in system.components.items():
+        key = Path(path).resolve()
+        if key not in sources:
+            target = f"resources/{Path(path).name}"
+            if target in entries:
+                target = f"resources/{instance}_{Path(path).name}"
+            entries[target] = Path(path).read_bytes()
+            sources[key] = target
+        source_of[instance] = sources[key]
+    return entries, source_of
+
+
+def _default_experiment(root: ElementTree.Element, experiment: Experiment) -> None:
+    """The DefaultExperiment, with the OSP fixed-step annotation (libcosim's step) and ours."""
     default = ElementTree.SubElement(
         root,
         tag(SSD, "DefaultExperiment"),
@@ -114,9 +129,6 @@ def export_ssp(
         outputInterval=repr(float(experiment.output_interval)),
         algorithm=experiment.algorithm,
     )
-    entries[SSD_NAME] = _xml(root)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    return write_zip(out, entries)
 
 
 def _units(root: ElementTree.Element, models: dict) -> None:
