@@ -165,7 +165,9 @@ def run_bench(fmu_dir: Path | None = None, repeats: int = 5, stop: float = 4.0, 
     return report
 
 
-def run_tune_bench(fmu_dir: Path, iterations: int = 50, naive_evaluations: int = 20) -> dict:
+def run_tune_bench(
+    fmu_dir: Path, iterations: int = 50, naive_evaluations: int = 20, stepper: str | None = None
+) -> dict:
     """The paper's budget through `orchestrator tune` (all cores) and the naive way beside it.
 
     With iterations < 50 the tune's wall time is scaled to 50 iterations (an overestimate: later
@@ -179,7 +181,9 @@ def run_tune_bench(fmu_dir: Path, iterations: int = 50, naive_evaluations: int =
     settings = TuneSettings(workers=workers, iterations=iterations)
     with tempfile.TemporaryDirectory(prefix="cstr_bench_tune_") as tmp:
         started = time.perf_counter()
-        result = run_tune(settings, Path(tmp) / "tune", fmu_dir=fmu_dir, progress=Progress(settings, io.StringIO()))
+        result = run_tune(
+            settings, Path(tmp) / "tune", fmu_dir=fmu_dir, progress=Progress(settings, io.StringIO()), stepper=stepper
+        )
         total = time.perf_counter() - started
         flat = [e for iteration in read_checkpoint(Path(tmp) / "tune")["evaluations"] for e in iteration]
     scale = 50 / iterations
@@ -206,7 +210,7 @@ def run_tune_bench(fmu_dir: Path, iterations: int = 50, naive_evaluations: int =
     }
 
 
-def run_native_bench(fmu_dir: Path, native_dir: Path, campaign_runs: int = 500) -> dict:
+def run_native_bench(fmu_dir: Path, native_dir: Path, campaign_runs: int = 500, stepper: str | None = None) -> dict:
     """The paper's tune budget (30 x 50, all cores) and a campaign of `campaign_runs` HGO-FL runs
     (20 s at step 0.001, 2 workers) on the native FMUs with the compiled stepping core, and how
     far their results are from the pythonfmu FMUs' (the same seeded tune; the same first runs)."""
@@ -222,16 +226,24 @@ def run_native_bench(fmu_dir: Path, native_dir: Path, campaign_runs: int = 500) 
     settings = TuneSettings(workers=workers)
     with tempfile.TemporaryDirectory(prefix="cstr_bench_native_") as tmp:
         native = run_tune(
-            settings, Path(tmp) / "native", fmu_dir=native_dir, progress=Progress(settings, io.StringIO())
+            settings,
+            Path(tmp) / "native",
+            fmu_dir=native_dir,
+            progress=Progress(settings, io.StringIO()),
+            stepper=stepper,
         )
-        python = run_tune(settings, Path(tmp) / "python", fmu_dir=fmu_dir, progress=Progress(settings, io.StringIO()))
+        python = run_tune(
+            settings, Path(tmp) / "python", fmu_dir=fmu_dir, progress=Progress(settings, io.StringIO()), stepper=stepper
+        )
         campaign = CampaignSettings(runs=campaign_runs, controllers=DEFAULT_CONTROLLERS[:1])
         started = time.perf_counter()
-        run_campaign(campaign, Path(tmp) / "c_native", fmu_dir=native_dir, workers=2, stream=io.StringIO())
+        run_campaign(
+            campaign, Path(tmp) / "c_native", fmu_dir=native_dir, workers=2, stream=io.StringIO(), stepper=stepper
+        )
         rate = campaign_runs / (time.perf_counter() - started)
         few = replace(campaign, runs=10)
         summaries = [
-            run_campaign(few, Path(tmp) / f"c_{kind}", fmu_dir=folder, workers=2, stream=io.StringIO())
+            run_campaign(few, Path(tmp) / f"c_{kind}", fmu_dir=folder, workers=2, stream=io.StringIO(), stepper=stepper)
             for kind, folder in (("native_few", native_dir), ("python_few", fmu_dir))
         ]
     name = DEFAULT_CONTROLLERS[0].name
@@ -327,7 +339,7 @@ def naive_evaluate(spec, theta) -> float:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def run_campaign_bench(fmu_dir: Path, runs: int = 30) -> dict:
+def run_campaign_bench(fmu_dir: Path, runs: int = 30, stepper: str | None = None) -> dict:
     """Campaign throughput (runs/s, start-up included) of `runs` HGO-FL runs at step 0.001 on 1
     and 2 local workers and on a local Dask cluster of 2 single-threaded worker processes."""
     import tempfile
@@ -342,7 +354,14 @@ def run_campaign_bench(fmu_dir: Path, runs: int = 30) -> dict:
     with tempfile.TemporaryDirectory(prefix="cstr_bench_campaign_") as tmp:
         for workers in (1, 2):
             started = time.perf_counter()
-            run_campaign(settings, Path(tmp) / f"w{workers}", fmu_dir=fmu_dir, workers=workers, stream=io.StringIO())
+            run_campaign(
+                settings,
+                Path(tmp) / f"w{workers}",
+                fmu_dir=fmu_dir,
+                workers=workers,
+                stream=io.StringIO(),
+                stepper=stepper,
+            )
             rates[workers] = runs / (time.perf_counter() - started)
         with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
             started = time.perf_counter()
@@ -352,6 +371,7 @@ def run_campaign_bench(fmu_dir: Path, runs: int = 30) -> dict:
                 fmu_dir=fmu_dir,
                 scheduler=cluster.scheduler_address,
                 stream=io.StringIO(),
+                stepper=stepper,
             )
             rates["dask"] = runs / (time.perf_counter() - started)
     return {
@@ -364,7 +384,9 @@ def run_campaign_bench(fmu_dir: Path, runs: int = 30) -> dict:
     }
 
 
-def run_optimizer_bench(native_dir: Path | None = None, seeds: int = 21, tune_seeds: int = 5) -> dict:
+def run_optimizer_bench(
+    native_dir: Path | None = None, seeds: int = 21, tune_seeds: int = 5, stepper: str | None = None
+) -> dict:
     """Our GWO methods against mealpy's and niapy's GWO, equal budgets: median best on the shifted
     functions in 4 and 10 dimensions (`seeds` seeds, paired Wilcoxon p-values), and, with the
     native FMUs in `native_dir`, the median J of the paper's tune (30 x 50) over `tune_seeds` seeds:
@@ -400,11 +422,11 @@ def run_optimizer_bench(native_dir: Path | None = None, seeds: int = 21, tune_se
         | {"seeds": len(report["seeds"]), "methods": report["methods"]},
     }
     if native_dir is not None:
-        result.update(run_tune_comparison(native_dir, report["methods"], tune_seeds))
+        result.update(run_tune_comparison(native_dir, report["methods"], tune_seeds, stepper))
     return result
 
 
-def run_tune_comparison(native_dir: Path, methods: list[str], seeds: int = 5) -> dict:
+def run_tune_comparison(native_dir: Path, methods: list[str], seeds: int = 5, stepper: str | None = None) -> dict:
     """Median J of the paper's tune (30 x 50, all cores) with each of our `methods` and of mealpy's
     and niapy's GWO on the same objective (the same FMUs, step and weights; serial, unpruned),
     seeds 0..seeds-1, on the native FMUs."""
@@ -421,10 +443,12 @@ def run_tune_comparison(native_dir: Path, methods: list[str], seeds: int = 5) ->
             for method in methods:
                 settings = TuneSettings(optimizer=method, seed=seed, workers=_cores())
                 out = Path(tmp) / f"{method}_{seed}"
-                tuned = run_tune(settings, out, fmu_dir=native_dir, progress=Progress(settings, io.StringIO()))
+                tuned = run_tune(
+                    settings, out, fmu_dir=native_dir, progress=Progress(settings, io.StringIO()), stepper=stepper
+                )
                 runs[method].append(tuned.fun)
             settings = TuneSettings(seed=seed)
-            with Objective(objective_spec(settings, native_dir)) as objective:
+            with Objective(objective_spec(settings, native_dir, stepper)) as objective:
                 bounds = list(settings.bounds.values())
                 for name, run in LIBRARIES.items():
                     budget = (settings.population, settings.iterations, seed)

@@ -25,14 +25,15 @@ import numpy as np
 
 from analysis.metrics import METRIC_NAMES
 from fmus.components.problem import CONTROLLER_KINDS, PLANT_BOX, interval, kind_named
+from orchestrator.context import RunContext
 from orchestrator.controllers import DEFAULT_CONTROLLERS, ControllerSpec
 from orchestrator.cosim.errors import ConfigError
-from orchestrator.cosim.system import check_experiment, check_seed, default_fmu_dir, read_settings_table
+from orchestrator.cosim.system import check_experiment, check_seed, read_settings_table
 from orchestrator.interrupt import deferred_interrupts
 from orchestrator.pool import check_workers, worker_pool
 from orchestrator.requirements import requirements_from_table
 from orchestrator.resume import FolderLock
-from orchestrator.runs import release_worker_state, run_batch, worker_state
+from orchestrator.runs import Worker, run_pool_batch, start_worker
 from orchestrator.store import ResultStore
 from orchestrator.study import Study, certificate_scope, check_roles_for, load_study, study_kind
 from orchestrator.systems import builtin_system
@@ -229,10 +230,6 @@ def draw(settings: CampaignSettings) -> list[dict[str, float]]:
     return draws
 
 
-def _run_batch_task(args: tuple) -> list[dict]:
-    return run_batch(*args)
-
-
 # --- the campaign -------------------------------------------------------------------------
 
 
@@ -269,48 +266,20 @@ def run_campaign(
     stream=None,
     worker_wait: float = 60.0,
     header: str | None = None,
+    stepper: str | None = None,
 ) -> dict:
     """Run (or complete) a campaign in out_dir; return its summary. On Dask, a cluster without
     workers for worker_wait seconds stops it (RunError; the stored runs stay for --resume).
-    `header` is printed to `stream` once the settings have been checked against the FMUs."""
+    `header` is printed to `stream` once the settings have been checked against the FMUs; every
+    worker steps with `stepper` (None: the default)."""
     out_dir, stream = Path(out_dir), stream if stream is not None else sys.stderr  # when called, not imported
     if not scheduler:
         check_workers(workers, "--workers")
     draws = draw(settings)
     if not draws:
         raise ConfigError("the campaign draws no runs")
-    # Check every controller and drawn name against the FMUs before any run.
-    scope = None  # what a certificate covers when the study's loop is not the paper's
-    if settings.study is None:
-        sims = {kind: builtin_system(kind, fmu_dir=fmu_dir) for kind in CONTROLLER_KINDS}
-    else:
-        study = load_study(settings.study, fmu_dir)
-        sims = {study_kind(study): study.system}
-        if kind_named(study_kind(study)).certified:
-            scope = certificate_scope(study.system, study_kind(study))
-    for controller in settings.controllers:
-        if controller.kind not in sims:
-            raise ConfigError(
-                f"campaign.controllers: {controller.name} is a {controller.definition.label} design; "
-                f"the loop of {settings.study} runs {', '.join(kind_named(k).label for k in sims)} designs"
-            )
-    from orchestrator.cosim.master import CoSimulation
-
-    experiment = check_experiment(
-        "campaign", stop=settings.stop, step=settings.step, output_interval=settings.output_interval
-    )
-    try:
-        for controller in settings.controllers:
-            with CoSimulation(sims[controller.kind]) as cosim:
-                cosim.check_initialization(controller.parameters(), experiment)  # the gains: ranges, FMU checks
-                for name, (low, high) in settings.ranges.items():  # a range must stay inside the declared one
-                    cosim.check_interval(name, low, high, f"campaign.ranges.{name}")
-                cosim.check_parameters(sims[controller.kind].with_parameters(dict(draws[0])).parameters, ranges=False)
-    except ConfigError as error:  # a study's table: named with its file
-        text = str(error)
-        if settings.study is None or text.startswith(settings.study):
-            raise
-        raise ConfigError(f"{settings.study}: {text}") from None
+    context = RunContext.of(fmu_dir, stepper, settings.study)
+    scope = _check_against_the_fmus(settings, draws, fmu_dir, stepper)
     client = None
     if scheduler:  # before the folder exists: a campaign that cannot start leaves nothing behind
         from orchestrator.cluster import connect
@@ -335,16 +304,15 @@ def run_campaign(
         tasks = tasks_for(settings, draws, done)
         total = len(settings.controllers) * len(draws)
         progress = _Progress(total, len(done), stream)
-        fmu = str(Path(fmu_dir or default_fmu_dir()).resolve())  # workers may run elsewhere on this host
         size = settings.batch or (2 if scheduler else 1)
         batches = [tasks[i : i + size] for i in range(0, len(tasks), size)]
         if scheduler:
             from orchestrator.cluster import run_on_dask
 
             assert client is not None  # connected above, before the folder was made
-            results = run_on_dask(client, scheduler, fmu, batches, worker_wait=worker_wait)
+            results = run_on_dask(client, scheduler, context, batches, worker_wait=worker_wait)
         else:
-            results = _run_local(fmu, batches, workers, settings.study)
+            results = _run_local(context, batches, workers)
         with deferred_interrupts(enabled=not scheduler) as interrupt:  # Ctrl-C between runs (see interrupt.py)
             for rows in results:
                 _write_traces(out_dir, rows)
@@ -373,17 +341,57 @@ def run_campaign(
     return summary
 
 
-def _run_local(fmu_dir: str | None, batches: list, workers: int, study: str | None = None):
+def _check_against_the_fmus(
+    settings: CampaignSettings, draws: list, fmu_dir: Path | None, stepper: str | None
+) -> str | None:
+    """Check every controller and drawn name against the FMUs before any run (ConfigError, a
+    study's named with its file); return what a certificate covers when the study's loop is not
+    the paper's (None otherwise)."""
+    from orchestrator.cosim.master import CoSimulation
+
+    scope = None  # what a certificate covers when the study's loop is not the paper's
+    if settings.study is None:
+        sims = {kind: builtin_system(kind, fmu_dir=fmu_dir) for kind in CONTROLLER_KINDS}
+    else:
+        study = load_study(settings.study, fmu_dir)
+        sims = {study_kind(study): study.system}
+        if kind_named(study_kind(study)).certified:
+            scope = certificate_scope(study.system, study_kind(study))
+    for controller in settings.controllers:
+        if controller.kind not in sims:
+            raise ConfigError(
+                f"campaign.controllers: {controller.name} is a {controller.definition.label} design; "
+                f"the loop of {settings.study} runs {', '.join(kind_named(k).label for k in sims)} designs"
+            )
+    experiment = check_experiment(
+        "campaign", stop=settings.stop, step=settings.step, output_interval=settings.output_interval
+    )
+    try:
+        for controller in settings.controllers:
+            with CoSimulation(sims[controller.kind], stepper=stepper) as cosim:
+                cosim.check_initialization(controller.parameters(), experiment)  # the gains: ranges, FMU checks
+                for name, (low, high) in settings.ranges.items():  # a range must stay inside the declared one
+                    cosim.check_interval(name, low, high, f"campaign.ranges.{name}")
+                cosim.check_parameters(sims[controller.kind].with_parameters(dict(draws[0])).parameters, ranges=False)
+    except ConfigError as error:  # a study's table: named with its file
+        text = str(error)
+        if settings.study is None or text.startswith(settings.study):
+            raise
+        raise ConfigError(f"{settings.study}: {text}") from None
+    return scope
+
+
+def _run_local(context: RunContext, batches: list, workers: int):
     if workers <= 1:
-        worker_state(fmu_dir, study)  # loaded before the first run, as a pool worker's
+        worker = Worker(context)  # loaded before the first run, as a pool worker's
         try:
             for batch in batches:
-                yield run_batch(fmu_dir, batch)
+                yield worker.run_batch(batch)
         finally:
-            release_worker_state(fmu_dir)
+            worker.close()
         return
-    with worker_pool(workers, worker_state, fmu_dir, study) as pool:
-        yield from pool.imap_unordered(_run_batch_task, [(fmu_dir, b) for b in batches])
+    with worker_pool(workers, start_worker, context) as pool:
+        yield from pool.imap_unordered(run_pool_batch, batches)
 
 
 def _write_traces(out_dir: Path, rows: list[dict]) -> None:

@@ -22,7 +22,7 @@ from typing import Any
 from fmus.components.problem import CONTROLLER_KINDS, PARAMETER_KIND
 from orchestrator.cosim.errors import ConfigError, RunError
 from orchestrator.cosim.loader import load_system
-from orchestrator.cosim.master import STEPPER_VARIABLE, STEPPERS, resolve_stepper
+from orchestrator.cosim.master import STEPPERS, resolve_stepper
 from orchestrator.cosim.system import ALGORITHMS, SystemDescription, default_fmu_dir
 from orchestrator.study import builtin_study
 
@@ -32,8 +32,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         with _writing(args):
-            if getattr(args, "stepper", None):  # for this process and the workers it starts
-                os.environ[STEPPER_VARIABLE] = resolve_stepper(args.stepper)
+            if getattr(args, "stepper", None):  # refused here, before anything runs, when it cannot be
+                resolve_stepper(args.stepper)
             return args.command(args)
     except ConfigError as error:  # the input: the user's to fix
         print(f"orchestrator {args.name}: error: {error}", file=sys.stderr)
@@ -502,7 +502,7 @@ def _simulate(args: argparse.Namespace) -> int:
     from orchestrator.outputs import write_run
 
     system = load_system_from_args(args)
-    with CoSimulation(system) as cosim:  # checks the roles against the FMUs
+    with CoSimulation(system, stepper=args.stepper) as cosim:  # checks the roles against the FMUs
         result = cosim.run()
         verification = _verify(cosim, system, result) if args.verify and result.ok else None
     extra = {"verification": verification} if verification is not None else None
@@ -613,6 +613,7 @@ def _tune(args: argparse.Namespace) -> int:
             resume=args.resume,
             progress=Progress(settings, header=header),
             figures=not args.no_figures,
+            stepper=args.stepper,
         )
     except KeyboardInterrupt:
         return _interrupted(args, "checkpoint.json", "the last finished iteration is checkpointed in")
@@ -768,6 +769,7 @@ def _campaign(args: argparse.Namespace) -> int:
             resume=args.resume,
             worker_wait=args.worker_wait,
             header=header,
+            stepper=args.stepper,
         )
     except KeyboardInterrupt:
         return _interrupted(args, "campaign.sqlite", "finished runs are stored in")
@@ -898,19 +900,22 @@ def _bench(args: argparse.Namespace) -> int:
         raise ConfigError(
             f"--fmu-dir {args.fmu_dir}: no such folder (`orchestrator build --out {args.fmu_dir}` builds FMUs there)"
         )
+    stepper = args.stepper  # the tune's and the campaign's runs (the master's own rows time both steppers)
     report = run_bench(fmu_dir=args.fmu_dir, repeats=args.repeats, stop=args.stop, native_dir=args.native_dir)
     if not args.json:
         print(report["table"], flush=True)
     if "tune" not in args.skip:
         report.update(
-            run_tune_bench(args.fmu_dir, iterations=args.tune_iterations, naive_evaluations=args.naive_evaluations)
+            run_tune_bench(
+                args.fmu_dir, iterations=args.tune_iterations, naive_evaluations=args.naive_evaluations, stepper=stepper
+            )
         )
     if "campaign" not in args.skip:
-        report.update(run_campaign_bench(args.fmu_dir))
+        report.update(run_campaign_bench(args.fmu_dir, stepper=stepper))
     if "native" not in args.skip:
-        report.update(run_native_bench(args.fmu_dir, args.native_dir or native_build.DEFAULT_OUT))
+        report.update(run_native_bench(args.fmu_dir, args.native_dir or native_build.DEFAULT_OUT, stepper=stepper))
     if "optimizers" not in args.skip:
-        report.update(run_optimizer_bench(args.native_dir or native_build.DEFAULT_OUT))
+        report.update(run_optimizer_bench(args.native_dir or native_build.DEFAULT_OUT, stepper=stepper))
     extra = extra_table(report)
     report["table"] += "\n" + extra if extra else ""
     if args.json:

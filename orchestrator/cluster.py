@@ -1,6 +1,7 @@
 """The Dask engine: campaign batches on a dask.distributed cluster.
 
-A WorkerPlugin loads the FMU set once per worker (and again on a restarted worker); batches go
+A WorkerPlugin, given the campaign's RunContext, loads the FMU set once per worker (and again on
+a restarted worker); batches go
 out with client.map and come back as they finish. When a worker dies, the scheduler reschedules
 its unfinished batches on the others; the store's INSERT OR IGNORE keeps every run once. When
 every worker is gone, the campaign stops after a grace period instead of waiting forever; when
@@ -9,27 +10,59 @@ the scheduler itself goes, it stops at once. Either way the finished runs are st
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import queue
 import time
 from collections.abc import Iterator
 from concurrent.futures import CancelledError
 
 from distributed import Client, KilledWorker, WorkerPlugin, wait
 
+from orchestrator.context import RunContext
 from orchestrator.cosim.errors import ConfigError, RunError
-from orchestrator.runs import failed_row, run_batch, worker_state
+from orchestrator.runs import Worker, failed_row
 
 
 class FMUPlugin(WorkerPlugin):
-    """Loads the campaign's FMUs into each worker process when it starts."""
+    """Loads the campaign's FMUs into each worker process when it starts (a refusal reaches the
+    client), and lends each thread that runs a batch a Worker of its own (a Worker is made for a
+    thread that finds none idle)."""
 
     name = "cstr-cosim-fmus"
 
-    def __init__(self, fmu_dir: str):
-        self.fmu_dir = fmu_dir
+    def __init__(self, context: RunContext):
+        self.context = context
 
     def setup(self, worker) -> None:
-        worker_state(self.fmu_dir)
+        self.idle: queue.SimpleQueue[Worker] = queue.SimpleQueue()
+        self.idle.put(Worker(self.context))
+
+    def teardown(self, worker) -> None:
+        while not self.idle.empty():
+            self.idle.get().close()
+
+    @contextlib.contextmanager
+    def worker(self) -> Iterator[Worker]:
+        """An idle Worker, returned to the idle ones after use."""
+        try:
+            lent = self.idle.get_nowait()
+        except queue.Empty:
+            lent = Worker(self.context)
+        try:
+            yield lent
+        finally:
+            self.idle.put(lent)
+
+
+def run_batch(tasks: list[dict]) -> list[dict]:
+    """A batch on a Worker of this Dask worker's plugin (the task's key names run_batch)."""
+    from distributed import get_worker
+
+    plugin = get_worker().plugins[FMUPlugin.name]
+    assert isinstance(plugin, FMUPlugin), "the campaign registers the plugin before its batches"
+    with plugin.worker() as worker:
+        return worker.run_batch(tasks)
 
 
 def connect(address: str, timeout: float) -> Client:
@@ -50,7 +83,7 @@ def connect(address: str, timeout: float) -> Client:
 
 
 def run_on_dask(
-    client: Client, address: str, fmu_dir: str, batches: list[list[dict]], worker_wait: float = 60.0
+    client: Client, address: str, context: RunContext, batches: list[list[dict]], worker_wait: float = 60.0
 ) -> Iterator[list[dict]]:
     """Yield the rows of each batch as it finishes on the cluster of `client` (at `address`),
     and close the client at the end.
@@ -62,8 +95,8 @@ def run_on_dask(
     Dask alone would wait for a worker forever.
     """
     try:
-        client.register_plugin(FMUPlugin(fmu_dir))
-        futures = client.map(run_batch, [fmu_dir] * len(batches), batches, pure=False)
+        client.register_plugin(FMUPlugin(context))
+        futures = client.map(run_batch, batches, pure=False)
         batch_of = {future.key: batch for future, batch in zip(futures, batches, strict=True)}
         pending, without_workers = set(futures), None
         del futures

@@ -97,6 +97,7 @@ class ObjectiveSpec:
     fixed: dict[str, object] = field(default_factory=dict)  # other "component.parameter" values
     requirements: tuple[Requirement, ...] = ()  # upper limits on per-run metrics (orchestrator.requirements)
     space: SearchSpace | None = None  # maps the searched vector to the gains; None: theta is the gains in order
+    stepper: str | None = None  # the master's stepper (orchestrator.cosim.algorithm.STEPPERS); None: the default
 
 
 class Objective:
@@ -116,7 +117,7 @@ class Objective:
             raise ConfigError(f"{spec.system.source}: no [signals] table: J reads the reference, output and control")
         self.roles = spec.system.roles
         self.scenarios = [scenario_parameters(s) for s in spec.scenarios] or [{}]
-        self.cosim = CoSimulation(spec.system)
+        self.cosim = CoSimulation(spec.system, stepper=spec.stepper)
         for k, scenario in enumerate(self.scenarios if spec.scenarios else []):  # every name, before any run
             try:
                 self.cosim.check_parameters(spec.system.with_parameters(scenario).parameters)

@@ -1,18 +1,19 @@
 """Campaign runs inside a worker: the worker's loaded FMUs, a batch of runs, one row per run.
 
 Both engines (the local process pool in `orchestrator.campaign`, the Dask cluster in
-`orchestrator.cluster`) run batches through these functions, so a run gives the same row on either.
+`orchestrator.cluster`) run batches on a Worker made from the campaign's RunContext, so a run
+gives the same row on either.
 """
 
 from __future__ import annotations
 
 import json
-import threading
 
 import numpy as np
 
 from analysis.metrics import tracking_metrics
 from fmus.components.problem import CONTROLLER_KINDS, NOMINAL, Roles
+from orchestrator.context import RunContext
 from orchestrator.controllers import ControllerSpec
 from orchestrator.cosim.errors import ConfigError
 from orchestrator.cosim.master import CoSimulation
@@ -22,39 +23,52 @@ from orchestrator.systems import builtin_system
 
 TRACE_INTERVAL = 0.05
 
-_workers = threading.local()  # a Dask worker may run several threads: each needs its own instances
 
+class Worker:
+    """One worker's CoSimulation per controller kind, loaded once: of the built-in studies, or of
+    the context's study file (its one loop, under its controller kind). One thread runs a
+    Worker's batches at a time: its FMU instances are its own."""
 
-def worker_state(fmu_dir: str | None, study: str | None = None) -> dict:
-    """This thread's CoSimulation per controller kind, loaded once: of the built-in studies, or
-    of the study file `study` (its one loop, under its controller kind). The Dask worker plugin
-    and the local pool's initializer load the built-in ones up front; a study's on its first run."""
-    loaded = getattr(_workers, "loaded", None)
-    if loaded is None:
-        loaded = _workers.loaded = {}
-    if (fmu_dir, study) not in loaded:
-        if study is None:
-            systems = {kind: builtin_system(kind, fmu_dir=fmu_dir) for kind in CONTROLLER_KINDS}
+    def __init__(self, context: RunContext):
+        if context.study is None:
+            systems = {kind: builtin_system(kind, fmu_dir=context.fmu_dir) for kind in CONTROLLER_KINDS}
         else:
             from orchestrator.study import load_study, study_kind
 
-            read = load_study(study, fmu_dir)
+            read = load_study(context.study, context.fmu_dir)
             systems = {study_kind(read): read.system}
-        loaded[(fmu_dir, study)] = {kind: CoSimulation(system) for kind, system in systems.items()}
-    return loaded[(fmu_dir, study)]
+        self.sims: dict[str, CoSimulation] = {}
+        try:
+            for kind, system in systems.items():
+                self.sims[kind] = context.cosimulation(system)
+        except BaseException:
+            self.close()
+            raise
 
+    def run_batch(self, tasks: list[dict]) -> list[dict]:
+        """Run a batch of (controller, run) tasks; return one row per run (and its trace)."""
+        return [run_one(self.sims, task) for task in tasks]
 
-def release_worker_state(fmu_dir: str | None) -> None:
-    """Close this thread's CoSimulations of worker_state(fmu_dir, ...), removing their unpacked FMUs."""
-    loaded = getattr(_workers, "loaded", {})
-    for key in [key for key in loaded if key[0] == fmu_dir]:
-        for cosim in loaded.pop(key).values():
+    def close(self) -> None:
+        """Close the CoSimulations, removing their unpacked FMUs."""
+        for cosim in self.sims.values():
             cosim.close()
+        self.sims = {}
 
 
-def run_batch(fmu_dir: str | None, tasks: list[dict]) -> list[dict]:
-    """Run a batch of (controller, run) tasks; return one row per run (and its trace)."""
-    return [run_one(worker_state(fmu_dir, task.get("study")), task) for task in tasks]
+_worker: Worker | None = None  # a local pool process's Worker (one thread per process)
+
+
+def start_worker(context: RunContext) -> None:
+    """The local pool's initializer: this process's Worker, loaded before its first batch."""
+    global _worker
+    _worker = Worker(context)
+
+
+def run_pool_batch(tasks: list[dict]) -> list[dict]:
+    """A batch on this pool process's Worker."""
+    assert _worker is not None, "the pool's initializer loads the worker"
+    return _worker.run_batch(tasks)
 
 
 def run_one(sims: dict, task: dict) -> dict:

@@ -419,7 +419,9 @@ def tune_system(settings: TuneSettings, fmu_dir: Path | None) -> SystemDescripti
     return builtin_system(settings.controller, fmu_dir=fmu_dir)
 
 
-def objective_spec(settings: TuneSettings, fmu_dir: Path | None) -> ObjectiveSpec:
+def objective_spec(settings: TuneSettings, fmu_dir: Path | None, stepper: str | None = None) -> ObjectiveSpec:
+    """What every evaluation of the tune needs, in this process or a worker's: the loop of the
+    FMUs in fmu_dir, the tuning experiment, the scenarios, and the master's stepper."""
     system = tune_system(settings, fmu_dir)
     step = settings.step or settings.kind.tuning_step  # set by __post_init__
     experiment = replace(
@@ -435,6 +437,7 @@ def objective_spec(settings: TuneSettings, fmu_dir: Path | None) -> ObjectiveSpe
         fixed=dict(settings.fixed),
         requirements=settings.requirement_list(),
         space=settings.search_space(),
+        stepper=stepper,
     )
 
 
@@ -486,19 +489,22 @@ def run_tune(
     resume: bool = False,
     progress: Progress | None = None,
     figures: bool = True,
+    stepper: str | None = None,
 ) -> TuneResult:
     """Tune, checkpointing every iteration into out_dir; write tune.json, convergence.csv,
     the best design's fine-step run and (unless figures is False) the figures. Returns the
-    TuneResult that tune.json holds. The folder is locked from before anything in it is read for --resume or
+    TuneResult that tune.json holds. Every run, in a worker or here, steps with `stepper` (None:
+    the default). The folder is locked from before anything in it is read for --resume or
     written until the tune ends (orchestrator.resume.FolderLock)."""
     with FolderLock(out_dir, "tune") as lock:
-        return _run_tune(settings, Path(out_dir), fmu_dir, resume, progress, lock, figures)
+        spec = objective_spec(settings, fmu_dir, stepper)
+        return _run_tune(settings, Path(out_dir), spec, resume, progress, lock, figures)
 
 
 def _run_tune(
     settings: TuneSettings,
     out_dir: Path,
-    fmu_dir: Path | None,
+    spec: ObjectiveSpec,
     resume: bool,
     progress: Progress | None,
     lock: FolderLock,
@@ -509,7 +515,6 @@ def _run_tune(
 
     out_dir = Path(out_dir)
     checkpoint_path = out_dir / CHECKPOINT
-    spec = objective_spec(settings, fmu_dir)
     space = settings.search_space()
     bounds = space.optimizer_bounds()
     optimizer = make_optimizer(settings.optimizer, bounds, settings.population, settings.iterations, settings.seed)
@@ -748,7 +753,7 @@ def _fine_values(settings: TuneSettings, spec: ObjectiveSpec, best: dict) -> dic
     )
     parameters = {**spec.fixed, **{spec.gains[n]: v for n, v in best.items()}}
     per_scenario = []
-    with CoSimulation(spec.system) as cosim:
+    with CoSimulation(spec.system, stepper=spec.stepper) as cosim:
         for scenario in spec.scenarios or [{}]:
             result = cosim.run({**parameters, **scenario_parameters(scenario)}, experiment)
             ok = result.ok and len(result.samples) > 1
@@ -818,7 +823,7 @@ def _fine_run(settings: TuneSettings, spec: ObjectiveSpec, best: dict, out_dir: 
     system = replace(
         system, experiment=replace(system.experiment, step=settings.fine_step, stop=settings.stop, output_interval=0.01)
     )
-    with CoSimulation(system) as cosim:
+    with CoSimulation(system, stepper=spec.stepper) as cosim:
         result = cosim.run()
     summary, metrics, _ = write_run(out_dir, result, system, figures=figures)
     terms = cost_terms(result.samples, cosim.roles) if result.ok else dict.fromkeys(TERMS, math.inf)
@@ -841,8 +846,7 @@ def _certificate(settings: TuneSettings, best: dict, system: SystemDescription |
 
     if not settings.kind.certified:
         return {"robust": None, "reason": not_certified_reason(settings.controller, settings.gains)}
-    scaling = settings.fixed.get("observer.scaling", "paper")
-    record = certify_design(settings.controller, best, scaling=scaling).to_dict()
+    record = certify_design(settings.controller, best, scaling=settings.scaling).to_dict()
     scope = certificate_scope(system, settings.controller) if settings.study and system else None
     return record if scope is None else {**record, "scope": scope}
 

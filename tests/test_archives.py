@@ -251,6 +251,7 @@ def test_the_dask_worker_plugin_refuses_a_hostile_fmu(fmu_dir, tmp_path, monkeyp
     from distributed import LocalCluster
 
     from orchestrator.cluster import connect, run_on_dask
+    from orchestrator.context import RunContext
     from orchestrator.cosim.errors import ConfigError
 
     hostile = tmp_path / "fmus"
@@ -264,7 +265,7 @@ def test_the_dask_worker_plugin_refuses_a_hostile_fmu(fmu_dir, tmp_path, monkeyp
         pytest.raises(ConfigError) as error,
     ):
         address = cluster.scheduler_address
-        next(run_on_dask(connect(address, timeout=30.0), address, str(hostile), [[{}]], worker_wait=5.0))
+        next(run_on_dask(connect(address, timeout=30.0), address, RunContext.of(hostile), [[{}]], worker_wait=5.0))
     message = str(error.value)
     assert "\n" not in message and "component plant" in message and "'resources/zeros.bin'" in message, message
     assert f"limit of {DEFAULT_MAX_BYTES}" in message
