@@ -313,15 +313,7 @@ def run_campaign(
             results = run_on_dask(client, scheduler, context, batches, worker_wait=worker_wait)
         else:
             results = _run_local(context, batches, workers)
-        with deferred_interrupts(enabled=not scheduler) as interrupt:  # Ctrl-C between runs (see interrupt.py)
-            for rows in results:
-                _write_traces(out_dir, rows)
-                for row in rows:
-                    row.pop("trace", None)
-                    row.pop("trace_columns", None)
-                store.add(rows)
-                progress(len(rows), sum(r["status"] != "ok" for r in rows))
-                interrupt.check()
+        _store_batches(results, out_dir, store, progress, interruptible=not scheduler)
         store.export_csv(settings.campaign_id, out_dir / "runs.csv")
         summary = summarize(store.rows(settings.campaign_id), settings)
         if scope:
@@ -339,6 +331,20 @@ def run_campaign(
         if client is not None:
             client.close()
     return summary
+
+
+def _store_batches(results, out_dir: Path, store: ResultStore, progress, interruptible: bool) -> None:
+    """Write each batch's traces and store its rows as the batches come; with `interruptible`,
+    Ctrl-C stops between batches (see interrupt.py)."""
+    with deferred_interrupts(enabled=interruptible) as interrupt:
+        for rows in results:
+            _write_traces(out_dir, rows)
+            for row in rows:
+                row.pop("trace", None)
+                row.pop("trace_columns", None)
+            store.add(rows)
+            progress(len(rows), sum(r["status"] != "ok" for r in rows))
+            interrupt.check()
 
 
 def _check_against_the_fmus(

@@ -535,19 +535,7 @@ def _run_tune(
         log, elapsed_before = checkpoint["evaluations"], checkpoint["wall_time_s"]
     elif checkpoint_path.exists() or (out_dir / "tune.json").exists():
         raise ConfigError(f"{out_dir} already holds a tune; pass --resume to continue it or choose another --out")
-    with Objective(spec) as objective:  # refuse bad names or values before any worker starts
-        for name, (low, high) in space.gain_bounds().items():
-            where = f"tune.bounds.{name}" if space.name == "paper" else f"tune.bounds (the {space.name} box's {name})"
-            if spec.gains[name] in settings.gains:  # a study's gain: named as its key
-                where = f'tune.gains."{spec.gains[name]}"'
-            objective.cosim.check_interval(spec.gains[name], low, high, where)
-        for corner in box_vertices(space.gain_bounds()):  # the substeps grow toward a corner of the box
-            design = ", ".join(f"{name} = {value:g}" for name, value in corner.items())
-            objective.cosim.check_substeps(
-                {**spec.fixed, **{spec.gains[n]: v for n, v in corner.items()}},
-                objective.experiment,
-                f"tune.bounds: at the corner {design}, ",
-            )
+    _check_against_the_fmus(settings, spec, space)
     out_dir.mkdir(parents=True, exist_ok=True)
     lock.acquire()
     if not resume:  # a journal without a checkpoint: a tune killed in its first iteration
@@ -593,6 +581,24 @@ def _run_tune(
         evaluator.close()
     wall_time = elapsed_before + time.perf_counter() - started
     return _finish(settings, spec, optimizer, log, wall_time, out_dir, figures)
+
+
+def _check_against_the_fmus(settings: TuneSettings, spec: ObjectiveSpec, space: SearchSpace) -> None:
+    """Refuse bad names or values before any worker starts: the objective's checks, every gain's
+    bounds inside its declared range, and the observer's substeps at every corner of the box."""
+    with Objective(spec) as objective:
+        for name, (low, high) in space.gain_bounds().items():
+            where = f"tune.bounds.{name}" if space.name == "paper" else f"tune.bounds (the {space.name} box's {name})"
+            if spec.gains[name] in settings.gains:  # a study's gain: named as its key
+                where = f'tune.gains."{spec.gains[name]}"'
+            objective.cosim.check_interval(spec.gains[name], low, high, where)
+        for corner in box_vertices(space.gain_bounds()):  # the substeps grow toward a corner of the box
+            design = ", ".join(f"{name} = {value:g}" for name, value in corner.items())
+            objective.cosim.check_substeps(
+                {**spec.fixed, **{spec.gains[n]: v for n, v in corner.items()}},
+                objective.experiment,
+                f"tune.bounds: at the corner {design}, ",
+            )
 
 
 def _by_theta(evaluations) -> dict[tuple, dict]:
