@@ -23,17 +23,33 @@ import tempfile
 import uuid
 import zipfile
 from pathlib import Path
+from typing import TYPE_CHECKING
 from xml.dom.minidom import parseString
 from xml.etree import ElementTree
 
+from fmus import compat
 from fmus.archive import write_zip
-from fmus.components import slaves
 
-COMPONENTS_DIR = Path(slaves.__file__).parent
+if TYPE_CHECKING:  # the slave classes import pythonfmu, which checking a built FMU never needs
+    from fmus.components.slaves import CstrComponent
+
+COMPONENTS_DIR = Path(__file__).parent / "components"
 # The component modules slaves.py imports (module -> the name it imports it as); each FMU carries
 # them as project files under versioned names.
 SHARED_MODULES = {"equations": "eq", "problem": "problem"}
-FMU_NAMES = tuple(slaves.SLAVES)  # the five of the paper's loops and the ExtendedHighGainObserver
+# The five of the paper's loops and the ExtendedHighGainObserver: slaves.SLAVES, named here so that
+# checking built FMUs imports no pythonfmu (tests/test_compat.py checks they agree).
+FMU_NAMES = ("CSTRPlant", "HighGainObserver", "FLController", "Signals", "PIDController", "ExtendedHighGainObserver")
+
+
+def slave_classes() -> dict:
+    """fmus.components.slaves.SLAVES: the pythonfmu slave classes by model name (imported on
+    demand: a run of native FMUs never imports pythonfmu)."""
+    from fmus.components import slaves
+
+    return slaves.SLAVES
+
+
 DEFAULT_OUT = Path("build/fmus")
 # Units used by the slaves: name -> exponents of SI base units (plus rad).
 _UNITS = {"1": {}, "s": {"s": "1"}, "1/s": {"s": "-1"}, "rad/s": {"rad": "1", "s": "-1"}}
@@ -69,7 +85,7 @@ def build_fmu(name: str, out_dir: Path, digest: str | None = None) -> Path:
     """Build one FMU `name` (a key of slaves.SLAVES) into out_dir/name.fmu."""
     from pythonfmu import FmuBuilder
 
-    if name not in slaves.SLAVES:
+    if name not in FMU_NAMES:
         raise ValueError(f"unknown FMU {name!r}; known: {', '.join(FMU_NAMES)}")
     digest = digest or source_digest()
     tag = digest[:12]
@@ -92,37 +108,24 @@ def build_fmu(name: str, out_dir: Path, digest: str | None = None) -> Path:
                 if module.endswith(tag):
                     del sys.modules[module]
         target = out_dir / f"{name}.fmu"
-        _rewrite(raw, target, slaves.SLAVES[name], fmu_guid(name, digest))
+        _rewrite(raw, target, slave_classes()[name], fmu_guid(name, digest))
     return target
 
 
 def _entry_script(name: str, tag: str) -> str:
     """The FMU's slave script: slaves.py itself, importing the equations and the problem
     definition under versioned names, with the FMU's class redefined last so that it is the one
-    pythonfmu picks.
-
-    pythonfmu 0.7.0's fmi2Instantiate (findClass) calls Py_DECREF on the borrowed result of
-    PyModule_GetDict(script module): every instantiation in a process drops one reference to
-    the script's globals, and once they are gone the host crashes. The script therefore holds
-    _PYTHONFMU_DICT_REFS extra references to its own globals (0.8 MB): enough for 100,000
-    instantiations per process. The module lives in sys.modules for the process anyway.
-    """
-    source = (COMPONENTS_DIR / "slaves.py").read_text()
-    for module, alias in SHARED_MODULES.items():
-        relative = f"from . import {module}{f' as {alias}' if alias != module else ''}\n"
-        if relative not in source:
-            raise RuntimeError(f"slaves.py must import {module} as `{relative.strip()}`")
-        source = source.replace(relative, f"import cstr_{module}_{tag} as {alias}\n")
+    pythonfmu picks, and the extra references to its globals pythonfmu 0.7.0 needs (both
+    workarounds in fmus/compat.py). The module lives in sys.modules for the process anyway."""
+    source = compat.entry_script_imports((COMPONENTS_DIR / "slaves.py").read_text(), SHARED_MODULES, tag)
     return (
         f"# pythonfmu script of {name}, written by the cstr-cosim build from fmus/components/slaves.py.\n"
         f'{source}\n\nclass {name}({name}):\n    """{name}, the model of this FMU."""\n\n\n'
-        "# Works around pythonfmu 0.7.0 releasing a reference to this module's globals at every\n"
-        "# instantiation (see fmus/build.py).\n"
-        "_PYTHONFMU_DICT_REFS = [globals()] * 100_000\n"
+        f"{compat.GLOBALS_REFERENCES}"
     )
 
 
-def _rewrite(raw: Path, target: Path, slave_class: type[slaves.CstrComponent], guid: str) -> None:
+def _rewrite(raw: Path, target: Path, slave_class: type[CstrComponent], guid: str) -> None:
     """Copy the pythonfmu zip to target with a completed model description and the shim in
     front of pythonfmu's linux64 library (fmus.shim_build), deterministically."""
     from fmus.shim_build import with_shim  # not at the top: fmus.native_build imports this module
@@ -141,7 +144,7 @@ def required_child(element: ElementTree.Element, name: str) -> ElementTree.Eleme
     return child
 
 
-def complete_model_description(xml: bytes, slave_class: type[slaves.CstrComponent], guid: str) -> bytes:
+def complete_model_description(xml: bytes, slave_class: type[CstrComponent], guid: str) -> bytes:
     """Add GUID, units and the ModelStructure that pythonfmu omits to a modelDescription.xml."""
     root = ElementTree.fromstring(xml)
     for element in root.iter():  # drop pythonfmu's indentation; it is pretty-printed again below

@@ -930,17 +930,16 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 def console() -> None:
-    """The console entry point: run main, flush, and end the process without interpreter
-    finalization. pythonfmu 0.7.0 libraries loaded into this interpreter have (rarely, seen
-    twice in hundreds of runs) aborted a process at shutdown with heap corruption, after all
-    results were written; os._exit skips that teardown so the exit status stays the command's."""
+    """The console entry point: run main, and end the process without interpreter finalization
+    (pythonfmu 0.7.0's library may corrupt the heap at exit after all results were written:
+    fmus.compat.exit_without_finalization), so the exit status stays the command's."""
     code = main()
     import gc
 
+    from fmus.compat import exit_without_finalization
+
     gc.collect()  # release what finalizers must (multiprocessing semaphores) before skipping teardown
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(code)
+    exit_without_finalization(code)
 
 
 if __name__ == "__main__":

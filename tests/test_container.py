@@ -26,6 +26,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from fmus.compat import raw_functions
+
 STOP = 20.0
 STEP = 0.001
 INTERVAL = 0.01
@@ -134,10 +136,10 @@ def replay_container(path, start_values, stop, tmp_path):
         src, dst = fmus[c["srcComponent"]], fmus[c["dstComponent"]]
         copies.append(
             (
-                src._functions["fmi2GetReal"],
+                raw_functions(src)["fmi2GetReal"],
                 src.component,
                 (ctypes.c_uint * 1)(*c["srcValueReferences"]),
-                dst._functions["fmi2SetReal"],
+                raw_functions(dst)["fmi2SetReal"],
                 dst.component,
                 (ctypes.c_uint * 1)(*c["dstValueReferences"]),
             )
@@ -156,7 +158,7 @@ def replay_container(path, start_values, stop, tmp_path):
         return [t] + [fmu.getReal([reference])[0] for fmu, reference in outputs]
 
     h, every = config["fixedStepSize"], round(INTERVAL / config["fixedStepSize"])
-    steps = [(fmu._functions["fmi2DoStep"], fmu.component) for fmu in fmus]
+    steps = [(raw_functions(fmu)["fmi2DoStep"], fmu.component) for fmu in fmus]
     rows = [sample(0.0)]
     for k in range(round(stop / h)):
         for do_step, instance in steps:  # doFixedStep: every FMU steps, then the copies
@@ -489,9 +491,9 @@ if __name__ == "__main__":  # one libcosim run: test_container.py CONTAINER_FMU 
     fmu_file, start_json, out_file = sys.argv[1:]
     result = _libcosim_run(fmu_file, json.loads(start_json), tuple(COMPARED), stop=LIBCOSIM_STOP, step=STEP)
     Path(out_file).write_text(json.dumps(result))
-    # Results written: skip the interpreter's teardown, where pythonfmu 0.7.0 may abort (README).
-    sys.stdout.flush()
-    os._exit(0)
+    from fmus.compat import exit_without_finalization
+
+    exit_without_finalization(0)  # results written: skip the teardown where pythonfmu 0.7.0 may abort
 
 
 def test_cli_exports_the_tuned_loop(fmu_dir, tmp_path, capsys):

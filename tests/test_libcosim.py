@@ -21,7 +21,6 @@ libcosimpy 0.0.6 notes:
 """
 
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -219,6 +218,6 @@ if __name__ == "__main__":  # one master run: test_libcosim.py MASTER MODEL FMU_
     master_name, model_name, fmu_file, out_file = sys.argv[1:]
     start, wanted, _ = CASES[model_name]
     Path(out_file).write_text(json.dumps(MASTERS[master_name](fmu_file, start, wanted)))
-    # Results written: skip the interpreter's teardown, where pythonfmu 0.7.0 may abort (README).
-    sys.stdout.flush()
-    os._exit(0)
+    from fmus.compat import exit_without_finalization
+
+    exit_without_finalization(0)  # results written: skip the teardown where pythonfmu 0.7.0 may abort

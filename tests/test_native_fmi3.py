@@ -28,6 +28,7 @@ from test_native import _clean_environment, _compile_host, extract_native, need
 
 from fmus import native_build
 from fmus.build import FMU_NAMES
+from fmus.compat import raw_functions
 from orchestrator.cli import main
 from orchestrator.cosim.master import CoSimulation
 from orchestrator.cosim.system import Experiment, SystemDescription
@@ -229,7 +230,7 @@ def test_an_fmi3_fmu_refuses_a_hostile_hosts_calls_with_a_message_naming_the_3_0
     with pytest.raises(Exception, match="Failed to instantiate"):
         Slave(path, tmp_path / "event", eventModeUsed=True)
     c = Slave(path, tmp_path / "c")
-    f = c.fmu._functions
+    f = raw_functions(c.fmu)
     try:
         u = c.variables["u"].valueReference
         for call, args in (

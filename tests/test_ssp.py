@@ -15,7 +15,6 @@ Each external master runs in a fresh interpreter (this file as a script), as in 
 
 import csv
 import json
-import os
 import subprocess
 import sys
 import zipfile
@@ -446,7 +445,6 @@ def test_cli_refuses_bad_export_arguments(fmu_dir, tmp_path, capsys):
 if __name__ == "__main__":  # one master run: test_ssp.py MASTER SSP STEP STOP OUT_JSON
     master_name, ssp_file, step_text, stop_text, out_file = sys.argv[1:]
     Path(out_file).write_text(json.dumps(MASTERS[master_name](ssp_file, float(step_text), float(stop_text))))
-    # The results are written: leave without the interpreter's teardown, in which pythonfmu 0.7.0's
-    # onLibraryUnload now and then aborts ("corrupted double-linked list"; README, as the CLI does).
-    sys.stdout.flush()
-    os._exit(0)
+    from fmus.compat import exit_without_finalization
+
+    exit_without_finalization(0)  # results written: skip the teardown where pythonfmu 0.7.0 may abort

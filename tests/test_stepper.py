@@ -136,7 +136,7 @@ try:
     CoSimulation(system, stepper="compiled")
 except Exception as error:
     print(type(error).__name__, error)
-import os; sys.stdout.flush(); os._exit(0)
+from fmus.compat import exit_without_finalization; exit_without_finalization(0)
 """
     run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
     assert run.stdout.splitlines()[:2] == ["python True", "python True"]

@@ -16,7 +16,6 @@ import csv
 import hashlib
 import io
 import json
-import os
 import re
 import subprocess
 import sys
@@ -226,5 +225,6 @@ if __name__ == "__main__":  # record: python tests/test_study_builtin.py FMU_DIR
         else:
             result = outputs(Path(sys.argv[1]).resolve(), Path(tmp), figures="--no-figures" not in sys.argv)
     print(json.dumps(result, indent=4), flush=True)
-    sys.stderr.flush()
-    os._exit(0)  # without interpreter finalization, as the CLI (orchestrator.cli.console)
+    from fmus.compat import exit_without_finalization
+
+    exit_without_finalization(0)  # as the CLI (orchestrator.cli.console)

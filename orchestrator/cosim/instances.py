@@ -31,6 +31,7 @@ from fmpy.fmi2 import (
 from fmpy.fmi3 import FMU3Slave
 from fmpy.model_description import ScalarVariable
 
+from fmus import compat
 from fmus.archive import ArchiveError, check_archive, extract
 from fmus.components.problem import value_range
 from orchestrator.cosim.errors import ConfigError
@@ -165,7 +166,7 @@ class Component(Description):
 
     def _fmi2_functions(self) -> None:
         """fmpy's ctypes functions, without its Python wrappers."""
-        functions = self.fmu._functions
+        functions = compat.raw_functions(self.fmu)
         self.c_set_real = functions["fmi2SetReal"]
         self.c_get_real = functions["fmi2GetReal"]
         self.c_do_step = functions["fmi2DoStep"]
@@ -176,7 +177,7 @@ class Component(Description):
     def _fmi3_functions(self) -> None:
         """The 3.0 functions behind the 2.0 calls the master makes (value references and values
         in the same buffers; nValues is nValueReferences, our variables being scalars)."""
-        functions = self.fmu._functions
+        functions = compat.raw_functions(self.fmu)
         set_real, get_real, do_step = functions["fmi3SetFloat64"], functions["fmi3GetFloat64"], functions["fmi3DoStep"]
         flags = [ctypes.c_bool() for _ in range(3)]
         last = ctypes.c_double()
@@ -218,20 +219,14 @@ class Component(Description):
         return Failure(RunStatus.FAILED, float(t), self.name, f"{what}: {message}" if message else what)
 
     def free(self) -> None:
-        """Terminate and free the instance, but keep its shared library loaded.
-
-        fmpy's freeInstance also unloads the library (dlclose). A pythonfmu library embeds
-        Python objects and state in the host interpreter; unloading it under a live interpreter
-        once aborted a process at exit with heap corruption, so it stays mapped until exit.
-        """
+        """Terminate and free the instance, but keep its shared library loaded (a pythonfmu
+        library embeds Python state in this interpreter: fmus.compat.free_instance)."""
         with contextlib.suppress(Exception):  # an instance that failed may refuse to terminate
             self.fmu.terminate()
         if self.state:
             self.c_free_state(self.handle, ctypes.byref(self.state))
-        if self.callbacks is None:  # FMI 3.0
-            self.fmu.fmi3FreeInstance(self.fmu.component)
-        else:
-            self.fmu.fmi2FreeInstance(self.fmu.component)
+        compat.free_instance(self.fmu, self.fmi3)
+        if self.callbacks is not None:
             _MESSAGES.pop(self.callbacks.key, None)
 
 

@@ -50,6 +50,7 @@ import tempfile
 import uuid
 from pathlib import Path
 
+from fmus import compat
 from fmus.archive import ArchiveError, read_entries, write_zip
 from orchestrator.cosim.errors import ConfigError, RunError
 from orchestrator.cosim.master import distinct_units
@@ -58,7 +59,6 @@ from orchestrator.cosim.system import Connection, SystemDescription, split_name
 # The words of the true states of our plant FMU (model.variable) in the container's descriptions.
 _STATE_WORDS = {"CSTRPlant.x1": "plant concentration", "CSTRPlant.x2": "plant temperature"}
 # FMI 2 type of a variable -> the container's type name (container.json uses FMI 3's names).
-_CONTAINER_TYPES = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean", "String": "String"}
 # fmpy's container binaries: fmpy folder -> FMI 2 platform folder, file.
 _BINARIES = {
     "x86_64-linux": ("linux64", "container_fmu.so"),
@@ -361,10 +361,8 @@ def _configuration_entries(description, configuration, tmp: Path) -> dict[str, b
     write_model_description(description, tmp / "modelDescription.xml")
     write_configuration(configuration, tmp / "container.json")
     config = json.loads((tmp / "container.json").read_text())
-    # fmpy 0.3.32 writes an FMI 2 connection's type as "Real"; the container only knows
-    # "Float64" (and refuses to instantiate otherwise), "Int32" for Integer.
-    for connection in config["connections"]:
-        connection["variableType"] = _CONTAINER_TYPES.get(connection["variableType"], connection["variableType"])
+    for connection in config["connections"]:  # the types fmpy's container knows (fmus.compat)
+        connection["variableType"] = compat.container_variable_type(connection["variableType"])
     return {
         "modelDescription.xml": (tmp / "modelDescription.xml").read_bytes(),
         "resources/container.json": json.dumps(config, indent=2).encode(),
