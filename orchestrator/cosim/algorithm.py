@@ -282,14 +282,15 @@ class Plan:
                 return call.component
         return None
 
-    def exchange(self, call: Call) -> int:
-        """Set a component's inputs from the values and read its outputs; the worst status."""
+    def exchange(self, k: int) -> int:
+        """Set component k's inputs from the values and read its outputs; the worst status."""
+        c, call = self.components[k], self._bound[False][k]
         for position, source, index in call.transfers:
             call.in_val[position] = source[index]
         status = 0
         if call.n_in:
-            status = call.set_real(call.handle, call.in_vr, call.n_in, call.in_val)
-        return max(status, call.get_real(call.handle, call.out_vr, call.n_out, call.out_val))
+            status = c.c_set_real(c.handle, call.in_vr, call.n_in, call.in_val)
+        return max(status, c.c_get_real(c.handle, call.out_vr, call.n_out, call.out_val))
 
     def failure(self, code: int, component: int, t: float, h: float, index: int) -> Failure:
         """The failed-run record of a stint that ended with `code` at step time t (FAILURES)."""

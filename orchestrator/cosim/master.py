@@ -248,10 +248,9 @@ class CoSimulation:
         failure = self._read_outputs(experiment)
         if failure is not None:
             return failure
-        for call in self.plan.calls():
-            status = self.plan.exchange(call)
+        for k, component in enumerate(self.plan.components):
+            status = self.plan.exchange(k)
             if status > 1:
-                component = self.plan.components[call.component]
                 return component.failure(experiment.start, f"initial exchange: status {STATUS[status]}")
         for component in self.components.values():
             # fmi2Error with the reason logged (our FMUs, through the shim on linux64); a pythonfmu
