@@ -22,7 +22,7 @@ from typing import Any
 from fmus.components.problem import CONTROLLER_KINDS, PARAMETER_KIND
 from orchestrator.cosim.errors import ConfigError, RunError
 from orchestrator.cosim.loader import load_system
-from orchestrator.cosim.master import STEPPER_VARIABLE, STEPPERS, resolve_stepper
+from orchestrator.cosim.master import STEPPERS, resolve_stepper
 from orchestrator.cosim.system import ALGORITHMS, SystemDescription, default_fmu_dir
 from orchestrator.study import builtin_study
 
@@ -32,8 +32,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         with _writing(args):
-            if getattr(args, "stepper", None):  # for this process and the workers it starts
-                os.environ[STEPPER_VARIABLE] = resolve_stepper(args.stepper)
+            if getattr(args, "stepper", None):  # refused here, before anything runs, when it cannot be
+                resolve_stepper(args.stepper)
             return args.command(args)
     except ConfigError as error:  # the input: the user's to fix
         print(f"orchestrator {args.name}: error: {error}", file=sys.stderr)
@@ -155,7 +155,17 @@ def _no_figures_argument(command: argparse.ArgumentParser) -> None:
 def _parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="orchestrator", description=__doc__.splitlines()[0])
     commands = parser.add_subparsers(required=True, metavar="COMMAND")
+    _add_build(commands)
+    _add_simulate(commands)
+    _add_tune(commands)
+    _add_campaign(commands)
+    _add_others(commands)
+    _add_bench(commands)
+    return parser
 
+
+def _add_build(commands) -> None:
+    """`orchestrator build`."""
     build = commands.add_parser("build", help="build the FMUs")
     build.add_argument("--out", type=Path, help="folder for the FMUs (default build/fmus; build/native with --native)")
     build.add_argument(
@@ -172,6 +182,9 @@ def _parser() -> argparse.ArgumentParser:
     )
     build.set_defaults(command=_build, name="build")
 
+
+def _add_simulate(commands) -> None:
+    """`orchestrator simulate`."""
     simulate = commands.add_parser("simulate", help="co-simulate a system and write results and figures")
     _system_arguments(simulate)
     simulate.add_argument(
@@ -182,6 +195,9 @@ def _parser() -> argparse.ArgumentParser:
     _stepper_argument(simulate)
     simulate.set_defaults(command=_simulate, name="simulate")
 
+
+def _add_tune(commands) -> None:
+    """`orchestrator tune`."""
     tune = commands.add_parser("tune", help="tune the gains with I-GWO (or the paper's GWO, PSO, GA) through the FMUs")
     tune_source = tune.add_mutually_exclusive_group()
     tune_source.add_argument("--config", type=Path, help="TOML file with a [tune] table (bounds, weights, budget, ...)")
@@ -212,6 +228,9 @@ def _parser() -> argparse.ArgumentParser:
     _stepper_argument(tune)
     tune.set_defaults(command=_tune, name="tune")
 
+
+def _add_campaign(commands) -> None:
+    """`orchestrator campaign`."""
     campaign = commands.add_parser("campaign", help="Monte Carlo co-simulation campaign comparing controllers")
     campaign_source = campaign.add_mutually_exclusive_group()
     campaign_source.add_argument("--config", type=Path, help="TOML file with a [campaign] table")
@@ -253,6 +272,9 @@ def _parser() -> argparse.ArgumentParser:
     _stepper_argument(campaign)
     campaign.set_defaults(command=_campaign, name="campaign")
 
+
+def _add_others(commands) -> None:
+    """`orchestrator report`, `export-ssp`, `export-fmu` and `host-env`."""
     report = commands.add_parser("report", help="write DIR/report.html for a campaign folder")
     report.add_argument("dir", type=Path, metavar="DIR", help="the campaign folder (the --out of a campaign)")
     report.set_defaults(command=_report, name="report")
@@ -283,6 +305,9 @@ def _parser() -> argparse.ArgumentParser:
     )
     host_env.set_defaults(command=_host_env, name="host-env")
 
+
+def _add_bench(commands) -> None:
+    """`orchestrator bench`."""
     bench = commands.add_parser("bench", help="measure the master against the FMI-call floor and a monolithic RK4")
     bench.add_argument("--json", action="store_true", help="print one JSON object")
     bench.add_argument("--repeats", type=_count, default=5, help="runs per figure; the median is reported")
@@ -312,7 +337,6 @@ def _parser() -> argparse.ArgumentParser:
     )
     _stepper_argument(bench)
     bench.set_defaults(command=_bench, name="bench")
-    return parser
 
 
 def _stepper_argument(parser: argparse.ArgumentParser) -> None:
@@ -482,7 +506,7 @@ def _simulate(args: argparse.Namespace) -> int:
     from orchestrator.outputs import write_run
 
     system = load_system_from_args(args)
-    with CoSimulation(system) as cosim:  # checks the roles against the FMUs
+    with CoSimulation(system, stepper=args.stepper) as cosim:  # checks the roles against the FMUs
         result = cosim.run()
         verification = _verify(cosim, system, result) if args.verify and result.ok else None
     extra = {"verification": verification} if verification is not None else None
@@ -593,6 +617,7 @@ def _tune(args: argparse.Namespace) -> int:
             resume=args.resume,
             progress=Progress(settings, header=header),
             figures=not args.no_figures,
+            stepper=args.stepper,
         )
     except KeyboardInterrupt:
         return _interrupted(args, "checkpoint.json", "the last finished iteration is checkpointed in")
@@ -745,6 +770,7 @@ def _campaign(args: argparse.Namespace) -> int:
             resume=args.resume,
             worker_wait=args.worker_wait,
             header=header,
+            stepper=args.stepper,
         )
     except KeyboardInterrupt:
         return _interrupted(args, "campaign.sqlite", "finished runs are stored in")
@@ -887,19 +913,22 @@ def _bench(args: argparse.Namespace) -> int:
         raise ConfigError(
             f"--fmu-dir {args.fmu_dir}: no such folder (`orchestrator build --out {args.fmu_dir}` builds FMUs there)"
         )
+    stepper = args.stepper  # the tune's and the campaign's runs (the master's own rows time both steppers)
     report = run_bench(fmu_dir=args.fmu_dir, repeats=args.repeats, stop=args.stop, native_dir=args.native_dir)
     if not args.json:
         print(report["table"], flush=True)
     if "tune" not in args.skip:
         report.update(
-            run_tune_bench(args.fmu_dir, iterations=args.tune_iterations, naive_evaluations=args.naive_evaluations)
+            run_tune_bench(
+                args.fmu_dir, iterations=args.tune_iterations, naive_evaluations=args.naive_evaluations, stepper=stepper
+            )
         )
     if "campaign" not in args.skip:
-        report.update(run_campaign_bench(args.fmu_dir))
+        report.update(run_campaign_bench(args.fmu_dir, stepper=stepper))
     if "native" not in args.skip:
-        report.update(run_native_bench(args.fmu_dir, args.native_dir or native_build.DEFAULT_OUT))
+        report.update(run_native_bench(args.fmu_dir, args.native_dir or native_build.DEFAULT_OUT, stepper=stepper))
     if "optimizers" not in args.skip:
-        report.update(run_optimizer_bench(args.native_dir or native_build.DEFAULT_OUT))
+        report.update(run_optimizer_bench(args.native_dir or native_build.DEFAULT_OUT, stepper=stepper))
     extra = extra_table(report)
     report["table"] += "\n" + extra if extra else ""
     if args.json:
@@ -914,17 +943,16 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 def console() -> None:
-    """The console entry point: run main, flush, and end the process without interpreter
-    finalization. pythonfmu 0.7.0 libraries loaded into this interpreter have (rarely, seen
-    twice in hundreds of runs) aborted a process at shutdown with heap corruption, after all
-    results were written; os._exit skips that teardown so the exit status stays the command's."""
+    """The console entry point: run main, and end the process without interpreter finalization
+    (pythonfmu 0.7.0's library may corrupt the heap at exit after all results were written:
+    fmus.compat.exit_without_finalization), so the exit status stays the command's."""
     code = main()
     import gc
 
+    from fmus.compat import exit_without_finalization
+
     gc.collect()  # release what finalizers must (multiprocessing semaphores) before skipping teardown
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(code)
+    exit_without_finalization(code)
 
 
 if __name__ == "__main__":

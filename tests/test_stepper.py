@@ -11,6 +11,7 @@ import pytest
 from orchestrator.cosim import master
 from orchestrator.cosim.errors import ConfigError
 from orchestrator.cosim.master import CoSimulation, compiled_stepper_available, resolve_stepper
+from orchestrator.cosim.result import Stop
 from orchestrator.systems import builtin_system
 
 pytestmark = pytest.mark.skipif(
@@ -79,7 +80,7 @@ def test_a_monitor_stops_both_at_the_same_row(loops):
     def monitor_for(name):
         def monitor(samples):
             seen[name].append(len(samples))
-            return "enough" if samples["time"][-1] >= 1.0 else None
+            return Stop("enough") if samples["time"][-1] >= 1.0 else None
 
         return monitor
 
@@ -135,7 +136,7 @@ try:
     CoSimulation(system, stepper="compiled")
 except Exception as error:
     print(type(error).__name__, error)
-import os; sys.stdout.flush(); os._exit(0)
+from fmus.compat import exit_without_finalization; exit_without_finalization(0)
 """
     run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
     assert run.stdout.splitlines()[:2] == ["python True", "python True"]
