@@ -143,3 +143,19 @@ from fmus.compat import exit_without_finalization; exit_without_finalization(0)
     assert "ConfigError the compiled stepping core is not built (ImportError: no compiler here)" in run.stdout
     notes = [line for line in run.stderr.splitlines() if "stepping with the Python loop" in line]
     assert len(notes) == 1, run.stderr
+
+
+def test_the_engine_refuses_a_compiled_core_of_another_interface():
+    """_stepper.c's STEPPER_INTERFACE and the engine's agree, and the built extension is of this
+    source (a stale build, left from before a pull changed the calling convention, is refused by
+    name and the Python loop steps instead, rather than failing inside every run)."""
+    import re
+    from pathlib import Path
+
+    from orchestrator.cosim import instances
+
+    source = (Path(instances.__file__).parent / "_stepper.c").read_text()
+    declared = int(re.search(r"#define STEPPER_INTERFACE (\d+)", source).group(1))
+    assert declared == instances.STEPPER_INTERFACE
+    assert instances.compiled_core() is not None, instances.STEPPER_MISSING
+    assert declared == instances.compiled_core().INTERFACE

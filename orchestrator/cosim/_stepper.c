@@ -203,7 +203,17 @@ static PyMethodDef methods[] = {
 static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_stepper", "The master's compiled core: stepping and logging.", -1,
                                     methods, NULL, NULL, NULL, NULL};
 
+/* The calling convention's version: orchestrator.cosim.instances.STEPPER_INTERFACE must match it, so
+   that an extension built from an older _stepper.c (an install not redone after a pull) is refused by
+   name instead of failing inside a run. */
+#define STEPPER_INTERFACE 2
+
 PyMODINIT_FUNC PyInit__stepper(void)
 {
-    return PyModule_Create(&module);
+    PyObject *m = PyModule_Create(&module);
+    if (m != NULL && PyModule_AddIntConstant(m, "INTERFACE", STEPPER_INTERFACE) < 0) {
+        Py_DECREF(m);
+        return NULL;
+    }
+    return m;
 }

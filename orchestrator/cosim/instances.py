@@ -37,11 +37,18 @@ from fmus.components.problem import value_range
 from orchestrator.cosim.errors import ConfigError
 from orchestrator.cosim.result import Failure, RunStatus
 
+STEPPER_INTERFACE = 2  # _stepper.c's STEPPER_INTERFACE: the calling convention this engine speaks
 STEPPER_MISSING = ""  # why the compiled core cannot be imported, where it cannot
 try:
     from orchestrator.cosim import _stepper  # type: ignore[attr-defined]  # the C extension, no stub
 except ImportError as _missing:  # built by the install where a C compiler is there
     _stepper, STEPPER_MISSING = None, f"{type(_missing).__name__}: {_missing}"
+if _stepper is not None and getattr(_stepper, "INTERFACE", 1) != STEPPER_INTERFACE:
+    STEPPER_MISSING = (
+        f"{_stepper.__file__} was built from an older _stepper.c (interface {getattr(_stepper, 'INTERFACE', 1)}, "
+        f"this engine needs {STEPPER_INTERFACE}): run `pip install -e .` again"
+    )
+    _stepper = None
 
 STATUS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
 SETTERS = {"Real": "setReal", "Integer": "setInteger", "Boolean": "setBoolean", "String": "setString"}
