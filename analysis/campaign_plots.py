@@ -41,6 +41,8 @@ LABELS = {
     "estimation_error": "∫‖x − x̂‖ dt",
     "estimation_rmse": "RMS ‖x − x̂‖",
     "wall_time_s": "wall time per run [s]",
+    "stepping_time_s": "stepping time per run [s]",
+    "real_time_factor": "real-time factor (simulated s per s of stepping)",
     "failed_share": "failed share",
 }
 
@@ -223,13 +225,18 @@ def _boxes(ax, values: Mapping[str, np.ndarray], palette: Mapping[str, tuple]) -
         ax.set_ylim(centre - half, centre + half)
 
 
-def plot_wall_time(wall: Mapping[str, np.ndarray], palette: Mapping[str, tuple], path: Path) -> Path:
-    """Fig. 13: wall time of every run per controller (box and runs)."""
-    fig, ax = plt.subplots(figsize=(max(6, 1.4 * len(wall) + 3), 4))
-    _boxes(ax, wall, palette)
-    ax.set_ylabel(label("wall_time_s"))
-    _finish_axes(ax)
-    ax.set_title("Computational cost: wall time of each run")
+def plot_wall_time(costs: Mapping[str, Mapping[str, np.ndarray]], palette: Mapping[str, tuple], path: Path) -> Path:
+    """Fig. 13: what each run cost per controller (box and runs), a panel per cost metric
+    (costs: metric -> controller -> values): wall time, and where recorded stepping time and
+    real-time factor."""
+    shown = {m: v for m, v in costs.items() if any(len(x) for x in v.values())} or dict(list(costs.items())[:1])
+    width = max(6, 1.4 * max(len(v) for v in shown.values()) + 3)
+    fig, axes = plt.subplots(1, len(shown), figsize=(width * len(shown) * 0.75, 4), squeeze=False)
+    for ax, (metric, values) in zip(axes.ravel(), shown.items(), strict=True):
+        _boxes(ax, values, palette)
+        ax.set_ylabel(label(metric), fontsize=9)
+    _finish_axes(axes)
+    fig.suptitle("Computational cost of each run")
     return _save(fig, path)
 
 

@@ -35,7 +35,7 @@ from analysis.metrics import (
 )
 from fmus.components.problem import CONTROLLER_KINDS, NOMINAL, PARAMETER_KIND
 
-METRICS = (*METRIC_NAMES, "wall_time_s")
+METRICS = (*METRIC_NAMES, "wall_time_s", "stepping_time_s", "real_time_factor")
 # Led by the figures that tell controllers apart: over the whole horizon max |e| is the start-up
 # error yr(0) - y(0), the same for every controller, so the dashboard shows it after 2 s.
 DASHBOARD = (
@@ -653,10 +653,15 @@ class _Report:
         if not self.any_ok:
             return [warn("No ok runs: no wall times to compare.")]
         stop = _number(self.c.settings.get("stop"))
-        wall = {n: np.array([r["wall_time_s"] for r in self.ranked(n, "wall_time_s")]) for n in self.names}
+        costs = {
+            m: {n: np.array([r[m] for r in self.ranked(n, m)]) for n in self.names}
+            for m in ("wall_time_s", "stepping_time_s", "real_time_factor")
+        }
+        wall = costs["wall_time_s"]
         rows = []
         for n in self.names:
             s = self.stats[n]["wall_time_s"]
+            stepping, factor = self.stats[n]["stepping_time_s"], self.stats[n]["real_time_factor"]
             rows.append(
                 (
                     n,
@@ -667,13 +672,17 @@ class _Report:
                     s["max"],
                     float(wall[n].sum()) if wall[n].size else math.nan,
                     stop / s["mean"] if s["n"] and s["mean"] > 0 else math.nan,
+                    stepping["p50"],
+                    factor["p50"],
                 )
             )
         return [
             self.figure(
-                lambda p: cp.plot_wall_time(wall, self.palette, p),
+                lambda p: cp.plot_wall_time(costs, self.palette, p),
                 "wall_time.png",
-                "Wall time of each ok run (box: quartiles; dots: runs).",
+                "What each ok run cost: its wall time (reset, initialization, steps, metrics), the time of "
+                "its steps alone and its real-time factor, simulated seconds per second of stepping "
+                "(box: quartiles; dots: runs).",
             ),
             table(
                 [
@@ -685,6 +694,8 @@ class _Report:
                     "max [s]",
                     "total [s]",
                     "simulated s per wall s",
+                    "p50 stepping [s]",
+                    "p50 real-time factor",
                 ],
                 rows,
             ),

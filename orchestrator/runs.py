@@ -85,6 +85,8 @@ def run_one(sims: dict, task: dict) -> dict:
         status="ok" if result.ok else "failed",
         reason="" if result.ok else result.describe(),
         wall_time_s=result.wall_time_s,
+        stepping_time_s=result.stepping_time_s,
+        real_time_factor=real_time_factor(result),
     )
     if result.ok:
         row.update(tracking_metrics(result.samples, cosim.roles).as_dict())
@@ -94,6 +96,13 @@ def run_one(sims: dict, task: dict) -> dict:
     row["trace"] = np.column_stack([trace[c] for c in columns]).tolist() if len(trace) else []
     row["trace_columns"] = columns
     return row
+
+
+def real_time_factor(result) -> float | None:
+    """Simulated seconds per second of stepping (None when nothing was stepped)."""
+    if result.stepping_time_s <= 0 or not len(result.samples):
+        return None
+    return float(result.samples["time"][-1] - result.experiment.start) / result.stepping_time_s
 
 
 def trace_columns(roles: Roles) -> tuple[str, ...]:
@@ -114,5 +123,7 @@ def failed_row(task: dict, reason: str) -> dict:
         "status": "failed",
         "reason": reason,
         "wall_time_s": 0.0,
+        "stepping_time_s": 0.0,
+        "real_time_factor": None,
         **{g: design.get(g) for g in GAIN_COLUMNS},
     }

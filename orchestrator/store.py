@@ -41,10 +41,13 @@ COLUMNS = (
     "reason",
     *METRIC_NAMES,
     "wall_time_s",
+    "stepping_time_s",  # the steps alone, without reset, initialization and metrics
+    "real_time_factor",  # simulated seconds per second of stepping
     *GAIN_COLUMNS,
 )
 STATUSES = ("ok", "failed")  # a run's status: finished, or failed (its reason says how)
-RUN_METRICS = (*METRIC_NAMES, "wall_time_s")  # the numbers of a finished run, summarized per controller
+COST_METRICS = ("wall_time_s", "stepping_time_s", "real_time_factor")  # what a run cost, not how it tracked
+RUN_METRICS = (*METRIC_NAMES, *COST_METRICS)  # the numbers of a finished run, summarized per controller
 _TYPES = {
     "campaign": "TEXT",
     "controller": "TEXT",

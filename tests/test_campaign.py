@@ -16,7 +16,7 @@ from waiting import DEADLINE_S, signal_when
 from orchestrator.campaign import CampaignSettings, draw, run_campaign
 from orchestrator.controllers import ControllerSpec
 from orchestrator.reference import solve_reference
-from orchestrator.store import COLUMNS
+from orchestrator.store import COLUMNS, COST_METRICS
 
 SHORT = dict(runs=4, stop=3.0)
 REQUIRED = [
@@ -39,6 +39,8 @@ REQUIRED = [
     "control_energy",
     "peak_abs_u",
     "wall_time_s",
+    "stepping_time_s",
+    "real_time_factor",
     "epsilon",
     "L1",
     "L2",
@@ -168,8 +170,9 @@ def _table(folder):
 
 
 def _results(table):
-    """The rows without wall_time_s, a measurement (every other column is a result)."""
-    return [{k: v for k, v in row.items() if k != "wall_time_s"} for row in table]
+    """The rows without what was measured (wall and stepping times, real-time factor): every other
+    column is a result."""
+    return [{k: v for k, v in row.items() if k not in COST_METRICS} for row in table]
 
 
 @pytest.fixture(scope="module")

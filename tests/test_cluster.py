@@ -32,7 +32,7 @@ from waiting import DEADLINE_S, wait_until
 from analysis.metrics import METRIC_NAMES
 from orchestrator.campaign import CampaignSettings, run_campaign
 from orchestrator.controllers import DEFAULT_CONTROLLERS
-from orchestrator.store import COLUMNS
+from orchestrator.store import COLUMNS, COST_METRICS
 
 # The paper's two designs (HGO-FL Table 2 and the PID) keep the cluster tests' run counts small;
 # the default comparison also holds the EHGO-FL design (tests/test_campaign.py covers it).
@@ -40,8 +40,8 @@ TWO = (DEFAULT_CONTROLLERS[0], DEFAULT_CONTROLLERS[-1])
 TWO_TOML = "".join(f'[[campaign.controllers]]\nname = "{c.name}"\nkind = "{c.kind}"\n' for c in TWO)
 
 DASK = Path(sys.executable).with_name("dask")
-# wall_time_s is a measurement, not a result; every other column must be identical.
-COMPARED = tuple(c for c in COLUMNS if c != "wall_time_s")
+# The run's costs are measurements, not results; every other column must be identical.
+COMPARED = tuple(c for c in COLUMNS if c not in COST_METRICS)
 
 
 @dataclass

@@ -18,6 +18,7 @@ import orchestrator.campaign as orchestrator_campaign
 import orchestrator.tune as orchestrator_tune
 from orchestrator.campaign import CampaignSettings, run_campaign
 from orchestrator.cli import main
+from orchestrator.store import COST_METRICS
 
 
 def orchestrator(*args, cwd, env=None):
@@ -60,7 +61,7 @@ def one_line(err: str) -> str:
 def table(path: Path) -> list[dict]:
     """The rows of a runs.csv without their wall times."""
     with open(path, newline="") as f:
-        return [{k: v for k, v in row.items() if k != "wall_time_s"} for row in csv.DictReader(f)]
+        return [{k: v for k, v in row.items() if k not in COST_METRICS} for row in csv.DictReader(f)]
 
 
 def listing(folder: Path) -> set[str]:

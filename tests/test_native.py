@@ -35,6 +35,7 @@ from orchestrator import systems
 from orchestrator.cosim.loader import load_system
 from orchestrator.cosim.master import Component, CoSimulation
 from orchestrator.cosim.system import Experiment
+from orchestrator.store import COST_METRICS
 from orchestrator.systems import builtin_system
 
 N = 10_000
@@ -1080,7 +1081,7 @@ def test_a_tune_and_a_campaign_on_native_fmus_give_the_pythonfmu_results(fmu_dir
     for folder in (fmu_dir, native_dir):
         run_campaign(campaign, tmp_path / f"campaign-{folder.name}", fmu_dir=folder, stream=io.StringIO())
         with open(tmp_path / f"campaign-{folder.name}" / "runs.csv") as f:
-            tables.append([{k: v for k, v in row.items() if k != "wall_time_s"} for row in csv.DictReader(f)])
+            tables.append([{k: v for k, v in row.items() if k not in COST_METRICS} for row in csv.DictReader(f)])
     assert len(tables[0]) >= 3 and all(row["status"] == "ok" for row in tables[0])
     for python_row, native_row in zip(*tables, strict=True):
         for key, value in python_row.items():

@@ -24,6 +24,7 @@ from orchestrator.requirements import (
     score,
     violation,
 )
+from orchestrator.store import COST_METRICS
 from orchestrator.tune import TuneSettings, objective_spec, run_tune
 from tuning import minimize
 from tuning.optimizer import METHODS
@@ -210,7 +211,7 @@ def test_a_tune_with_requirements_resumes_to_the_same_end(fmu_dir, tmp_path, set
 def _results(path):
     """The rows of a CSV without the wall times (measurements; every other column is a result)."""
     with open(path) as f:
-        return [{k: v for k, v in row.items() if k != "wall_time_s"} for row in csv.DictReader(f)]
+        return [{k: v for k, v in row.items() if k not in COST_METRICS} for row in csv.DictReader(f)]
 
 
 def test_tune_json_reports_requirements_at_both_steps_and_where_the_design_sits(fmu_dir, tmp_path, settings):

@@ -145,10 +145,13 @@ def outputs(fmu_dir: Path, work: Path, figures: bool = True) -> dict[str, str]:
         "campaign", *fmus, "--config", str(work / "campaign.toml"), *tunes[:2], "--runs", "2", "--workers", "1",
         *(["--no-report"] if bare else []), "--out", str(out),
     )  # fmt: skip
-    digests["campaign runs.csv"] = _sha(_csv_without(out / "runs.csv", {"wall_time_s", "campaign"}))
+    digests["campaign runs.csv"] = _sha(
+        _csv_without(out / "runs.csv", {"wall_time_s", "stepping_time_s", "real_time_factor", "campaign"})
+    )
     summary = json.loads((out / "summary.json").read_text())
     for entry in summary["controllers"].values():
-        entry["metrics"].pop("wall_time_s", None)
+        for cost in ("wall_time_s", "stepping_time_s", "real_time_factor"):
+            entry["metrics"].pop(cost, None)
         entry.pop("failed_share_ci", None)  # ADDED
     digests["campaign summary"] = _sha(summary["controllers"])
     return digests
@@ -156,7 +159,16 @@ def outputs(fmu_dir: Path, work: Path, figures: bool = True) -> dict[str, str]:
 
 # What differs between two runs of the same command: times, the FMUs' GUIDs (of their sources),
 # folders and the campaign's id (a hash of its settings, which hold the tune.json paths).
-VARYING = {"wall_time_s", "evaluations_per_s", "wall_time_saved_s_estimate", "elapsed_s", "fmu_guids", "folder"}
+VARYING = {
+    "wall_time_s",
+    "stepping_time_s",
+    "real_time_factor",
+    "evaluations_per_s",
+    "wall_time_saved_s_estimate",
+    "elapsed_s",
+    "fmu_guids",
+    "folder",
+}
 VARYING |= {"campaign", "campaign_id"}
 ADDED = {"failed_share_ci", "share_met_ci", "confidence"}  # since the recording (tests/test_share_intervals.py)
 RECORDS = {
@@ -259,7 +271,9 @@ def export_outputs(folders: dict[str, Path], work: Path) -> dict[str, str]:
             "campaign", *fmus, "--config", str(work / "campaign.toml"), "--tune", str(out / "tune.json"),
             "--runs", "2", "--workers", "1", "--no-report", "--out", str(campaign),
         )  # fmt: skip
-        digests[f"{label} campaign runs.csv"] = _sha(_csv_without(campaign / "runs.csv", {"wall_time_s", "campaign"}))
+        digests[f"{label} campaign runs.csv"] = _sha(
+            _csv_without(campaign / "runs.csv", {"wall_time_s", "stepping_time_s", "real_time_factor", "campaign"})
+        )
         orchestrator("export-ssp", *fmus, "--tune", str(out / "tune.json"), "--out", str(work / f"{label}.ssp"))
         digests[f"{label} export-ssp"] = _archive(work / f"{label}.ssp", ("SystemStructure.ssd",))
         orchestrator("export-fmu", *fmus, "--tune", str(out / "tune.json"), "--out", str(work / f"{label}.fmu"))

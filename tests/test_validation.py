@@ -259,3 +259,27 @@ def test_the_report_shows_the_sensitivity(tmp_path):
     page = write_report(tmp_path).read_text()
     assert "0.83 ± 0.2 (S1 0.61 ± 0.1)" in page and "n/a: 2 of 4 runs gave no value" in page
     assert (tmp_path / "figures" / "sensitivity.png").read_bytes()[:4] == b"\x89PNG"
+
+
+# --- per-run cost ---------------------------------------------------------------------------
+
+
+def test_each_row_records_its_stepping_time_and_real_time_factor(campaign):
+    """The LHS campaign above (3 s at step 0.001 on the native FMUs): every ok row's steps took
+    part of its wall time, and its real-time factor is the 3 simulated seconds over them; the
+    summary holds both metrics' statistics."""
+    import csv
+
+    folder, _ = campaign
+    with open(folder / "runs.csv") as f:
+        rows = [r for r in csv.DictReader(f) if r["status"] == "ok"]
+    assert rows
+    for r in rows:
+        wall, stepping, factor = (float(r[k]) for k in ("wall_time_s", "stepping_time_s", "real_time_factor"))
+        assert 0 < stepping < wall, r
+        assert factor == pytest.approx(3.0 / stepping, rel=1e-6)
+        assert factor > 10  # 3000 steps of four native FMUs in well under 0.3 s, even on a loaded machine
+    summary = json.loads((folder / "summary.json").read_text())
+    for entry in summary["controllers"].values():
+        assert entry["metrics"]["stepping_time_s"]["n"] == entry["runs"] - entry["failed"]
+        assert entry["metrics"]["real_time_factor"]["p50"] > 10

@@ -169,14 +169,18 @@ class CoSimulation:
         started = time.perf_counter()
         recording = self.recorder.recording(experiment)
         failure = self.start(settings, experiment)
+        stepped = stepping = 0.0
         if failure is None:
             step = step_compiled if compiled else step_python
+            stepping = time.perf_counter()
             failure = step(self.plan, recording, experiment, monitor, monitor_every)
+            stepped = time.perf_counter() - stepping
         return SimulationResult.from_array(
             recording.table[: recording.filled],
             self.columns,
             failure=failure,
             wall_time_s=time.perf_counter() - started,
+            stepping_time_s=stepped,
             experiment=experiment,
             guids={n: c.md.guid for n, c in self.components.items()},
         )

@@ -57,7 +57,8 @@ class SimulationResult:
     failure_time: float | None = None
     failure_component: str | None = None
     message: str = ""
-    wall_time_s: float = 0.0
+    wall_time_s: float = 0.0  # the whole run: reset or restore, initialization, stepping, recording
+    stepping_time_s: float = 0.0  # the steps alone (from the start of the first step to the last's end)
     experiment: Experiment = field(default_factory=Experiment)
     guids: dict[str, str] = field(default_factory=dict)
 
