@@ -47,6 +47,8 @@ COLUMNS = [
     "estimation_error",
     "estimation_rmse",
     "wall_time_s",
+    "stepping_time_s",
+    "real_time_factor",
     "epsilon",
     "L1",
     "L2",
