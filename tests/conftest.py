@@ -4,7 +4,6 @@ import contextlib
 import fcntl
 import hashlib
 import os
-import sys
 
 import pytest
 
@@ -84,7 +83,7 @@ def pytest_sessionfinish(session, exitstatus):
 def pytest_unconfigure(config):
     """End the test process without interpreter finalization, after pytest has reported:
     pythonfmu 0.7.0 libraries loaded in-process have rarely aborted a process at shutdown with
-    heap corruption (see orchestrator.cli.console); the exit status must stay pytest's."""
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(_exit_status["code"])
+    heap corruption (fmus.compat); the exit status must stay pytest's."""
+    from fmus.compat import exit_without_finalization
+
+    exit_without_finalization(_exit_status["code"])
