@@ -882,6 +882,8 @@ def _certificate(cert: Mapping) -> list[Html]:
     """The sections of one certificate dict (tuning.robust.Certificate.to_dict(), tolerant of missing keys)."""
     if cert.get("robust") is None:
         return [para(f"Not applicable: {cert.get('reason', 'no verdict')}.")]
+    if cert.get("method") == "proof":
+        return _proof(cert)
     kh, first = cert.get("kharitonov") or {}, cert.get("first_order") or {}
     hull, sampling = cert.get("hull") or {}, cert.get("sampling") or {}
     polys = kh.get("polynomials") or []
@@ -948,6 +950,53 @@ def _certificate(cert: Mapping) -> list[Html]:
     )
     if cert.get("caveat"):
         out.append(para(f"Caveat: {cert['caveat']}"))
+    return out
+
+
+def _point(point: Mapping | None) -> str:
+    """A plant point of a proof record as text: Da, b, gamma, yr."""
+    if not point:
+        return "—"
+    return ", ".join(f"{k} = {fmt(_number(point.get(k)))}" for k in ("Da", "b", "gamma", "yr"))
+
+
+def _proof(cert: Mapping) -> list[Html]:
+    """The sections of one proof record (tuning.proof.Proof.to_dict(), tolerant of missing keys)."""
+    counter, undecided = cert.get("counterexample") or {}, cert.get("undecided_box") or {}
+    worst = cert.get("worst_plant") or {}
+    rows: list[tuple[str, object]] = [
+        ("overall", _verdict(cert.get("robust"))),
+        ("verdict", cert.get("verdict", "—")),
+        ("rigorous", fmt(cert.get("rigorous"))),
+        ("loop", cert.get("loop", "HGO-FL")),
+        ("guaranteed margin (largest real part over the box is at most)", _number(cert.get("margin"))),
+        ("sampled estimate (largest real part found)", _number(cert.get("sampled_max_real_part"))),
+        ("worst plant", f"{_point(worst)}: roots {_roots(worst.get('roots') or [])}"),
+    ]
+    if counter:
+        reason = counter.get("reason") or f"roots {_roots(counter.get('roots') or [])}"
+        rows.append(("counterexample", f"{_point(counter)}: {reason}"))
+    if undecided:
+        rows.append(("undecided sub-box", _gains({k: f"[{fmt(v[0])}, {fmt(v[1])}]" for k, v in undecided.items()})))
+    rows += [
+        ("sub-boxes (examined, proven)", f"{fmt(cert.get('n_boxes'))}, {fmt(cert.get('n_proven'))}"),
+        ("x2 at the equilibria (enclosure)", _interval(cert.get("x2_enclosure"))),
+        ("nominal poles", _roots(cert.get("nominal_poles") or [])),
+        ("design", _gains(cert.get("design"))),
+    ]
+    sampled = cert.get("sampled") or {}
+    for step, entry in sorted((sampled.get("steps") or {}).items(), key=lambda item: float(item[0])):
+        rows.append((f"sampled-data loop at step {step}", entry.get("verdict", "—")))
+    if sampled:
+        rows.append(
+            (
+                "max_stable_step (nominal, box)",
+                f"{fmt(_number(sampled.get('max_stable_step_nominal')))}, "
+                f"{fmt(_number(sampled.get('max_stable_step_box')))}",
+            )
+        )
+    out = [table(["verdict", "value"], rows)]
+    out.append(para(f"Method: {cert.get('method_text', '—')}"))
     return out
 
 

@@ -771,7 +771,8 @@ def _space_record(space: SearchSpace, x) -> dict:
 
 def _where(settings: TuneSettings, space: SearchSpace, best: dict, x) -> dict:
     """Where the design sits: the observer's effective gains and the closed-loop poles at the
-    nominal equilibrium (HGO-FL), and the searched variables within 1 % of a bound."""
+    nominal equilibrium (of the kind's own loop: HGO-FL, or EHGO-FL with l3), and the searched
+    variables within 1 % of a bound."""
     at_bounds = []
     for name, value, (low, high) in zip(space.names, x, space.optimizer_bounds(), strict=True):
         for side, limit in (("lower", low), ("upper", high)):
@@ -780,14 +781,14 @@ def _where(settings: TuneSettings, space: SearchSpace, best: dict, x) -> dict:
                 at_bounds.append({"name": name, "value": space.natural(x)[name], "bound": side, "limit": natural})
     if not settings.kind.certified:
         return {"observer": {}, "poles": [], "at_bounds": at_bounds}
-    from tuning.robust import LoopGains, closed_loop_jacobian, nominal_equilibrium
+    from tuning.proof import check_point, loop_model
 
-    gains = LoopGains.from_design(best["epsilon"], best["L1"], best["L2"], best["k_e"], scaling=settings.scaling)
-    yr = float(REFERENCE["yr_offset"])
-    jacobian = closed_loop_jacobian(nominal_equilibrium(yr, gains), yr, gains.nominal, gains)
-    poles = sorted(np.linalg.eigvals(jacobian), key=lambda p: (p.real, p.imag))
+    model = loop_model(settings.controller, best, settings.scaling)  # the kind's own loop (EHGO-FL: with l3)
+    poles = sorted(
+        check_point(model, (*model.gains.nominal, float(REFERENCE["yr_offset"]))).roots, key=lambda p: (p.real, p.imag)
+    )
     return {
-        "observer": {"scaling": settings.scaling, "l1": gains.l1, "l2": gains.l2},
+        "observer": {"scaling": settings.scaling, **{k: v for k, v in model.design.items() if k in ("l1", "l2", "l3")}},
         "poles": [[float(p.real), float(p.imag)] for p in poles],
         "at_bounds": at_bounds,
     }

@@ -220,7 +220,7 @@ def certificate() -> dict:
     """A real certificate record (small search), so the report reads Certificate.to_dict()'s keys."""
     from tuning.robust import certify
 
-    return certify(0.1, 10.0, 199.82, 10.0, n_operating_points=1, n_grid=2, n_samples=5).to_dict()
+    return certify(0.1, 10.0, 199.82, 10.0, n_operating_points=1, n_grid=2, n_samples=5, method="search").to_dict()
 
 
 @pytest.fixture(scope="module")
@@ -346,13 +346,12 @@ def test_every_fl_design_is_certified_from_its_gains_without_a_tune_json(tmp_pat
     make_campaign(tmp_path / "c", [table2], runs=2)
     cert = _section(write_report(tmp_path / "c").read_text(encoding="utf-8"), "Robust-stability certificate")
     assert "no tune.json given" not in cert and "Computed for this report" in cert
-    assert '<span class="ok">robust</span>' in cert  # the README's worst Kharitonov root -0.53
-    assert "-0.53" in cert
+    assert '<span class="ok">robust</span>' in cert and "<td>proof</td>" in cert  # the default method
+    assert "guaranteed margin" in cert and ">-0.5056</td>" in cert  # docs/certificate.md bound
 
 
 def test_an_ehgo_design_gets_the_ehgo_fl_certificate(tmp_path):
-    """The EHGO-FL design's certificate: the quintic's hull and Kharitonov verdict (README: worst
-    root -0.49) and the first-order check marked not applicable with its reason, beside the HGO-FL one."""
+    """The EHGO-FL design's certificate (the proof, docs/certificate.md), beside the HGO-FL one."""
     from fmus.components.problem import EHGO_DESIGN
 
     ehgo = {"name": "EHGO <design>", "kind": "ehgo", "gains": dict(EHGO_DESIGN), "tune": None, "scaling": "paper"}
@@ -360,12 +359,9 @@ def test_an_ehgo_design_gets_the_ehgo_fl_certificate(tmp_path):
     make_campaign(tmp_path / "c", [table2, ehgo], runs=2)
     cert = _section(write_report(tmp_path / "c").read_text(encoding="utf-8"), "Robust-stability certificate")
     hgo_part, ehgo_part = cert.split(f"<h3>{html.escape(ehgo['name'])}</h3>")
-    assert "4-state interval family" in hgo_part and "first-order dk interval" in hgo_part
+    assert "<td>HGO-FL</td>" in hgo_part and "<td>proof</td>" in hgo_part
     assert "Computed for this report" in ehgo_part and "<td>EHGO-FL</td>" in ehgo_part
-    assert "5-state interval family" in ehgo_part and '<span class="ok">robust</span>' in ehgo_part
-    assert "-0.4856" in ehgo_part  # the worst Kharitonov root, as fmt shows it
-    assert "a5" in ehgo_part and "first-order dk interval" not in ehgo_part
-    assert "why the first-order check does not apply" in ehgo_part and "sigma - sigmahat" in ehgo_part
+    assert "<td>proof</td>" in ehgo_part and '<span class="ok">robust</span>' in ehgo_part
     assert "L3 = 3e+04" in ehgo_part  # the design it certified
 
 

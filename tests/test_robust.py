@@ -257,7 +257,7 @@ DESIGNS = {
 def certified(request):
     design = DESIGNS[request.param]
     gains = LoopGains.from_design(design["epsilon"], design["L1"], design["L2"], design["k_e"], design["scaling"])
-    return design, gains, certify(**design)
+    return design, gains, certify(**design, method="search")
 
 
 def test_equilibrium_solves_and_moves_with_mismatch(certified):
@@ -340,7 +340,7 @@ def test_certificate_record_is_plain_json(certified):
 def test_table2_certificate_figures_are_the_readmes():
     """README, "Certificate": for Table 2 the worst Kharitonov root is -0.53 and dk lies in
     [-1.44, 1.25]: the searched hull [-1.32, 1.13] widened by 5 % of its width on each side."""
-    record = certify(**DESIGNS["table2"]).to_dict()
+    record = certify(**DESIGNS["table2"], method="search").to_dict()
     assert record["robust"] is True
     worst = max(p["worst_real_part"] for p in record["kharitonov"]["polynomials"])
     assert round(worst, 2) == -0.53
@@ -358,7 +358,7 @@ def test_table2_certificate_figures_are_the_readmes():
     ],
 )
 def test_destabilizing_designs_are_not_robust(design, first_order_robust):
-    cert = certify(**design)
+    cert = certify(**design, method="search")
     assert not cert.robust and not cert.interval.robust
     assert cert.first_order.robust is first_order_robust
     assert not cert.sampling.all_stable and cert.sampling.worst_real_part > 0
@@ -367,7 +367,7 @@ def test_destabilizing_designs_are_not_robust(design, first_order_robust):
 
 def test_certificate_is_sufficient_not_necessary():
     """k_e = 0.5: every sampled loop is stable, yet neither the hull nor the first-order model certifies it."""
-    cert = certify(**dict(TABLE2, k_e=0.5))
+    cert = certify(**dict(TABLE2, k_e=0.5), method="search")
     assert cert.sampling.all_stable and cert.sampling.n_outside_hull == 0
     assert not cert.interval.robust and not cert.first_order.robust and not cert.robust
 

@@ -20,12 +20,12 @@ from tuning.robust import (
 )
 
 NOM = (NOMINAL["Da"], NOMINAL["b"], NOMINAL["gamma"])
-SMALL = dict(n_operating_points=1, n_grid=2, n_samples=5)  # a quick search, for the dispatch tests
+SMALL = dict(n_operating_points=1, n_grid=2, n_samples=5, method="search")  # a quick search, for the dispatch tests
 
 
 @pytest.fixture(scope="module")
 def certificate():
-    return certify_extended(**EHGO_DESIGN)
+    return certify_extended(**EHGO_DESIGN, method="search")
 
 
 @pytest.fixture(scope="module")
@@ -95,7 +95,7 @@ def test_the_ehgo_kinds_design_is_certified():
     """The ehgo kind's named design (the campaign's default EHGO-FL design) through the kind's
     front: robustly stable, with the same worst Kharitonov root -0.49 and sampled -2.13."""
     kind = CONTROLLER_KINDS["ehgo"]
-    cert = certify_design("ehgo", kind.design, scaling=kind.settings["scaling"][1])
+    cert = certify_design("ehgo", kind.design, scaling=kind.settings["scaling"][1], method="search")
     assert cert.robust and cert.sampling.n_outside_hull == 0 and cert.loop == kind.label
     assert round(cert.interval.worst_real_part, 2) == -0.49
     assert round(cert.sampling.worst_real_part, 2) == -2.13
@@ -133,7 +133,7 @@ def test_the_record_says_the_first_order_check_does_not_apply(certificate):
     }
     assert len(record["hull"]["lower"]) == 6 and "grid 5x5x5" in record["hull"]["method"]
     # certify_extended's search defaults are certify's (they are written in certify and _certify).
-    assert record["settings"] == certify(**TABLE2).to_dict()["settings"]
+    assert record["settings"] == certify(**TABLE2, method="search").to_dict()["settings"]
     assert [len(p["roots"]) for p in record["kharitonov"]["polynomials"]] == [5, 5, 5, 5]
 
 
@@ -145,7 +145,7 @@ def test_the_record_says_the_first_order_check_does_not_apply(certificate):
     ],
 )
 def test_destabilized_ehgo_designs_are_not_certified(change):
-    cert = certify_extended(**{**EHGO_DESIGN, **change})
+    cert = certify_extended(**{**EHGO_DESIGN, **change}, method="search")
     assert not cert.robust and not cert.interval.robust
     assert not cert.sampling.all_stable and cert.sampling.worst_real_part > 0
     assert max(p.real for p in cert.nominal_poles) > 0

@@ -320,7 +320,7 @@ def test_the_tunes_certificate_is_the_kinds():
 
     record = _certificate(TuneSettings(controller="ehgo", fixed={"observer.scaling": "khalil"}), dict(EHGO_DESIGN))
     assert record["loop"] == "EHGO-FL" and record["degree"] == 5 and record["design"]["scaling"] == "khalil"
-    assert record["design"]["L3"] == EHGO_DESIGN["L3"] and record["first_order"]["applies"] is False
+    assert record["design"]["L3"] == EHGO_DESIGN["L3"] and record["method"] == "proof"
     assert isinstance(record["robust"], bool)
     pid = _certificate(TuneSettings(controller="pid"), {"Kp": 8.0, "Ki": 20.0, "Kd": 0.0})
     assert pid["robust"] is None and "HGO-FL and EHGO-FL" in pid["reason"] and "PID" in pid["reason"]

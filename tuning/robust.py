@@ -32,7 +32,7 @@ import math
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from scipy import optimize
@@ -47,6 +47,9 @@ from fmus.components.equations import (
     plant_rhs,
 )
 from fmus.components.problem import NOMINAL, PARAMETER_KIND, PLANT_BOX, controller_kind
+
+if TYPE_CHECKING:
+    from tuning.proof import Proof
 
 Vector = Sequence[float] | np.ndarray  # a coefficient or state vector: a list, a tuple or an array
 PARAMETERS = ("Da", "b", "gamma")  # the order of a plant parameter vector
@@ -685,14 +688,21 @@ def certify(
     n_samples: int = 500,
     seed: int = 0,
     rtol: float = RTOL,
-) -> Certificate:
+    method: str = "proof",
+    **proof_options: Any,
+) -> Certificate | Proof:
     """Robust-stability certificate of the HGO-FL design (epsilon, L1, L2, k_e) over box x yr_range.
 
-    The hull is searched on a grid of n_grid values per plant parameter times n_operating_points
+    method "proof" (the default): tuning.proof.prove, interval arithmetic with subdivision, a
+    verdict proof / counterexample / undecided (`proof_options`: its max_boxes, margin_...; the
+    search's options are then unused). method "search": the search-based certificate below. The
+    hull is searched on a grid of n_grid values per plant parameter times n_operating_points
     values of yr, then refined by bounded local search over (Da, b, gamma, yr) continuously, and
     widened by `margin` (a fraction of each interval's width, each side). The cross-check draws
     n_samples uniform points (seeded) plus the 16 corners of the box x yr_range.
     """
+    if _method(method) == "proof":
+        return _prove("fl", {"epsilon": epsilon, "L1": L1, "L2": L2, "k_e": k_e}, scaling, box, yr_range, proof_options)
     start = time.perf_counter()
     gains = LoopGains.from_design(epsilon, L1, L2, k_e, scaling)
     design = {"epsilon": epsilon, "L1": L1, "L2": L2, "k_e": k_e}
@@ -710,12 +720,24 @@ def certify(
 
 
 def certify_extended(
-    epsilon: float, L1: float, L2: float, L3: float, k_e: float, scaling: str = "paper", **options: Any
-) -> Certificate:
+    epsilon: float,
+    L1: float,
+    L2: float,
+    L3: float,
+    k_e: float,
+    scaling: str = "paper",
+    method: str = "proof",
+    **options: Any,
+) -> Certificate | Proof:
     """Robust-stability certificate of the EHGO-FL design (epsilon, L1, L2, L3, k_e): the quintic
-    of the loop linearized with the extended observer, by the same search, Kharitonov test and
-    cross-check as `certify`, whose keyword options (box, yr_range, n_grid, ...) it takes. The
-    first-order check does not apply (FIRST_ORDER_EXTENDED), and the record says so."""
+    of the loop linearized with the extended observer, by the same proof, or (method "search")
+    the same search, Kharitonov test and cross-check as `certify`, whose keyword options (box,
+    yr_range, n_grid, ... or the proof's) it takes. The first-order check does not apply
+    (FIRST_ORDER_EXTENDED), and the search's record says so."""
+    if _method(method) == "proof":
+        design = {"epsilon": epsilon, "L1": L1, "L2": L2, "L3": L3, "k_e": k_e}
+        box, yr_range = options.pop("box", DEFAULT_BOX), options.pop("yr_range", (3.5, 4.5))
+        return _prove("ehgo", design, scaling, box, yr_range, options)
     start = time.perf_counter()
     gains = ExtendedLoopGains.from_extended_design(epsilon, L1, L2, L3, k_e, scaling)
     design = {"epsilon": epsilon, "L1": L1, "L2": L2, "L3": L3, "k_e": k_e}
@@ -738,13 +760,40 @@ def certify_extended(
     return _certify(loop, start, **options)
 
 
-_CERTIFIERS: dict[str, Callable[..., Certificate]] = {"fl": certify, "ehgo": certify_extended}
+METHODS = ("proof", "search")
 
 
-def certify_design(kind: str, gains: Mapping[str, float], scaling: str = "paper", **options: Any) -> Certificate:
+def _method(method: str) -> str:
+    """`method` checked: ValueError naming it unless it is one of METHODS."""
+    if method not in METHODS:
+        raise ValueError(f"method = {method!r} must be one of {', '.join(METHODS)}")
+    return method
+
+
+def _prove(
+    kind: str,
+    design: Mapping[str, float],
+    scaling: str,
+    box: Mapping[str, tuple[float, float]],
+    yr_range: tuple[float, float],
+    options: Mapping[str, Any],
+) -> Proof:
+    """tuning.proof.prove of the design's loop (the gains checked as the search checks them)."""
+    from tuning.proof import loop_model, prove
+
+    return prove(loop_model(kind, design, scaling), box, yr_range, **options)
+
+
+_CERTIFIERS: dict[str, Callable[..., Certificate | Proof]] = {"fl": certify, "ehgo": certify_extended}
+
+
+def certify_design(
+    kind: str, gains: Mapping[str, float], scaling: str = "paper", **options: Any
+) -> Certificate | Proof:
     """The certificate of a design of controller kind `kind` (fmus/components/problem.py) from its
-    gains by name (the kind's tuned gains; extra names are ignored), by the kind's certifier.
-    ValueError for a kind that is not certified or a missing gain, naming it."""
+    gains by name (the kind's tuned gains; extra names are ignored), by the kind's certifier
+    (method "proof" unless options say "search"). ValueError for a kind that is not certified or a
+    missing gain, naming it."""
     spec = controller_kind(kind)
     if not spec.certified or kind not in _CERTIFIERS:
         raise ValueError(f"controller kind {kind!r} ({spec.label}) has no robust-stability certificate")

@@ -1,0 +1,119 @@
+"""The certificate that is a proof (tuning.proof), checked against independent computations:
+numpy eigenvalues of the linearized loop (tuning.robust's float model) on dense grids of the box."""
+
+import itertools
+import json
+
+import numpy as np
+import pytest
+
+from fmus.components.problem import EHGO_TUNED, NOMINAL, TABLE2
+from tuning import proof
+from tuning.robust import DEFAULT_BOX, certify, certify_design
+
+BOUNDS = [DEFAULT_BOX["Da"], DEFAULT_BOX["b"], DEFAULT_BOX["gamma"], (3.5, 4.5)]
+
+
+@pytest.fixture(scope="module")
+def table2():
+    return certify(**TABLE2)  # the default method: the proof
+
+
+@pytest.fixture(scope="module")
+def ehgo():
+    return certify_design("ehgo", EHGO_TUNED)
+
+
+def grid(n: int) -> list[tuple[float, ...]]:
+    return list(itertools.product(*(np.linspace(lo, hi, n) for lo, hi in BOUNDS)))
+
+
+def test_table2_is_proven_within_10_s_with_the_stated_margin(table2):
+    """docs/certificate.md: Table 2's proof, rigorous, every root's real part <= -0.50 over the box
+    (sampled estimate -2.02), in at most 10 s on one core."""
+    record = table2.to_dict()
+    assert json.loads(json.dumps(record)) == record
+    assert record["verdict"] == "proof" and record["rigorous"] is True and record["robust"] is True
+    assert record["margin"] <= -0.50 and round(record["sampled_max_real_part"], 2) == -2.02
+    assert record["margin"] > record["sampled_max_real_part"]  # a bound cannot beat what is found
+    assert record["elapsed_s"] <= 10.0
+    worst = record["worst_plant"]
+    assert worst["max_real_part"] == record["sampled_max_real_part"] and len(worst["roots"]) == 4
+
+
+@pytest.mark.parametrize("which", ["table2", "ehgo"])
+def test_numpy_on_a_dense_grid_never_contradicts_the_proof(which, table2, ehgo):
+    """Every plant of a 7^4 grid (the corners included): its numpy roots' real parts are below the
+    guaranteed margin."""
+    certificate = {"table2": table2, "ehgo": ehgo}[which]
+    model = proof.loop_model("fl" if which == "table2" else "ehgo", TABLE2 if which == "table2" else EHGO_TUNED)
+    worst = max(proof.check_point(model, q).max_real_part for q in grid(7))
+    assert certificate.verdict == "proof"
+    assert worst <= certificate.margin < 0.0
+
+
+def test_the_tuned_ehgo_design_is_proven(ehgo):
+    """docs/certificate.md: the tuned EHGO-FL design, 5 states, margin <= -0.50, sampled -2.13."""
+    record = ehgo.to_dict()
+    assert record["loop"] == "EHGO-FL" and record["degree"] == 5 and record["verdict"] == "proof"
+    assert record["margin"] <= -0.50 and round(record["sampled_max_real_part"], 2) == -2.13
+    assert len(record["nominal_poles"]) == 5
+
+
+def test_a_design_failing_in_one_corner_is_refused_there():
+    """Stable at the nominal plant (numpy), but at the corner Da = 0.06, b = 7.5, yr = 4.5 the loop
+    has no equilibrium on the operating branch: the verdict is a counterexample at that corner."""
+    design = dict(epsilon=1.0, L1=-0.7, L2=3.0, k_e=10.0)
+    model = proof.loop_model("fl", design)
+    assert proof.check_point(model, (*NOMINAL.values(), 4.0)).max_real_part < 0.0
+    verdict = certify(**design)
+    assert verdict.verdict == "counterexample" and not verdict.robust
+    point = verdict.counterexample
+    assert (point["Da"], point["b"], point["yr"]) == (0.06, 7.5, 4.5)
+    again = proof.check_point(model, [point[n] for n in proof.NAMES])
+    assert again.max_real_part >= 0.0  # numpy at the reported point agrees (no equilibrium: inf)
+
+
+def test_a_small_k_e_gets_a_verdict_not_an_exception():
+    """k_e = 0.05 (the issue's design): no equilibrium in part of the box is a counterexample with
+    the point and the reason, where the search-based certificate raised EquilibriumError."""
+    verdict = certify(**dict(TABLE2, k_e=0.05)).to_dict()
+    assert verdict["verdict"] == "counterexample" and verdict["robust"] is False
+    assert "no closed-loop equilibrium" in verdict["counterexample"]["reason"]
+    assert set(proof.NAMES) <= set(verdict["counterexample"])
+
+
+def test_an_unstable_design_is_refused_with_its_roots():
+    """k_e = -1: the tracking pole at +1, found at the nominal plant, with the roots."""
+    verdict = certify(**dict(TABLE2, k_e=-1.0))
+    assert verdict.verdict == "counterexample"
+    assert max(re for re, _ in verdict.counterexample["roots"]) == pytest.approx(1.0, abs=1e-6)
+
+
+def test_a_tiny_budget_is_undecided_with_the_sub_box():
+    verdict = certify(**TABLE2, max_boxes=3)
+    assert verdict.verdict == "undecided" and not verdict.robust
+    box = verdict.undecided_box
+    assert set(box) == set(proof.NAMES) and all(lo <= hi for lo, hi in box.values())
+
+
+def test_the_search_method_stays_available():
+    search = certify(**TABLE2, method="search", n_operating_points=1, n_grid=2, n_samples=5)
+    assert search.to_dict()["hull"]["rigorous"] is False
+    with pytest.raises(ValueError, match="method"):
+        certify(**TABLE2, method="nope")
+
+
+def test_the_enclosure_holds_the_float_polynomial_at_a_point():
+    """A degenerate sub-box: the enclosed coefficients hold tuning.robust's (principal minors)."""
+    from flint import arb
+
+    from tuning.robust import characteristic_polynomial, closed_loop_equilibrium, closed_loop_jacobian
+
+    model = proof.loop_model("fl", TABLE2)
+    q = (0.065, 7.7, 19.0, 3.8)
+    enclosed, _ = model.enclose([arb(v) for v in q], proof.check_point(model, q).e)
+    z = closed_loop_equilibrium(q[3], q[:3], model.gains)
+    expected = characteristic_polynomial(closed_loop_jacobian(z, q[3], q[:3], model.gains))
+    for ball, value in zip(enclosed, expected, strict=True):
+        assert abs(float(ball.mid()) - value) <= float(ball.rad()) + 1e-9 * abs(value)
