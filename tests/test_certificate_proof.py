@@ -117,3 +117,37 @@ def test_the_enclosure_holds_the_float_polynomial_at_a_point():
     expected = characteristic_polynomial(closed_loop_jacobian(z, q[3], q[:3], model.gains))
     for ball, value in zip(enclosed, expected, strict=True):
         assert abs(float(ball.mid()) - value) <= float(ball.rad()) + 1e-9 * abs(value)
+
+
+@pytest.mark.parametrize("controller, design", [("ehgo", EHGO_TUNED), ("fl", TABLE2)])
+def test_the_tunes_poles_and_observer_are_the_kinds_own_loop(controller, design):
+    """tune.json's `poles` and `observer` (orchestrator.tune._where): an EHGO-FL tune's are the
+    quintic's at the nominal equilibrium, with l3, checked against numpy on the extended Jacobian
+    built here from tuning.robust (an HGO-FL tune's stay the quartic's)."""
+    from orchestrator.tune import TuneSettings, _where
+    from tuning.robust import (
+        ExtendedLoopGains,
+        LoopGains,
+        closed_loop_equilibrium,
+        closed_loop_jacobian,
+        extended_closed_loop_equilibrium,
+        extended_closed_loop_jacobian,
+    )
+
+    settings = TuneSettings(controller=controller)
+    space = settings.search_space()
+    where = _where(settings, space, dict(design), [design[n] for n in space.names])
+    plant, yr = tuple(NOMINAL.values()), 4.0
+    if controller == "ehgo":
+        gains = ExtendedLoopGains.from_extended_design(*(design[n] for n in ("epsilon", "L1", "L2", "L3", "k_e")))
+        z = extended_closed_loop_equilibrium(yr, plant, gains)
+        J = extended_closed_loop_jacobian(z, yr, plant, gains)
+        assert where["observer"]["l3"] == pytest.approx(gains.l3)
+    else:
+        gains = LoopGains.from_design(*(design[n] for n in ("epsilon", "L1", "L2", "k_e")))
+        J = closed_loop_jacobian(closed_loop_equilibrium(yr, plant, gains), yr, plant, gains)
+        assert "l3" not in where["observer"]
+    expected = sorted(np.linalg.eigvals(J), key=lambda p: (p.real, p.imag))
+    assert len(where["poles"]) == len(expected) == (5 if controller == "ehgo" else 4)
+    np.testing.assert_allclose([complex(*p) for p in where["poles"]], expected, rtol=1e-9)
+    assert min(abs(complex(*p) + design["k_e"]) for p in where["poles"]) < 1e-6  # the tracking pole -k_e
