@@ -476,8 +476,10 @@ def _build(args: argparse.Namespace) -> int:
 def _simulate(args: argparse.Namespace) -> int:
     from orchestrator.cosim.master import CoSimulation
     from orchestrator.outputs import write_run
+    from tuning import sampled
 
     system = load_system_from_args(args)
+    sampled.warn_for_system(system)  # a certified loop above its max_stable_step: one line
     with CoSimulation(system) as cosim:  # checks the roles against the FMUs
         result = cosim.run()
         verification = _verify(cosim, system, result) if args.verify and result.ok else None
@@ -637,6 +639,8 @@ def tune_summary(result, settings) -> list[str]:
         )
     if result.requirements:
         lines.append(requirements_verdict(result, settings))
+    if (result.certificate.get("sampled") or {}).get("warning"):
+        lines.append(result.certificate["sampled"]["warning"])  # the tuning step above max_stable_step
     return lines
 
 

@@ -836,14 +836,19 @@ def _fine_run(settings: TuneSettings, spec: ObjectiveSpec, best: dict, out_dir: 
 
 
 def _certificate(settings: TuneSettings, best: dict, system: SystemDescription | None = None) -> dict:
-    """The Kharitonov certificate of the design, and for a study whose loop (`system`) is not the
-    paper's (another plant FMU) its scope: the design model only."""
+    """The certificate of the design (tuning.proof's, with the sampled loop's max_stable_step and
+    its verdict at the tuning and fine steps: tuning.sampled), and for a study whose loop (`system`)
+    is not the paper's (another plant FMU) its scope: the design model only."""
     from tuning.robust import certify_design, not_certified_reason
 
     if not settings.kind.certified:
         return {"robust": None, "reason": not_certified_reason(settings.controller, settings.gains)}
+    from tuning.sampled import sampled_record
+
     scaling = settings.fixed.get("observer.scaling", "paper")
     record = certify_design(settings.controller, best, scaling=scaling).to_dict()
+    steps = [float(settings.step or settings.kind.tuning_step), float(settings.fine_step)]
+    record["sampled"] = sampled_record(settings.controller, best, scaling, steps)
     scope = certificate_scope(system, settings.controller) if settings.study and system else None
     return record if scope is None else {**record, "scope": scope}
 

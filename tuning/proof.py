@@ -133,6 +133,8 @@ class LoopModel:
     equilibrium: Callable[..., np.ndarray]
     enclose: Callable[[Sequence[arb], float], tuple[list[arb], arb] | None]
     design: dict
+    step: float | None = None  # the sampled-data loop at this communication step (tuning.sampled)
+    roots: Callable[..., tuple[complex, ...]] | None = None  # (z, q) -> the point's roots; None: eig(J)
 
 
 def _nominal(gains: robust.LoopGains) -> tuple[arb, arb, arb]:
@@ -288,9 +290,18 @@ def _ehgo_entries(e, box, gains: robust.LoopGains) -> tuple:
     return r1, r2, n1, n2, b
 
 
-def _enclose(box: Sequence[arb], guess: float, gains: robust.LoopGains, extended: bool) -> tuple[list[arb], arb] | None:
+def _enclose(
+    box: Sequence[arb],
+    guess: float,
+    gains: robust.LoopGains,
+    extended: bool,
+    matrix: Callable[..., list[list]] | None = None,
+    transform: Callable[[list], list] | None = None,
+) -> tuple[list[arb], arb] | None:
     """The loop's characteristic polynomial over a sub-box (mean-value form) and the enclosure of
-    x2; None when the HGO-FL loop's equilibrium could not be enclosed there."""
+    x2; None when the HGO-FL loop's equilibrium could not be enclosed there. `matrix` builds the
+    matrix from the Jacobian entries (default `_error_coordinates`; tuning.sampled's for the
+    sampled loop), `transform` maps the polynomial enclosed to the one tested Hurwitz."""
     l3 = arb(gains.l3) if isinstance(gains, robust.ExtendedLoopGains) and extended else None
     entries: Callable[..., tuple] = _ehgo_entries if extended else _hgo_entries
     centre = [arb(x.mid()) for x in box]
@@ -308,10 +319,11 @@ def _enclose(box: Sequence[arb], guess: float, gains: robust.LoopGains, extended
 
     def polynomial(e: Any, q: Sequence) -> list:
         r1, r2, n1, n2, b = entries(e, q, gains)
-        return _charpoly(_error_coordinates(r1, r2, n1, n2, b, gains, l3))
+        return _charpoly((matrix or _error_coordinates)(r1, r2, n1, n2, b, gains, l3))
 
     natural = polynomial(X, box)
-    return _mean_value(polynomial(Xc, centre), polynomial(de, _seeded(box)), box, natural), x2
+    enclosed = _mean_value(polynomial(Xc, centre), polynomial(de, _seeded(box)), box, natural)
+    return (enclosed if transform is None else transform(enclosed)), x2
 
 
 def _error_coordinates(r1, r2, n1, n2, b, gains: robust.LoopGains, l3: arb | None = None) -> list[list]:
@@ -368,9 +380,10 @@ def _charpoly(J: Sequence[Sequence[arb | int]]) -> list[arb]:
     return coefficients[::-1]
 
 
-def loop_model(kind: str, gains: Mapping[str, float], scaling: str = "paper") -> LoopModel:
+def loop_model(kind: str, gains: Mapping[str, float], scaling: str = "paper", step: float | None = None) -> LoopModel:
     """The proof's model of the loop of controller kind `kind` ("fl" or "ehgo") with `gains` (by
-    name; the gains checked by tuning.robust's LoopGains)."""
+    name; the gains checked by tuning.robust's LoopGains); with `step`, of the sampled-data loop
+    the master runs at that communication step (tuning.sampled)."""
     extended = kind == "ehgo"
     if kind not in ("fl", "ehgo"):
         raise ValueError(f"controller kind {kind!r} has no proof (the proof is of the fl and ehgo loops)")
@@ -382,7 +395,7 @@ def loop_model(kind: str, gains: Mapping[str, float], scaling: str = "paper") ->
         else robust.LoopGains.from_design(values[0], values[1], values[2], values[3], scaling)
     )
     effective = {"l1": g.l1, "l2": g.l2, **({"l3": g.l3} if isinstance(g, robust.ExtendedLoopGains) else {})}
-    return LoopModel(
+    model = LoopModel(
         "EHGO-FL" if extended else "HGO-FL",
         g,
         robust.extended_closed_loop_jacobian if extended else robust.closed_loop_jacobian,
@@ -390,6 +403,11 @@ def loop_model(kind: str, gains: Mapping[str, float], scaling: str = "paper") ->
         lambda box, guess: _enclose(box, guess, g, extended),
         {**dict(zip(names, values, strict=True)), "scaling": scaling, **effective},
     )
+    if step is None:
+        return model
+    from tuning.sampled import sampled_model
+
+    return sampled_model(model, step)
 
 
 # ----------------------------------------------------------------------------- the search
@@ -426,7 +444,10 @@ def check_point(model: LoopModel, point: Sequence[float] | np.ndarray) -> PointC
         z = model.equilibrium(q[3], q[:3], model.gains)
     except robust.EquilibriumError as error:
         return PointCheck(q, reason=str(error))  # type: ignore[arg-type]
-    roots = tuple(complex(r) for r in np.linalg.eigvals(model.jacobian(z, q[3], q[:3], model.gains)))
+    if model.roots is not None:
+        roots = model.roots(z, q)
+    else:
+        roots = tuple(complex(r) for r in np.linalg.eigvals(model.jacobian(z, q[3], q[:3], model.gains)))
     return PointCheck(q, roots, float(z[1] - q[3]))  # type: ignore[arg-type]
 
 
@@ -566,6 +587,8 @@ def prove(
             coefficients = enclosed[0]
             if target > 0 and kharitonov_proven(shifted(coefficients, target)):
                 sigma = target
+            elif target <= 0 and kharitonov_proven(coefficients):  # no margin asked (the sampled loop's)
+                sigma = 0.0
             elif (relative.max() <= 2.0**-margin_depth or n + len(stack) >= max_boxes // 2) and kharitonov_proven(
                 coefficients
             ):
