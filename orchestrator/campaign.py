@@ -110,7 +110,12 @@ class CampaignSettings:
             ):
                 raise ConfigError(f"campaign.cases[{k}] = {case!r} must be a table of component.parameter = number")
         if self.sampler == "cases" and not self.cases:
-            raise ConfigError("campaign.cases: the cases sampler needs a list of cases")
+            object.__setattr__(self, "cases", _worst_plants(self.controllers))
+        if self.sampler == "cases" and not self.cases:
+            raise ConfigError(
+                "campaign.cases: the cases sampler needs a list of cases (or a controller's tune.json whose "
+                "certificate names a worst plant)"
+            )
         names = [c.name for c in self.controllers]
         if len(set(names)) != len(names):
             raise ConfigError(f"campaign.controllers: two controllers share a name ({names})")
@@ -192,6 +197,15 @@ class CampaignSettings:
     @property
     def campaign_id(self) -> str:
         return hashlib.sha256(json.dumps(self.comparable(), sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _worst_plants(controllers: tuple) -> tuple[dict[str, float], ...]:
+    """The worst plant of each controller's tune.json certificate, as cases (tuning.proof)."""
+    from orchestrator.controllers import read_tune_json
+    from tuning.proof import worst_plant_case
+
+    cases = [worst_plant_case(read_tune_json(c.tune).get("certificate") or {}) for c in controllers if c.tune]
+    return tuple(case for case in cases if case)
 
 
 def draw(settings: CampaignSettings) -> list[dict[str, float]]:

@@ -151,3 +151,26 @@ def test_the_tunes_poles_and_observer_are_the_kinds_own_loop(controller, design)
     assert len(where["poles"]) == len(expected) == (5 if controller == "ehgo" else 4)
     np.testing.assert_allclose([complex(*p) for p in where["poles"]], expected, rtol=1e-9)
     assert min(abs(complex(*p) + design["k_e"]) for p in where["poles"]) < 1e-6  # the tracking pole -k_e
+
+
+def test_the_worst_plant_becomes_a_campaign_case(table2, tmp_path):
+    """tune.json's certificate names its worst plant; a campaign of that tune with the cases
+    sampler and no cases of its own runs it (Da, b, gamma and the reference's base level)."""
+    from orchestrator.campaign import CampaignSettings, draw
+    from orchestrator.controllers import ControllerSpec
+
+    record = table2.to_dict()
+    path = tmp_path / "tune.json"
+    path.write_text(json.dumps({"settings": {"controller": "fl"}, "best": dict(TABLE2), "certificate": record}))
+    spec = ControllerSpec.from_dict({"tune": str(path)}, base=tmp_path, index=0)
+    settings = CampaignSettings(sampler="cases", controllers=(spec,), ranges={})
+    worst = record["worst_plant"]
+    assert draw(settings) == [
+        {
+            "plant.Da": worst["Da"],
+            "plant.b": worst["b"],
+            "plant.gamma": worst["gamma"],
+            "signals.yr_offset": worst["yr"],
+        }
+    ]
+    assert (worst["Da"], worst["b"], worst["gamma"], worst["yr"]) == (0.06, 8.5, 18.0, 3.5)  # a corner, as stated

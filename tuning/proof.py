@@ -634,3 +634,18 @@ def _leaf_margin(coefficients: list[arb], target: float, steps: int) -> float:
         else:
             high = sigma
     return proven
+
+
+def worst_plant_case(certificate: Mapping) -> dict[str, float] | None:
+    """The certificate record's worst plant (the box point with the least margin, `worst_plant`)
+    as a campaign case: the plant's parameters and the reference's base level ("component.parameter"
+    = value), or None when the record has none (a search certificate, or not applicable)."""
+    worst = certificate.get("worst_plant") or {}
+    if not all(isinstance(worst.get(n), (int, float)) for n in NAMES):
+        return None
+    return {
+        "plant.Da": float(worst["Da"]),
+        "plant.b": float(worst["b"]),
+        "plant.gamma": float(worst["gamma"]),
+        "signals.yr_offset": float(worst["yr"]),
+    }
