@@ -16,7 +16,8 @@ that a drift of the shared machine's speed hits every figure alike:
 - tuning: the paper's budget (30 wolves x 50 iterations, 20 s horizon) through the FMUs on all
   cores, beside the naive way (a fresh load of the four FMUs per evaluation, serial, no pruning)
   timed on the first candidates of the same tune and scaled to the budget;
-- optimizers: our GWO against mealpy's and niapy's on shifted functions, equal evaluations.
+- optimizers: our GWO against mealpy's and niapy's on shifted functions, equal evaluations;
+- certificate: Table 2's robust-stability proof (tuning.proof) beside the search certificate.
 """
 
 from __future__ import annotations
@@ -46,6 +47,7 @@ TARGETS = {
     "tune_speedup_vs_naive": 6.0,
     "campaign_parallel_efficiency": 0.9,
     "campaign_dask_over_pool": 0.8,
+    "certificate_proof_s": 10.0,
 }
 
 
@@ -458,6 +460,27 @@ def run_tune_comparison(native_dir: Path, methods: list[str], seeds: int = 5) ->
     }
 
 
+def run_certificate_bench() -> dict:
+    """The robust-stability certificate of Table 2's design, on one core: the proof (tuning.proof,
+    the default) beside the search-based certificate (method "search"), each timed once."""
+    from fmus.components.problem import TABLE2
+    from tuning.robust import certify_design
+
+    started = time.perf_counter()
+    proof = certify_design("fl", TABLE2)
+    proof_s = time.perf_counter() - started
+    started = time.perf_counter()
+    search = certify_design("fl", TABLE2, method="search")
+    return {
+        "certificate_proof_s": proof_s,
+        "certificate_search_s": time.perf_counter() - started,
+        "certificate_proof_verdict": proof.to_dict()["verdict"],
+        "certificate_proof_margin": proof.to_dict()["margin"],
+        "certificate_proof_boxes": proof.to_dict()["n_boxes"],
+        "certificate_search_robust": search.robust,
+    }
+
+
 def _cores() -> int:
     import os
 
@@ -499,6 +522,12 @@ def extra_table(r: dict) -> str:
             f"{r['native_campaign_runs_per_s_2']:.1f} runs/s (target >= {TARGETS['native_campaign_runs_per_s_2']:g}); "
             f"metrics within {r['native_campaign_metrics_max_relative_difference']:.1e} of the pythonfmu runs",
         ]
+    if "certificate_proof_s" in r:
+        lines.append(
+            f"  Table 2's certificate: proof {r['certificate_proof_s']:.1f} s ({r['certificate_proof_verdict']}, "
+            f"{r['certificate_proof_boxes']} sub-boxes, margin {r['certificate_proof_margin']:.3g}; target <= "
+            f"{TARGETS['certificate_proof_s']:g} s), search {r['certificate_search_s']:.1f} s (not rigorous)"
+        )
     if "gwo_comparison_skipped" in r:
         lines.append("  " + r["gwo_comparison_skipped"])
     if "gwo_comparison" in r:

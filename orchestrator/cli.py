@@ -302,9 +302,9 @@ def _parser() -> argparse.ArgumentParser:
         "--skip",
         action="append",
         default=[],
-        choices=("tune", "optimizers", "campaign", "native"),
-        help="leave out the tuning, optimizer, campaign or native tune-and-campaign rows (repeatable: --skip tune "
-        "--skip campaign)",
+        choices=("tune", "optimizers", "campaign", "native", "certificate"),
+        help="leave out the tuning, optimizer, campaign, native tune-and-campaign or certificate rows (repeatable: "
+        "--skip tune --skip campaign)",
     )
     _stepper_argument(bench)
     bench.set_defaults(command=_bench, name="bench")
@@ -869,6 +869,7 @@ def _bench(args: argparse.Namespace) -> int:
         extra_table,
         run_bench,
         run_campaign_bench,
+        run_certificate_bench,
         run_native_bench,
         run_optimizer_bench,
         run_tune_bench,
@@ -891,6 +892,8 @@ def _bench(args: argparse.Namespace) -> int:
         report.update(run_native_bench(args.fmu_dir, args.native_dir or native_build.DEFAULT_OUT))
     if "optimizers" not in args.skip:
         report.update(run_optimizer_bench(args.native_dir or native_build.DEFAULT_OUT))
+    if "certificate" not in args.skip:
+        report.update(run_certificate_bench())
     extra = extra_table(report)
     report["table"] += "\n" + extra if extra else ""
     if args.json:

@@ -174,3 +174,15 @@ def test_the_worst_plant_becomes_a_campaign_case(table2, tmp_path):
         }
     ]
     assert (worst["Da"], worst["b"], worst["gamma"], worst["yr"]) == (0.06, 8.5, 18.0, 3.5)  # a corner, as stated
+
+
+def test_the_bench_times_the_proof_beside_the_search():
+    """orchestrator bench's certificate entry: Table 2's proof within its 10 s target, beside the
+    search certificate, and its line in the bench's table."""
+    from orchestrator.bench import TARGETS, extra_table, run_certificate_bench
+
+    report = run_certificate_bench()
+    assert report["certificate_proof_verdict"] == "proof" and report["certificate_search_robust"] is True
+    assert 0 < report["certificate_proof_s"] <= TARGETS["certificate_proof_s"] == 10.0
+    assert report["certificate_search_s"] > 0 and report["certificate_proof_margin"] <= -0.5
+    assert "Table 2's certificate: proof" in extra_table(report)

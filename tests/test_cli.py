@@ -190,6 +190,8 @@ def test_build_and_bench_json(native_dir, tmp_path):
         "campaign",
         "--skip",
         "native",  # two paper-budget tunes and 500 runs: the bench's, not the suite's (tests/test_native.py)
+        "--skip",
+        "certificate",  # the proof's time: tests/test_certificate_proof.py
         cwd=tmp_path,
     )
     assert run.returncode == 0, run.stderr
@@ -243,6 +245,8 @@ def test_bench_without_the_test_extras_skips_the_gwo_rows_and_prints_json(fmu_di
             "campaign",
             "--skip",
             "native",
+            "--skip",
+            "certificate",
         ],
         cwd=tmp_path,
         capture_output=True,

@@ -115,9 +115,10 @@ def test_table2_is_stable_at_every_step_used_and_the_hgo_limit_is_far():
     assert sampled.spectral_radius("fl", TABLE2, 0.415) < 1.0 < sampled.spectral_radius("fl", TABLE2, 0.423)
 
 
-def test_table2_sampled_at_the_tuning_step_is_proven_over_the_box():
-    """docs/certificate.md: the box proof of Table 2's loop sampled at 0.02 (Schur, rigorous)."""
-    verdict = sampled.certify_sampled("fl", TABLE2, 0.02)
+def test_table2_sampled_at_the_tuning_step_is_proven_over_a_sub_box():
+    """The box proof of Table 2's loop sampled at 0.02 (Schur, rigorous), here over yr in [3.9, 4.1]
+    to stay cheap; over the whole box it is a proof too (docs/certificate.md, about 11 s)."""
+    verdict = sampled.certify_sampled("fl", TABLE2, 0.02, yr_range=(3.9, 4.1))
     assert verdict.verdict == "proof" and verdict.to_dict()["rigorous"] is True
     assert verdict.sampled_max_real_part < 0
 
@@ -127,3 +128,37 @@ def test_the_ehgo_design_at_0_02_is_refused_at_the_nominal_plant():
     verdict = sampled.certify_sampled("ehgo", EHGO_TUNED, 0.02)
     assert verdict.verdict == "counterexample"
     assert verdict.counterexample["max_real_part"] > 0 and verdict.counterexample["gamma"] == 20.0
+
+
+def test_the_tune_warns_in_one_line_when_its_step_is_above_max_stable_step():
+    """A tune of the EHGO-FL design at step 0.02: tune.json's certificate carries the sampled loop's
+    max_stable_step and the warning, and the tune's closing lines end with it (orchestrator.cli)."""
+    from types import SimpleNamespace
+
+    from orchestrator.cli import tune_summary
+    from orchestrator.tune import TuneSettings, _certificate
+
+    settings = TuneSettings(controller="ehgo", step=0.02)
+    record = _certificate(settings, dict(EHGO_TUNED))
+    sampled_record = record["sampled"]
+    assert round(sampled_record["max_stable_step_nominal"], 5) == 0.01656
+    assert sampled_record["steps"]["0.02"]["stable"] is False and sampled_record["steps"]["0.001"]["stable"] is True
+    result = SimpleNamespace(
+        best=dict(EHGO_TUNED),
+        certificate=record,
+        J=1.0,
+        fine_step={"J": 1.0},
+        nfev=1,
+        wall_time_s=1.0,
+        evaluations_per_s=1.0,
+        pruning={"runs_pruned": 0, "wall_time_saved_s_estimate": 0.0},
+        space={"name": "paper"},
+        observer={},
+        poles=[],
+        at_bounds=[],
+        requirements={},
+    )
+    lines = tune_summary(result, settings)
+    assert lines[-1] == sampled_record["warning"] and lines[-1].startswith("warning: step 0.02 is above")
+    assert sum("max_stable_step" in line for line in lines) == 1
+    assert _certificate(TuneSettings(controller="ehgo"), dict(EHGO_TUNED))["sampled"]["warning"] is None  # 0.002
