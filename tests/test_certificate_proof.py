@@ -60,6 +60,16 @@ def test_the_tuned_ehgo_design_is_proven(ehgo):
     assert len(record["nominal_poles"]) == 5
 
 
+TUNED_FL = dict(epsilon=0.127, L1=50.0, L2=10.0, k_e=14.8)  # README's paper-space tune (rounded)
+
+
+def test_the_tuned_hgo_fl_design_is_proven():
+    """docs/certificate.md: the tuned HGO-FL design, margin <= -0.53, sampled -2.12."""
+    record = certify(**TUNED_FL).to_dict()
+    assert record["verdict"] == "proof" and record["margin"] <= -0.53
+    assert round(record["sampled_max_real_part"], 2) == -2.12
+
+
 def test_a_design_failing_in_one_corner_is_refused_there():
     """Stable at the nominal plant (numpy), but at the corner Da = 0.06, b = 7.5, yr = 4.5 the loop
     has no equilibrium on the operating branch: the verdict is a counterexample at that corner."""
