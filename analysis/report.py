@@ -986,16 +986,14 @@ def _proof(cert: Mapping) -> list[Html]:
     ]
     sampled = cert.get("sampled") or {}
     for step, entry in sorted((sampled.get("steps") or {}).items(), key=lambda item: float(item[0])):
-        rows.append((f"sampled-data loop at step {step}", entry.get("verdict", "—")))
+        radius = fmt(_number(entry.get("spectral_radius_nominal")))
+        state = "stable" if entry.get("stable") else "UNSTABLE"
+        rows.append((f"sampled-data loop at step {step} (nominal plant)", f"spectral radius {radius}: {state}"))
     if sampled:
-        rows.append(
-            (
-                "max_stable_step (nominal, box)",
-                f"{fmt(_number(sampled.get('max_stable_step_nominal')))}, "
-                f"{fmt(_number(sampled.get('max_stable_step_box')))}",
-            )
-        )
+        rows.append(("max_stable_step (nominal plant)", _number(sampled.get("max_stable_step_nominal"))))
     out = [table(["verdict", "value"], rows)]
+    if sampled.get("warning"):
+        out.append(warn(sampled["warning"]))
     out.append(para(f"Method: {cert.get('method_text', '—')}"))
     return out
 

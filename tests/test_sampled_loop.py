@@ -162,3 +162,15 @@ def test_the_tune_warns_in_one_line_when_its_step_is_above_max_stable_step():
     assert lines[-1] == sampled_record["warning"] and lines[-1].startswith("warning: step 0.02 is above")
     assert sum("max_stable_step" in line for line in lines) == 1
     assert _certificate(TuneSettings(controller="ehgo"), dict(EHGO_TUNED))["sampled"]["warning"] is None  # 0.002
+
+
+def test_the_report_shows_the_sampled_loop_of_a_tunes_certificate():
+    """The campaign report's certificate section (analysis.report) of a tune.json's record: the
+    nominal spectral radius per step, max_stable_step and the warning."""
+    from analysis.report import _proof
+    from orchestrator.tune import TuneSettings, _certificate
+
+    record = _certificate(TuneSettings(controller="ehgo", step=0.02), dict(EHGO_TUNED))
+    page = "".join(_proof(record))
+    assert "sampled-data loop at step 0.02 (nominal plant)" in page and "UNSTABLE" in page
+    assert ">0.01656</td>" in page and "warning: step 0.02 is above max_stable_step" in page

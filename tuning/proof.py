@@ -11,8 +11,10 @@ the enclosure is too wide to decide:
    (the other states follow from e explicitly; `_hgo_residual`); a parametric interval Newton step
    N(X) = m - F(m, Q) / F'(X, Q) contained in X proves that for every plant of the sub-box Q there
    is exactly one equilibrium with e in X (Moore's theorem), and encloses it.
-2. The Jacobian's entries at that equilibrium, then its characteristic polynomial (arb's charpoly)
-   give an interval polynomial that holds every plant's polynomial of the sub-box.
+2. The Jacobian's entries at that equilibrium, in the coordinates (x, x - xhat[, sigmahat]), then
+   its characteristic polynomial (principal minors by Laplace expansion, no division), in the
+   mean-value form f(c) + f'(Q)(Q - c) by forward differentiation (`Dual`), give an interval
+   polynomial that holds every plant's polynomial of the sub-box.
 3. Kharitonov's four polynomials of that interval polynomial, each tested by the Routh array in
    ball arithmetic (every first-column entry provably > 0), prove the sub-box Hurwitz.
 
@@ -483,7 +485,7 @@ class Proof:
             "method": "proof",
             "verdict": self.verdict,
             "loop": self.loop,
-            "degree": 4 if self.loop == "HGO-FL" else 5,
+            "degree": 4 if self.loop.startswith("HGO-FL") else 5,
             "design": self.design,
             "settings": self.settings,
             "margin": self.margin,
@@ -545,6 +547,7 @@ def prove(
         "margin_depth": int(margin_depth),
         "margin_steps": int(margin_steps),
         "nominal": dict(zip(robust.PARAMETERS, model.gains.nominal, strict=True)),
+        "step": model.step,  # the sampled loop's communication step; None: the continuous loop
     }
     mid_yr = 0.5 * (bounds[3, 0] + bounds[3, 1])
     nominal = check_point(model, (*model.gains.nominal, mid_yr))

@@ -1,5 +1,9 @@
 """Robust-stability certificates for the FL loops: Routh-Hurwitz, Kharitonov, and their use.
 
+The certifiers below return a proof by default (method "proof": tuning.proof, interval
+arithmetic over the box, docs/certificate.md); method "search" returns the search-based
+certificate this docstring describes, kept for comparison.
+
 `routh_hurwitz` and `kharitonov` are general (any degree, coefficients in ascending powers, the
 numpy.polynomial order). `certify` applies them to an HGO-FL design theta = (epsilon, L1, L2,
 k_e), `certify_extended` to an EHGO-FL design (epsilon, L1, L2, L3, k_e), both through one code
