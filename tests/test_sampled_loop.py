@@ -130,7 +130,15 @@ def test_the_ehgo_design_at_0_02_is_refused_at_the_nominal_plant():
     assert verdict.counterexample["max_real_part"] > 0 and verdict.counterexample["gamma"] == 20.0
 
 
-def test_the_tune_warns_in_one_line_when_its_step_is_above_max_stable_step():
+@pytest.fixture(scope="module")
+def ehgo_tune_record():
+    """tune.json's certificate of the EHGO-FL tuned design for a tune at step 0.02."""
+    from orchestrator.tune import TuneSettings, _certificate
+
+    return _certificate(TuneSettings(controller="ehgo", step=0.02), dict(EHGO_TUNED))
+
+
+def test_the_tune_warns_in_one_line_when_its_step_is_above_max_stable_step(ehgo_tune_record):
     """A tune of the EHGO-FL design at step 0.02: tune.json's certificate carries the sampled loop's
     max_stable_step and the warning, and the tune's closing lines end with it (orchestrator.cli)."""
     from types import SimpleNamespace
@@ -139,7 +147,7 @@ def test_the_tune_warns_in_one_line_when_its_step_is_above_max_stable_step():
     from orchestrator.tune import TuneSettings, _certificate
 
     settings = TuneSettings(controller="ehgo", step=0.02)
-    record = _certificate(settings, dict(EHGO_TUNED))
+    record = ehgo_tune_record
     sampled_record = record["sampled"]
     assert round(sampled_record["max_stable_step_nominal"], 5) == 0.01656
     assert sampled_record["steps"]["0.02"]["stable"] is False and sampled_record["steps"]["0.001"]["stable"] is True
@@ -164,13 +172,11 @@ def test_the_tune_warns_in_one_line_when_its_step_is_above_max_stable_step():
     assert _certificate(TuneSettings(controller="ehgo"), dict(EHGO_TUNED))["sampled"]["warning"] is None  # 0.002
 
 
-def test_the_report_shows_the_sampled_loop_of_a_tunes_certificate():
+def test_the_report_shows_the_sampled_loop_of_a_tunes_certificate(ehgo_tune_record):
     """The campaign report's certificate section (analysis.report) of a tune.json's record: the
     nominal spectral radius per step, max_stable_step and the warning."""
     from analysis.report import _proof
-    from orchestrator.tune import TuneSettings, _certificate
 
-    record = _certificate(TuneSettings(controller="ehgo", step=0.02), dict(EHGO_TUNED))
-    page = "".join(_proof(record))
+    page = "".join(_proof(ehgo_tune_record))
     assert "sampled-data loop at step 0.02 (nominal plant)" in page and "UNSTABLE" in page
     assert ">0.01656</td>" in page and "warning: step 0.02 is above max_stable_step" in page
