@@ -40,7 +40,8 @@ from typing import Any
 import numpy as np
 from flint import arb, arb_poly
 
-from tuning import robust
+from fmus.components.problem import controller_kind
+from tuning import loops
 
 Interval = arb  # a rigorous enclosure (midpoint-radius ball)
 NAMES = ("Da", "b", "gamma", "yr")  # the order of a point / sub-box
@@ -130,7 +131,7 @@ class LoopModel:
     (Da, b, gamma, yr), guess the point equilibrium's e = x2 - yr at its centre."""
 
     label: str
-    gains: robust.LoopGains
+    gains: loops.LoopGains
     jacobian: Callable[..., np.ndarray]
     equilibrium: Callable[..., np.ndarray]
     enclose: Callable[[Sequence[arb], float], tuple[list[arb], arb] | None]
@@ -139,11 +140,11 @@ class LoopModel:
     roots: Callable[..., tuple[complex, ...]] | None = None  # (z, q) -> the point's roots; None: eig(J)
 
 
-def _nominal(gains: robust.LoopGains) -> tuple[arb, arb, arb]:
+def _nominal(gains: loops.LoopGains) -> tuple[arb, arb, arb]:
     return tuple(arb(v) for v in gains.nominal)  # type: ignore[return-value]
 
 
-def _hgo_residual(e: Any, box: Sequence[Any], gains: robust.LoopGains) -> tuple[Any, Any]:
+def _hgo_residual(e: Any, box: Sequence[Any], gains: loops.LoopGains) -> tuple[Any, Any]:
     """(F(e), F'(e)) of the HGO-FL loop's equilibrium equation in e = x2 - yr.
 
     At an equilibrium the observer's dxhat2/dt = 0 gives xhat2 = yr + l2 e / K, K = k_e + l2, its
@@ -164,7 +165,7 @@ def _hgo_residual(e: Any, box: Sequence[Any], gains: robust.LoopGains) -> tuple[
     return F, dF
 
 
-def _interval_newton(guess: float, box: Sequence[arb], gains: robust.LoopGains) -> arb | None:
+def _interval_newton(guess: float, box: Sequence[arb], gains: loops.LoopGains) -> arb | None:
     """The enclosure of the unique root of F in a window around `guess` for every plant of `box`,
     or None. Epsilon-inflation: X = guess +- w, widened until N(X) lies inside X, then tightened."""
     width = 1e-9 + 1e-6 * abs(guess)
@@ -263,7 +264,7 @@ def _mean_value(centre: Sequence[arb], dual: Sequence, box: Sequence[arb], natur
     return out
 
 
-def _hgo_entries(e, box, gains: robust.LoopGains) -> tuple:
+def _hgo_entries(e, box, gains: loops.LoopGains) -> tuple:
     """(r1, r2, n1, n2, b): the HGO-FL loop's Jacobian entries at the equilibrium with e = x2 - yr
     (balls or Duals). r = Da (1 - x1) phi with 1 - x1 = 1 / (1 + Da phi), so dr/dx1 = -Da phi and
     dr/dx2 = x1 (gamma/(gamma + x2))^2; likewise the nominal copy at xhat2, whose 1 - xhat1 is
@@ -280,7 +281,7 @@ def _hgo_entries(e, box, gains: robust.LoopGains) -> tuple:
     return r1, r2, n1, n2, b
 
 
-def _ehgo_entries(e, box, gains: robust.LoopGains) -> tuple:
+def _ehgo_entries(e, box, gains: loops.LoopGains) -> tuple:
     """(r1, r2, n1, n2, b) of the EHGO-FL loop: its equilibrium is explicit, x2 = xhat2 = yr and
     x1, xhat1 the plant's and the nominal model's conversion at yr (e is not used)."""
     Da, b, gamma, yr = box
@@ -295,7 +296,7 @@ def _ehgo_entries(e, box, gains: robust.LoopGains) -> tuple:
 def _enclose(
     box: Sequence[arb],
     guess: float,
-    gains: robust.LoopGains,
+    gains: loops.LoopGains,
     extended: bool,
     matrix: Callable[..., list[list]] | None = None,
     transform: Callable[[list], list] | None = None,
@@ -304,7 +305,7 @@ def _enclose(
     x2; None when the HGO-FL loop's equilibrium could not be enclosed there. `matrix` builds the
     matrix from the Jacobian entries (default `_error_coordinates`; tuning.sampled's for the
     sampled loop), `transform` maps the polynomial enclosed to the one tested Hurwitz."""
-    l3 = arb(gains.l3) if isinstance(gains, robust.ExtendedLoopGains) and extended else None
+    l3 = arb(gains.l3) if isinstance(gains, loops.ExtendedLoopGains) and extended else None
     entries: Callable[..., tuple] = _ehgo_entries if extended else _hgo_entries
     centre = [arb(x.mid()) for x in box]
     X: Any = None  # e = x2 - yr over the sub-box, at its centre, and as a Dual (the HGO-FL loop's)
@@ -328,8 +329,8 @@ def _enclose(
     return (enclosed if transform is None else transform(enclosed)), x2
 
 
-def _error_coordinates(r1, r2, n1, n2, b, gains: robust.LoopGains, l3: arb | None = None) -> list[list]:
-    """The loop's Jacobian (tuning.robust.closed_loop_jacobian, or the extended one with l3) in the
+def _error_coordinates(r1, r2, n1, n2, b, gains: loops.LoopGains, l3: arb | None = None) -> list[list]:
+    """The loop's Jacobian (tuning.loops.closed_loop_jacobian, or the extended one with l3) in the
     coordinates (x, x - xhat[, sigmahat]): an exact integer similarity, so the same characteristic
     polynomial, but the plant-model mismatch (r - n, b r - b_n n) is all the coupling between the
     controlled plant and the observer's error, and the large gains meet only the exact entries and
@@ -382,34 +383,30 @@ def _charpoly(J: Sequence[Sequence[arb | int]]) -> list[arb]:
     return coefficients[::-1]
 
 
-def loop_model(kind: str, gains: Mapping[str, float], scaling: str = "paper", step: float | None = None) -> LoopModel:
-    """The proof's model of the loop of controller kind `kind` ("fl" or "ehgo") with `gains` (by
-    name; the gains checked by tuning.robust's LoopGains); with `step`, of the sampled-data loop
-    the master runs at that communication step (tuning.sampled)."""
-    extended = kind == "ehgo"
-    if kind not in ("fl", "ehgo"):
-        raise ValueError(f"controller kind {kind!r} has no proof (the proof is of the fl and ehgo loops)")
+def loop_model(kind: str, gains: Mapping[str, float], scaling: str = "paper") -> LoopModel:
+    """The proof's model of the loop of controller kind `kind` (a certified kind: HGO-FL, or EHGO-FL
+    with the gain L3) with `gains` (by name; checked by tuning.loops' LoopGains). Its sampled-data
+    loop at a step: tuning.sampled.sampled_model(loop_model(...), step)."""
+    spec = controller_kind(kind)
+    if not spec.certified:
+        raise ValueError(f"controller kind {kind!r} ({spec.label}) has no proof: it is not a certified kind")
+    extended = "L3" in spec.gains
     names = ("epsilon", "L1", "L2", "L3", "k_e") if extended else ("epsilon", "L1", "L2", "k_e")
     values = [float(gains[n]) for n in names]
-    g: robust.LoopGains = (
-        robust.ExtendedLoopGains.from_extended_design(values[0], values[1], values[2], values[3], values[4], scaling)
+    g: loops.LoopGains = (
+        loops.ExtendedLoopGains.from_extended_design(values[0], values[1], values[2], values[3], values[4], scaling)
         if extended
-        else robust.LoopGains.from_design(values[0], values[1], values[2], values[3], scaling)
+        else loops.LoopGains.from_design(values[0], values[1], values[2], values[3], scaling)
     )
-    effective = {"l1": g.l1, "l2": g.l2, **({"l3": g.l3} if isinstance(g, robust.ExtendedLoopGains) else {})}
-    model = LoopModel(
-        "EHGO-FL" if extended else "HGO-FL",
+    effective = {"l1": g.l1, "l2": g.l2, **({"l3": g.l3} if isinstance(g, loops.ExtendedLoopGains) else {})}
+    return LoopModel(
+        spec.label,
         g,
-        robust.extended_closed_loop_jacobian if extended else robust.closed_loop_jacobian,
-        robust.extended_closed_loop_equilibrium if extended else robust.closed_loop_equilibrium,
+        loops.extended_closed_loop_jacobian if extended else loops.closed_loop_jacobian,
+        loops.extended_closed_loop_equilibrium if extended else loops.closed_loop_equilibrium,
         lambda box, guess: _enclose(box, guess, g, extended),
         {**dict(zip(names, values, strict=True)), "scaling": scaling, **effective},
     )
-    if step is None:
-        return model
-    from tuning.sampled import sampled_model
-
-    return sampled_model(model, step)
 
 
 # ----------------------------------------------------------------------------- the search
@@ -433,7 +430,7 @@ class PointCheck:
         return {
             **dict(zip(NAMES, self.point, strict=True)),
             "max_real_part": self.max_real_part if self.roots else None,
-            "roots": robust._pairs(np.array(self.roots)),
+            "roots": loops._pairs(np.array(self.roots)),
             **({"reason": self.reason} if self.reason else {}),
         }
 
@@ -444,7 +441,7 @@ def check_point(model: LoopModel, point: Sequence[float] | np.ndarray) -> PointC
     q = tuple(float(v) for v in point)
     try:
         z = model.equilibrium(q[3], q[:3], model.gains)
-    except robust.EquilibriumError as error:
+    except loops.EquilibriumError as error:
         return PointCheck(q, reason=str(error))  # type: ignore[arg-type]
     if model.roots is not None:
         roots = model.roots(z, q)
@@ -497,7 +494,7 @@ class Proof:
             "n_proven": self.n_proven,
             "smallest_box": self.smallest_box,
             "x2_enclosure": list(self.x2_enclosure),
-            "nominal_poles": robust._pairs(np.array(self.nominal_poles)),
+            "nominal_poles": loops._pairs(np.array(self.nominal_poles)),
             "elapsed_s": self.elapsed_s,
             "method_text": METHOD_TEXT,
         }
@@ -519,7 +516,7 @@ def _box_record(box: np.ndarray) -> dict:
 
 def prove(
     model: LoopModel,
-    box: Mapping[str, tuple[float, float]] = robust.DEFAULT_BOX,
+    box: Mapping[str, tuple[float, float]] = loops.DEFAULT_BOX,
     yr_range: tuple[float, float] = (3.5, 4.5),
     max_boxes: int = 20000,
     margin_fraction: float = 0.25,
@@ -535,18 +532,18 @@ def prove(
     when p itself is proven, with the sigma that margin_steps bisections prove there. The margin
     is the least sigma, negated: an upper bound on every root's real part over the box."""
     start = time.perf_counter()
-    bounds = robust._validated_bounds(box, yr_range)
+    bounds = loops._validated_bounds(box, yr_range)
     if max_boxes < 1:
         raise ValueError(f"max_boxes = {max_boxes} must be >= 1")
     span = np.where(bounds[:, 1] > bounds[:, 0], bounds[:, 1] - bounds[:, 0], 1.0)
     settings = {
-        "box": {p: list(map(float, bounds[i])) for i, p in enumerate(robust.PARAMETERS)},
+        "box": {p: list(map(float, bounds[i])) for i, p in enumerate(loops.PARAMETERS)},
         "yr_range": list(map(float, bounds[3])),
         "max_boxes": int(max_boxes),
         "margin_fraction": float(margin_fraction),
         "margin_depth": int(margin_depth),
         "margin_steps": int(margin_steps),
-        "nominal": dict(zip(robust.PARAMETERS, model.gains.nominal, strict=True)),
+        "nominal": dict(zip(loops.PARAMETERS, model.gains.nominal, strict=True)),
         "step": model.step,  # the sampled loop's communication step; None: the continuous loop
     }
     mid_yr = 0.5 * (bounds[3, 0] + bounds[3, 1])

@@ -33,7 +33,7 @@ from flint import arb, arb_poly
 
 from fmus.components.equations import extended_observer_substeps, observer_plan
 from fmus.components.problem import CONTROLLER_KINDS, EHGO_DESIGN
-from tuning import robust
+from tuning import loops
 from tuning.proof import LoopModel, Proof, _ehgo_entries, _enclose, _hgo_entries, _nominal, loop_model, prove
 
 Matrix = list[list[Any]]  # entries: arb, Dual, int
@@ -123,7 +123,7 @@ def _etdrk4(Nz: Matrix, Nw: Matrix, coefficients: tuple, h: float, n: int) -> tu
     return Dz, Gw
 
 
-def delta_matrix(r1, r2, n1, n2, b, gains: robust.LoopGains, l3: Any = None, *, h: float) -> Matrix:
+def delta_matrix(r1, r2, n1, n2, b, gains: loops.LoopGains, l3: Any = None, *, h: float) -> Matrix:
     """Delta = (Phi - I) / h of the sampled loop at step h in the coordinates (x, x - xhat[,
     sigmahat]) (an exact similarity, as tuning.proof's continuous matrix), from the continuous
     Jacobian's entries (balls or Duals; see the module docstring for the schemes and the order)."""
@@ -171,11 +171,11 @@ def bilinear(coefficients: Sequence[arb], h: float) -> list[arb]:
 
 
 def _entries(model: LoopModel) -> Callable[..., tuple]:
-    return _ehgo_entries if isinstance(model.gains, robust.ExtendedLoopGains) else _hgo_entries
+    return _ehgo_entries if isinstance(model.gains, loops.ExtendedLoopGains) else _hgo_entries
 
 
 def _l3(model: LoopModel) -> arb | None:
-    return arb(model.gains.l3) if isinstance(model.gains, robust.ExtendedLoopGains) else None
+    return arb(model.gains.l3) if isinstance(model.gains, loops.ExtendedLoopGains) else None
 
 
 def multipliers(model: LoopModel, z: Sequence[float] | np.ndarray, q: Sequence[float], h: float) -> np.ndarray:
@@ -195,7 +195,7 @@ def sampled_model(model: LoopModel, h: float) -> LoopModel:
     """`model`'s loop sampled at step h (see the module docstring), for tuning.proof.prove."""
     if not (h > 0 and math.isfinite(h)):
         raise ValueError(f"step = {h!r} must be finite and > 0")
-    extended = isinstance(model.gains, robust.ExtendedLoopGains)
+    extended = isinstance(model.gains, loops.ExtendedLoopGains)
     return dataclasses.replace(
         model,
         label=f"{model.label} sampled",
@@ -213,7 +213,7 @@ def spectral_radius(kind: str, gains: Mapping[str, float], h: float, scaling: st
     q = tuple(point) if point is not None else (*model.gains.nominal, 4.0)
     try:
         z = model.equilibrium(q[3], q[:3], model.gains)
-    except robust.EquilibriumError:
+    except loops.EquilibriumError:
         return math.inf
     return float(np.max(np.abs(multipliers(model, z, q, h))))
 
@@ -243,7 +243,7 @@ def certify_sampled(
 ) -> Proof:
     """The proof (tuning.proof.prove) of the sampled loop at `step` over the box: Schur stable at
     every plant, or a counterexample (a point with |mu| >= 1), or undecided. No margin is sought."""
-    return prove(loop_model(kind, gains, scaling, step=step), margin_fraction=0.0, **options)
+    return prove(sampled_model(loop_model(kind, gains, scaling), step), margin_fraction=0.0, **options)
 
 
 # The FMUs' start values of the certified kinds' gains (fmus/components/slaves.py): Table 2's
