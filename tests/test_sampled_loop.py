@@ -180,3 +180,24 @@ def test_the_report_shows_the_sampled_loop_of_a_tunes_certificate(ehgo_tune_reco
     page = "".join(_proof(ehgo_tune_record))
     assert "sampled-data loop at step 0.02 (nominal plant)" in page and "UNSTABLE" in page
     assert ">0.01656</td>" in page and "warning: step 0.02 is above max_stable_step" in page
+
+
+def test_the_warning_is_for_the_certified_loops_at_their_default_integrators(capsys):
+    """warn_for_system: one line for the EHGO-FL loop at 0.02 with the tuned gains; none at 0.002,
+    none for the PID loop, none when the observer's substeps are set (another integrator)."""
+    from dataclasses import replace
+
+    from orchestrator.systems import builtin_system
+
+    gains = {f"observer.{n}": EHGO_TUNED[n] for n in ("epsilon", "L1", "L2", "L3")} | {"controller.k_e": 9.4696}
+    ehgo = builtin_system("ehgo").with_parameters(gains)
+
+    def warned(system, step) -> str:
+        sampled.warn_for_system(replace(system, experiment=replace(system.experiment, step=step, output_interval=step)))
+        return capsys.readouterr().err
+
+    line = warned(ehgo, 0.02)
+    assert line.count("\n") == 1 and "step 0.02 is above max_stable_step 0.01656" in line
+    assert warned(ehgo, 0.002) == ""
+    assert warned(builtin_system("pid"), 0.02) == ""
+    assert warned(ehgo.with_parameters({"observer.nsub": 50}), 0.02) == ""

@@ -290,7 +290,10 @@ def warn_for_system(system: Any) -> None:
     components = system.components
     stems = tuple(str(components[n].stem) if n in components else "" for n in ("controller", "observer", "plant"))
     kind = LOOPS.get((stems[0], stems[1], stems[2]))
-    design = design_of(kind, system.parameters) if kind else None
+    parameters = system.parameters
+    if parameters.get("plant", {}).get("nsub", 1) != 1 or parameters.get("observer", {}).get("nsub", 0) != 0:
+        return  # integrators other than the FMUs' defaults, which the sampled model is of: no verdict
+    design = design_of(kind, parameters) if kind else None
     line = step_warning(kind, design[0], system.experiment.step, design[1]) if kind and design else None
     if line:
         print(line, file=sys.stderr)
