@@ -201,3 +201,4 @@ def test_the_warning_is_for_the_certified_loops_at_their_default_integrators(cap
     assert warned(ehgo, 0.002) == ""
     assert warned(builtin_system("pid"), 0.02) == ""
     assert warned(ehgo.with_parameters({"observer.nsub": 50}), 0.02) == ""
+    assert warned(ehgo.with_parameters({"observer.epsilon": 0.0}), 0.02) == ""  # the FMU refuses it, not this

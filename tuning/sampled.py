@@ -293,8 +293,11 @@ def warn_for_system(system: Any) -> None:
     parameters = system.parameters
     if parameters.get("plant", {}).get("nsub", 1) != 1 or parameters.get("observer", {}).get("nsub", 0) != 0:
         return  # integrators other than the FMUs' defaults, which the sampled model is of: no verdict
-    design = design_of(kind, parameters) if kind else None
-    line = step_warning(kind, design[0], system.experiment.step, design[1]) if kind and design else None
+    try:
+        design = design_of(kind, parameters) if kind else None
+        line = step_warning(kind, design[0], system.experiment.step, design[1]) if kind and design else None
+    except (ValueError, TypeError):  # a gain the FMUs refuse (epsilon <= 0, not a number): theirs to say
+        return
     if line:
         print(line, file=sys.stderr)
 
