@@ -331,9 +331,9 @@ def _add_bench(commands) -> None:
         "--skip",
         action="append",
         default=[],
-        choices=("tune", "optimizers", "campaign", "native"),
-        help="leave out the tuning, optimizer, campaign or native tune-and-campaign rows (repeatable: --skip tune "
-        "--skip campaign)",
+        choices=("tune", "optimizers", "campaign", "native", "certificate"),
+        help="leave out the tuning, optimizer, campaign, native tune-and-campaign or certificate rows (repeatable: "
+        "--skip tune --skip campaign)",
     )
     _stepper_argument(bench)
     bench.set_defaults(command=_bench, name="bench")
@@ -504,8 +504,10 @@ def _build(args: argparse.Namespace) -> int:
 def _simulate(args: argparse.Namespace) -> int:
     from orchestrator.cosim.master import CoSimulation
     from orchestrator.outputs import write_run
+    from tuning import sampled
 
     system = load_system_from_args(args)
+    sampled.warn_for_system(system)  # a certified loop above its max_stable_step: one line
     with CoSimulation(system, stepper=args.stepper) as cosim:  # checks the roles against the FMUs
         result = cosim.run()
         verification = _verify(cosim, system, result) if args.verify and result.ok else None
@@ -664,6 +666,8 @@ def tune_summary(result, settings) -> list[str]:
         )
     if result.requirements:
         lines.append(requirements_verdict(result, settings))
+    if (result.certificate.get("sampled") or {}).get("warning"):
+        lines.append(result.certificate["sampled"]["warning"])  # the tuning step above max_stable_step
     return lines
 
 
@@ -904,6 +908,7 @@ def _bench(args: argparse.Namespace) -> int:
         extra_table,
         run_bench,
         run_campaign_bench,
+        run_certificate_bench,
         run_native_bench,
         run_optimizer_bench,
         run_tune_bench,
@@ -929,6 +934,8 @@ def _bench(args: argparse.Namespace) -> int:
         report.update(run_native_bench(args.fmu_dir, args.native_dir or native_build.DEFAULT_OUT, stepper=stepper))
     if "optimizers" not in args.skip:
         report.update(run_optimizer_bench(args.native_dir or native_build.DEFAULT_OUT, stepper=stepper))
+    if "certificate" not in args.skip:
+        report.update(run_certificate_bench())
     extra = extra_table(report)
     report["table"] += "\n" + extra if extra else ""
     if args.json:

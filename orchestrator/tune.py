@@ -878,7 +878,8 @@ def _space_record(space: SearchSpace, x) -> SpaceRecord:
 
 def _where(settings: TuneSettings, space: SearchSpace, best: dict, x) -> dict:
     """Where the design sits: the observer's effective gains and the closed-loop poles at the
-    nominal equilibrium (HGO-FL), and the searched variables within 1 % of a bound."""
+    nominal equilibrium (of the kind's own loop: HGO-FL, or EHGO-FL with l3), and the searched
+    variables within 1 % of a bound."""
     at_bounds = []
     for name, value, (low, high) in zip(space.names, x, space.optimizer_bounds(), strict=True):
         for side, limit in (("lower", low), ("upper", high)):
@@ -887,14 +888,16 @@ def _where(settings: TuneSettings, space: SearchSpace, best: dict, x) -> dict:
                 at_bounds.append(AtBound(name, space.natural(x)[name], side, natural))
     if not settings.kind.certified:
         return {"observer": None, "poles": [], "at_bounds": at_bounds}
-    from tuning.robust import LoopGains, closed_loop_jacobian, nominal_equilibrium
+    from tuning.proof import check_point, loop_model
 
-    gains = LoopGains.from_design(best["epsilon"], best["L1"], best["L2"], best["k_e"], scaling=settings.scaling)
-    yr = float(REFERENCE["yr_offset"])
-    jacobian = closed_loop_jacobian(nominal_equilibrium(yr, gains), yr, gains.nominal, gains)
-    poles = sorted(np.linalg.eigvals(jacobian), key=lambda p: (p.real, p.imag))
+    model = loop_model(settings.controller, best, settings.scaling)  # the kind's own loop (EHGO-FL: with l3)
+    poles = sorted(
+        check_point(model, (*model.gains.nominal, float(REFERENCE["yr_offset"]))).roots, key=lambda p: (p.real, p.imag)
+    )
     return {
-        "observer": ObserverGains(settings.scaling, gains.l1, gains.l2),
+        "observer": ObserverGains(
+            settings.scaling, **{k: v for k, v in model.design.items() if k in ("l1", "l2", "l3")}
+        ),
         "poles": [[float(p.real), float(p.imag)] for p in poles],
         "at_bounds": at_bounds,
     }
@@ -942,13 +945,18 @@ def _fine_run(settings: TuneSettings, spec: ObjectiveSpec, best: dict, out_dir: 
 
 
 def _certificate(settings: TuneSettings, best: dict, system: SystemDescription | None = None) -> dict:
-    """The Kharitonov certificate of the design, and for a study whose loop (`system`) is not the
-    paper's (another plant FMU) its scope: the design model only."""
+    """The certificate of the design (tuning.proof's, with the sampled loop's max_stable_step and
+    its verdict at the tuning and fine steps: tuning.sampled), and for a study whose loop (`system`)
+    is not the paper's (another plant FMU) its scope: the design model only."""
     from tuning.robust import certify_design, not_certified_reason
 
     if not settings.kind.certified:
         return {"robust": None, "reason": not_certified_reason(settings.controller, settings.gains)}
+    from tuning.sampled import sampled_record
+
     record = certify_design(settings.controller, best, scaling=settings.scaling).to_dict()
+    steps = [float(settings.step or settings.kind.tuning_step), float(settings.fine_step)]
+    record["sampled"] = sampled_record(settings.controller, best, settings.scaling, steps)
     scope = certificate_scope(system, settings.controller) if settings.study and system else None
     return record if scope is None else {**record, "scope": scope}
 
