@@ -507,10 +507,12 @@ def _simulate(args: argparse.Namespace) -> int:
     from tuning import sampled
 
     system = load_system_from_args(args)
-    sampled.warn_for_system(system)  # a certified loop above its max_stable_step: one line
     with CoSimulation(system, stepper=args.stepper) as cosim:  # checks the roles against the FMUs
         result = cosim.run()
         verification = _verify(cosim, system, result) if args.verify and result.ok else None
+    # A certified loop above its max_stable_step: one line, once the FMUs have accepted the design
+    # (their checks bound it: a gain of 1e300 would hold the sampled model's search for hours).
+    sampled.warn_for_system(system)
     extra = {"verification": verification} if verification is not None else None
     _, metrics, written = write_run(args.out, result, system, extra, figures=not args.no_figures)
     if not result.ok:
@@ -653,7 +655,8 @@ def tune_summary(result, settings) -> list[str]:
         where.append("searched " + ", ".join(f"{k} = {v:.6g}" for k, v in result.space.best.items()))
     if result.observer:
         observer = result.observer
-        where.append(f"observer l1 = {observer.l1:.6g}, l2 = {observer.l2:.6g} ({observer.scaling} scaling)")
+        l3 = f", l3 = {observer.l3:.6g}" if observer.l3 is not None else ""
+        where.append(f"observer l1 = {observer.l1:.6g}, l2 = {observer.l2:.6g}{l3} ({observer.scaling} scaling)")
     if result.poles:
         where.append("closed-loop poles at the nominal equilibrium " + ", ".join(_pole(p) for p in result.poles))
     if where:

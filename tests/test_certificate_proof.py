@@ -152,11 +152,11 @@ def test_the_tunes_poles_and_observer_are_the_kinds_own_loop(controller, design)
         gains = ExtendedLoopGains.from_extended_design(*(design[n] for n in ("epsilon", "L1", "L2", "L3", "k_e")))
         z = extended_closed_loop_equilibrium(yr, plant, gains)
         J = extended_closed_loop_jacobian(z, yr, plant, gains)
-        assert where["observer"]["l3"] == pytest.approx(gains.l3)
+        assert where["observer"].l3 == pytest.approx(gains.l3)
     else:
         gains = LoopGains.from_design(*(design[n] for n in ("epsilon", "L1", "L2", "k_e")))
         J = closed_loop_jacobian(closed_loop_equilibrium(yr, plant, gains), yr, plant, gains)
-        assert "l3" not in where["observer"]
+        assert where["observer"].l3 is None and "l3" not in where["observer"].to_dict()
     expected = sorted(np.linalg.eigvals(J), key=lambda p: (p.real, p.imag))
     assert len(where["poles"]) == len(expected) == (5 if controller == "ehgo" else 4)
     np.testing.assert_allclose([complex(*p) for p in where["poles"]], expected, rtol=1e-9)

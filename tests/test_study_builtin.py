@@ -9,6 +9,8 @@ and a small campaign's runs.csv and summary.json. RECORDS are the same for every
 tune and campaign write, whole (`python tests/test_study_builtin.py FMU_DIR --records`), recorded on
 9b3e040 before the tune's and campaign's records were typed. The native and the pythonfmu FMUs give
 the same samples to the bit (docs/fmus.md, "Native FMUs"), so the native ones serve here.
+The tune.json digests leave the certificate out (issue 26 made it a proof, tests/test_certificate_proof.py
+checks it); they were recorded again that way on 9b3e040, where every other digest was as here.
 """
 
 from __future__ import annotations
@@ -33,7 +35,6 @@ TUNE_KEYS = (
     "evaluations",
     "iterations",
     "failed_runs",
-    "certificate",
     "violation",
     "requirements",
     "feasible",
@@ -49,11 +50,11 @@ BASELINE = {
     "simulate ehgo metrics": "591604667fc8d332d9fd6f46d3eae9a7e94dbbec3f9aa7db8e4d921c893bafb9",
     "simulate pid result.csv": "52f008039bc41785d6f1cee736f3ab49236e0f21df59c6a046a480a8c4f6fc61",
     "simulate pid metrics": "c033adeb4c7062a084df746294f8c69ae46198d701300d28a7c6bf2bced2adba",
-    "tune fl tune.json": "6582e23314c5a5d8413e207296e7ed68d475943a6bfd79007e192708e3c0d750",
+    "tune fl tune.json": "7bfc7674675c0f37e066c8d723649181e950d4079dd00659bc2fd44417907308",
     "tune fl fine_step": "0bba1aa7158e5d83b756c10d5098934104b03890a0351f65565d93b1855700c6",
     "tune fl convergence.csv": "2fe884002f8e650b12d39d9ae2db12916731cd8c60f146bca4c0471169d5cc01",
     "tune fl evaluations.csv": "59bd412065bcb5076221977a86859110be8bcda136824ce460f7c4246bcaceb7",
-    "tune pid tune.json": "88b8448dab5ac1b2d0b89bf99039ff73f0f871d39514d89e35b84045b1614987",
+    "tune pid tune.json": "52a54d1769170d02d3abcfb4551ed2ab4ce5d69d59242999c897b4ec64bedafd",
     "tune pid fine_step": "636d2060612bddd47490016970f778c1086226b08860f025df564e889715548c",
     "tune pid convergence.csv": "598af88ccd70bd01dbb84c936a5839c912812abd1dc3cdc9ae3a6879c00b73c0",
     "tune pid evaluations.csv": "7af41226cd28a364733e63134911c4143bf53f0714ef3a7e0c7a4d7e7f5701cf",
@@ -72,7 +73,7 @@ EXPORTS = {
     "pythonfmu simulate python metrics": "572642e1df5c9cc4fb440ed22d710d309965e7a9b80849c073bde267fe4d8210",
     "pythonfmu simulate jacobi result.csv": "4f4bb435746ab595e607f48938b4233039b1b49441511a24e786dc7be77b20b4",
     "pythonfmu simulate jacobi metrics": "d5a0a45d82a01c17b8f8c0a21836e97648397ff03b395065bafc9fa2859404e1",
-    "pythonfmu tune tune.json": "0940229c2be3300037d63ff4e8531b755e09bb58e4652ee4529273d14ef58ef6",
+    "pythonfmu tune tune.json": "5c1cc141139d9f74ebc573ea1035dd88d947b1d4f276d1730c476adbe130b6d6",
     "pythonfmu campaign runs.csv": "072f513ff51ac89fb1494c4ee8ca9e093364065a4ed0e6533a3dda58bb49e93d",
     "pythonfmu export-ssp": "d60cf491fd5e9c84cfaaf197663ce5b402936266932ba1e78d439011c0db65aa",
     "pythonfmu export-fmu": "57774d76c4e928bd05de281e051837daeec3bf24b0e931c7db26827e737115df",
@@ -82,7 +83,7 @@ EXPORTS = {
     "native simulate python metrics": "572642e1df5c9cc4fb440ed22d710d309965e7a9b80849c073bde267fe4d8210",
     "native simulate jacobi result.csv": "4f4bb435746ab595e607f48938b4233039b1b49441511a24e786dc7be77b20b4",
     "native simulate jacobi metrics": "d5a0a45d82a01c17b8f8c0a21836e97648397ff03b395065bafc9fa2859404e1",
-    "native tune tune.json": "0940229c2be3300037d63ff4e8531b755e09bb58e4652ee4529273d14ef58ef6",
+    "native tune tune.json": "5c1cc141139d9f74ebc573ea1035dd88d947b1d4f276d1730c476adbe130b6d6",
     "native campaign runs.csv": "072f513ff51ac89fb1494c4ee8ca9e093364065a4ed0e6533a3dda58bb49e93d",
     "native export-ssp": "d60cf491fd5e9c84cfaaf197663ce5b402936266932ba1e78d439011c0db65aa",
     "native export-fmu": "57774d76c4e928bd05de281e051837daeec3bf24b0e931c7db26827e737115df",
@@ -132,7 +133,6 @@ def outputs(fmu_dir: Path, work: Path, figures: bool = True) -> dict[str, str]:
             "--iterations", "2", "--workers", "1", *bare, "--out", str(out),
         )  # fmt: skip
         tuned = json.loads((out / "tune.json").read_text())
-        tuned["certificate"].pop("elapsed_s", None)
         digests[f"tune {controller} tune.json"] = _sha({k: tuned[k] for k in TUNE_KEYS})
         fine = {k: tuned["fine_step"][k] for k in ("step", "status", "J", "terms", "metrics")}
         digests[f"tune {controller} fine_step"] = _sha(fine)
@@ -170,14 +170,16 @@ VARYING = {
     "folder",
 }
 VARYING |= {"campaign", "campaign_id"}
-ADDED = {"failed_share_ci", "share_met_ci", "confidence"}  # since the recording (tests/test_share_intervals.py)
+ADDED = {"failed_share_ci", "share_met_ci", "confidence"}  # since the recording (tests/test_validation.py)
+# The certificate became a proof after the recording (issue 26): tests/test_certificate_proof.py checks it.
+ADDED |= {"certificate"}
 RECORDS = {
-    "tune-worst tune.json": "395a11ca3eef3e1b2de9280ed42266352774df8f227abac2268a91c3d8852d13",
+    "tune-worst tune.json": "b2e99f131d8bdcb236f14c475b94b33d06ccd0f3c4b7d5098f6b6299efc47e92",
     "tune-worst iterations.jsonl": "0448eb5402ac18585522c63ec9d510977da545c66690e48128126ac6a551c5ed",
     "tune-worst checkpoint.json": "18d170973d17fb25325de0822580b2a0c66a8c39e4ee2bac6b6238fc16d2b4a0",
     "tune-worst evaluations.csv": "5c40b937c8eedeac8a3f3601d14d0c47058c402c5d591ea516176e6b3fc6fbfd",
     "tune-worst convergence.csv": "dd4007c8d595694d07f64cc000f25f6db9890fbff67eb3c9c9efdf7a90e3a446",
-    "tune-effective tune.json": "b41166677309df14cd6301a60934649c76b2f8549103cdd5d6f0f7531e4c79c4",
+    "tune-effective tune.json": "854ac2f09c13ec03c1108c9e81edbcee81a208699394614a4c9e8d5ed79f29c2",
     "tune-effective iterations.jsonl": "863ecb46335ba03ced6c862e09261158bc86ee6df5cb513d5a95f7007ea223f9",
     "tune-effective checkpoint.json": "5d0138f9cb3af987d1b618437c7e99cf2b683fc9e3c4e20d554576bcc0f15060",
     "tune-effective evaluations.csv": "b65583ac751f5ef655d3b3c6347049824945ce5e8eede6cb580df1aee9d14afc",
@@ -264,7 +266,6 @@ def export_outputs(folders: dict[str, Path], work: Path) -> dict[str, str]:
             "--workers", "1", "--no-figures", "--out", str(out),
         )  # fmt: skip
         tuned = json.loads((out / "tune.json").read_text())
-        tuned["certificate"].pop("elapsed_s", None)
         digests[f"{label} tune tune.json"] = _sha({k: tuned[k] for k in TUNE_KEYS})
         campaign = work / f"{label}-campaign"
         orchestrator(
