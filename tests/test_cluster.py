@@ -216,10 +216,13 @@ def test_cluster_campaign_stores_the_rows_of_the_local_engine(cluster, fmu_dir, 
     assert all(r[m] is not None for r in got for m in ("rmse", "mae", "max_abs_e", "iae"))
     assert all(entry["runs"] == 6 and entry["failed"] == 0 for entry in summary["controllers"].values())
     assert len(list((tmp_path / "dask" / "traces").rglob("run*.csv"))) == 12
-    # Both workers ran batches (one thread each and 12 batches: the scheduler hands work to both).
+    # Every batch ran on a worker of the cluster, one task each. Which worker takes which batch is the
+    # scheduler's choice: on a loaded machine one worker has been seen to take all 12 while the
+    # other was slow to start, so spreading is not asserted here; the killed-worker tests below show
+    # the batches moving to the other worker.
     names = {w["address"]: name for name, w in cluster.workers().items()}
     batches = [names.get(t["worker"], t["worker"]) for t in stream.data if str(t["key"]).startswith("run_batch")]
-    assert len(batches) == 12 and set(batches) == {"w1", "w2"}, batches
+    assert len(batches) == 12 and set(batches) <= {"w1", "w2"}, batches
 
     want = _local_reference(settings, tmp_path / "local", fmu_dir)
     _assert_same_rows(got, want, f"Dask ({dask_time:.1f} s) vs serial local engine")
