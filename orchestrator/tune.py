@@ -108,7 +108,8 @@ class TuneSettings:
     robust: str = "nominal"  # score the nominal plant, or the worst / mean over `scenarios`
     scenarios: (
         tuple | str
-    ) = ()  # plant parameter sets for robust scoring; () the box vertices; "sample": `samples` draws
+    ) = ()  # plant parameter sets for robust scoring; () the box vertices; "sample": `samples` draws;
+    # an entry may be a tune.json path instead of a table: the worst plant its certificate names
     bounds: dict = field(default_factory=dict)
     weights: dict = field(default_factory=lambda: dict(DEFAULT_WEIGHTS))
     fixed: dict = field(default_factory=dict)  # other "component.parameter" values, e.g. observer.scaling
@@ -162,8 +163,9 @@ class TuneSettings:
     def _from_table(cls, path: Path, table: dict, overrides: dict) -> TuneSettings:
         if isinstance(table.get("noise_seeds"), list):
             table["noise_seeds"] = tuple(table["noise_seeds"])
-        if isinstance(table.get("scenarios"), list):
-            table["scenarios"] = tuple(table["scenarios"])
+        if isinstance(table.get("scenarios"), list):  # a tune.json entry: relative to the file's folder
+            base = Path(path).parent
+            table["scenarios"] = tuple(str(base / s) if isinstance(s, str) else s for s in table["scenarios"])
         if isinstance(table.get("requirements"), dict) and "requirements" in overrides:  # --require adds to the table
             overrides["requirements"] = {**table["requirements"], **overrides["requirements"]}
         try:
@@ -222,13 +224,31 @@ class TuneSettings:
             low, high = np.array(list(PLANT_BOX.values())).T
             unit = qmc.LatinHypercube(d=len(PLANT_BOX), seed=self.seed).random(self.samples)
             return [dict(zip(PLANT_BOX, map(float, row), strict=True)) for row in qmc.scale(unit, low, high)]
+        plants = []
         for k, scenario in enumerate(self.scenarios):
+            if isinstance(scenario, str):
+                scenario = _worst_plant_of(scenario, f"tune.scenarios[{k}]")
             bare = set(scenario) - {key for key in scenario if "." in key} if isinstance(scenario, dict) else None
             if bare is None or bare - set(PLANT_BOX):
                 raise ConfigError(
-                    f"tune.scenarios[{k}] must be a table of component.parameter (or {', '.join(PLANT_BOX)}) values"
+                    f"tune.scenarios[{k}] must be a table of component.parameter (or {', '.join(PLANT_BOX)}) values, "
+                    "or a tune.json path"
                 )
-        return [dict(s) for s in self.scenarios if isinstance(s, dict)]
+            plants.append(dict(scenario))
+        return plants
+
+
+def _worst_plant_of(path: str, where: str) -> dict[str, float]:
+    """The worst plant a tune.json's certificate names (tuning.proof's record), as a scenario:
+    the plant's parameters and the reference's base level; ConfigError naming `where` when the
+    file has none (a search certificate, or a design that is not certified)."""
+    from orchestrator.controllers import read_tune_json
+    from tuning.proof import worst_plant_case
+
+    case = worst_plant_case(read_tune_json(path, where).get("certificate") or {})
+    if case is None:
+        raise ConfigError(f"{where} = {path!r}: its certificate names no worst plant (a proof's record does)")
+    return case
 
 
 def _kind(controller: str, gains: dict) -> ControllerKind:

@@ -186,6 +186,60 @@ def test_the_worst_plant_becomes_a_campaign_case(table2, tmp_path):
     assert (worst["Da"], worst["b"], worst["gamma"], worst["yr"]) == (0.06, 8.5, 18.0, 3.5)  # a corner, as stated
 
 
+def test_a_tune_adds_the_worst_plant_as_a_scenario(table2, fmu_dir, tmp_path):
+    """[tune] scenarios takes a tune.json path beside plant tables: the worst plant its
+    certificate names is scored (the path relative to the config's folder); a tune.json without
+    one, or a missing file, is refused in one line naming the entry, exit 2, nothing written."""
+    import subprocess
+    import sys
+
+    from orchestrator.tune import TuneSettings
+
+    (tmp_path / "designs").mkdir()
+    path = tmp_path / "designs" / "tune.json"
+    path.write_text(
+        json.dumps({"settings": {"controller": "fl"}, "best": dict(TABLE2), "certificate": table2.to_dict()})
+    )
+    (tmp_path / "t.toml").write_text(
+        '[tune]\nstop = 0.5\nrobust = "worst"\nscenarios = [{Da = 0.08}, "designs/tune.json"]\n'
+    )
+    settings = TuneSettings.from_toml(tmp_path / "t.toml")
+    assert settings.robust == "worst" and settings.plant_scenarios() == [
+        {"Da": 0.08},
+        {"plant.Da": 0.06, "plant.b": 8.5, "plant.gamma": 18.0, "signals.yr_offset": 3.5},
+    ]
+    run = subprocess.run(
+        [sys.executable, "-m", "orchestrator.cli", "tune", "--config", "t.toml", "--fmu-dir", str(fmu_dir)]
+        + ["--wolves", "4", "--iterations", "1", "--workers", "1", "--no-figures", "--out", "t"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+    )
+    assert run.returncode == 0, run.stderr
+    record = json.loads((tmp_path / "t" / "tune.json").read_text())
+    assert (tmp_path / record["settings"]["scenarios"][1]).resolve() == path.resolve()  # from the config's folder
+    for text, words in (
+        (
+            json.dumps({"settings": {"controller": "fl"}, "best": dict(TABLE2), "certificate": {}}),
+            "names no worst plant",
+        ),
+        (None, "not found"),
+    ):
+        if text is None:
+            path.unlink()
+        else:
+            path.write_text(text)
+        run = subprocess.run(
+            [sys.executable, "-m", "orchestrator.cli", "tune", "--config", "t.toml", "--fmu-dir", str(fmu_dir)]
+            + ["--out", "never"],
+            cwd=tmp_path,
+            capture_output=True,
+            text=True,
+        )
+        assert run.returncode == 2 and "tune.scenarios[1]" in run.stderr and words in run.stderr, run.stderr
+        assert len(run.stderr.strip().splitlines()) == 1 and not (tmp_path / "never").exists()
+
+
 def test_the_bench_times_the_proof_beside_the_search():
     """orchestrator bench's certificate entry: Table 2's proof within its 10 s target, beside the
     search certificate, and its line in the bench's table."""
