@@ -170,3 +170,10 @@ def share_interval(successes: int, n: int, confidence: float = DEFAULT_CONFIDENC
 
     ci = binomtest(successes, n).proportion_ci(confidence_level=confidence, method="exact")
     return float(ci.low), float(ci.high)
+
+
+def interval_text(low: float, high: float, decimals: int = 0) -> str:
+    """A share's interval as the CLI and the report write it, e.g. "78-99%"; n/a when undefined."""
+    if not (math.isfinite(low) and math.isfinite(high)):
+        return "n/a"
+    return f"{low:.{decimals}%}-{high:.{decimals}%}".replace("%-", "-")

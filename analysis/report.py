@@ -30,6 +30,7 @@ from analysis.metrics import (
     METRIC_NAMES,
     STATISTICS,
     count_within,
+    interval_text,
     metric_statistics,
     share_interval,
 )
@@ -367,8 +368,7 @@ class _Report:
         """k of n runs as a share with its exact interval, e.g. "93.3% (77.9-99.2%)"; — for no runs."""
         if not n:
             return "—"
-        low, high = share_interval(k, n, self.confidence)
-        return f"{k / n:.1%} ({low:.1%}-{high:.1%})".replace("%-", "-")
+        return f"{k / n:.1%} ({interval_text(*share_interval(k, n, self.confidence), decimals=1)})"
 
     def level(self) -> str:
         """How the report names its intervals."""

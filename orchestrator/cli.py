@@ -726,6 +726,7 @@ def _flag_names(table: str, flags: dict[str, str]):
 
 
 def _campaign(args: argparse.Namespace) -> int:
+    from analysis.metrics import interval_text
     from orchestrator.campaign import CampaignSettings, run_campaign
 
     overrides = {
@@ -789,11 +790,11 @@ def _campaign(args: argparse.Namespace) -> int:
             for key in ("rmse_after_2s", "max_abs_e_after_2s", "control_energy", "peak_abs_u")
             if key in m
         )
-        failed = f"{entry['failed']} failed ({_interval(entry['failed_share_ci'])})"
+        failed = f"{entry['failed']} failed ({interval_text(*entry['failed_share_ci'])})"
         print(f"{name}: {entry['runs']} runs, {failed}; mean {figures}")
     for metric, record in summary.get("requirements", {}).items():
         shares = ", ".join(
-            f"{name} {share:.0%} ({_interval(record['share_met_ci'][name])})"
+            f"{name} {share:.0%} ({interval_text(*record['share_met_ci'][name])})"
             for name, share in record["share_met"].items()
         )
         print(f"requirement {metric} <= {record['limit']:g}: met by {shares} of the runs")
@@ -802,12 +803,6 @@ def _campaign(args: argparse.Namespace) -> int:
     report = None if args.no_report else _write_report(args.out)
     print(f"wrote {args.out / 'campaign.sqlite'}, runs.csv, summary.json" + (f", {report}" if report else ""))
     return 0
-
-
-def _interval(low_high: list[float]) -> str:
-    """A share's interval as the campaign summary prints it, e.g. "78-99%"; n/a without runs."""
-    low, high = low_high
-    return "n/a" if not (math.isfinite(low) and math.isfinite(high)) else f"{low:.0%}-{high:.0%}".replace("%-", "-")
 
 
 def _interrupted(args: argparse.Namespace, store: str, stored: str) -> int:

@@ -366,6 +366,18 @@ def test_campaign_a_study_over_its_plants_parameters_agrees_with_an_independent_
     assert trace == "time,signals.yr,plant.T,controller.u,plant.CA,plant.T,observer.xhat1,observer.xhat2"
     report = (jacket_dir / "camp" / "report.html").read_text()
     assert "certifies the design model only" in report and "JacketCSTR" in report
+    # Issue 27 on this plant: each share's exact interval (0 of 2 failed: [0, 1 - 0.025^(1/2)]),
+    # each row's stepping time and real-time factor, and the sensitivity record of the jacket's own
+    # tau_j, which with 2 runs a controller says why it gives no rank correlation.
+    summary = json.loads((jacket_dir / "camp" / "summary.json").read_text())
+    for entry in summary["controllers"].values():
+        assert entry["failed_share_ci"] == pytest.approx([0.0, 1 - 0.025**0.5], abs=1e-12)
+    for row in rows:
+        assert float(row["real_time_factor"]) == pytest.approx(3.0 / float(row["stepping_time_s"]), rel=1e-6)
+    found = json.loads((jacket_dir / "camp" / "sensitivity.json").read_text())
+    assert found["method"] == "rank_correlation" and set(found["parameters"]) == {"plant.tau_j", "plant.Da"}
+    assert found["controllers"]["IGWO-loop"]["rmse"] == {"error": "2 runs gave a value; rank correlations need 3"}
+    assert 'id="sensitivity"' in report and "n/a: 2 runs gave a value" in report
 
 
 def test_a_study_design_by_fmu_parameters_takes_the_rest_from_its_kind(jacket_dir):
