@@ -341,13 +341,14 @@ def run_campaign(
             results = _run_local(context, batches, workers)
         _store_batches(results, out_dir, store, progress, interruptible=not scheduler)
         store.export_csv(settings.campaign_id, out_dir / "runs.csv")
-        summary = summarize(store.rows(settings.campaign_id), settings)
+        stored = store.rows(settings.campaign_id)  # read once: the summary and the sensitivity
+        summary = summarize(stored, settings)
         if scope:
             summary["certificate_scope"] = scope
         from orchestrator.outputs import write_json
 
         write_json(out_dir / "summary.json", summary)
-        found = sensitivity(store.rows(settings.campaign_id), settings, draws)
+        found = sensitivity(stored, settings, draws)
         if found is not None:
             write_json(out_dir / "sensitivity.json", found)
     finally:
