@@ -80,12 +80,12 @@ class CampaignSettings:
 
     def __post_init__(self) -> None:
         if self.sampler not in SAMPLERS:
-            raise ConfigError(f"campaign.sampler = {self.sampler!r} must be one of {', '.join(SAMPLERS)}")
+            raise ConfigError(f"{self.sampler!r} must be one of {', '.join(SAMPLERS)}", "campaign.sampler")
         whole_number(self.runs, "campaign.runs", 1)
         if self.batch is not None:
             whole_number(self.batch, "campaign.batch", 1)
         if self.runs > MAX_RUNS:
-            raise ConfigError(f"campaign.runs = {self.runs!r}: at most {MAX_RUNS:,} (the draws are held in memory)")
+            raise ConfigError(f"{self.runs!r}: at most {MAX_RUNS:,} (the draws are held in memory)", "campaign.runs")
         check_seed(self.seed, "campaign.seed")
         for key in ("stop", "step", "output_interval"):
             value = getattr(self, key)
@@ -142,8 +142,10 @@ class CampaignSettings:
             if "cases" in table:
                 table["cases"] = tuple(table["cases"])
             return cls(**{**table, **overrides})
-        except (ConfigError, TypeError) as error:
+        except TypeError as error:
             raise ConfigError(f"{path}: {error}") from None
+        except ConfigError as error:
+            raise error.in_file(path) from None
 
     @classmethod
     def from_study(cls, study: Study, **overrides) -> CampaignSettings:
@@ -180,8 +182,10 @@ class CampaignSettings:
                     **overrides,
                 }
             )
-        except (ConfigError, TypeError) as error:
+        except TypeError as error:
             raise ConfigError(f"{study.source}: {error}") from None
+        except ConfigError as error:
+            raise error.in_file(study.source) from None
 
     @property
     def n_draws(self) -> int:

@@ -10,14 +10,14 @@ from orchestrator.cosim.errors import ConfigError
 def whole_number(value: object, where: str, low: int) -> int:
     """`value` if it is a whole number >= low (a bool is not), else ConfigError naming `where`."""
     if isinstance(value, bool) or not isinstance(value, int) or value < low:
-        raise ConfigError(f"{where} = {value!r} must be a whole number >= {low}")
+        raise ConfigError(f"{value!r} must be a whole number >= {low}", where)
     return value
 
 
 def non_negative(value: object, where: str) -> float:
     """`value` if it is a finite number >= 0 (a bool is not), else ConfigError naming `where`."""
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value >= 0):
-        raise ConfigError(f"{where} = {value!r} must be a finite number >= 0")
+        raise ConfigError(f"{value!r} must be a finite number >= 0", where)
     return value
 
 
@@ -25,5 +25,5 @@ def level(value: object, where: str) -> float:
     """`value` if it is a number strictly between 0 and 1 (a confidence level; a bool is not),
     else ConfigError naming `where`."""
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 < value < 1:
-        raise ConfigError(f"{where} = {value!r} must be a number between 0 and 1 (e.g. 0.95)")
+        raise ConfigError(f"{value!r} must be a number between 0 and 1 (e.g. 0.95)", where)
     return float(value)

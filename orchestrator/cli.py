@@ -712,17 +712,15 @@ def requirements_verdict(result, settings) -> str:
 @contextlib.contextmanager
 def _flag_names(table: str, flags: dict[str, str]):
     """Name the flag a refused value came from (`--wolves 0 ...`), not the settings key
-    (`tune.population = 0 ...`) nor the config file the flag overrode."""
+    (`tune.population = 0 ...`) nor the config file the flag overrode: `flags` are the keys
+    of `table` given on the command line, and a refusal carries the setting it refuses."""
     try:
         yield
     except ConfigError as error:
-        text = str(error)
-        for key, flag in flags.items():
-            if f"{table}.{key} = " in text:
-                raise ConfigError(
-                    flag + " " + text[text.index(f"{table}.{key} = ") + len(f"{table}.{key} = ") :]
-                ) from None
-        raise
+        flag = {f"{table}.{key}": flag for key, flag in flags.items()}.get(error.setting or "")
+        if flag is None:
+            raise
+        raise error.given_as(flag) from None
 
 
 def _campaign(args: argparse.Namespace) -> int:

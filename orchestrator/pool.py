@@ -25,10 +25,10 @@ def check_workers(workers: object, where: str) -> int:
     """The one rule for a tune's and a campaign's local workers: a whole number from 1 to
     max_workers(), else ConfigError naming `where` (the key or flag) and the limit."""
     if isinstance(workers, bool) or not isinstance(workers, int) or not 1 <= workers <= max_workers():
-        given = f"{where} {workers!r}" if where.startswith("--") else f"{where} = {workers!r}"  # a flag, or a key
         raise ConfigError(
-            f"{given} must be a whole number from 1 to {max_workers()} ({WORKERS_PER_CORE} per core; this "
-            f"machine lets the process use {len(os.sched_getaffinity(0))})"
+            f"{workers!r} must be a whole number from 1 to {max_workers()} ({WORKERS_PER_CORE} per core; this "
+            f"machine lets the process use {len(os.sched_getaffinity(0))})",
+            where,
         )
     return workers
 

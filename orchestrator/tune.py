@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from fmus.components.problem import (
+    CONTROLLER_KINDS,
     PARAMETER_KIND,
     PLANT_BOX,
     REFERENCE,
@@ -173,7 +174,7 @@ class TuneSettings:
         except TypeError as error:
             raise ConfigError(f"{path}: {error}") from None
         except ConfigError as error:
-            raise ConfigError(f"{path}: {error}") from None
+            raise error.in_file(path) from None
 
     def comparable(self) -> dict:
         """The settings a checkpoint must share with a resume (JSON-shaped)."""
@@ -191,7 +192,8 @@ class TuneSettings:
 
     @property
     def scaling(self) -> str:
-        return str(self.fixed.get("observer.scaling", "paper"))
+        """The observer's gain scaling the tuned designs run with (`fixed`, else the kind's default)."""
+        return str(self.kind.setting("scaling", self.fixed) or "paper")
 
     def search_space(self) -> SearchSpace:
         """The space searched, with this tune's bounds."""
@@ -267,10 +269,9 @@ def _checked(s: TuneSettings) -> dict[str, Any]:
         bounds = {**gain_bounds, **bounds}
     elif controller == PARAMETER_KIND:
         raise ConfigError(f"tune.controller = {PARAMETER_KIND!r}: give the parameters tuned in [tune.gains]")
-    try:
-        kind = _kind(controller, s.gains)
-    except ValueError as error:
-        raise ConfigError(str(error)) from None
+    if controller != PARAMETER_KIND:
+        _one_of("controller", controller, tuple(CONTROLLER_KINDS))
+    kind = _kind(controller, s.gains)
     step = kind.tuning_step if s.step is None else s.step
     # The horizon and the steps, each at least one whole step; a step given is never replaced
     # by a default (a step of 0 is refused, not tuned at 0.02).
@@ -296,7 +297,7 @@ def _checked(s: TuneSettings) -> dict[str, Any]:
 
 def _one_of(key: str, value: object, choices: tuple[str, ...]) -> None:
     if value not in choices:
-        raise ConfigError(f"tune.{key} = {value!r} must be one of {', '.join(choices)}")
+        raise ConfigError(f"{value!r} must be one of {', '.join(choices)}", f"tune.{key}")
 
 
 def _check_epsilon(space: str, epsilon: object) -> None:

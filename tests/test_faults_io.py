@@ -285,6 +285,36 @@ def test_bad_arguments_are_one_line_exit_2(fmu_dir, tmp_path, monkeypatch, capsy
     assert listing(tmp_path) == set()
 
 
+SOURCES = [  # (settings file, the arguments, the one line that names where the refused value came from)
+    ("[tune]\npopulation = 2\n", ["tune"], "t.toml: tune.population = 2 must be a whole number >= 4"),
+    ("[tune]\npopulation = 2\n", ["tune", "--wolves", "0"], "--wolves 0 must be a whole number >= 4"),
+    ("[tune]\nstep = 0.02\n", ["tune", "--step", "0"], "--step 0.0 must be > 0"),
+    ("[tune]\nfine_step = 0.0\n", ["tune", "--step", "0.02"], "t.toml: tune.fine_step = 0.0 must be > 0"),
+    ("[tune]\ncontroller = 'x'\n", ["tune"], "t.toml: tune.controller = 'x' must be one of fl, ehgo, pid"),
+    ("[tune]\n", ["tune", "--optimizer", "nope"], "--optimizer 'nope' must be one of"),
+    ("[campaign]\nruns = 0\n", ["campaign"], "t.toml: campaign.runs = 0 must be a whole number >= 1"),
+    ("[campaign]\nruns = 0\n", ["campaign", "--runs", "3"], None),  # the flag overrides the bad value
+    ("[campaign]\nsampler = 'lhs'\n", ["campaign", "--sampler", "x"], "--sampler 'x' must be one of"),
+]
+
+
+@pytest.mark.parametrize("text, args, line", SOURCES)
+def test_a_refused_setting_is_named_by_where_its_value_came_from(tmp_path, monkeypatch, capsys, text, args, line):
+    """A value from the settings file is named by the file and its key; a value given on the
+    command line by its flag alone (even when the file has the same key): the settings carry
+    which setting they refuse, and the command line knows which it was given."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "t.toml").write_text(text)
+    if line is None:  # checked without running: the settings read, the FMUs not asked for
+        from orchestrator.campaign import CampaignSettings
+
+        assert CampaignSettings.from_toml(tmp_path / "t.toml", runs=3).runs == 3
+        return
+    code, _, err = cli(capsys, *args, "--config", "t.toml", "--out", "o")
+    assert code == 2 and one_line(err).startswith(f"orchestrator {args[0]}: error: {line}"), err
+    assert listing(tmp_path) == {"t.toml"}
+
+
 @pytest.mark.parametrize(
     "args, words",
     [

@@ -61,28 +61,29 @@ class Experiment:
         for name in ("start", "stop", "step", "output_interval"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise ConfigError(f"experiment.{name} = {value!r} must be a finite number")
+                raise ConfigError(f"{value!r} must be a finite number", f"experiment.{name}")
         if self.step <= 0:
-            raise ConfigError(f"experiment.step = {self.step!r} must be > 0")
+            raise ConfigError(f"{self.step!r} must be > 0", "experiment.step")
         if self.stop <= self.start:
-            raise ConfigError(f"experiment.stop = {self.stop!r} must be greater than start = {self.start!r}")
+            raise ConfigError(f"{self.stop!r} must be greater than start = {self.start!r}", "experiment.stop")
         if self.algorithm not in ALGORITHMS:
-            raise ConfigError(f"experiment.algorithm = {self.algorithm!r} must be one of {', '.join(ALGORITHMS)}")
+            raise ConfigError(f"{self.algorithm!r} must be one of {', '.join(ALGORITHMS)}", "experiment.algorithm")
         steps = (self.stop - self.start) / self.step
         if round(steps) < 1:  # the relative check below passes a horizon of zero steps
             raise ConfigError(
-                f"experiment.step = {self.step!r} is longer than the horizon {self.stop - self.start!r} "
-                f"(start {self.start!r}, stop {self.stop!r}): a run takes at least one whole step"
+                f"{self.step!r} is longer than the horizon {self.stop - self.start!r} "
+                f"(start {self.start!r}, stop {self.stop!r}): a run takes at least one whole step",
+                "experiment.step",
             )
         if abs(steps - round(steps)) > 1e-6 * max(1.0, steps):
             raise ConfigError(
-                f"experiment: the horizon {self.stop - self.start!r} is not a whole number of steps of {self.step!r}"
+                f"the horizon {self.stop - self.start!r} is not a whole number of steps of {self.step!r}", "experiment"
             )
         every = self.output_interval / self.step
         if self.output_interval < self.step or abs(every - round(every)) > 1e-6 * every:
             raise ConfigError(
-                f"experiment.output_interval = {self.output_interval!r} must be a whole multiple "
-                f"of step = {self.step!r}"
+                f"{self.output_interval!r} must be a whole multiple of step = {self.step!r}",
+                "experiment.output_interval",
             )
 
     @property
@@ -101,10 +102,8 @@ def check_experiment(table: str, keys: dict[str, str] | None = None, **values: o
     try:
         return Experiment(**values)  # type: ignore[arg-type]
     except ConfigError as error:
-        text = str(error)
-        for name in values:
-            text = text.replace(f"experiment.{name} ", f"{table}.{(keys or {}).get(name, name)} ")
-        raise ConfigError(text.replace("experiment:", f"{table}:", 1)) from None
+        name = (error.setting or "").removeprefix("experiment").removeprefix(".")
+        raise ConfigError(error.refusal, f"{table}.{(keys or {}).get(name, name)}" if name else table) from None
 
 
 @dataclass
@@ -180,7 +179,7 @@ def read_settings_table(path: Path | str, name: str, keys: set[str], tables: tup
 def check_seed(value: object, where: str) -> None:
     """Refuse a random seed numpy cannot take (it takes whole numbers >= 0), naming `where`."""
     if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-        raise ConfigError(f"{where} = {value!r} must be a whole number >= 0")
+        raise ConfigError(f"{value!r} must be a whole number >= 0", where)
 
 
 def system_from_dict(
