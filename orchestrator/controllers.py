@@ -71,10 +71,9 @@ class ControllerSpec:
                 raise ConfigError(f"{where}.gains.{name} = {value!r} must be a finite number")
         gains = {name: float(gains[name] if name in gains else defaults[name]) for name in expected}
         name = data.get("name") or f"{kind}-{index}"
-        scaling = None
-        if "scaling" in definition.settings:  # as given, else as the tune ran it, else the kind's default
-            parameter, default = definition.settings["scaling"]
-            scaling = data.get("scaling", fixed.get(parameter, default) if isinstance(fixed, dict) else default)
+        scaling = definition.setting("scaling", fixed if isinstance(fixed, dict) else {})  # as the tune ran it
+        if scaling is not None:  # as given, else as the tune ran it, else the kind's default
+            scaling = data.get("scaling", scaling)
         return cls(name=str(name), kind=kind, gains=gains, tune=tune, scaling=scaling)
 
     @property
@@ -155,8 +154,6 @@ def tune_labels(paths: list[Path]) -> list[str]:
 
 
 DEFAULT_CONTROLLERS = tuple(
-    ControllerSpec(
-        kind.design_name, kind.name, dict(kind.design), scaling=kind.settings.get("scaling", (None, None))[1]
-    )
+    ControllerSpec(kind.design_name, kind.name, dict(kind.design), scaling=kind.setting("scaling", {}))
     for kind in CONTROLLER_KINDS.values()
 )

@@ -125,3 +125,14 @@ def test_the_interval_check_is_the_only_one():
         if re.search(r"> high \{", path.read_text()) and path.name != "problem.py"
     ]
     assert not hits
+
+
+def test_a_design_setting_is_read_from_parameter_values_as_parameters_writes_it():
+    """ControllerKind.setting is the inverse of ControllerKind.parameters for a design setting
+    (the observer's gain scaling): the value under its FMU parameter, else the kind's default,
+    and None for a kind that has no such setting (PID)."""
+    fl, pid = CONTROLLER_KINDS["fl"], CONTROLLER_KINDS["pid"]
+    written = fl.parameters(dict(fl.design), {"scaling": "khalil"})
+    assert fl.setting("scaling", written) == "khalil"
+    assert fl.setting("scaling", {}) == "paper" == fl.setting("scaling", fl.parameters(dict(fl.design)))
+    assert pid.setting("scaling", {"observer.scaling": "khalil"}) is None

@@ -19,6 +19,7 @@ import numbers
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import partial
+from typing import Any
 
 # Nominal plant: the centres of the paper's uncertainty box (Section 5.1).
 NOMINAL = {"Da": 0.07, "b": 8.0, "gamma": 20.0}
@@ -82,6 +83,15 @@ class ControllerKind:
         for name, (parameter, default) in self.settings.items():
             values[parameter] = (settings or {}).get(name, default)
         return values
+
+    def setting(self, name: str, parameters: Mapping[str, Any]) -> Any:
+        """The design setting `name` (e.g. "scaling") as FMU parameter values give it under its
+        "component.parameter" key (a tune's `fixed`), else its default; None for a kind without it.
+        The one reading of a setting from parameter values; `parameters` is its inverse."""
+        if name not in self.settings:
+            return None
+        parameter, default = self.settings[name]
+        return parameters.get(parameter, default)
 
 
 CONTROLLER_KINDS: dict[str, ControllerKind] = {
