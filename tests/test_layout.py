@@ -157,3 +157,26 @@ def test_public_names_import(public):
 
     module, _, name = public.rpartition(".")
     assert callable(getattr(importlib.import_module(module), name))
+
+
+LONGEST_FUNCTION = 80  # lines, docstring included (issue 25: a function reads on one screen)
+
+
+def long_functions(root: Path, limit: int = LONGEST_FUNCTION) -> list[str]:
+    """`file:function (lines)` for each function of the packages under root longer than limit."""
+    found = []
+    for package in PACKAGES:
+        for path in sorted((root / package).rglob("*.py")):
+            for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+                if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                    length = node.end_lineno - node.lineno + 1  # type: ignore[operator]
+                    if length > limit:
+                        found.append(f"{path.relative_to(root)}:{node.name} ({length} lines)")
+    return found
+
+
+def test_no_function_of_the_packages_is_longer_than_a_screen(tmp_path):
+    assert long_functions(ROOT) == []
+    (tmp_path / "tuning").mkdir()  # the check itself finds one
+    (tmp_path / "tuning" / "long.py").write_text("def f():\n" + "    x = 1\n" * LONGEST_FUNCTION)
+    assert long_functions(tmp_path) == ["tuning/long.py:f (81 lines)"]

@@ -474,6 +474,16 @@ class Proof:
     def robust(self) -> bool:
         return self.verdict == "proof"
 
+    def ended(self, verdict: str, worst: PointCheck, start: float, **fields) -> Proof:
+        """This record with its verdict, the least stable point checked and the time since `start`."""
+        for name, value in fields.items():
+            setattr(self, name, value)
+        self.verdict = verdict
+        self.sampled_max_real_part = worst.max_real_part
+        self.worst_plant = worst.to_dict()
+        self.elapsed_s = time.perf_counter() - start
+        return self
+
     def to_dict(self) -> dict:
         """The JSON record (tune.json's `certificate`, the report's)."""
         return {
@@ -539,33 +549,18 @@ def prove(
     settings = {
         "box": {p: list(map(float, bounds[i])) for i, p in enumerate(loops.PARAMETERS)},
         "yr_range": list(map(float, bounds[3])),
-        "max_boxes": int(max_boxes),
-        "margin_fraction": float(margin_fraction),
-        "margin_depth": int(margin_depth),
-        "margin_steps": int(margin_steps),
+        **{"max_boxes": int(max_boxes), "margin_fraction": float(margin_fraction)},
+        **{"margin_depth": int(margin_depth), "margin_steps": int(margin_steps)},
         "nominal": dict(zip(loops.PARAMETERS, model.gains.nominal, strict=True)),
         "step": model.step,  # the sampled loop's communication step; None: the continuous loop
     }
     mid_yr = 0.5 * (bounds[3, 0] + bounds[3, 1])
     nominal = check_point(model, (*model.gains.nominal, mid_yr))
-    worst = nominal
     record = Proof("undecided", model.label, model.design, settings, nominal_poles=nominal.roots)
-
-    def finish(verdict: str, **fields) -> Proof:
-        for name, value in fields.items():
-            setattr(record, name, value)
-        record.verdict = verdict
-        record.sampled_max_real_part = worst.max_real_part
-        record.worst_plant = worst.to_dict()
-        record.elapsed_s = time.perf_counter() - start
-        return record
-
     corners = [np.array(c) for c in np.array(np.meshgrid(*bounds, indexing="ij")).reshape(4, -1).T]
-    for point in [np.array(nominal.point), *corners]:
-        check = check_point(model, point)
-        worst = check if check.max_real_part > worst.max_real_part else worst
-        if check.max_real_part >= 0.0:
-            return finish("counterexample", counterexample=check.to_dict())
+    worst = _worst_point(model, [np.array(nominal.point), *corners], nominal)
+    if worst.max_real_part >= 0.0:
+        return record.ended("counterexample", worst, start, counterexample=worst.to_dict())
 
     target = margin_fraction * -worst.max_real_part  # the shift each sub-box is first tried at
     margins: list[float] = []  # per proven sub-box: every root's real part < -sigma there
@@ -579,48 +574,57 @@ def prove(
         check = check_point(model, sub.mean(axis=1))
         worst = check if check.max_real_part > worst.max_real_part else worst
         if check.max_real_part >= 0.0:
-            return finish("counterexample", counterexample=check.to_dict(), n_boxes=n)
+            return record.ended("counterexample", worst, start, counterexample=check.to_dict(), n_boxes=n)
         relative = (sub[:, 1] - sub[:, 0]) / span
         enclosed = model.enclose([iv(lo, hi) for lo, hi in sub], check.e)
-        sigma = None
-        if enclosed is not None:
-            coefficients = enclosed[0]
-            if target > 0 and kharitonov_proven(shifted(coefficients, target)):
-                sigma = target
-            elif target <= 0 and kharitonov_proven(coefficients):  # no margin asked (the sampled loop's)
-                sigma = 0.0
-            elif (relative.max() <= 2.0**-margin_depth or n + len(stack) >= max_boxes // 2) and kharitonov_proven(
-                coefficients
-            ):
-                sigma = _leaf_margin(coefficients, target, margin_steps)
+        leaf = relative.max() <= 2.0**-margin_depth or n + len(stack) >= max_boxes // 2  # no finer box tries sigma
+        sigma = None if enclosed is None else _sub_box_margin(enclosed[0], target, leaf, margin_steps)
         if sigma is not None and enclosed is not None:
             margins.append(sigma)
             x2_lo, x2_hi = min(x2_lo, float(enclosed[1].lower())), max(x2_hi, float(enclosed[1].upper()))
             continue
         if n + len(stack) >= max_boxes or relative.max() < 1e-9:
-            return finish(
-                "undecided",
-                undecided_box=_box_record(sub),
-                n_boxes=n,
-                n_proven=len(margins),
-                smallest_box=_box_record(sub),
-            )
+            counts = {"n_boxes": n, "n_proven": len(margins)}
+            box_record = _box_record(sub)
+            return record.ended("undecided", worst, start, undecided_box=box_record, smallest_box=box_record, **counts)
         if relative.max() < ((smallest[:, 1] - smallest[:, 0]) / span).max():
             smallest = sub
-        axis = int(np.argmax(relative))
-        middle = 0.5 * (sub[axis, 0] + sub[axis, 1])
-        low, high = sub.copy(), sub.copy()
-        low[axis, 1], high[axis, 0] = middle, middle
-        stack += [high, low]
+        stack += _halves(sub, int(np.argmax(relative)))
 
-    return finish(
-        "proof",
-        margin=-min(margins),
-        n_boxes=n,
-        n_proven=len(margins),
-        smallest_box=_box_record(smallest),
-        x2_enclosure=(x2_lo, x2_hi),
-    )
+    counts = {"n_boxes": n, "n_proven": len(margins)}
+    enclosure = {"smallest_box": _box_record(smallest), "x2_enclosure": (x2_lo, x2_hi)}
+    return record.ended("proof", worst, start, margin=-min(margins), **counts, **enclosure)
+
+
+def _worst_point(model: LoopModel, points: list[np.ndarray], worst: PointCheck) -> PointCheck:
+    """The least stable of `points` and `worst`, or the first unstable point (a counterexample)."""
+    for point in points:
+        check = check_point(model, point)
+        worst = check if check.max_real_part > worst.max_real_part else worst
+        if check.max_real_part >= 0.0:
+            return check
+    return worst
+
+
+def _sub_box_margin(coefficients: list[arb], target: float, leaf: bool, steps: int) -> float | None:
+    """The sigma proven for one sub-box's enclosed coefficients: the target shift if it is
+    proven (0 when no margin is asked), else on a leaf box the one bisection proves there when p
+    itself is proven; None when the sub-box must be split."""
+    if target > 0 and kharitonov_proven(shifted(coefficients, target)):
+        return target
+    if target <= 0 and kharitonov_proven(coefficients):  # no margin asked (the sampled loop's)
+        return 0.0
+    if leaf and kharitonov_proven(coefficients):
+        return _leaf_margin(coefficients, target, steps)
+    return None
+
+
+def _halves(box: np.ndarray, axis: int) -> list[np.ndarray]:
+    """The two halves of `box` along `axis`, the upper first (the lower is decided first)."""
+    middle = 0.5 * (box[axis, 0] + box[axis, 1])
+    low, high = box.copy(), box.copy()
+    low[axis, 1], high[axis, 0] = middle, middle
+    return [high, low]
 
 
 def _leaf_margin(coefficients: list[arb], target: float, steps: int) -> float:
