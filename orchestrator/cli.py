@@ -269,6 +269,25 @@ def _add_campaign(commands) -> None:
         action="store_true",
         help="skip report.html and its figures (write them later with `orchestrator report DIR`)",
     )
+    campaign.add_argument(
+        "--cases",
+        type=Path,
+        metavar="FILE",
+        help="run the cases of FILE's [campaign] cases list (e.g. a --worst search's worst_cases.toml)",
+    )
+    worst = campaign.add_argument_group("worst plant (instead of the Monte Carlo runs; docs/campaigns.md)")
+    worst.add_argument(
+        "--worst",
+        metavar="METRIC",
+        help="search the ranges, per controller, for the point that maximizes METRIC (or `margin`: the least "
+        "margin to the requirements); writes worst.json and worst_cases.toml",
+    )
+    worst.add_argument("--optimizer", help="with --worst: igwo (default), gwo, pso or ga")
+    worst.add_argument("--population", type=int, help="with --worst: points per iteration (default 10)")
+    worst.add_argument("--iterations", type=int, help="with --worst: iterations (default 10)")
+    worst.add_argument(
+        "--falsify", action="store_true", help="with --worst: stop once a run breaks a requirement (or fails)"
+    )
     _stepper_argument(campaign)
     campaign.set_defaults(command=_campaign, name="campaign")
 
@@ -734,6 +753,12 @@ def _campaign(args: argparse.Namespace) -> int:
         for key, value in (("runs", args.runs), ("sampler", args.sampler), ("seed", args.seed))
         if value is not None
     }
+    if args.cases:
+        from orchestrator.worst import read_cases
+
+        overrides["cases"] = read_cases(args.cases)
+        overrides.setdefault("sampler", "cases")
+        overrides.setdefault("runs", len(overrides["cases"]))
     study = None
     if args.study:
         from orchestrator.study import load_study, study_kind
@@ -760,6 +785,9 @@ def _campaign(args: argparse.Namespace) -> int:
         settings = replace(settings, requirements=tune_requirements(args.tune))
     prepare_fmus(args.fmu_dir)
     workers = len(os.sched_getaffinity(0)) if args.workers is None else args.workers  # run_campaign checks it
+    worst = _worst_settings(args)
+    if worst is not None:
+        return _worst(args, settings, worst, workers)
     engine = f"Dask at {args.scheduler}" if args.scheduler else f"{workers} local worker(s)"
     header = (
         f"campaign {settings.campaign_id}: {settings.n_draws} {settings.sampler} draw"
@@ -802,6 +830,50 @@ def _campaign(args: argparse.Namespace) -> int:
         print(f"(in brackets: each share's exact {summary['confidence']:.0%} interval)")
     report = None if args.no_report else _write_report(args.out)
     print(f"wrote {args.out / 'campaign.sqlite'}, runs.csv, summary.json" + (f", {report}" if report else ""))
+    return 0
+
+
+def _worst_settings(args: argparse.Namespace):
+    """The --worst search's settings (None without --worst); its other flags only with it."""
+    from orchestrator.worst import WorstSettings
+
+    given = {k: getattr(args, k) for k in ("optimizer", "population", "iterations") if getattr(args, k) is not None}
+    if args.worst is None:
+        flag = next((f"--{k}" for k in given), "--falsify" if args.falsify else None)
+        if flag:
+            raise ConfigError(f"{flag} applies only with --worst METRIC")
+        return None
+    if args.scheduler:
+        raise ConfigError("--worst runs on local workers: leave out --scheduler")
+    return WorstSettings(args.worst, falsify=args.falsify, **given)
+
+
+def _worst(args: argparse.Namespace, settings, worst, workers: int) -> int:
+    """`campaign --worst`: the search, its summary per controller, and the report when there is one."""
+    from orchestrator.worst import CASES_FILE, WORST_JSON, run_worst, summary_lines
+
+    header = (
+        f"worst plant of {worst.metric} over {', '.join(settings.ranges)} for {len(settings.controllers)} "
+        f"controllers ({', '.join(c.name for c in settings.controllers)}): {worst.optimizer}, {worst.population} "
+        f"points x {worst.iterations} iterations, seed {settings.seed}, on {workers} local worker(s)"
+    )
+    try:
+        record = run_worst(
+            settings,
+            worst,
+            args.out,
+            fmu_dir=args.fmu_dir,
+            workers=workers,
+            resume=args.resume,
+            header=header,
+            stepper=args.stepper,
+        )
+    except KeyboardInterrupt:
+        return _interrupted(args, "worst", "finished iterations are stored in")
+    for line in summary_lines(record):
+        print(line)
+    report = None if args.no_report or not (args.out / "report.html").exists() else _write_report(args.out)
+    print(f"wrote {args.out / WORST_JSON}, {CASES_FILE}" + (f", {report}" if report else ""))
     return 0
 
 
