@@ -799,6 +799,40 @@ class _Report:
             rows.append((k, _number(v), position))
         return table(["drawn parameter", "value", "position in its range"], rows)
 
+    def searched_worst(self) -> list[Html]:
+        """worst.json (`campaign --worst`), when the folder holds one: each controller's worst
+        point of the search beside the worst vertex and draw."""
+        path = self.c.folder / "worst.json"
+        if not path.exists():
+            return []
+        try:
+            found = json.loads(path.read_text())
+            metric, rows = found["metric"], []
+            for n, entry in found["controllers"].items():
+                for what, key in (
+                    ("worst", "worst"),
+                    ("search", "search"),
+                    ("vertices", "vertices"),
+                    ("draws", "draws"),
+                ):
+                    point = entry[key]
+                    if point is not None:
+                        at = ", ".join(f"{k} = {fmt(v)}" for k, v in point["draws"].items())
+                        rows.append(
+                            (n, what + (f" ({point['found_by']})" if key == "worst" else ""), point["value"], at)
+                        )
+        except (ValueError, KeyError, TypeError, AttributeError) as exc:
+            return [warn(f"worst.json cannot be read ({type(exc).__name__}: {exc}).")]
+        return [
+            Html("<h3>The searched worst plant</h3>"),
+            para(
+                f"`campaign --worst {metric}` searched the ranges per controller ({found['settings']['optimizer']}, "
+                f"{found['settings']['population']} points x {found['settings']['iterations']} iterations): its worst "
+                "point beside the search's own, the worst vertex and the worst of the campaign's draws."
+            ),
+            table(["controller", "worst of", metric, "point"], rows),
+        ]
+
     def worst(self) -> list[Html]:
         out = [
             para(
@@ -842,7 +876,7 @@ class _Report:
                     f"{title}: output, error, control and the observer's estimates.",
                 )
             )
-        return out
+        return out + self.searched_worst()
 
     def _tunes_with_data(self, out: list[Html]):
         """(controller, tune.json path, its content) for every readable tune.json; what is

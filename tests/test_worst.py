@@ -107,14 +107,40 @@ def _table2() -> tuple:
     return tuple(c for c in DEFAULT_CONTROLLERS if c.name == "HGO-FL (Table 2)")
 
 
-def test_the_case_file_feeds_a_cases_campaign_that_gives_the_same_row(native_dir, searched, capsys):
+@pytest.fixture(scope="module")
+def replayed(native_dir, searched) -> str:
+    """`campaign --cases whole/worst_cases.toml` into searched/cases; its stderr."""
+    cases = ["--cases", "whole/worst_cases.toml", "--no-report", "--workers", "1"]
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        assert main("--config", "c.toml", *cases, "--out", "cases", cwd=searched, fmu_dir=native_dir) == 0
+    return err.getvalue()
+
+
+def test_the_case_file_feeds_a_cases_campaign_that_gives_the_same_row(searched, replayed):
     """worst_cases.toml through `campaign --cases`: one run at the worst point, whose metric is
     the search's value to the last bit (the same worker code made both rows)."""
     record = _worst(searched / "whole")["controllers"]["HGO-FL (Table 2)"]
-    cases = ["--cases", "whole/worst_cases.toml", "--no-report", "--workers", "1"]
-    assert main("--config", "c.toml", *cases, "--out", "cases", cwd=searched, fmu_dir=native_dir) == 0
-    assert "1 cases draw of" in capsys.readouterr().err
+    assert "1 cases draw of" in replayed, replayed
     assert _column(searched / "cases" / "runs.csv", METRIC) == [repr(record["worst"]["value"])]
+
+
+def test_the_report_shows_the_searched_worst_beside_the_vertices_and_draws(searched, replayed):
+    """A campaign folder's report, with a worst.json beside the campaign, gets the search's table
+    (the section alone: drawing a whole report costs seconds)."""
+    from analysis.report import _Report, load_campaign
+
+    folder = searched / "reported"
+    folder.mkdir()
+    for name in ("worst.json", "summary.json", "runs.csv"):  # a campaign's files and a search's
+        source = searched / ("whole" if name == "worst.json" else "cases") / name
+        (folder / name).write_text(source.read_text())
+    html = "\n".join(_Report(load_campaign(folder)).searched_worst())
+    record = _worst(folder)["controllers"]["HGO-FL (Table 2)"]
+    assert "The searched worst plant" in html and "worst (vertex)" in html, html
+    assert all(f"<td>{k}</td>" in html for k in ("search", "vertices", "draws")), html
+    assert "plant.gamma = 22" in html and "igwo, 6 points x 8 iterations" in html, html
+    assert record["search"]["value"] < record["worst"]["value"]
 
 
 def test_a_killed_search_resumes_to_the_same_point(native_dir, searched):
@@ -145,14 +171,18 @@ def test_a_killed_search_resumes_to_the_same_point(native_dir, searched):
 
 
 def test_falsify_stops_once_a_requirement_is_broken(native_dir, searched, capsys):
-    """With --falsify, Table 2's vertex that breaks max |e| after 2 s <= 0.05 ends the search
-    before its first iteration."""
-    flags = [*SEARCH, "--falsify", "--out", "falsify"]
+    """`--worst margin --falsify`: Table 2's vertex that breaks max |e| after 2 s <= 0.05 has a
+    negative margin, (0.05 - its max |e| after 2 s) / 0.05, and ends the search before its first
+    iteration."""
+    flags = ["--worst", "margin", *SEARCH[2:], "--falsify", "--out", "falsify"]
     assert main("--config", "c.toml", *flags, cwd=searched, fmu_dir=native_dir) == 0
     record = _worst(searched / "falsify")["controllers"]["HGO-FL (Table 2)"]
     assert record["stopped"] == "falsified" and record["iterations"] == 0 and record["runs"]["search"] == 0
-    assert record["worst"]["found_by"] == "vertex" and record["worst"]["value"] > 0.05
-    assert "falsified" in capsys.readouterr().out
+    worst = record["worst"]
+    assert worst["found_by"] == "vertex" and worst["value"] < 0
+    assert worst["value"] == (0.05 - worst["metrics"][METRIC]) / 0.05
+    assert worst["metrics"][METRIC] == _worst(searched / "whole")["controllers"]["HGO-FL (Table 2)"]["worst"]["value"]
+    assert "worst margin -0.85" in capsys.readouterr().out
 
 
 BUMP = '''
