@@ -204,14 +204,15 @@ class _Search:
                 self.worst.optimizer, bounds, self.worst.population, self.worst.iterations, self.campaign.seed
             )
         started = time.perf_counter()
-        found = self.baseline(resume)
-        beside = _worst([*found["vertices"], *found["draws"]])
-        self.say(
-            f"{len(found['vertices'])} vertices and {len(found['draws'])} draws, worst "
-            + ("none" if beside is None else _value_text(beside, self.worst.metric))
-        )
-        falsified = any(p.falsified for p in (*found["vertices"], *found["draws"], *_flat(log)))
-        with deferred_interrupts() as interrupt:  # Ctrl-C after a checkpoint, never inside a run
+        with deferred_interrupts() as interrupt:  # Ctrl-C once the baseline or an iteration is stored
+            found = self.baseline(resume)
+            beside = _worst([*found["vertices"], *found["draws"]])
+            self.say(
+                f"{len(found['vertices'])} vertices and {len(found['draws'])} draws, worst "
+                + ("none" if beside is None else _value_text(beside, self.worst.metric))
+            )
+            falsified = any(p.falsified for p in (*found["vertices"], *found["draws"], *_flat(log)))
+            interrupt.check()
             while not optimizer.done and not (self.worst.falsify and falsified):
                 asked = [dict(zip(names, map(float, x), strict=True)) for x in optimizer.ask()]
                 points = self.evaluate(asked)
@@ -220,6 +221,7 @@ class _Search:
                 falsified = falsified or any(p.falsified for p in points)
                 wall = elapsed + time.perf_counter() - started
                 state = optimizer.get_state(history=False)
+                # The tune's journal: it reads the settings' comparable() and each evaluation's to_dict().
                 _checkpoint(self.folder, self, state, record_state(optimizer.history[-1]), points, wall)  # type: ignore[arg-type]
                 self.progress(optimizer.nit, _worst(_flat(log)), len(_flat(log)))
                 interrupt.check()
@@ -260,11 +262,11 @@ def _record(point: Point | None) -> dict | None:
 
 
 def _value_text(point: Point | dict, metric: str) -> str:
-    """`max_abs_e 0.0123`, `margin -0.2`, or `a failed run`."""
+    """`max_abs_e 0.0123`, `margin -0.2`, `a failed run`, or `settling_time undefined`."""
     record = point.to_dict() if isinstance(point, Point) else point
     if record["status"] != "ok":
         return "a failed run"
-    return f"{metric} {record['value']:.6g}"
+    return f"{metric} {'undefined' if record['value'] is None else format(record['value'], '.6g')}"
 
 
 def run_worst(
