@@ -743,7 +743,6 @@ def _flag_names(table: str, flags: dict[str, str]):
 
 
 def _campaign(args: argparse.Namespace) -> int:
-    from analysis.metrics import interval_text
     from orchestrator.campaign import CampaignSettings, run_campaign
 
     overrides = {
@@ -808,6 +807,19 @@ def _campaign(args: argparse.Namespace) -> int:
         )
     except KeyboardInterrupt:
         return _interrupted(args, "campaign.sqlite", "finished runs are stored in")
+    for line in campaign_summary(summary):
+        print(line)
+    report = None if args.no_report else _write_report(args.out)
+    print(f"wrote {args.out / 'campaign.sqlite'}, runs.csv, summary.json" + (f", {report}" if report else ""))
+    return 0
+
+
+def campaign_summary(summary: dict) -> list[str]:
+    """The closing lines of a campaign: per controller its runs, failures and mean figures, the
+    share of runs meeting each requirement, each share with its exact interval."""
+    from analysis.metrics import interval_text
+
+    lines = []
     for name, entry in summary["controllers"].items():
         m = entry["metrics"]
         # The figures that tell controllers apart (max |e| over the whole horizon is the start-up error).
@@ -817,18 +829,16 @@ def _campaign(args: argparse.Namespace) -> int:
             if key in m
         )
         failed = f"{entry['failed']} failed ({interval_text(*entry['failed_share_ci'])})"
-        print(f"{name}: {entry['runs']} runs, {failed}; mean {figures}")
+        lines.append(f"{name}: {entry['runs']} runs, {failed}; mean {figures}")
     for metric, record in summary.get("requirements", {}).items():
         shares = ", ".join(
             f"{name} {share:.0%} ({interval_text(*record['share_met_ci'][name])})"
             for name, share in record["share_met"].items()
         )
-        print(f"requirement {metric} <= {record['limit']:g}: met by {shares} of the runs")
+        lines.append(f"requirement {metric} <= {record['limit']:g}: met by {shares} of the runs")
     if any(entry["runs"] for entry in summary["controllers"].values()):
-        print(f"(in brackets: each share's exact {summary['confidence']:.0%} interval)")
-    report = None if args.no_report else _write_report(args.out)
-    print(f"wrote {args.out / 'campaign.sqlite'}, runs.csv, summary.json" + (f", {report}" if report else ""))
-    return 0
+        lines.append(f"(in brackets: each share's exact {summary['confidence']:.0%} interval)")
+    return lines
 
 
 def _worst_settings(args: argparse.Namespace):
