@@ -84,3 +84,23 @@ def compile_binary(
     if proc.returncode != 0:
         first = next((line for line in proc.stderr.splitlines() if "error" in line), proc.stderr.strip()[:300])
         raise BuildError(f"{name}: compiling for {platform} failed: {first}")
+
+
+def warm_runtime() -> None:
+    """Compile an empty win64 DLL with the FMUs' flags, so that zig builds its mingw-w64 runtime
+    (about 2 CPU-minutes, once per zig installation) and caches it now: .ci/run does it in the
+    background while it installs the other tools, and the native build then finds it cached."""
+    zig = zig_command()
+    if zig is None:
+        return
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as folder:
+        (Path(folder) / "empty.c").write_text("int cstr_cosim_warm(void) { return 0; }\n")
+        target, suffix = PLATFORMS["win64"]
+        compiler = [*zig, "cc", "-target", str(target)]
+        compile_binary("zig's runtime", Path(folder), compiler, "win64", Path(folder) / f"empty{suffix}", ("empty.c",))
+
+
+if __name__ == "__main__":  # python -m fmus.toolchain: warm zig's cache (.ci/run)
+    warm_runtime()
