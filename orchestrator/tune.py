@@ -227,17 +227,29 @@ class TuneSettings:
             unit = qmc.LatinHypercube(d=len(PLANT_BOX), seed=self.seed).random(self.samples)
             return [dict(zip(PLANT_BOX, map(float, row), strict=True)) for row in qmc.scale(unit, low, high)]
         plants = []
-        for k, scenario in enumerate(self.scenarios):
-            if isinstance(scenario, str):
-                scenario = _worst_plant_of(scenario, f"tune.scenarios[{k}]")
-            bare = set(scenario) - {key for key in scenario if "." in key} if isinstance(scenario, dict) else None
-            if bare is None or bare - set(PLANT_BOX):
-                raise ConfigError(
-                    f"tune.scenarios[{k}] must be a table of component.parameter (or {', '.join(PLANT_BOX)}) values, "
-                    "or a tune.json path"
-                )
-            plants.append(dict(scenario))
+        for k, entry in enumerate(self.scenarios):
+            for scenario in _scenarios_of(entry, f"tune.scenarios[{k}]"):
+                bare = set(scenario) - {key for key in scenario if "." in key} if isinstance(scenario, dict) else None
+                if bare is None or bare - set(PLANT_BOX):
+                    raise ConfigError(
+                        f"tune.scenarios[{k}] must be a table of component.parameter (or {', '.join(PLANT_BOX)}) "
+                        "values, a tune.json path or a cases file's path"
+                    )
+                plants.append(dict(scenario))
         return plants
+
+
+def _scenarios_of(entry: object, where: str) -> list:
+    """The plants one [tune] scenarios entry names: a table is one; a cases file's path (a .toml,
+    such as `campaign --worst`'s worst_cases.toml) its cases; a tune.json's path the worst plant
+    its certificate names."""
+    if not isinstance(entry, str):
+        return [entry]
+    if entry.endswith(".toml"):
+        from orchestrator.worst import read_cases
+
+        return list(read_cases(Path(entry), where))
+    return [_worst_plant_of(entry, where)]
 
 
 def _worst_plant_of(path: str, where: str) -> dict[str, float]:

@@ -341,9 +341,9 @@ def _toml_key(name: str) -> str:
     return '"' + name.replace("\\", "\\\\").replace('"', '\\"') + '"'
 
 
-def read_cases(path: Path) -> tuple[dict, ...]:
+def read_cases(path: Path, where: str = "--cases") -> tuple[dict, ...]:
     """The cases of a cases file (its [campaign] cases list), checked as a campaign checks them;
-    ConfigError naming --cases and the file."""
+    ConfigError naming `where` (the flag or key that named the file) and the file."""
     from orchestrator.cosim.system import read_settings_table
 
     try:
@@ -353,7 +353,7 @@ def read_cases(path: Path) -> tuple[dict, ...]:
         CampaignSettings(sampler="cases", cases=tuple(cases), runs=len(cases))
     except ConfigError as error:
         text = str(error)
-        raise ConfigError(f"--cases: {text if text.startswith(str(path)) else f'{path}: {text}'}") from None
+        raise ConfigError(f"{where}: {text if text.startswith(str(path)) else f'{path}: {text}'}") from None
     return tuple(cases)
 
 

@@ -23,6 +23,7 @@ from test_study import build_foreign_fmu, refused
 from waiting import DEADLINE_S, signal_when
 
 from orchestrator.campaign import CampaignSettings, run_campaign
+from orchestrator.cosim.errors import ConfigError
 
 METRIC = "max_abs_e_after_2s"
 TABLE2 = '[[campaign.controllers]]\nname = "HGO-FL (Table 2)"\nkind = "fl"\n'
@@ -278,3 +279,19 @@ def test_bad_input_is_one_line_and_writes_nothing(native_dir, tmp_path, capsys, 
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and all(w in err for w in words), err
     assert not (tmp_path / "never").exists()
+
+
+def test_the_case_file_is_a_tune_scenarios_entry(searched, tmp_path):
+    """worst_cases.toml's path in [tune] scenarios (relative to the tune's config): its cases are
+    the tune's plants, beside a table given inline; a file without cases is one line naming the key."""
+    from orchestrator.tune import TuneSettings
+
+    cases = searched / "whole" / "worst_cases.toml"
+    (tmp_path / "cases.toml").write_text(cases.read_text())
+    (tmp_path / "t.toml").write_text('[tune]\nrobust = "worst"\nscenarios = ["cases.toml", {Da = 0.07}]\n')
+    plants = TuneSettings.from_toml(tmp_path / "t.toml").plant_scenarios()
+    worst = _worst(searched / "whole")["controllers"]["HGO-FL (Table 2)"]["worst"]["draws"]
+    assert plants == [worst, {"Da": 0.07}]
+    (tmp_path / "cases.toml").write_text("[campaign]\n")
+    with pytest.raises(ConfigError, match=r"tune\.scenarios\[0\]: .*cases.toml: campaign.cases must be a non-empty"):
+        TuneSettings.from_toml(tmp_path / "t.toml").plant_scenarios()
