@@ -17,7 +17,6 @@ GUID and the build time, and caches a slave module by name in `sys.modules`. The
 from __future__ import annotations
 
 import hashlib
-import shutil
 import sys
 import tempfile
 import uuid
@@ -36,7 +35,7 @@ if TYPE_CHECKING:  # the slave classes import pythonfmu, which checking a built 
 COMPONENTS_DIR = Path(__file__).parent / "components"
 # The component modules slaves.py imports (module -> the name it imports it as); each FMU carries
 # them as project files under versioned names.
-SHARED_MODULES = {"equations": "eq", "problem": "problem"}
+SHARED_MODULES = {"equations": "eq", "problem": "problem", "variables": "variables"}
 # The five of the paper's loops and the ExtendedHighGainObserver: slaves.SLAVES, named here so that
 # checking built FMUs imports no pythonfmu (tests/test_compat.py checks they agree).
 FMU_NAMES = ("CSTRPlant", "HighGainObserver", "FLController", "Signals", "PIDController", "ExtendedHighGainObserver")
@@ -95,7 +94,8 @@ def build_fmu(name: str, out_dir: Path, digest: str | None = None) -> Path:
         shared = []  # the modules slaves.py imports, under versioned names (see _entry_script)
         for module in SHARED_MODULES:
             shared.append(staging / f"cstr_{module}_{tag}.py")
-            shutil.copy(COMPONENTS_DIR / f"{module}.py", shared[-1])
+            text = (COMPONENTS_DIR / f"{module}.py").read_text()
+            shared[-1].write_text(compat.entry_script_imports(text, SHARED_MODULES, tag, every=False))
         script = staging / f"{name.lower()}_{tag}.py"
         script.write_text(_entry_script(name, tag))
         raw = Path(tmp) / f"{name}.fmu"

@@ -40,6 +40,7 @@ Nothing here imports pythonfmu: a run of native FMUs never does.
 from __future__ import annotations
 
 import os
+import re
 import sys
 from typing import NoReturn
 
@@ -54,15 +55,26 @@ GLOBALS_REFERENCES = (
 _CONTAINER_TYPES = {"Real": "Float64", "Integer": "Int32"}
 
 
-def entry_script_imports(source: str, modules: dict[str, str], tag: str) -> str:
-    """The slave script `source` with its relative imports of `modules` (module -> the name it
-    imports it as) rewritten to the versioned top-level modules cstr_<module>_<tag> that the
-    build copies beside it; RuntimeError when the script does not import one as expected."""
-    for module, alias in modules.items():
-        relative = f"from . import {module}{f' as {alias}' if alias != module else ''}\n"
-        if relative not in source:
-            raise RuntimeError(f"slaves.py must import {module} as `{relative.strip()}`")
-        source = source.replace(relative, f"import cstr_{module}_{tag} as {alias}\n")
+def entry_script_imports(source: str, modules: dict[str, str], tag: str, every: bool = True) -> str:
+    """The slave script `source` (or a module it imports) with its relative imports of `modules`
+    (module -> the name it imports it as) rewritten to the versioned top-level modules
+    cstr_<module>_<tag> that the build copies beside it; RuntimeError for a relative import of
+    another module or under another name, and (with `every`) when one of `modules` is not imported."""
+    found = set()
+
+    def rewrite(match: re.Match) -> str:
+        lines = []
+        for part in match.group(1).split(","):
+            module, _, alias = part.strip().partition(" as ")
+            if modules.get(module) != (alias or module):
+                raise RuntimeError(f"a component imports {part.strip()!r}: not one of {modules}")
+            found.add(module)
+            lines.append(f"import cstr_{module}_{tag} as {alias or module}")
+        return "\n".join(lines)
+
+    source = re.sub(r"^from \. import (.+)$", rewrite, source, flags=re.M)
+    if every and set(modules) - found:
+        raise RuntimeError(f"slaves.py must import {', '.join(sorted(set(modules) - found))} (from . import ...)")
     return source
 
 

@@ -16,7 +16,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from fmus.components import equations as eq
-from fmus.components.slaves import SLAVES
+from fmus.components.variables import VARIABLES
 
 _LOOP = {"signals": "Signals", "controller": "FLController", "plant": "CSTRPlant", "observer": "HighGainObserver"}
 
@@ -32,7 +32,7 @@ class LoopParameters:
         values = {
             f"{instance}.{var.name}": var.start
             for instance, model in _LOOP.items()
-            for var in SLAVES[model].VARIABLES
+            for var in VARIABLES[model]
             if var.causality == "parameter"
         }
         for key, value in (overrides or {}).items():

@@ -126,8 +126,9 @@ def test_the_build_names_the_slave_classes_without_importing_them():
 
 
 def test_a_run_of_native_fmus_never_imports_pythonfmu(native_dir, tmp_path):
-    """The engine, the built-in studies and the build's checks of FMUs import no pythonfmu (the
-    master once imported a helper of the pythonfmu slaves)."""
+    """The engine, the built-in studies and the build's checks of FMUs (the CLI's check of a
+    folder of native FMUs, which writes their config.h again to know their GUIDs) import no
+    pythonfmu (the master once imported a helper of the pythonfmu slaves, the check the slaves)."""
     script = (
         "import sys\n"
         "from dataclasses import replace\n"
@@ -138,6 +139,10 @@ def test_a_run_of_native_fmus_never_imports_pythonfmu(native_dir, tmp_path):
         "with CoSimulation(system) as cosim:\n"
         "    ok = cosim.run(experiment=replace(system.experiment, stop=0.1)).ok\n"
         f"build.stale_fmus({str(native_dir)!r})\n"
+        f"assert native_build.is_native({str(native_dir / 'Signals.fmu')!r}, 'Signals')\n"
+        "from pathlib import Path\n"
+        "from orchestrator.cli import prepare_fmus\n"
+        f"prepare_fmus(Path({str(native_dir)!r}))\n"
         "print(ok, sorted(m for m in sys.modules if m.split('.')[0] == 'pythonfmu'))\n"
     )
     run = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, capture_output=True, text=True, timeout=120)

@@ -15,30 +15,15 @@ does a step whose state turns non-finite.
 
 import math
 import random
-from typing import NamedTuple
 
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
 from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Initial, Fmi2Status
 
 from . import equations as eq
-from . import problem
+from . import problem, variables
 
-PARAMETER, INPUT, OUTPUT = "parameter", "input", "output"
-
-
-class Var(NamedTuple):
-    """One FMU variable as declared: name, causality, start value, unit, description, and the
-    valid range where FMI's inclusive min/max can state it (modelDescription.xml carries it)."""
-
-    name: str
-    causality: str
-    start: bool | int | float | str
-    unit: str
-    description: str
-    fixed: bool = False  # a parameter that only takes effect at initialization
-    min: float | int | None = None
-    max: float | int | None = None
+PARAMETER, INPUT, OUTPUT = variables.PARAMETER, variables.INPUT, variables.OUTPUT
 
 
 _TYPES = ((bool, Boolean), (int, Integer), (float, Real), (str, String))
@@ -226,41 +211,11 @@ def _non_finite(**values):
     return None
 
 
-# The observer's and the FL controller's copy of the plant model, on nominal parameters.
-NOMINAL_MODEL = (
-    Var("Da", PARAMETER, problem.NOMINAL["Da"], "1", "Damkoehler number of the nominal model", min=0.0),
-    Var("b", PARAMETER, problem.NOMINAL["b"], "1", "heat of reaction coefficient of the nominal model", min=0.0),
-    Var("gamma", PARAMETER, problem.NOMINAL["gamma"], "1", "activation energy of the nominal model (> 0)", min=0.0),
-)
-
-
 class CSTRPlant(CstrComponent):
     """Nonlinear dimensionless CSTR (paper eqs. 4-5); y = x2 is the measured temperature."""
 
     description = "Dimensionless nonlinear CSTR: concentration x1, temperature x2 = y; input u, disturbance d."
-    VARIABLES = (
-        Var("Da", PARAMETER, problem.NOMINAL["Da"], "1", "Damkoehler number", min=0.0),
-        Var("b", PARAMETER, problem.NOMINAL["b"], "1", "heat of reaction coefficient", min=0.0),
-        Var("gamma", PARAMETER, problem.NOMINAL["gamma"], "1", "dimensionless activation energy (> 0)", min=0.0),
-        Var("x1_0", PARAMETER, 0.0, "1", "initial dimensionless concentration", fixed=True, min=0.0, max=1.0),
-        Var("x2_0", PARAMETER, 0.0, "1", "initial dimensionless temperature", fixed=True),
-        Var("nsub", PARAMETER, 1, "", "RK4 substeps per communication step", min=1),
-        Var(
-            "noise_std",
-            PARAMETER,
-            0.0,
-            "1",
-            "standard deviation of the sensor noise on y (0: none)",
-            fixed=True,
-            min=0.0,
-        ),
-        Var("noise_seed", PARAMETER, 0, "", "seed of the sensor noise (the same seed, the same noise)", min=0),
-        Var("u", INPUT, 0.0, "1", "dimensionless heat input (control)"),
-        Var("d", INPUT, 0.0, "1", "disturbance on the energy balance"),
-        Var("y", OUTPUT, 0.0, "1", "measured output, y = x2 plus sensor noise"),
-        Var("x1", OUTPUT, 0.0, "1", "dimensionless concentration (state)"),
-        Var("x2", OUTPUT, 0.0, "1", "dimensionless temperature (state)"),
-    )
+    VARIABLES = variables.CSTR_PLANT
     FEEDTHROUGH = {"y": (), "x1": (), "x2": ()}
 
     def validate(self):
@@ -286,24 +241,6 @@ class CSTRPlant(CstrComponent):
         return None
 
 
-# What both observers declare alike (in this order: it gives the value references).
-OBSERVER_GAINS = (
-    Var("epsilon", PARAMETER, problem.TABLE2["epsilon"], "1", "high-gain parameter (> 0)", min=0.0),
-    Var("L1", PARAMETER, problem.TABLE2["L1"], "1", "observer gain coefficient for x1", min=0.0),
-    Var("L2", PARAMETER, problem.TABLE2["L2"], "1", "observer gain coefficient for x2", min=0.0),
-)
-OBSERVER_STARTS = (
-    Var("xhat1_0", PARAMETER, 0.0, "1", "initial estimate of x1", fixed=True),
-    Var("xhat2_0", PARAMETER, 0.0, "1", "initial estimate of x2", fixed=True),
-)
-OBSERVER_IO = (
-    Var("y", INPUT, 0.0, "1", "measured plant output"),
-    Var("u", INPUT, 0.0, "1", "control input applied to the plant"),
-    Var("xhat1", OUTPUT, 0.0, "1", "estimate of x1 (state)"),
-    Var("xhat2", OUTPUT, 0.0, "1", "estimate of x2 (state)"),
-)
-
-
 def _observer_problem(observer):
     """The refusals both observers make, in their words: epsilon, scaling, gamma."""
     if not observer.epsilon > 0.0:
@@ -319,27 +256,7 @@ class HighGainObserver(CstrComponent):
     """High-gain observer (paper eqs. 29-30) on the nominal model, gains l_i from epsilon."""
 
     description = "High-gain observer of the CSTR: nominal model copy plus injection (l1, l2)*(y - xhat2)."
-    VARIABLES = (
-        *NOMINAL_MODEL,
-        *OBSERVER_GAINS,
-        *OBSERVER_STARTS,
-        Var(
-            "nsub",
-            PARAMETER,
-            0,
-            "",
-            "RK4 substeps per communication step; 0 = automatic (RK4, or ETDRK4 when stiff)",
-            min=0,
-        ),
-        Var(
-            "scaling",
-            PARAMETER,
-            "paper",
-            "",
-            "gain scaling: paper (l_i = L_i/eps) or khalil (l1 = L1/eps^2, l2 = L2/eps)",
-        ),
-        *OBSERVER_IO,
-    )
+    VARIABLES = variables.HIGH_GAIN_OBSERVER
     FEEDTHROUGH = {"xhat1": (), "xhat2": ()}
 
     def validate(self):
@@ -387,30 +304,7 @@ class ExtendedHighGainObserver(CstrComponent):
         "Extended high-gain observer of the CSTR: the HGO plus sigmahat, the lumped uncertainty "
         "of the measured state's equation, sigmahat' = l3*(y - xhat2)."
     )
-    VARIABLES = (
-        *NOMINAL_MODEL,
-        *OBSERVER_GAINS,
-        Var("L3", PARAMETER, problem.EHGO_DESIGN["L3"], "1", "observer gain coefficient for sigma", min=0.0),
-        *OBSERVER_STARTS,
-        Var("sigmahat_0", PARAMETER, 0.0, "1", "initial estimate of sigma", fixed=True),
-        Var(
-            "nsub",
-            PARAMETER,
-            0,
-            "",
-            "RK4 substeps per communication step; 0 = automatic (stable on the fast poles)",
-            min=0,
-        ),
-        Var(
-            "scaling",
-            PARAMETER,
-            "paper",
-            "",
-            "gain scaling: paper (l_i = L_i/eps) or khalil (l1 = L1/eps^2, l2 = L2/eps, l3 = L3/eps^2)",
-        ),
-        *OBSERVER_IO,
-        Var("sigmahat", OUTPUT, 0.0, "1", "estimate of the lumped uncertainty sigma in dx2/dt (state)"),
-    )
+    VARIABLES = variables.EXTENDED_HIGH_GAIN_OBSERVER
     FEEDTHROUGH = {"xhat1": (), "xhat2": (), "sigmahat": ()}
 
     def validate(self):
@@ -454,19 +348,7 @@ class FLController(CstrComponent):
     description = (
         "Feedback-linearization controller u = xhat2 + b*Da*(1-xhat1)*phi(xhat2) + dyr - k_e*(xhat2 - yr) - sigmahat."
     )
-    VARIABLES = (
-        *NOMINAL_MODEL,
-        Var("k_e", PARAMETER, problem.TABLE2["k_e"], "1/s", "tracking error gain", min=0.0),
-        Var("u_min", PARAMETER, -1.0e6, "1", "lower actuator limit"),
-        Var("u_max", PARAMETER, 1.0e6, "1", "upper actuator limit"),
-        Var("xhat1", INPUT, 0.0, "1", "estimate of x1"),
-        Var("xhat2", INPUT, 0.0, "1", "estimate of x2"),
-        Var("yr", INPUT, 0.0, "1", "reference for y"),
-        Var("dyr", INPUT, 0.0, "1/s", "time derivative of the reference"),
-        Var("u", OUTPUT, 0.0, "1", "control input (clipped to [u_min, u_max])"),
-        # Last, so that the other variables keep their value references.
-        Var("sigmahat", INPUT, 0.0, "1", "estimate of the lumped uncertainty, cancelled (0: the paper's law)"),
-    )
+    VARIABLES = variables.FL_CONTROLLER
     FEEDTHROUGH = {"u": ("xhat1", "xhat2", "yr", "dyr", "sigmahat")}
 
     def validate(self):
@@ -500,18 +382,7 @@ class PIDController(CstrComponent):
     """PID baseline on the measured output, derivative filter Tf, clamping anti-windup."""
 
     description = "PID controller u = Kp*e + Ki*int(e) + Kd*de_f/dt on e = yr - y, filtered derivative, anti-windup."
-    VARIABLES = (
-        Var("Kp", PARAMETER, problem.PID_BASELINE["Kp"], "1", "proportional gain", min=0.0),
-        Var("Ki", PARAMETER, problem.PID_BASELINE["Ki"], "1/s", "integral gain", min=0.0),
-        Var("Kd", PARAMETER, problem.PID_BASELINE["Kd"], "s", "derivative gain", min=0.0),
-        Var("Tf", PARAMETER, 0.01, "s", "time constant of the derivative filter (0 disables D)", min=0.0),
-        Var("u_min", PARAMETER, -1.0e6, "1", "lower actuator limit"),
-        Var("u_max", PARAMETER, 1.0e6, "1", "upper actuator limit"),
-        Var("anti_windup", PARAMETER, True, "", "stop integrating while saturated (conditional integration)"),
-        Var("y", INPUT, 0.0, "1", "measured plant output"),
-        Var("yr", INPUT, 0.0, "1", "reference for y"),
-        Var("u", OUTPUT, 0.0, "1", "control input (clipped to [u_min, u_max])"),
-    )
+    VARIABLES = variables.PID_CONTROLLER
     FEEDTHROUGH = {"u": ("y", "yr")}
 
     def __init__(self, **kwargs):
@@ -558,23 +429,7 @@ class Signals(CstrComponent):
     """Reference yr(t) with its analytic derivative, optional steps, and the disturbance d(t)."""
 
     description = "Reference yr = base + A*sin(w*t) (base: offset, then a step schedule), dyr/dt, disturbance d."
-    VARIABLES = (
-        Var("yr_offset", PARAMETER, problem.REFERENCE["yr_offset"], "1", "reference level before the first step"),
-        Var("yr_amplitude", PARAMETER, problem.REFERENCE["yr_amplitude"], "1", "amplitude of the sinusoidal reference"),
-        Var(
-            "yr_omega",
-            PARAMETER,
-            problem.REFERENCE["yr_omega"],
-            "rad/s",
-            "angular frequency of the sinusoidal reference",
-        ),
-        Var("yr_steps", PARAMETER, "", "", "step schedule 'time:level, time:level' (empty: none)"),
-        Var("d_amplitude", PARAMETER, problem.DISTURBANCE["d_amplitude"], "1", "amplitude of the disturbance"),
-        Var("d_omega", PARAMETER, problem.DISTURBANCE["d_omega"], "rad/s", "angular frequency of the disturbance"),
-        Var("yr", OUTPUT, 0.0, "1", "reference for y"),
-        Var("dyr", OUTPUT, 0.0, "1/s", "time derivative of the reference"),
-        Var("d", OUTPUT, 0.0, "1", "disturbance on the energy balance"),
-    )
+    VARIABLES = variables.SIGNALS
     FEEDTHROUGH = {"yr": (), "dyr": (), "d": ()}
 
     def validate(self):
