@@ -221,6 +221,9 @@ def _add_tune(commands) -> None:
         help="an upper limit on a per-run metric, e.g. peak_abs_u<=60 (repeatable; adds to [tune.requirements])",
     )
     tune.add_argument("--space", help="paper (default: epsilon, L1, L2, k_e) or effective (l1, l2, k_e)")
+    tune.add_argument(
+        "--objectives", type=lambda text: tuple(text.split(",")), help="a front of 2-3 objectives, e.g. itae,effort"
+    )
     tune.add_argument("--resume", action="store_true", help="continue the interrupted tune in --out")
     tune.add_argument("--fmu-dir", type=Path, help="folder of the FMUs (default build/fmus; built when missing)")
     tune.add_argument("--out", type=Path, required=True, help="folder for tune.json, convergence.csv, figures")
@@ -334,6 +337,12 @@ def _add_bench(commands) -> None:
         choices=("tune", "optimizers", "campaign", "native", "certificate"),
         help="leave out the tuning, optimizer, campaign, native tune-and-campaign or certificate rows (repeatable: "
         "--skip tune --skip campaign)",
+    )
+    bench.add_argument(
+        "--long",
+        action="store_true",
+        help="add the long rows: MOGWO against NSGA-II on the paper's front (about 150 s) and the EHGO-FL tune with "
+        "and without multi-fidelity (about 45 s)",
     )
     _stepper_argument(bench)
     bench.set_defaults(command=_bench, name="bench")
@@ -586,6 +595,7 @@ def _tune(args: argparse.Namespace) -> int:
             ("seed", args.seed),
             ("step", args.step),
             ("space", args.space),
+            ("objectives", args.objectives),
             ("requirements", required or None),
         )
         if value is not None
@@ -613,6 +623,11 @@ def _tune(args: argparse.Namespace) -> int:
         f"{settings.population} x {settings.iterations} evaluations{reduced} at step {settings.step:g} over "
         f"{settings.stop:g} s on {settings.workers} worker(s), seed {settings.seed}"
     )
+    driver = None
+    if settings.objectives:  # a front's tune (orchestrator.front)
+        from orchestrator.front import run_front
+
+        driver = run_front
     try:
         result = run_tune(
             settings,
@@ -622,15 +637,20 @@ def _tune(args: argparse.Namespace) -> int:
             progress=Progress(settings, header=header),
             figures=not args.no_figures,
             stepper=args.stepper,
+            driver=driver,
         )
     except KeyboardInterrupt:
         return _interrupted(args, "checkpoint.json", "the last finished iteration is checkpointed in")
     for line in tune_summary(result, settings):
         print(line)
     figures = "" if args.no_figures else ", convergence.png, gains.png"
+    files = f"convergence.csv, evaluations.csv{figures}"
+    if settings.objectives:  # a front (orchestrator.front): its chosen design is best/
+        files = f"front.csv, hypervolume.csv, evaluations.csv{'' if args.no_figures else ', front.png'}"
     print(
-        f"wrote {args.out / 'tune.json'}, convergence.csv, evaluations.csv{figures} and "
-        f"{args.out / 'best'}/ (the best design at step {settings.fine_step:g})"
+        f"wrote {args.out / 'tune.json'}, {files} and "
+        f"{args.out / 'best'}/ (the {'chosen' if settings.objectives else 'best'} design at step "
+        f"{settings.fine_step:g})"
     )
     return 0
 
@@ -907,6 +927,8 @@ def _bench(args: argparse.Namespace) -> int:
         run_bench,
         run_campaign_bench,
         run_certificate_bench,
+        run_fidelity_bench,
+        run_front_bench,
         run_native_bench,
         run_optimizer_bench,
         run_tune_bench,
@@ -934,6 +956,9 @@ def _bench(args: argparse.Namespace) -> int:
         report.update(run_optimizer_bench(args.native_dir or native_build.DEFAULT_OUT, stepper=stepper))
     if "certificate" not in args.skip:
         report.update(run_certificate_bench())
+    if args.long:  # issue 28's done-when rows
+        report.update(run_front_bench(args.native_dir or native_build.DEFAULT_OUT))
+        report.update(run_fidelity_bench(args.native_dir or native_build.DEFAULT_OUT, stepper=stepper))
     extra = extra_table(report)
     report["table"] += "\n" + extra if extra else ""
     if args.json:

@@ -105,6 +105,7 @@ class ObjectiveSpec:
     requirements: tuple[Requirement, ...] = ()  # upper limits on per-run metrics (orchestrator.requirements)
     space: SearchSpace | None = None  # maps the searched vector to the gains; None: theta is the gains in order
     stepper: str | None = None  # the master's stepper (orchestrator.cosim.algorithm.STEPPERS); None: the default
+    metrics: tuple[str, ...] = ()  # more metrics recorded in each evaluation's values (a multi-objective tune's)
 
 
 class Objective:
@@ -154,6 +155,7 @@ class Objective:
         parameters = {**self.spec.fixed, **{self.spec.gains[n]: v for n, v in gains.items()}}
         n = len(self.scenarios)
         required = [r.metric for r in self.spec.requirements]
+        required += [m for m in self.spec.metrics if m not in required]
         scores: list[float] = []
         done_metrics: list[dict[str, float]] = []  # the required metrics of each finished scenario
         totals, simulated = dict.fromkeys(TERMS, 0.0), 0.0

@@ -86,9 +86,16 @@ _KEYS = {
     "noise_std",
     "noise_seeds",
     "gains",
+    "objectives",
+    "choose",
+    "fidelity",
+    "promote",
 }
 CHECKPOINT, ITERATIONS = "checkpoint.json", "iterations.jsonl"  # the tune's journal in its folder
 _NOT_COMPARED = {"workers"}  # settings that may change between an interrupted tune and its resume
+# Keys added by issue 28 (orchestrator.front, orchestrator.fidelity): left out of tune.json and the checkpoint at their
+# defaults, so that a single-objective tune writes the records it wrote before.
+_LATER_DEFAULTS: dict[str, Any] = {"objectives": (), "choose": "knee", "fidelity": (), "promote": 0.25}
 
 
 @dataclass(frozen=True)
@@ -96,7 +103,7 @@ class TuneSettings:
     """What a tune does; the defaults are the paper's budget (30 wolves, 50 iterations, 20 s)."""
 
     controller: str = "fl"
-    optimizer: str = "igwo"  # "gwo" is the paper's Algorithm 1 (docs/tuning.md, Optimizers)
+    optimizer: str = ""  # "": igwo (mogwo with objectives); "gwo" is the paper's Algorithm 1 (docs/tuning.md)
     population: int = 30
     iterations: int = 50
     seed: int = 0
@@ -122,6 +129,10 @@ class TuneSettings:
     noise_seeds: tuple = ()  # with noise: each plant scenario once per seed (default: seed 0 only)
     study: str | None = None  # the study file whose loop is tuned (None: the built-in study of `controller`)
     gains: dict = field(default_factory=dict)  # a study's [tune.gains]: "component.parameter" -> [low, high]
+    objectives: tuple = ()  # two or three J terms or metrics: a multi-objective tune (orchestrator.front)
+    choose: str = "knee"  # the front's chosen design: the knee, or the least of one objective
+    fidelity: tuple = ()  # steps, coarse to fine: successive halving over them (orchestrator.fidelity)
+    promote: float = 0.25  # with fidelity: the share of a step's designs scored again at the next
 
     def __post_init__(self) -> None:
         """Refuse a bad value naming its key, and store the normalized ones (`_checked`): the
@@ -161,8 +172,9 @@ class TuneSettings:
 
     @classmethod
     def _from_table(cls, path: Path, table: dict, overrides: dict) -> TuneSettings:
-        if isinstance(table.get("noise_seeds"), list):
-            table["noise_seeds"] = tuple(table["noise_seeds"])
+        for key in ("noise_seeds", "objectives", "fidelity"):
+            if isinstance(table.get(key), list):
+                table[key] = tuple(table[key])
         if isinstance(table.get("scenarios"), list):  # a tune.json entry: relative to the file's folder
             base = Path(path).parent
             table["scenarios"] = tuple(str(base / s) if isinstance(s, str) else s for s in table["scenarios"])
@@ -177,11 +189,15 @@ class TuneSettings:
 
     def comparable(self) -> dict:
         """The settings a checkpoint must share with a resume (JSON-shaped)."""
-        data = {k: v for k, v in asdict(self).items() if k not in _NOT_COMPARED}
+        data = {k: v for k, v in self.record().items() if k not in _NOT_COMPARED}
         for key in ("study", "gains"):  # a built-in study's checkpoints stay as they were
             if not data[key]:
                 data.pop(key)
         return json.loads(json.dumps(data))
+
+    def record(self) -> dict:
+        """tune.json's `settings`: every field, but the later keys at their defaults (_LATER_DEFAULTS)."""
+        return {k: v for k, v in asdict(self).items() if k not in _LATER_DEFAULTS or v != _LATER_DEFAULTS[k]}
 
     @property
     def kind(self) -> ControllerKind:
@@ -271,12 +287,24 @@ def _checked(s: TuneSettings) -> dict[str, Any]:
         kind = _kind(controller, s.gains)
     except ValueError as error:
         raise ConfigError(str(error)) from None
-    step = kind.tuning_step if s.step is None else s.step
+    fidelity: tuple[float, ...] = ()
+    if s.fidelity or s.promote != _LATER_DEFAULTS["promote"]:  # successive halving over steps
+        from orchestrator.fidelity import check_fidelity
+
+        fidelity = check_fidelity(s.fidelity, s.promote, s.step, s.stop, bool(s.objectives))
+    step = (fidelity[0] if fidelity else kind.tuning_step) if s.step is None else s.step
     # The horizon and the steps, each at least one whole step; a step given is never replaced
     # by a default (a step of 0 is refused, not tuned at 0.02).
     check_experiment("tune", stop=s.stop, step=step, output_interval=step)
     check_experiment("tune", {"step": "fine_step"}, stop=s.stop, step=s.fine_step, output_interval=s.fine_step)
-    _one_of("optimizer", s.optimizer, OPTIMIZERS)
+    objectives: tuple[str, ...] = ()
+    optimizer = s.optimizer or "igwo"
+    if s.objectives or s.choose != "knee":
+        from orchestrator.front_settings import check_objectives
+
+        objectives, optimizer = check_objectives(s.objectives, s.choose, s.optimizer)
+    else:
+        _one_of("optimizer", optimizer, OPTIMIZERS)
     check_workers(s.workers, "tune.workers")
     whole_number(s.population, "tune.population", 4)
     whole_number(s.iterations, "tune.iterations", 1)
@@ -286,6 +314,9 @@ def _checked(s: TuneSettings) -> dict[str, Any]:
     _check_epsilon(s.space, s.epsilon)
     return {
         "controller": controller,
+        "optimizer": optimizer,
+        "objectives": objectives,
+        "fidelity": fidelity,
         "step": step,
         "bounds": _search_box(kind, controller, s.space, bounds, s.epsilon, s.scaling),
         "requirements": {r.metric: r.limit for r in requirements_from_table(s.requirements, "tune.requirements")},
@@ -478,7 +509,7 @@ class TuneResult(OptimizeResult):
             "pruning": _record(self.pruning),
             "certificate": self.certificate,
             "fine_step": _record(self.fine_step),
-            "settings": _record(self.settings),
+            "settings": self.settings.record() if self.settings else {},
             "fmu_guids": self.fmu_guids,
             "violation": self.violation,
             "requirements": {metric: _record(r) for metric, r in self.requirements.items()},
@@ -592,14 +623,24 @@ class Progress:
         self, iteration: int, best: float, evaluations: int, new_evaluations: int, pruned: int, violation: float = 0.0
     ) -> None:
         elapsed = time.perf_counter() - self.started
+        rate = new_evaluations / elapsed if elapsed > 0 else 0.0
+        infeasible = f" (infeasible: violation {violation:.3g})" if violation > 0 else ""
+        self.line(
+            iteration,
+            f"best J {best:.6g}{infeasible}  evaluations {evaluations}  {rate:.1f}/s  pruned {pruned}",
+            elapsed,
+        )
+
+    def line(self, iteration: int, what: str, elapsed: float | None = None) -> None:
+        """Print one line: the bar, the optimizer's iteration, `what` and the ETA (a front's tune
+        says its own `what`: orchestrator.front)."""
+        elapsed = time.perf_counter() - self.started if elapsed is None else elapsed
         total, width = self.settings.iterations, 20
         filled = round(width * iteration / total)
-        rate = new_evaluations / elapsed if elapsed > 0 else 0.0
         eta = (total - iteration) * elapsed / max(1, iteration - self.first)
-        infeasible = f" (infeasible: violation {violation:.3g})" if violation > 0 else ""
         print(
             f"[{'#' * filled}{'.' * (width - filled)}] {self.settings.optimizer} iteration {iteration}/{total}  "
-            f"best J {best:.6g}{infeasible}  evaluations {evaluations}  {rate:.1f}/s  pruned {pruned}  eta {eta:.0f} s",
+            f"{what}  eta {eta:.0f} s",
             file=self.stream,
             flush=True,
         )
@@ -613,15 +654,17 @@ def run_tune(
     progress: Progress | None = None,
     figures: bool = True,
     stepper: str | None = None,
+    driver: Callable[..., TuneResult] | None = None,
 ) -> TuneResult:
     """Tune, checkpointing every iteration into out_dir; write tune.json, convergence.csv,
     the best design's fine-step run and (unless figures is False) the figures. Returns the
     TuneResult that tune.json holds. Every run, in a worker or here, steps with `stepper` (None:
     the default). The folder is locked from before anything in it is read for --resume or
-    written until the tune ends (orchestrator.resume.FolderLock)."""
+    written until the tune ends (orchestrator.resume.FolderLock). `driver` replaces the tune's
+    loop (orchestrator.front's for a front), with the same arguments."""
     with FolderLock(out_dir, "tune") as lock:
         spec = objective_spec(settings, fmu_dir, stepper)
-        return _run_tune(settings, Path(out_dir), spec, resume, progress, lock, figures)
+        return (driver or _run_tune)(settings, Path(out_dir), spec, resume, progress, lock, figures)
 
 
 def _run_tune(
@@ -633,6 +676,8 @@ def _run_tune(
     lock: FolderLock,
     figures: bool,
 ) -> TuneResult:
+    if settings.objectives:
+        raise ConfigError("tune.objectives: a front's tune is run_tune(..., driver=orchestrator.front.run_front)")
     from tuning import make_optimizer
     from tuning.optimizer import record_state
 
@@ -643,31 +688,21 @@ def _run_tune(
     optimizer = make_optimizer(settings.optimizer, bounds, settings.population, settings.iterations, settings.seed)
     log: list[list[Evaluation]] = []
     elapsed_before = 0.0
-    if resume:
-        if not checkpoint_path.exists():
-            raise ConfigError(f"--resume: {checkpoint_path} does not exist")
-        lock.acquire()  # before the journal is read (and truncated)
-        checkpoint = read_checkpoint(out_dir, truncate=True)
-        check_resume(checkpoint["settings"], settings.comparable(), checkpoint_path, "tune")
+    checkpoint = open_journal(settings, out_dir, lock, resume)
+    if checkpoint is not None:
         try:
             optimizer = type(optimizer).from_state(checkpoint["optimizer"])
         except (KeyError, TypeError, ValueError, IndexError) as error:
             raise ConfigError(
                 f"--resume: {checkpoint_path}: the optimizer's state is damaged ({type(error).__name__}: {error})"
             ) from None
-        log = [[Evaluation.from_dict(e) for e in iteration] for iteration in checkpoint["evaluations"]]
+        log = [[_evaluation_type(settings).from_dict(e) for e in iteration] for iteration in checkpoint["evaluations"]]
         elapsed_before = checkpoint["wall_time_s"]
-    elif checkpoint_path.exists() or (out_dir / "tune.json").exists():
-        raise ConfigError(f"{out_dir} already holds a tune; pass --resume to continue it or choose another --out")
-    _check_against_the_fmus(settings, spec, space)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    lock.acquire()
-    if not resume:  # a journal without a checkpoint: a tune killed in its first iteration
-        (out_dir / ITERATIONS).unlink(missing_ok=True)
+    start_journal(settings, spec, space, out_dir, lock, resume)
     progress = progress or Progress(settings)
     progress.begin(optimizer.nit)
     started = time.perf_counter()
-    evaluator = Evaluator(spec, settings.workers)
+    evaluator = _evaluator(settings, spec)
     new_evaluations = 0
     found = _by_theta(e for iteration in log for e in iteration)  # the evaluation of every point scored
 
@@ -699,6 +734,52 @@ def _run_tune(
         evaluator.close()
     wall_time = elapsed_before + time.perf_counter() - started
     return _finish(settings, spec, optimizer, log, wall_time, out_dir, figures)
+
+
+def open_journal(settings: TuneSettings, out_dir: Path, lock: FolderLock, resume: bool) -> dict | None:
+    """With --resume the checkpoint read back (read_checkpoint; the folder locked first, the
+    settings compared); else None, refused when the folder already holds a tune."""
+    checkpoint_path = out_dir / CHECKPOINT
+    if not resume:
+        if checkpoint_path.exists() or (out_dir / "tune.json").exists():
+            raise ConfigError(f"{out_dir} already holds a tune; pass --resume to continue it or choose another --out")
+        return None
+    if not checkpoint_path.exists():
+        raise ConfigError(f"--resume: {checkpoint_path} does not exist")
+    lock.acquire()  # before the journal is read (and truncated)
+    checkpoint = read_checkpoint(out_dir, truncate=True)
+    check_resume(checkpoint["settings"], settings.comparable(), checkpoint_path, "tune")
+    return checkpoint
+
+
+def start_journal(
+    settings: TuneSettings, spec: ObjectiveSpec, space: SearchSpace, out_dir: Path, lock: FolderLock, resume: bool
+) -> None:
+    """Check the settings against the FMUs, then make and lock the folder (a journal without a
+    checkpoint, of a tune killed in its first iteration, removed)."""
+    _check_against_the_fmus(settings, spec, space)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    lock.acquire()
+    if not resume:
+        (out_dir / ITERATIONS).unlink(missing_ok=True)
+
+
+def _evaluator(settings: TuneSettings, spec: ObjectiveSpec) -> Evaluator:
+    """The tune's evaluator: one step, or successive halving over `fidelity`'s steps."""
+    if not settings.fidelity:
+        return Evaluator(spec, settings.workers)
+    from orchestrator.fidelity import StagedEvaluator
+
+    return StagedEvaluator(spec, settings.fidelity, settings.promote, settings.workers)  # type: ignore[return-value]
+
+
+def _evaluation_type(settings: TuneSettings) -> type[Evaluation]:
+    """The journal's evaluations: with fidelity they carry the steps they reached."""
+    if not settings.fidelity:
+        return Evaluation
+    from orchestrator.fidelity import StagedEvaluation
+
+    return StagedEvaluation
 
 
 def _check_against_the_fmus(settings: TuneSettings, spec: ObjectiveSpec, space: SearchSpace) -> None:
@@ -815,7 +896,7 @@ def _finish(settings, spec, optimizer, log, wall_time, out_dir: Path, figures: b
     flat = [e for iteration in log for e in iteration]
     found = _by_theta(flat)
     best_eval = found[tuple(optimizer.best_x.tolist())]
-    pruning = _pruning_figures(flat, spec, settings.prune)
+    pruning = _pruning_figures(flat, spec, settings.prune and not settings.fidelity)
     fine = _fine_run(settings, spec, best, out_dir / "best", figures)
     certificate = _certificate(settings, best, spec.system)
     base = optimizer.result()
@@ -838,7 +919,12 @@ def _finish(settings, spec, optimizer, log, wall_time, out_dir: Path, figures: b
         **_where(settings, space, best, optimizer.best_x),
     )
     _write_convergence(out_dir, optimizer, space, found, bool(settings.requirements))
-    write_json(out_dir / "tune.json", result.to_dict())
+    record = result.to_dict()
+    if settings.fidelity:  # how many evaluations each step got, and their cost
+        from orchestrator.fidelity import fidelity_record
+
+        record["fidelity"] = fidelity_record(flat, settings.fidelity, settings.promote)
+    write_json(out_dir / "tune.json", record)
     _write_evaluations(out_dir / "evaluations.csv", log, space, list(settings.requirements))
     if figures:
         from analysis.plots import plot_convergence

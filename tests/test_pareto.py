@@ -1,0 +1,196 @@
+"""Multi-objective tuning (orchestrator.front, tuning.mogwo, tuning.pareto) and multi-fidelity
+scoring (orchestrator.fidelity) on the native FMUs, against brute force."""
+
+import csv
+import json
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_study import orchestrator, refused
+
+from orchestrator.fidelity import StagedEvaluator
+from orchestrator.front import compare_methods, front_spec, objective_values
+from orchestrator.objective import Objective
+from orchestrator.study import load_study
+from orchestrator.tune import TuneSettings, objective_spec
+from tuning.pareto import hypervolume, knee, non_dominated, reference_point
+
+ROOT = Path(__file__).resolve().parents[1]
+# The paper's loop with two gains searched (the others at Table 2's values): a front of
+# tracking against peak control, a small share of the box on it (39 of a 15 x 15 grid).
+TWO_GAINS = """
+[tune]
+stop = 2.0
+objectives = ["itae", "peak_abs_u"]
+
+[tune.gains]
+"observer.epsilon" = [0.05, 0.5]
+"controller.k_e" = [0.5, 30.0]
+"""
+
+
+def test_non_dominated_is_the_brute_force_front_with_feasible_designs_first():
+    rng = np.random.default_rng(3)
+    F = rng.random((60, 3))
+    F[5] = np.inf  # a failed run
+    v = np.where(rng.random(60) < 0.3, rng.random(60), 0.0)
+    mask = non_dominated(F, v)
+    feasible = [i for i in range(60) if v[i] == 0 and np.isfinite(F[i]).all()]
+    brute = {i for i in feasible if not any(np.all(F[j] <= F[i]) and np.any(F[j] < F[i]) for j in feasible)}
+    assert set(np.flatnonzero(mask)) == brute and brute
+    infeasible = non_dominated(F, np.where(v == 0, 1.0, v))  # none feasible: the least violation
+    assert (
+        set(np.flatnonzero(infeasible)) == {int(np.argmin(np.where(np.isfinite(F).all(axis=1), v, 9)))}
+        or (v[infeasible] == v[infeasible][0]).all()
+    )
+    assert hypervolume(np.array([[0.5, 0.5], [0.2, 0.8]]), np.array([1.0, 1.0])) == pytest.approx(0.31)
+    assert knee(np.array([[0.0, 1.0], [0.3, 0.3], [1.0, 0.0]])) == 1
+
+
+@pytest.fixture(scope="module")
+def two_gain_tune(native_dir, tmp_path_factory):
+    """A MOGWO tune of the two-gain problem through the CLI (8 x 5), and its settings."""
+    folder = tmp_path_factory.mktemp("front")
+    loop = (ROOT / "orchestrator" / "systems" / "paper_loop.toml").read_text()
+    (folder / "study.toml").write_text(loop + TWO_GAINS)
+    run = orchestrator(
+        "tune", "--study", "study.toml", "--fmu-dir", str(native_dir), "--wolves", "8", "--iterations", "5",
+        "--workers", "1", "--out", "out", cwd=folder,
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    settings = TuneSettings.from_study(load_study(folder / "study.toml", native_dir))
+    return folder, settings, run
+
+
+def _front(folder: Path, names) -> tuple[list[dict], np.ndarray]:
+    with open(folder / "out" / "front.csv") as f:
+        rows = list(csv.DictReader(f))
+    return rows, np.array([[float(r[n]) for n in names] for r in rows])
+
+
+def test_the_front_against_a_dense_grid_and_re_simulation(two_gain_tune, native_dir):
+    """No design of a 25 x 25 grid dominates a point of the tune's front, whose hypervolume is at
+    least 98 % of the grid front's (same reference point); every archived design re-simulated
+    independently gives its stored objectives to the bit."""
+    folder, settings, _ = two_gain_tune
+    rows, front = _front(folder, settings.objectives)
+    assert non_dominated(front).all() and len(front) >= 5
+    spec = front_spec(objective_spec(settings, native_dir), settings.objectives)
+    names = list(settings.bounds)
+    (low1, high1), (low2, high2) = settings.bounds.values()
+    with Objective(spec) as objective:
+        again = [objective_values(objective.evaluate([float(r[n]) for n in names]), settings.objectives) for r in rows]
+        grid = np.array(
+            [
+                objective_values(objective.evaluate([a, b]), settings.objectives)
+                for a in np.linspace(low1, high1, 25)
+                for b in np.linspace(low2, high2, 25)
+            ]
+        )
+    assert np.array_equal(np.array(again), front)
+    grid_front = grid[non_dominated(grid)]
+    assert not any(np.any(np.all(grid_front <= p, axis=1) & np.any(grid_front < p, axis=1)) for p in front)
+    reference = reference_point(np.vstack([grid, front]))
+    assert hypervolume(front, reference) >= 0.98 * hypervolume(grid_front, reference)
+
+
+def test_tune_json_states_the_rule_and_the_hypervolume_per_iteration(two_gain_tune):
+    folder, settings, run = two_gain_tune
+    tuned = json.loads((folder / "out" / "tune.json").read_text())
+    rows, front = _front(folder, settings.objectives)
+    chosen = [r for r in rows if r["chosen"] == "1"]
+    assert len(chosen) == 1 and tuned["front"]["rule"].startswith("knee")
+    assert tuned["front"]["chosen"] == {n: float(chosen[0][n]) for n in settings.objectives}
+    assert tuned["best"] == {n: float(chosen[0][n]) for n in settings.bounds}
+    volumes = tuned["front"]["hypervolume"]
+    assert len(volumes) == 5 and volumes == sorted(volumes) and volumes[0] > 0  # the front only grows
+    assert tuned["settings"]["objectives"] == ["itae", "peak_abs_u"] and tuned["settings"]["optimizer"] == "mogwo"
+    assert (folder / "out" / "front.png").stat().st_size > 0 and (folder / "out" / "best" / "result.csv").exists()
+    assert "front.csv" in run.stdout
+
+
+def test_a_front_tune_resumes_where_it_would_have_ended(two_gain_tune, native_dir):
+    """The journal cut back to 2 of 5 iterations: --resume replays it and ends on the same front."""
+    folder, _, _ = two_gain_tune
+    out = folder / "resumed"
+    subprocess.run(["cp", "-r", str(folder / "out"), str(out)], check=True)
+    checkpoint = json.loads((out / "checkpoint.json").read_text())
+    checkpoint["iterations"] = checkpoint["optimizer"]["nit"] = 2
+    (out / "checkpoint.json").write_text(json.dumps(checkpoint))
+    (out / "tune.json").unlink()
+    run = orchestrator(
+        "tune", "--study", "study.toml", "--fmu-dir", str(native_dir), "--wolves", "8", "--iterations", "5",
+        "--workers", "1", "--no-figures", "--resume", "--out", "resumed", cwd=folder,
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    assert "resuming at iteration 3 of 5" in run.stderr
+    assert (out / "front.csv").read_text() == (folder / "out" / "front.csv").read_text()
+
+
+def test_bad_objectives_and_fidelity_are_refused_in_one_line(tmp_path):
+    for flags, words in (
+        (["--objectives", "itae,speed"], ["--objectives", "'speed'"]),
+        (["--objectives", "itae"], ["--objectives ['itae']", "two or three"]),
+        (["--objectives", "itae,effort", "--optimizer", "gwo"], ["--optimizer", "mogwo"]),
+    ):
+        refused(orchestrator("tune", *flags, "--out", "x", cwd=tmp_path), *words)
+    (tmp_path / "f.toml").write_text("[tune]\nfidelity = [0.005, 0.02]\n")
+    refused(orchestrator("tune", "--config", "f.toml", "--out", "x", cwd=tmp_path), "tune.fidelity", "finer")
+    assert not (tmp_path / "x").exists()
+
+
+def test_mogwo_hypervolume_against_nsga2_paired_over_seeds(native_dir):
+    """The paper's problem, three objectives, 8 x 4 evaluations each, seeds 0-4, paired (one
+    reference point per seed): MOGWO's median hypervolume is at least NSGA-II's median (the
+    statistic; a paired Wilcoxon p is reported, not asserted, at this budget)."""
+    settings = TuneSettings(objectives=("itae", "effort", "peak_abs_u"), population=8, iterations=4, stop=2.0)
+    report = compare_methods(settings, native_dir, range(5))
+    assert report["evaluations"]["mogwo"] == report["evaluations"]["nsga2"] == [32] * 5
+    assert report["median"]["mogwo"] >= report["median"]["nsga2"]
+
+
+def test_successive_halving_ranks_the_designs_it_returns_as_step_0001(native_dir):
+    """12 random EHGO-FL designs over 5 s, scored at 0.02 -> 0.005 -> 0.001 keeping a half: the
+    designs promoted to the last step rank as step 0.001 ranks them (they are scored there), the
+    returned best is the best of them at step 0.001, at under half of step 0.001's communication
+    steps. (Step 0.02 misranks EHGO-FL designs, Spearman 0.50 here: the best at 0.001 need not be
+    promoted; docs/tuning.md.)"""
+    settings = TuneSettings(controller="ehgo", stop=5.0, fidelity=(0.02, 0.005, 0.001), promote=0.5)
+    spec = objective_spec(settings, native_dir)
+    low, high = np.array(settings.search_space().optimizer_bounds()).T
+    designs = (low + np.random.default_rng(1).random((12, len(low))) * (high - low)).tolist()
+    results = {}
+    for steps, promote in ((settings.fidelity, settings.promote), ((0.001,), 1.0)):
+        staged = StagedEvaluator(spec, steps, promote, workers=1)
+        try:
+            results[steps] = staged.score(designs)
+        finally:
+            staged.close()
+    scored, fine = results[settings.fidelity], [e.J for e in results[(0.001,)]]
+    top = [i for _, i in sorted((e.score, i) for i, e in enumerate(scored) if e.tier == 0)]
+    assert len(top) == 3 and top == sorted(top, key=lambda i: fine[i])
+    assert [scored[i].J for i in top] == [fine[i] for i in top]  # the same runs, to the bit
+    tiers = [e.tier for e in scored]
+    assert tiers.count(1) == 3 and tiers.count(2) == 6  # a half of 12 promoted, a half of those
+    cost = sum(round(stage[2] / stage[0]) for e in scored for stage in e.stages)
+    assert cost < len(designs) * round(5.0 / 0.001) / 2
+
+
+def test_a_multi_fidelity_tune_says_what_each_step_got(native_dir, tmp_path):
+    """4 x 2 PID designs at 0.02, half of each iteration's promoted to 0.005: tune.json's fidelity
+    counts them, and the best design's J is its J at the finest step."""
+    (tmp_path / "f.toml").write_text("[tune]\nstop = 2.0\nfidelity = [0.02, 0.005]\npromote = 0.5\n")
+    run = orchestrator(
+        "tune", "--controller", "pid", "--config", "f.toml", "--fmu-dir", str(native_dir), "--wolves", "4",
+        "--iterations", "2", "--workers", "1", "--no-figures", "--out", "t", cwd=tmp_path,
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    tuned = json.loads((tmp_path / "t" / "tune.json").read_text())
+    per_step = {entry["step"]: entry for entry in tuned["fidelity"]["per_step"]}
+    assert per_step[0.02]["evaluations"] == 8 and per_step[0.005]["evaluations"] == 4
+    assert per_step[0.005]["steps"] == 4 * 400 and tuned["settings"]["fidelity"] == [0.02, 0.005]
+    journal = [json.loads(line) for line in (tmp_path / "t" / "iterations.jsonl").read_text().splitlines()]
+    finest = [e for it in journal for e in it["evaluations"] if e["step"] == 0.005]
+    assert len(finest) == 4 and tuned["J"] == min(e["J"] for e in finest)
