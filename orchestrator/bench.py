@@ -23,11 +23,14 @@ that a drift of the shared machine's speed hits every figure alike:
 from __future__ import annotations
 
 import io
+import json
+import math
 import platform
 import statistics
 import time
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -535,6 +538,20 @@ def extra_table(r: dict) -> str:
             f"{r['certificate_proof_boxes']} sub-boxes, margin {r['certificate_proof_margin']:.3g}; target <= "
             f"{TARGETS['certificate_proof_s']:g} s), search {r['certificate_search_s']:.1f} s (not rigorous)"
         )
+    if "front_comparison" in r:
+        medians = r["front_comparison"]["median"]
+        lines.append(
+            f"  the paper's front (itae, effort, peak |u|; 30 x 50), median hypervolume over "
+            f"{len(r['front_comparison']['hypervolume']['mogwo'])} seeds: mogwo {medians['mogwo']:.6g}, nsga2 "
+            f"{medians['nsga2']:.6g} (paired Wilcoxon p {r['front_comparison']['wilcoxon_p']:.2g}); mogwo at least "
+            f"nsga2's median: {'yes' if medians['mogwo'] >= medians['nsga2'] else 'NO'}"
+        )
+    if "fidelity_tunes" in r:
+        lines.append(
+            f"  EHGO-FL tune with fidelity 0.02-0.005-0.002 against step 0.002: J at step 0.001 "
+            f"{r['fidelity_J_relative_difference']:+.2%}, cost {r['fidelity_cost_share_steps']:.2f} of its steps, "
+            f"{r['fidelity_cost_share_wall']:.2f} of its evaluations' wall time (goal: within 1 % at <= 1/3)"
+        )
     if "gwo_comparison_skipped" in r:
         lines.append("  " + r["gwo_comparison_skipped"])
     if "gwo_comparison" in r:
@@ -613,3 +630,56 @@ def _table(r: dict) -> str:
     ]
     lines += [f"  {name:<{width}}  {value}" for name, value in rows]
     return "\n".join(lines)
+
+
+def run_fidelity_bench(native_dir: Path, seed: int = 0, stepper: str | None = None) -> dict:
+    """Issue 28's multi-fidelity done-when: the EHGO-FL tune (30 x 50, serial, native FMUs) at its
+    tuning step 0.002 against the same tune scoring at 0.02 -> 0.005 -> 0.002 (a quarter promoted
+    each time): the best design's J at step 0.001 and the cost (communication steps and the
+    evaluations' wall time) of each."""
+    import tempfile
+
+    from orchestrator.tune import Progress, TuneSettings, run_tune
+
+    tunes: dict[str, dict[str, Any]] = {
+        "step 0.002": {},
+        "fidelity 0.02-0.005-0.002": {"fidelity": (0.02, 0.005, 0.002), "promote": 0.25},
+    }
+    rows = {}
+    with tempfile.TemporaryDirectory(prefix="cstr_bench_fidelity_") as tmp:
+        for label, changes in tunes.items():
+            settings = TuneSettings(controller="ehgo", seed=seed, workers=1, **changes)
+            out = Path(tmp) / label.replace(" ", "_")
+            tuned = run_tune(
+                settings, out, fmu_dir=native_dir, progress=Progress(settings, io.StringIO()), figures=False,
+                stepper=stepper,
+            )  # fmt: skip
+            flat = [json.loads(line)["evaluations"] for line in (out / "iterations.jsonl").read_text().splitlines()]
+            runs = [e for iteration in flat for e in iteration]
+            stages = [s for e in runs for s in e.get("stages", [[settings.step, e["J"], e["simulated_s"], 0.0]])]
+            rows[label] = {
+                "J_at_0.001": tuned.fine_step.J if tuned.fine_step else math.nan,
+                "steps": sum(round(s[2] / s[0]) for s in stages),
+                "evaluation_wall_s": sum(e["wall_time_s"] for e in runs),
+                "wall_time_s": tuned.wall_time_s,
+            }
+    base, fid = rows["step 0.002"], rows["fidelity 0.02-0.005-0.002"]
+    return {
+        "fidelity_tunes": rows,
+        "fidelity_J_relative_difference": fid["J_at_0.001"] / base["J_at_0.001"] - 1.0,
+        "fidelity_cost_share_steps": fid["steps"] / base["steps"],
+        "fidelity_cost_share_wall": fid["evaluation_wall_s"] / base["evaluation_wall_s"],
+    }
+
+
+def run_front_bench(native_dir: Path, seeds: int = 5) -> dict:
+    """Issue 28's front done-when: MOGWO's hypervolume against NSGA-II's on the paper's problem
+    (three objectives itae, effort, peak_abs_u; 30 x 50 each, serial, native FMUs), seeds
+    0..seeds-1, paired (one reference point per seed), with the paired Wilcoxon p."""
+    from orchestrator.front import compare_methods
+    from orchestrator.tune import TuneSettings
+
+    started = time.perf_counter()
+    settings = TuneSettings(objectives=("itae", "effort", "peak_abs_u"))
+    report = compare_methods(settings, native_dir, range(seeds))
+    return {"front_comparison": report, "front_comparison_s": time.perf_counter() - started}
