@@ -65,7 +65,8 @@ def two_gain_tune(native_dir, tmp_path_factory):
 
 
 def _front(folder: Path, names) -> tuple[list[dict], np.ndarray]:
-    with open(folder / "out" / "front.csv") as f:
+    """The rows of folder/front.csv and their objectives."""
+    with open(folder / "front.csv") as f:
         rows = list(csv.DictReader(f))
     return rows, np.array([[float(r[n]) for n in names] for r in rows])
 
@@ -75,7 +76,7 @@ def test_the_front_against_a_dense_grid_and_re_simulation(two_gain_tune, native_
     least 98 % of the grid front's (same reference point); every archived design re-simulated
     independently gives its stored objectives to the bit."""
     folder, settings, _ = two_gain_tune
-    rows, front = _front(folder, settings.objectives)
+    rows, front = _front(folder / "out", settings.objectives)
     assert non_dominated(front).all() and len(front) >= 5
     spec = front_spec(objective_spec(settings, native_dir), settings.objectives)
     names = list(settings.bounds)
@@ -99,7 +100,7 @@ def test_the_front_against_a_dense_grid_and_re_simulation(two_gain_tune, native_
 def test_tune_json_states_the_rule_and_the_hypervolume_per_iteration(two_gain_tune):
     folder, settings, run = two_gain_tune
     tuned = json.loads((folder / "out" / "tune.json").read_text())
-    rows, front = _front(folder, settings.objectives)
+    rows, front = _front(folder / "out", settings.objectives)
     chosen = [r for r in rows if r["chosen"] == "1"]
     assert len(chosen) == 1 and tuned["front"]["rule"].startswith("knee")
     assert tuned["front"]["chosen"] == {n: float(chosen[0][n]) for n in settings.objectives}
@@ -112,7 +113,8 @@ def test_tune_json_states_the_rule_and_the_hypervolume_per_iteration(two_gain_tu
 
 
 def test_a_front_tune_resumes_where_it_would_have_ended(two_gain_tune, native_dir):
-    """The journal cut back to 2 of 5 iterations: --resume replays it and ends on the same front."""
+    """The journal cut back to 2 of 5 iterations: --resume replays it and, on two workers, ends on
+    the same front (the workers change nothing)."""
     folder, _, _ = two_gain_tune
     out = folder / "resumed"
     subprocess.run(["cp", "-r", str(folder / "out"), str(out)], check=True)
@@ -122,11 +124,35 @@ def test_a_front_tune_resumes_where_it_would_have_ended(two_gain_tune, native_di
     (out / "tune.json").unlink()
     run = orchestrator(
         "tune", "--study", "study.toml", "--fmu-dir", str(native_dir), "--wolves", "8", "--iterations", "5",
-        "--workers", "1", "--no-figures", "--resume", "--out", "resumed", cwd=folder,
+        "--workers", "2", "--no-figures", "--resume", "--out", "resumed", cwd=folder,
     )  # fmt: skip
     assert run.returncode == 0, run.stderr
     assert "resuming at iteration 3 of 5" in run.stderr
     assert (out / "front.csv").read_text() == (folder / "out" / "front.csv").read_text()
+
+
+def test_a_three_objective_front_reproduces_and_draws_its_projections(two_gain_tune, native_dir):
+    """NSGA-II on three objectives (4 x 2): a non-dominated front whose designs re-simulate to their
+    stored objectives, and front.png with a projection per pair."""
+    folder, _, _ = two_gain_tune
+    names = ("itae", "peak_abs_u", "effort")
+    run = orchestrator(
+        "tune", "--study", "study.toml", "--fmu-dir", str(native_dir), "--objectives", ",".join(names),
+        "--optimizer", "nsga2", "--wolves", "4", "--iterations", "2", "--workers", "1", "--out", "three", cwd=folder,
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    rows, front = _front(folder / "three", names)
+    assert non_dominated(front).all() and json.loads((folder / "three" / "tune.json").read_text())[
+        "objectives"
+    ] == list(names)
+    settings = TuneSettings.from_study(load_study(folder / "study.toml", native_dir), objectives=names)
+    with Objective(front_spec(objective_spec(settings, native_dir), names)) as objective:
+        again = [objective_values(objective.evaluate([float(r[n]) for n in settings.bounds]), names) for r in rows]
+    assert np.array_equal(np.array(again), front)
+    from PIL import Image
+
+    width, height = Image.open(folder / "three" / "front.png").size
+    assert width > 2.5 * height  # three panels side by side
 
 
 def test_bad_objectives_and_fidelity_are_refused_in_one_line(tmp_path):
