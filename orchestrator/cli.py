@@ -665,7 +665,8 @@ def tune_summary(result, settings) -> list[str]:
     scope = result.certificate.get("scope")
     verdict += f" ({scope})" if scope else ""
     lines = [
-        f"best {best}: J = {result.J:.6g} at step {settings.step:g}, J = {result.fine_step.J:.6g} at step "
+        f"{'chosen' if settings.objectives else 'best'} {best}: J = {result.J:.6g} at step "
+        f"{(settings.fidelity or (settings.step,))[-1]:g}, J = {result.fine_step.J:.6g} at step "
         f"{settings.fine_step:g}; {result.nfev} evaluations in {result.wall_time_s:.1f} s "
         f"({result.evaluations_per_s or 0.0:.1f}/s), {result.pruning.runs_pruned} runs pruned "
         f"(~{result.pruning.wall_time_saved_s_estimate:.0f} s saved); Kharitonov: {verdict}"

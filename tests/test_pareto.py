@@ -109,7 +109,9 @@ def test_tune_json_states_the_rule_and_the_hypervolume_per_iteration(two_gain_tu
     assert len(volumes) == 5 and volumes == sorted(volumes) and volumes[0] > 0  # the front only grows
     assert tuned["settings"]["objectives"] == ["itae", "peak_abs_u"] and tuned["settings"]["optimizer"] == "mogwo"
     assert (folder / "out" / "front.png").stat().st_size > 0 and (folder / "out" / "best" / "result.csv").exists()
-    assert "front.csv" in run.stdout
+    assert "front.csv" in run.stdout and run.stdout.startswith(
+        f"chosen observer.epsilon = {tuned['best']['observer.epsilon']:.6g}"
+    )
 
 
 def test_a_front_tune_resumes_where_it_would_have_ended(two_gain_tune, native_dir):
@@ -220,3 +222,4 @@ def test_a_multi_fidelity_tune_says_what_each_step_got(native_dir, tmp_path):
     journal = [json.loads(line) for line in (tmp_path / "t" / "iterations.jsonl").read_text().splitlines()]
     finest = [e for it in journal for e in it["evaluations"] if e["step"] == 0.005]
     assert len(finest) == 4 and tuned["J"] == min(e["J"] for e in finest)
+    assert f"J = {tuned['J']:.6g} at step 0.005," in run.stdout  # the finest step's J, said so
