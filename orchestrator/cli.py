@@ -772,7 +772,7 @@ def _campaign(args: argparse.Namespace) -> int:
         if value is not None
     }
     if args.cases:
-        from orchestrator.worst import read_cases
+        from orchestrator.cases import read_cases
 
         overrides["cases"] = read_cases(args.cases)
         overrides.setdefault("sampler", "cases")

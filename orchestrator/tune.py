@@ -262,7 +262,7 @@ def _scenarios_of(entry: object, where: str) -> list:
     if not isinstance(entry, str):
         return [entry]
     if entry.endswith(".toml"):
-        from orchestrator.worst import read_cases
+        from orchestrator.cases import read_cases
 
         return list(read_cases(Path(entry), where))
     return [_worst_plant_of(entry, where)]
