@@ -90,7 +90,7 @@ class CampaignSettings:
         for key in ("stop", "step", "output_interval"):
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 < value < math.inf:
-                raise ConfigError(f"campaign.{key} = {value!r} must be a finite number > 0")
+                raise ConfigError(f"{value!r} must be a finite number > 0", f"campaign.{key}")
         for name, pair in self.ranges.items():
             if "." not in name:
                 raise ConfigError(f"campaign.ranges.{name}: write component.parameter (e.g. plant.Da)")
@@ -163,9 +163,9 @@ class CampaignSettings:
         try:
             for key, what in (("controllers", "[[campaign.controllers]] tables"), ("cases", "tables of values")):
                 if not isinstance(table.get(key, []), list):
-                    raise ConfigError(f"campaign.{key} = {table[key]!r} must be a list of {what}")
+                    raise ConfigError(f"{table[key]!r} must be a list of {what}", f"campaign.{key}")
             if not isinstance(table.get("ranges", {}), dict):
-                raise ConfigError(f"campaign.ranges = {table['ranges']!r} must be a table ([campaign.ranges])")
+                raise ConfigError(f"{table['ranges']!r} must be a table ([campaign.ranges])", "campaign.ranges")
             controllers = tuple(
                 ControllerSpec.from_dict(c, study.base, i, kind=kind)
                 for i, c in enumerate(table.pop("controllers", []))

@@ -32,15 +32,15 @@ def check_fidelity(steps: object, promote: object, step: object, stop: float, ob
         raise ConfigError("tune.fidelity applies to a single-objective tune (not with tune.objectives)")
     values = tuple(steps) if isinstance(steps, (list, tuple)) else None
     if values is None or len(values) < 2 or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in values):
-        raise ConfigError(f"tune.fidelity = {steps!r} must be a list of two or more steps, coarse to fine")
+        raise ConfigError(f"{steps!r} must be a list of two or more steps, coarse to fine", "tune.fidelity")
     for k, value in enumerate(values):
         check_experiment("tune", {"step": f"fidelity[{k}]"}, stop=stop, step=value, output_interval=value)
     if any(fine >= coarse for coarse, fine in zip(values, values[1:], strict=False)):
-        raise ConfigError(f"tune.fidelity = {list(values)!r}: each step must be finer than the one before")
+        raise ConfigError(f"{list(values)!r}: each step must be finer than the one before", "tune.fidelity")
     if step is not None and step != values[0]:
-        raise ConfigError(f"tune.step = {step!r}: with tune.fidelity the tuning step is its first, {values[0]!r}")
+        raise ConfigError(f"{step!r}: with tune.fidelity the tuning step is its first, {values[0]!r}", "tune.step")
     if isinstance(promote, bool) or not isinstance(promote, (int, float)) or not 0 < promote <= 1:
-        raise ConfigError(f"tune.promote = {promote!r} must be a share in (0, 1]")
+        raise ConfigError(f"{promote!r} must be a share in (0, 1]", "tune.promote")
     return tuple(float(v) for v in values)
 
 

@@ -19,20 +19,21 @@ def check_objectives(objectives: object, choose: object, optimizer: object) -> t
     names = tuple(objectives) if isinstance(objectives, (list, tuple)) else None
     if names is None or not 2 <= len(names) <= 3 or len(set(names)) != len(names):
         shown = list(names) if names is not None else objectives
-        raise ConfigError(f"tune.objectives = {shown!r} must be a list of two or three distinct names")
+        raise ConfigError(f"{shown!r} must be a list of two or three distinct names", "tune.objectives")
     for name in names:
         if name not in OBJECTIVE_NAMES:
             raise ConfigError(
-                f"tune.objectives = {list(names)!r}: unknown objective {name!r} "
-                f"(J terms and metrics: {', '.join(OBJECTIVE_NAMES)})"
+                f"{list(names)!r}: unknown objective {name!r} (J terms and metrics: {', '.join(OBJECTIVE_NAMES)})",
+                "tune.objectives",
             )
     method = optimizer or "mogwo"
     if method not in MULTI_METHODS:
         raise ConfigError(
-            f"tune.optimizer = {optimizer!r}: a tune with objectives takes one of {', '.join(MULTI_METHODS)}"
+            f"{optimizer!r}: a tune with objectives takes one of {', '.join(MULTI_METHODS)}",
+            "tune.optimizer",
         )
     if choose != KNEE and choose not in names:
-        raise ConfigError(f"tune.choose = {choose!r} must be {KNEE!r} or one of the objectives ({', '.join(names)})")
+        raise ConfigError(f"{choose!r} must be {KNEE!r} or one of the objectives ({', '.join(names)})", "tune.choose")
     return names, method
 
 

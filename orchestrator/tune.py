@@ -296,7 +296,7 @@ def _checked(s: TuneSettings) -> dict[str, Any]:
         controller, gain_bounds = kind_of_gains(s.gains)
         bounds = {**gain_bounds, **bounds}
     elif controller == PARAMETER_KIND:
-        raise ConfigError(f"tune.controller = {PARAMETER_KIND!r}: give the parameters tuned in [tune.gains]")
+        raise ConfigError(f"{PARAMETER_KIND!r}: give the parameters tuned in [tune.gains]", "tune.controller")
     if controller != PARAMETER_KIND:
         _one_of("controller", controller, tuple(CONTROLLER_KINDS))
     kind = _kind(controller, s.gains)
@@ -350,9 +350,9 @@ def _check_epsilon(space: str, epsilon: object) -> None:
     if space != "effective":
         raise ConfigError("tune.epsilon applies to tune.space = 'effective' (the paper's space searches it)")
     if isinstance(epsilon, bool) or not isinstance(epsilon, (int, float)) or not epsilon > 0:
-        raise ConfigError(f"tune.epsilon = {epsilon!r} must be a number > 0")
+        raise ConfigError(f"{epsilon!r} must be a number > 0", "tune.epsilon")
     if not math.isfinite(epsilon):
-        raise ConfigError(f"tune.epsilon = {epsilon!r} must be finite")
+        raise ConfigError(f"{epsilon!r} must be finite", "tune.epsilon")
 
 
 def _search_box(kind: ControllerKind, controller: str, space: str, given: dict, epsilon, scaling: str) -> dict:
@@ -381,7 +381,7 @@ def _noise(samples: object, noise_std: object, noise_seeds: object, scenarios: o
     non_negative(noise_std, "tune.noise_std")
     seeds = tuple(noise_seeds) if isinstance(noise_seeds, (list, tuple)) else None
     if seeds is None or not all(isinstance(k, int) and not isinstance(k, bool) and k >= 0 for k in seeds):
-        raise ConfigError(f"tune.noise_seeds = {noise_seeds!r} must be a list of whole numbers >= 0")
+        raise ConfigError(f"{noise_seeds!r} must be a list of whole numbers >= 0", "tune.noise_seeds")
     if seeds and not noise_std:
         raise ConfigError("tune.noise_seeds: give tune.noise_std > 0 too (without noise the seeds change nothing)")
     if isinstance(scenarios, str) and scenarios != "sample":
