@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -41,24 +41,24 @@ def cost_terms(samples: np.ndarray, roles: Roles) -> dict[str, float]:
     """The three integrals of J over the samples (trapezoid rule), each separately, on the
     columns the roles name (the estimation term 0 without estimates).
 
-    The arithmetic is numpy.trapezoid's, written out once for the three integrands (same
-    results to the bit): the pruning monitor calls this on every new second of a run, where
-    numpy.trapezoid's generality cost more than the native FMUs' stepping of that second."""
+    The arithmetic is numpy.trapezoid's (same results to the bit), written out once for the three
+    integrands stacked as the rows of one array: the pruning monitor calls this on every new stint
+    of a run, where a numpy call per integrand and step cost more than the stepping of those rows."""
     t = samples["time"]
     if len(t) < 2:
         return dict.fromkeys(TERMS, 0.0)
-    e = samples[roles.reference] - samples[roles.output]
     distance = estimation_distance(samples, roles)
-    dt = t[1:] - t[:-1]
-    return {
-        "itae": _trapezoid(t * np.abs(e), dt),
-        "estimation": 0.0 if distance is None else _trapezoid(distance, dt),
-        "effort": _trapezoid(samples[roles.input] ** 2, dt),
-    }
+    integrands = np.empty((3, len(t)))
+    np.multiply(t, np.abs(samples[roles.reference] - samples[roles.output]), out=integrands[0])
+    integrands[1] = 0.0 if distance is None else distance
+    np.square(samples[roles.input], out=integrands[2])
+    itae, estimation, effort = _trapezoid(integrands, t[1:] - t[:-1]).tolist()
+    return {"itae": itae, "estimation": 0.0 if distance is None else estimation, "effort": effort}
 
 
-def _trapezoid(y: np.ndarray, dt: np.ndarray) -> float:
-    return float((dt * (y[1:] + y[:-1]) / 2.0).sum())
+def _trapezoid(y: np.ndarray, dt: np.ndarray) -> np.ndarray:
+    """The trapezoid rule along y's last axis (a row per integrand), numpy.trapezoid's arithmetic."""
+    return (dt * (y[..., 1:] + y[..., :-1]) / 2.0).sum(axis=-1)
 
 
 @dataclass
@@ -81,8 +81,9 @@ class Evaluation:
         return score(self.J, self.violation)
 
     def to_dict(self) -> dict:
-        """The journal's form (iterations.jsonl, checkpoint.json): every field by name."""
-        return asdict(self)
+        """The journal's form (iterations.jsonl, checkpoint.json): every field by name (its values
+        shared, not copied: dataclasses.asdict's deep copy was a third of a checkpoint's cost)."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
 
     @classmethod
     def from_dict(cls, data: dict) -> Evaluation:

@@ -360,7 +360,7 @@ def test_the_objective_integrates_exactly_as_numpy_trapezoid():
     for n in (2, 3, 50, 51, 1001, 20001):
         t = np.cumsum(rng.random(n))
         y = rng.normal(size=n)
-        assert _trapezoid(y, t[1:] - t[:-1]) == float(np.trapezoid(y, t))
+        assert float(_trapezoid(y, t[1:] - t[:-1])) == float(np.trapezoid(y, t))
 
 
 def test_robust_mean_and_fixed_from_a_config(fmu_dir, tmp_path):
