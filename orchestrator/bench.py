@@ -39,8 +39,13 @@ TARGETS = {
     "native_speedup": 2.0,
     "python_loop_over_compiled": 1.0,
     "monolithic_over_compiled_native": 10.0,
-    "native_tune_paper_budget_s": 5.0,
-    "native_campaign_runs_per_s_2": 20.0,
+    "native_tune_paper_budget_s": 2.0,  # issue 29's goals: a run costs what its steps cost
+    "cli_tune_paper_budget_s": 4.0,
+    "native_campaign_runs_per_s_2": 83.0,
+    "native_campaign_10000_s": 120.0,
+    "native_fresh_load_ms": 25.0,
+    "native_reset_ms": 0.1,
+    "run_overhead_ratio": 1.3,
     "master_over_floor": 1.15,
     "cosim_over_monolithic": 7.0,
     "tune_paper_budget_s": 90.0,
@@ -263,6 +268,106 @@ def run_native_bench(fmu_dir: Path, native_dir: Path, campaign_runs: int = 500, 
         "native_campaign_runs": campaign_runs,
         "native_campaign_metrics_max_relative_difference": max(differences),
     }
+
+
+def run_overhead_bench(
+    native_dir: Path,
+    repeats: int = 3,
+    campaign_runs: int = 500,
+    long: bool = False,
+    wolves: int = 30,
+    iterations: int = 50,
+    stepper: str | None = None,
+) -> dict:
+    """What surrounds the steps (issue 29), on the native FMUs with 2 workers, each figure beside
+    the pure stepping time of the same runs (the compiled core's, read from the runs' records),
+    medians of `repeats` interleaved rounds: the tune of `wolves` x `iterations` (the paper's 30 x
+    50) through run_tune and through the whole `orchestrator tune` command, a campaign of
+    `campaign_runs` through run_campaign, and with `long` a campaign of 10,000 runs once.
+    run_overhead_ratio_*: a run's wall time in its worker over its stepping time."""
+    import subprocess
+    import sys
+    import tempfile
+
+    from orchestrator.tune import Progress, TuneSettings, read_checkpoint, run_tune
+
+    settings = TuneSettings(workers=2, population=wolves, iterations=iterations)
+    budget = ["--wolves", str(wolves), "--iterations", str(iterations), "--workers", "2"]
+    samples: dict[str, list[float]] = {}
+
+    def add(**figures: float) -> None:
+        for name, value in figures.items():
+            samples.setdefault(name, []).append(value)
+
+    with tempfile.TemporaryDirectory(prefix="cstr_bench_overhead_") as tmp:
+        for k in range(repeats):
+            out = Path(tmp) / f"tune{k}"
+            tuned = run_tune(
+                settings, out, fmu_dir=native_dir, progress=Progress(settings, io.StringIO()), stepper=stepper
+            )
+            wall, stepping = _tune_costs(read_checkpoint(out))
+            add(tune_s=tuned.wall_time_s, tune_stepping_s=stepping / 2, tune_run_ratio=wall / stepping)
+            command = [sys.executable, "-m", "orchestrator.cli", "tune", "--fmu-dir", str(native_dir), *budget]
+            command += ["--no-figures", "--out", str(Path(tmp) / f"cli{k}")] + (
+                ["--stepper", stepper] if stepper else []
+            )
+            started = time.perf_counter()
+            subprocess.run(command, check=True, capture_output=True)
+            add(
+                cli_s=time.perf_counter() - started,
+                cli_stepping_s=_tune_costs(read_checkpoint(Path(tmp) / f"cli{k}"))[1] / 2,
+            )
+            rate, stepping_rate, ratio = _campaign_costs(native_dir, Path(tmp) / f"campaign{k}", campaign_runs, stepper)
+            add(campaign_rate=rate, campaign_stepping_rate=stepping_rate, campaign_run_ratio=ratio)
+        if long:
+            started = time.perf_counter()
+            _, stepping_rate, _ = _campaign_costs(native_dir, Path(tmp) / "campaign_long", 10_000, stepper)
+            add(long_s=time.perf_counter() - started, long_stepping_s=10_000 / stepping_rate)
+    median = {name: statistics.median(values) for name, values in samples.items()}
+    report = {
+        "native_tune_paper_budget_s": median["tune_s"],
+        "native_tune_stepping_s": median["tune_stepping_s"],
+        "cli_tune_paper_budget_s": median["cli_s"],
+        "cli_tune_stepping_s": median["cli_stepping_s"],
+        "native_campaign_runs_per_s_2": median["campaign_rate"],
+        "native_campaign_stepping_runs_per_s_2": median["campaign_stepping_rate"],
+        "native_campaign_runs": campaign_runs,
+        "run_overhead_ratio_tune": median["tune_run_ratio"],
+        "run_overhead_ratio_campaign": median["campaign_run_ratio"],
+        "overhead_repeats": repeats,
+        "overhead_tune_budget": f"{wolves} x {iterations}",
+    }
+    if long:
+        report |= {
+            "native_campaign_10000_s": median["long_s"],
+            "native_campaign_10000_stepping_s": median["long_stepping_s"],
+        }
+    return report
+
+
+def _tune_costs(checkpoint: dict) -> tuple[float, float]:
+    """The wall and the stepping seconds of a tune's runs, summed over its journal."""
+    flat = [e for iteration in checkpoint["evaluations"] for e in iteration]
+    return sum(e["wall_time_s"] for e in flat), sum(e.get("stepping_time_s", 0.0) for e in flat)
+
+
+def _campaign_costs(native_dir: Path, out: Path, runs: int, stepper: str | None) -> tuple[float, float, float]:
+    """A campaign of `runs` HGO-FL runs (20 s at step 0.001) on 2 workers through run_campaign: its
+    runs per second, the rate its stepping alone would allow on 2 workers, and a run's wall time
+    in its worker over its stepping time (from runs.csv)."""
+    import csv
+
+    from orchestrator.campaign import CampaignSettings, run_campaign
+    from orchestrator.controllers import DEFAULT_CONTROLLERS
+
+    settings = CampaignSettings(runs=runs, controllers=DEFAULT_CONTROLLERS[:1])
+    started = time.perf_counter()
+    run_campaign(settings, out, fmu_dir=native_dir, workers=2, stream=io.StringIO(), stepper=stepper)
+    rate = runs / (time.perf_counter() - started)
+    with open(out / "runs.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    wall, stepping = (sum(float(row[key]) for row in rows) for key in ("wall_time_s", "stepping_time_s"))
+    return rate, 2 * runs / stepping, wall / stepping
 
 
 def naive_evaluate(spec, theta) -> float:
@@ -519,7 +624,7 @@ def extra_table(r: dict) -> str:
             f"local Dask cluster ({r['campaign_dask_over_pool']:.2f} of the pool, target >= "
             f"{TARGETS['campaign_dask_over_pool']})"
         ]
-    if "native_tune_paper_budget_s" in r:
+    if "native_tune_same_design" in r:
         lines += [
             f"  native FMUs, compiled core: the paper's tune budget  {r['native_tune_paper_budget_s']:.1f} s "
             f"(target < {TARGETS['native_tune_paper_budget_s']:g} s); the pythonfmu tune's design: "
@@ -528,6 +633,26 @@ def extra_table(r: dict) -> str:
             f"  native FMUs, compiled core: campaign of {r['native_campaign_runs']} runs on 2 workers  "
             f"{r['native_campaign_runs_per_s_2']:.1f} runs/s (target >= {TARGETS['native_campaign_runs_per_s_2']:g}); "
             f"metrics within {r['native_campaign_metrics_max_relative_difference']:.1e} of the pythonfmu runs",
+        ]
+    if "run_overhead_ratio_tune" in r:
+        lines += [
+            f"  overhead (native FMUs, 2 workers, medians of {r['overhead_repeats']} rounds), each beside the "
+            f"stepping of the same runs:",
+            f"    tune {r['overhead_tune_budget']}  {r['native_tune_paper_budget_s']:.2f} s (stepping "
+            f"{r['native_tune_stepping_s']:.2f} s; target < {TARGETS['native_tune_paper_budget_s']:g} s); through the "
+            f"CLI {r['cli_tune_paper_budget_s']:.2f} s (stepping {r['cli_tune_stepping_s']:.2f} s; target < "
+            f"{TARGETS['cli_tune_paper_budget_s']:g} s)",
+            f"    campaign of {r['native_campaign_runs']} runs  {r['native_campaign_runs_per_s_2']:.1f} runs/s "
+            f"(stepping alone {r['native_campaign_stepping_runs_per_s_2']:.1f}; target >= "
+            f"{TARGETS['native_campaign_runs_per_s_2']:g})"
+            + (
+                f"; 10,000 runs {r['native_campaign_10000_s']:.0f} s (stepping "
+                f"{r['native_campaign_10000_stepping_s']:.0f} s; target < {TARGETS['native_campaign_10000_s']:g} s)"
+                if "native_campaign_10000_s" in r
+                else ""
+            ),
+            f"    a run's wall / its stepping: tune {r['run_overhead_ratio_tune']:.2f}, campaign "
+            f"{r['run_overhead_ratio_campaign']:.2f} (target <= {TARGETS['run_overhead_ratio']:g})",
         ]
     if "certificate_proof_s" in r:
         lines.append(
@@ -587,7 +712,8 @@ def _table(r: dict) -> str:
         ("native FMUs: FMI-call floor", f"{r['native_floor_us_per_step']:.1f} us/step"),
         (
             "native FMUs: fresh load / reset / state restore",
-            f"{r['native_fresh_load_ms']:.2f} ms / {r['native_reset_ms']:.3f} ms / {r['native_restore_ms']:.3f} ms",
+            f"{r['native_fresh_load_ms']:.2f} ms / {r['native_reset_ms']:.3f} ms / {r['native_restore_ms']:.3f} ms "
+            f"(targets <= {TARGETS['native_fresh_load_ms']:g} ms, <= {TARGETS['native_reset_ms']:g} ms)",
         ),
         (
             "native speed-up (pythonfmu / native co-sim)",

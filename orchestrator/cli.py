@@ -331,10 +331,14 @@ def _add_bench(commands) -> None:
         "--skip",
         action="append",
         default=[],
-        choices=("tune", "optimizers", "campaign", "native", "certificate"),
-        help="leave out the tuning, optimizer, campaign, native tune-and-campaign or certificate rows (repeatable: "
-        "--skip tune --skip campaign)",
+        choices=("tune", "optimizers", "campaign", "native", "overhead", "certificate"),
+        help="leave out the tuning, optimizer, campaign, native tune-and-campaign, overhead or certificate rows "
+        "(repeatable: --skip tune --skip campaign)",
     )
+    bench.add_argument(
+        "--overhead-repeats", type=_count, default=3, help="interleaved rounds of the overhead rows (the median)"
+    )
+    bench.add_argument("--long", action="store_true", help="the overhead rows add a campaign of 10,000 runs, once")
     _stepper_argument(bench)
     bench.set_defaults(command=_bench, name="bench")
 
@@ -909,6 +913,7 @@ def _bench(args: argparse.Namespace) -> int:
         run_certificate_bench,
         run_native_bench,
         run_optimizer_bench,
+        run_overhead_bench,
         run_tune_bench,
     )
 
@@ -930,6 +935,9 @@ def _bench(args: argparse.Namespace) -> int:
         report.update(run_campaign_bench(args.fmu_dir, stepper=stepper))
     if "native" not in args.skip:
         report.update(run_native_bench(args.fmu_dir, args.native_dir or native_build.DEFAULT_OUT, stepper=stepper))
+    if "overhead" not in args.skip:  # after the native rows: its medians of the same figures replace theirs
+        native_dir = args.native_dir or native_build.DEFAULT_OUT
+        report.update(run_overhead_bench(native_dir, repeats=args.overhead_repeats, long=args.long, stepper=stepper))
     if "optimizers" not in args.skip:
         report.update(run_optimizer_bench(args.native_dir or native_build.DEFAULT_OUT, stepper=stepper))
     if "certificate" not in args.skip:

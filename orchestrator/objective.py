@@ -74,6 +74,7 @@ class Evaluation:
     wall_time_s: float = 0.0
     violation: float = 0.0  # total normalized violation of the requirements (a lower bound if pruned)
     values: dict[str, float] = field(default_factory=dict)  # the required metrics, worst or mean over scenarios
+    stepping_time_s: float = 0.0  # the steps alone, over all scenarios (what wall_time_s is set beside)
 
     @property
     def score(self) -> float:
@@ -157,7 +158,7 @@ class Objective:
         required = [r.metric for r in self.spec.requirements]
         scores: list[float] = []
         done_metrics: list[dict[str, float]] = []  # the required metrics of each finished scenario
-        totals, simulated = dict.fromkeys(TERMS, 0.0), 0.0
+        totals, simulated, stepped = dict.fromkeys(TERMS, 0.0), 0.0, 0.0
 
         def lower(partial_J: float, partial_metrics: dict[str, float]) -> tuple[float, float]:
             """Lower bounds of the design's J and violation, given the finished scenarios and
@@ -187,18 +188,22 @@ class Objective:
                     str(error),
                     simulated,
                     time.perf_counter() - started,
+                    stepping_time_s=stepped,
                 )
             simulated += result["time"][-1] - self.experiment.start if len(result.samples) else 0.0
+            stepped += result.stepping_time_s
             terms = cost_terms(result.samples, self.roles)
             wall = time.perf_counter() - started
             if result.status in (RunStatus.FAILED, RunStatus.DIVERGED):
                 reason = result.describe()
-                return Evaluation(theta, math.inf, dict.fromkeys(TERMS, math.inf), "failed", reason, simulated, wall)
+                failed = dict.fromkeys(TERMS, math.inf)
+                return Evaluation(theta, math.inf, failed, "failed", reason, simulated, wall, stepping_time_s=stepped)
             J_scenario = self.weighted(terms)
             if result.status is RunStatus.STOPPED:
                 J, excess = lower(J_scenario, lower_bounds(result.samples, required, self.roles))
+                J = J if excess > 0 else max(J, bound)
                 return Evaluation(
-                    theta, J if excess > 0 else max(J, bound), terms, "pruned", result.message, simulated, wall, excess
+                    theta, J, terms, "pruned", result.message, simulated, wall, excess, stepping_time_s=stepped
                 )
             if self.spec.aggregate == "mean":
                 totals = {term: totals[term] + terms[term] / n for term in TERMS}
@@ -211,7 +216,8 @@ class Objective:
         J = max(scores) if self.spec.aggregate == "worst" else sum(scores) / n
         values = aggregate(done_metrics, required, self.spec.aggregate) if required else {}
         excess = violation(values, self.spec.requirements)
-        return Evaluation(theta, J, totals, "ok", "", simulated, time.perf_counter() - started, excess, values)
+        wall = time.perf_counter() - started
+        return Evaluation(theta, J, totals, "ok", "", simulated, wall, excess, values, stepped)
 
     def _monitor(self, lower: Callable, bound: float, required: list[str]) -> Monitor:
         """A run's monitor: it stops the run once |output| leaves the roles' divergence bound

@@ -192,6 +192,8 @@ def test_build_and_bench_json(native_dir, tmp_path):
         "native",  # two paper-budget tunes and 500 runs: the bench's, not the suite's (tests/test_native.py)
         "--skip",
         "certificate",  # the proof's time: tests/test_certificate_proof.py
+        "--skip",
+        "overhead",  # paper-budget tunes and campaigns again: tests/test_overhead.py runs a small one
         cwd=tmp_path,
     )
     assert run.returncode == 0, run.stderr
@@ -247,6 +249,8 @@ def test_bench_without_the_test_extras_skips_the_gwo_rows_and_prints_json(fmu_di
             "native",
             "--skip",
             "certificate",
+            "--skip",
+            "overhead",
         ],
         cwd=tmp_path,
         capture_output=True,

@@ -19,6 +19,7 @@ import graphlib
 import math
 import os
 import sys
+import time
 from collections.abc import Callable, Container, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -354,8 +355,10 @@ def _python_loop(plan: Plan, rows: list, recording: Recording, experiment: Exper
             row.insert(0, t0 + (k + 1) * h)
             append(row)
             if monitor is not None and len(rows) % every == 0:
+                looked = time.perf_counter()
                 recording.take(rows)
                 stop = monitor(recording.samples())
+                recording.looking_s += time.perf_counter() - looked
                 if stop is not None:
                     return stop.failure(rows[-1][0])
     return None
@@ -367,7 +370,7 @@ def step_compiled(plan: Plan, recording: Recording, experiment: Experiment, moni
     Python loop calls it. Returns a failure or None."""
     h, t0, n_steps = experiment.step, experiment.start, experiment.n_steps
     jacobi = experiment.algorithm == "jacobi"
-    rows = np.empty((recording.capacity, 1 + len(plan.values)))
+    rows = recording.full_rows(1 + len(plan.values))
     rows[0, 0], rows[0, 1:] = t0, plan.values
     k, row = 0, 1
     while True:
@@ -378,7 +381,9 @@ def step_compiled(plan: Plan, recording: Recording, experiment: Experiment, moni
         if code:
             return plan.failure(code, failed, t0 + k * h, h, index)
         if monitor is not None and row == stop and row % every == 0:
+            looked = time.perf_counter()
             verdict = monitor(recording.samples())
+            recording.looking_s += time.perf_counter() - looked
             if verdict is not None:
                 return verdict.failure(float(rows[row - 1, 0]))
         if k >= n_steps:

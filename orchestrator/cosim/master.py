@@ -174,7 +174,7 @@ class CoSimulation:
             step = step_compiled if compiled else step_python
             stepping = time.perf_counter()
             failure = step(self.plan, recording, experiment, monitor, monitor_every)
-            stepped = time.perf_counter() - stepping
+            stepped = time.perf_counter() - stepping - recording.looking_s  # the steps alone
         return SimulationResult.from_array(
             recording.table[: recording.filled],
             self.columns,

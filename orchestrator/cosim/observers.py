@@ -35,11 +35,21 @@ class Recording:
     def __init__(self, columns: list[str], column_index: np.ndarray, dtype: np.dtype, capacity: int):
         self.table = np.empty((capacity, len(columns)))
         self.column_index, self.dtype, self.capacity, self.filled = column_index, dtype, capacity, 0
+        self.looking_s = 0.0  # the seconds the monitor's looks took, within the stepping (not steps)
+
+    def full_rows(self, width: int) -> np.ndarray:
+        """An array for full rows of `width` values: the table itself where every value is recorded
+        in order (the default record), so that the compiled core writes the samples in place."""
+        if self.table.shape[1] == width and np.array_equal(self.column_index, np.arange(width)):
+            return self.table
+        return np.empty((self.capacity, width))
 
     def take(self, rows: Sequence | np.ndarray) -> None:
-        """Copy the recorded columns of the full rows[filled:] into the table."""
+        """Copy the recorded columns of the full rows[filled:] into the table (rows that are a
+        view of the table are there already)."""
         if len(rows) > self.filled:
-            self.table[self.filled : len(rows)] = np.asarray(rows[self.filled :])[:, self.column_index]
+            if getattr(rows, "base", None) is not self.table:  # a slice of full_rows' table is filled
+                self.table[self.filled : len(rows)] = np.asarray(rows[self.filled :])[:, self.column_index]
             self.filled = len(rows)
 
     def samples(self) -> np.ndarray:

@@ -58,7 +58,7 @@ class SimulationResult:
     failure_component: str | None = None
     message: str = ""
     wall_time_s: float = 0.0  # the whole run: reset or restore, initialization, stepping, recording
-    stepping_time_s: float = 0.0  # the steps alone (from the start of the first step to the last's end)
+    stepping_time_s: float = 0.0  # the steps alone (the first step's start to the last's end, the monitor's looks out)
     experiment: Experiment = field(default_factory=Experiment)
     guids: dict[str, str] = field(default_factory=dict)
 

@@ -1,0 +1,85 @@
+"""Issue 29: what surrounds a run's steps. The tune's fast paths give the history the plain paths
+give, and `orchestrator bench` sets each overhead figure beside the stepping of the same runs."""
+
+from __future__ import annotations
+
+import csv
+import io
+
+import numpy as np
+import pytest
+
+from orchestrator import objective
+from orchestrator.tune import Progress, TuneSettings, read_checkpoint, run_tune
+
+SMALL = {"population": 6, "iterations": 2, "workers": 1, "stop": 5.0}
+
+
+def _plain_cost_terms(samples, roles):
+    """J's three integrals as numpy.trapezoid computes them, one integrand at a time."""
+    t = samples["time"]
+    if len(t) < 2:
+        return dict.fromkeys(objective.TERMS, 0.0)
+    distance = objective.estimation_distance(samples, roles)
+    return {
+        "itae": float(np.trapezoid(t * np.abs(samples[roles.reference] - samples[roles.output]), t)),
+        "estimation": 0.0 if distance is None else float(np.trapezoid(distance, t)),
+        "effort": float(np.trapezoid(samples[roles.input] ** 2, t)),
+    }
+
+
+def _small_tune(native_dir, out) -> None:
+    settings = TuneSettings(**SMALL)
+    run_tune(settings, out, fmu_dir=native_dir, progress=Progress(settings, io.StringIO()), figures=False)
+
+
+def _history(out) -> tuple[list, list]:
+    """A tune's evaluations without their timings, and its evaluations.csv without wall_time_s."""
+    journal = [
+        {k: v for k, v in e.items() if k not in ("wall_time_s", "stepping_time_s")}
+        for iteration in read_checkpoint(out)["evaluations"]
+        for e in iteration
+    ]
+    with open(out / "evaluations.csv", newline="") as f:
+        rows = [{k: v for k, v in row.items() if k != "wall_time_s"} for row in csv.DictReader(f)]
+    return journal, rows
+
+
+def test_the_tunes_history_with_the_one_array_integrals_is_the_plain_trapezoids(native_dir, tmp_path, monkeypatch):
+    """The objective's integrals in one array operation (pruning looks and final J) give the
+    history numpy.trapezoid per integrand gives, to the bit: the same pruned runs, the same J."""
+    _small_tune(native_dir, tmp_path / "fast")
+    monkeypatch.setattr(objective, "cost_terms", _plain_cost_terms)
+    _small_tune(native_dir, tmp_path / "plain")
+    fast, plain = _history(tmp_path / "fast"), _history(tmp_path / "plain")
+    assert fast == plain
+    assert any(e["status"] == "pruned" for e in fast[0])  # the pruning looks were compared too
+
+
+def test_every_evaluation_records_its_stepping_beside_its_wall_time(native_dir, tmp_path):
+    """The journal sets each run's stepping (the compiled core's steps, the pruning looks left
+    out) beside its wall time: what the bench's run_overhead_ratio_tune divides."""
+    _small_tune(native_dir, tmp_path / "t")
+    flat = [e for iteration in read_checkpoint(tmp_path / "t")["evaluations"] for e in iteration]
+    assert all(0 < e["stepping_time_s"] < e["wall_time_s"] for e in flat)
+
+
+@pytest.fixture(scope="module")
+def overhead(native_dir):
+    from orchestrator.bench import run_overhead_bench
+
+    return run_overhead_bench(native_dir, repeats=1, campaign_runs=4, wolves=4, iterations=1)
+
+
+def test_the_bench_sets_each_overhead_figure_beside_the_stepping_of_the_same_runs(overhead):
+    from orchestrator.bench import TARGETS, extra_table
+
+    r = overhead
+    assert 0 < r["native_tune_stepping_s"] < r["native_tune_paper_budget_s"]
+    assert 0 < r["cli_tune_stepping_s"] < r["cli_tune_paper_budget_s"]
+    assert 0 < r["native_campaign_runs_per_s_2"] < r["native_campaign_stepping_runs_per_s_2"]
+    assert r["run_overhead_ratio_tune"] > 1 and r["run_overhead_ratio_campaign"] > 1
+    assert "native_campaign_10000_s" not in r  # the bench's long mode only
+    assert (TARGETS["native_tune_paper_budget_s"], TARGETS["run_overhead_ratio"]) == (2.0, 1.3)
+    table = extra_table(r)
+    assert "tune 4 x 1" in table and "a run's wall / its stepping" in table and "target <= 1.3" in table
