@@ -30,6 +30,10 @@ fmpy 0.3.32
 - Raw functions (`raw_functions`): the master and the compiled core call the FMI functions
   without fmpy's Python wrappers (they convert every argument per call); fmpy keeps its ctypes
   functions in the private `FMU2Slave._functions`.
+- Loading (`FMU2Slave`, `FMU3Slave`): fmpy's _loadFunctions reads the signature of every FMI
+  method with inspect for each instance, 40 % of a fresh load of the four native FMUs; these
+  subclasses let fmpy read them for a class's first instance and give later instances the same
+  argument names, argument types and result type.
 - Container types (`container_variable_type`): fmpy writes an FMI 2.0 connection's type in
   container.json as "Real"; its container only knows "Float64" (and refuses to instantiate
   otherwise), "Int32" for Integer.
@@ -42,6 +46,8 @@ from __future__ import annotations
 import os
 import sys
 from typing import NoReturn
+
+from fmpy import fmi2, fmi3
 
 FMPY_VERSION = "0.3.32"
 PYTHONFMU_VERSION = "0.7.0"
@@ -72,6 +78,33 @@ def exit_without_finalization(code: int) -> NoReturn:
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(code)
+
+
+_SIGNATURES: dict[type, list[tuple[str, list, list, object]]] = {}  # what fmpy read, by class
+
+
+class _SignaturesOnce:
+    """fmpy's _FMU._loadFunctions, the signatures read once per class (see the module's docstring)."""
+
+    def _loadFunctions(self) -> None:
+        signatures = _SIGNATURES.get(type(self))
+        if signatures is None:
+            super()._loadFunctions()  # type: ignore[misc]  # fmpy's own, for the first instance
+            functions = self._functions.items()  # type: ignore[attr-defined]
+            _SIGNATURES[type(self)] = [(n, f.argnames, f.argtypes, f.restype) for n, f in functions]
+            return
+        for name, argnames, argtypes, restype in signatures:
+            function = getattr(self.dll, name)  # type: ignore[attr-defined]
+            function.argnames, function.argtypes, function.restype = argnames, argtypes, restype
+            self._functions[name] = function  # type: ignore[attr-defined]
+
+
+class FMU2Slave(_SignaturesOnce, fmi2.FMU2Slave):
+    """fmpy's FMU2Slave, its FMI functions loaded without reading their signatures again."""
+
+
+class FMU3Slave(_SignaturesOnce, fmi3.FMU3Slave):
+    """fmpy's FMU3Slave, its FMI functions loaded without reading their signatures again."""
 
 
 def raw_functions(fmu) -> dict:

@@ -302,9 +302,8 @@ def run_overhead_bench(
     with tempfile.TemporaryDirectory(prefix="cstr_bench_overhead_") as tmp:
         for k in range(repeats):
             out = Path(tmp) / f"tune{k}"
-            tuned = run_tune(
-                settings, out, fmu_dir=native_dir, progress=Progress(settings, io.StringIO()), stepper=stepper
-            )
+            progress = Progress(settings, io.StringIO())
+            tuned = run_tune(settings, out, fmu_dir=native_dir, progress=progress, figures=False, stepper=stepper)
             wall, stepping = _tune_costs(read_checkpoint(out))
             add(tune_s=tuned.wall_time_s, tune_stepping_s=stepping / 2, tune_run_ratio=wall / stepping)
             command = [sys.executable, "-m", "orchestrator.cli", "tune", "--fmu-dir", str(native_dir), *budget]

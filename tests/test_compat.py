@@ -98,6 +98,30 @@ def test_fmpy_keeps_its_raw_functions_private(native_dir, tmp_path):
         component.free()
 
 
+def test_fmpy_reads_every_fmi_signature_again_for_each_instance_and_ours_once(native_dir, tmp_path, monkeypatch):
+    """Why compat.FMU2Slave: fmpy's _loadFunctions calls inspect.signature for each FMI method of
+    every instance (40 % of a fresh load of the native FMUs); ours lets fmpy read them for the
+    class's first instance and gives later ones the same functions, argument types and results."""
+    import inspect
+
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+
+    path = native_dir / "Signals.fmu"
+    md = read_model_description(str(path))
+    folder = extract(str(path), str(tmp_path / "x"))
+    read = []
+    signature = inspect.signature
+    monkeypatch.setattr(inspect, "signature", lambda f, **options: read.append(f) or signature(f, **options))
+    loaded = {}
+    for kind in (FMU2Slave, compat.FMU2Slave, compat.FMU2Slave):
+        read.clear()
+        fmu = kind(guid=md.guid, unzipDirectory=folder, modelIdentifier="Signals", instanceName="s")
+        loaded[kind] = (len(read), {n: (f.argnames, f.argtypes, f.restype) for n, f in fmu._functions.items()})
+    fmpy_reads, fmpy_functions = loaded[FMU2Slave]
+    assert fmpy_reads >= 30 and loaded[compat.FMU2Slave] == (0, fmpy_functions)  # the later instance: none
+
+
 def test_fmpy_writes_a_container_connection_as_real_which_its_container_refuses(native_dir, tmp_path):
     """container_variable_type exists because fmpy writes "Real" where its container reads "Float64"."""
     from fmpy import read_model_description

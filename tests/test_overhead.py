@@ -29,6 +29,7 @@ def _plain_cost_terms(samples, roles):
 
 
 def _small_tune(native_dir, out) -> None:
+    """A 6 x 2 tune of 5 s runs on one worker, no figures (pruning happens in its second iteration)."""
     settings = TuneSettings(**SMALL)
     run_tune(settings, out, fmu_dir=native_dir, progress=Progress(settings, io.StringIO()), figures=False)
 
@@ -45,22 +46,30 @@ def _history(out) -> tuple[list, list]:
     return journal, rows
 
 
-def test_the_tunes_history_with_the_one_array_integrals_is_the_plain_trapezoids(native_dir, tmp_path, monkeypatch):
+@pytest.fixture(scope="module")
+def fast_tune(native_dir, tmp_path_factory):
+    """A small tune on the native FMUs with the fast paths, once for this file."""
+    out = tmp_path_factory.mktemp("overhead") / "fast"
+    _small_tune(native_dir, out)
+    return out
+
+
+def test_the_tunes_history_with_the_one_array_integrals_is_the_plain_trapezoids(
+    native_dir, fast_tune, tmp_path, monkeypatch
+):
     """The objective's integrals in one array operation (pruning looks and final J) give the
     history numpy.trapezoid per integrand gives, to the bit: the same pruned runs, the same J."""
-    _small_tune(native_dir, tmp_path / "fast")
     monkeypatch.setattr(objective, "cost_terms", _plain_cost_terms)
     _small_tune(native_dir, tmp_path / "plain")
-    fast, plain = _history(tmp_path / "fast"), _history(tmp_path / "plain")
+    fast, plain = _history(fast_tune), _history(tmp_path / "plain")
     assert fast == plain
     assert any(e["status"] == "pruned" for e in fast[0])  # the pruning looks were compared too
 
 
-def test_every_evaluation_records_its_stepping_beside_its_wall_time(native_dir, tmp_path):
+def test_every_evaluation_records_its_stepping_beside_its_wall_time(fast_tune):
     """The journal sets each run's stepping (the compiled core's steps, the pruning looks left
     out) beside its wall time: what the bench's run_overhead_ratio_tune divides."""
-    _small_tune(native_dir, tmp_path / "t")
-    flat = [e for iteration in read_checkpoint(tmp_path / "t")["evaluations"] for e in iteration]
+    flat = [e for iteration in read_checkpoint(fast_tune)["evaluations"] for e in iteration]
     assert all(0 < e["stepping_time_s"] < e["wall_time_s"] for e in flat)
 
 

@@ -21,14 +21,12 @@ from xml.etree import ElementTree
 from fmpy import read_model_description
 from fmpy.fmi1 import calloc, free
 from fmpy.fmi2 import (
-    FMU2Slave,
     fmi2CallbackAllocateMemoryTYPE,
     fmi2CallbackFreeMemoryTYPE,
     fmi2CallbackFunctions,
     fmi2CallbackLoggerTYPE,
     fmi2FMUstate,
 )
-from fmpy.fmi3 import FMU3Slave
 from fmpy.model_description import ScalarVariable
 
 from fmus import compat
@@ -148,7 +146,7 @@ class Component(Description):
             )
         except ArchiveError as error:
             raise ConfigError(f"component {name}: {error}") from None
-        self.fmu = (FMU3Slave if self.fmi3 else FMU2Slave)(
+        self.fmu = (compat.FMU3Slave if self.fmi3 else compat.FMU2Slave)(
             guid=self.md.guid,
             unzipDirectory=self.unzip_dir,
             modelIdentifier=self.md.coSimulation.modelIdentifier,
