@@ -86,7 +86,7 @@ def _sample(cosim: CoSimulation, system, settings: list, experiment, samples: di
     cosim.initialize(settings, experiment)
     samples[prefix + "floor"].append(_floor_loop(cosim, n_steps, experiment.step) / n_steps)
     started = time.perf_counter()
-    cosim.initialize(settings, experiment)
+    cosim.initialize(settings, experiment, compiled_stepper_available())  # as a run with the compiled core
     samples[prefix + "reset"].append(time.perf_counter() - started)
     if all(c.can_save for c in cosim.components.values()):
         for _ in range(2):  # the second start repeats the first: it saves the states

@@ -66,6 +66,39 @@ def test_the_tunes_history_with_the_one_array_integrals_is_the_plain_trapezoids(
     assert any(e["status"] == "pruned" for e in fast[0])  # the pruning looks were compared too
 
 
+def test_the_tunes_history_with_the_compiled_initialization_is_the_python_ones(native_dir, fast_tune, tmp_path):
+    """Initialization's reading and exchange of values in the compiled core (with its stepping)
+    give the history the Python calls give (with the Python loop), to the bit."""
+    settings = TuneSettings(**SMALL)
+    progress = Progress(settings, io.StringIO())
+    run_tune(settings, tmp_path / "python", fmu_dir=native_dir, progress=progress, figures=False, stepper="python")
+    assert _history(fast_tune) == _history(tmp_path / "python")
+
+
+def test_the_compiled_initialization_makes_the_python_calls_and_refuses_as_they_do(native_dir):
+    """The same values after initialization either way, and the same failure where an FMU refuses
+    the first reading of its outputs or its initial exchange (an unknown value reference)."""
+    from orchestrator.cosim.master import CoSimulation
+    from orchestrator.systems import builtin_system
+
+    system = builtin_system("fl", fmu_dir=native_dir)
+    with CoSimulation(system) as cosim:
+        settings = cosim.check_parameters(system.parameters)
+        values = []
+        for compiled in (False, True, False):
+            assert cosim.initialize(settings, system.experiment, compiled) is None
+            values.append(cosim.plan.values.tobytes())
+        assert values[0] == values[1] == values[2] and any(cosim.plan.values)
+        for array, words in ((cosim.plan.out_vr, "initial fmi2GetReal failed"), (cosim.plan.in_vr, "initial exchange")):
+            kept, failures = int(array[-1]), []
+            for compiled in (False, True):
+                array[-1] = 9999  # the last component's: the others read and exchange first
+                failures.append(cosim.initialize(settings, system.experiment, compiled))
+                array[-1] = kept
+            assert failures[0] == failures[1] and words in failures[0].message, failures
+            assert "valueReference 9999" in failures[0].message or "status Error" in failures[0].message
+
+
 def test_every_evaluation_records_its_stepping_beside_its_wall_time(fast_tune):
     """The journal sets each run's stepping (the compiled core's steps, the pruning looks left
     out) beside its wall time: what the bench's run_overhead_ratio_tune divides."""

@@ -55,26 +55,18 @@ static void release(Py_buffer *views, int n)
    stint: (t0, h, k0, k1, every, jacobi, row, row_stop) (orchestrator.cosim.algorithm.Stint).
    Runs steps k0 .. k1 - 1, writing rows from `row`, and returns after a failure, or when row
    reaches row_stop. */
-static PyObject *run(PyObject *self, PyObject *args)
+/* The plan's arrays and rows (objects[ROWS], given) as buffers in views; 0 with an exception set
+   if one is missing or of the wrong item size. */
+static int take_views(PyObject *plan, PyObject *objects[N_ARRAYS], Py_buffer views[N_ARRAYS])
 {
-    (void)self;
-    PyObject *plan, *objects[N_ARRAYS], *stint;
-    double t0, h;
-    long long k0, k1, every, row, row_stop;
-    int jacobi;
-    if (!PyArg_ParseTuple(args, "OOO!", &plan, &objects[ROWS], &PyTuple_Type, &stint))
-        return NULL;
-    if (!PyArg_ParseTuple(stint, "ddLLLpLL", &t0, &h, &k0, &k1, &every, &jacobi, &row, &row_stop))
-        return NULL;
     for (int i = 0; i < ROWS; i++) {
         objects[i] = PyObject_GetAttrString(plan, ARRAY_NAME[i]);
         if (objects[i] == NULL) {
             for (int j = 0; j < i; j++)
                 Py_DECREF(objects[j]);
-            return NULL;
+            return 0;
         }
     }
-    Py_buffer views[N_ARRAYS];
     int got = 0;
     for (; got < N_ARRAYS; got++) {
         int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (WRITABLE[got] ? PyBUF_WRITABLE : 0);
@@ -91,8 +83,25 @@ static PyObject *run(PyObject *self, PyObject *args)
         Py_DECREF(objects[i]);
     if (got < N_ARRAYS) {
         release(views, got);
-        return NULL;
+        return 0;
     }
+    return 1;
+}
+
+static PyObject *run(PyObject *self, PyObject *args)
+{
+    (void)self;
+    PyObject *plan, *objects[N_ARRAYS], *stint;
+    double t0, h;
+    long long k0, k1, every, row, row_stop;
+    int jacobi;
+    if (!PyArg_ParseTuple(args, "OOO!", &plan, &objects[ROWS], &PyTuple_Type, &stint))
+        return NULL;
+    if (!PyArg_ParseTuple(stint, "ddLLLpLL", &t0, &h, &k0, &k1, &every, &jacobi, &row, &row_stop))
+        return NULL;
+    Py_buffer views[N_ARRAYS];
+    if (!take_views(plan, objects, views))
+        return NULL;
     const Py_ssize_t n_components = views[HANDLES].len / 8, n_values = views[VALUES].len / 8;
     const Py_ssize_t width = 1 + n_values, n_rows = views[ROWS].len / 8 / width;
     const unsigned long long *fn = views[FN].buf, *handles = views[HANDLES].buf;
@@ -161,6 +170,72 @@ static PyObject *run(PyObject *self, PyObject *args)
     return Py_BuildValue("LLiLL", k, row, code, failed_component, index);
 }
 
+/* initial_exchange(plan, exchange) -> (code, component, status)
+
+   Initialization's moves of values (orchestrator.cosim.master: CoSimulation._exchange_initial_values),
+   the calls the Python side makes, in the same order: fmi2GetReal of every component's outputs
+   into `values` in stepping order; then, with `exchange`, each component in stepping order sets
+   its inputs from `values` (fmi2SetReal, when it has inputs) and reads its outputs again (both
+   calls made, their worse status kept). Returns (0, -1, 0), or the first component whose status
+   exceeds fmi2Warning, the status, and code 1 (the reading) or 2 (the exchange). The plan's rows
+   argument is unused here: `values` stands in for it. */
+static PyObject *initial_exchange(PyObject *self, PyObject *args)
+{
+    (void)self;
+    PyObject *plan, *objects[N_ARRAYS];
+    int exchange;
+    if (!PyArg_ParseTuple(args, "Op", &plan, &exchange))
+        return NULL;
+    objects[ROWS] = PyObject_GetAttrString(plan, ARRAY_NAME[VALUES]);
+    if (objects[ROWS] == NULL)
+        return NULL;
+    Py_buffer views[N_ARRAYS];
+    int ok = take_views(plan, objects, views);
+    Py_DECREF(objects[ROWS]);
+    if (!ok)
+        return NULL;
+    const Py_ssize_t n_components = views[HANDLES].len / 8;
+    const unsigned long long *fn = views[FN].buf, *handles = views[HANDLES].buf;
+    const long long *in_start = views[IN_START].buf, *in_source = views[IN_SOURCE].buf;
+    const long long *out_start = views[OUT_START].buf;
+    const unsigned int *in_vr = views[IN_VR].buf, *out_vr = views[OUT_VR].buf;
+    double *in_val = views[IN_VAL].buf, *values = views[VALUES].buf;
+    if (views[FN].len != 24 * n_components || views[IN_START].len != 8 * (n_components + 1) ||
+        views[OUT_START].len != 8 * (n_components + 1)) {
+        release(views, N_ARRAYS);
+        PyErr_SetString(PyExc_ValueError, "inconsistent stepping plan");
+        return NULL;
+    }
+    int code = 0, status = 0;
+    Py_ssize_t c = 0;
+    Py_BEGIN_ALLOW_THREADS
+    for (int pass = 1; pass <= (exchange ? 2 : 1) && code == 0; pass++) {
+        for (c = 0; c < n_components; c++) {
+            set_real_t set_real = (set_real_t)(uintptr_t)fn[3 * c];
+            get_real_t get_real = (get_real_t)(uintptr_t)fn[3 * c + 1];
+            void *handle = (void *)(uintptr_t)handles[c];
+            const long long i0 = in_start[c], n_in = in_start[c + 1] - i0;
+            const long long o0 = out_start[c], n_out = out_start[c + 1] - o0;
+            status = 0;
+            if (pass == 2) {
+                for (long long i = i0; i < i0 + n_in; i++)
+                    in_val[i] = values[in_source[i]];
+                if (n_in)
+                    status = set_real(handle, in_vr + i0, (size_t)n_in, in_val + i0);
+            }
+            const int got = get_real(handle, out_vr + o0, (size_t)n_out, values + o0);
+            status = got > status ? got : status;
+            if (status > 1) {
+                code = pass;
+                break;
+            }
+        }
+    }
+    Py_END_ALLOW_THREADS
+    release(views, N_ARRAYS);
+    return Py_BuildValue("inn", code, code ? c : (Py_ssize_t)-1, (Py_ssize_t)(code ? status : 0));
+}
+
 /* The FMI logger is variadic (a printf format and its arguments), which ctypes cannot receive.
    fmpy's proxy formats the message but hands it to one process-wide Python logger, so with several
    FMUs loaded the messages of all of them reached the last one registered. This proxy keeps the
@@ -195,6 +270,8 @@ static PyObject *logger_proxy_address(PyObject *self, PyObject *unused)
 
 static PyMethodDef methods[] = {
     {"run", run, METH_VARARGS, "run(plan, rows, stint): steps k0..k1-1 of a co-simulation plan (see the source)."},
+    {"initial_exchange", initial_exchange, METH_VARARGS,
+     "initial_exchange(plan, exchange): initialization's reading and exchange of values (see the source)."},
     {"logger_proxy_address", logger_proxy_address, METH_NOARGS,
      "The address of the variadic FMI logger that formats a message for a per-instance target."},
     {NULL, NULL, 0, NULL},
@@ -206,7 +283,7 @@ static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_stepper", "The mast
 /* The calling convention's version: orchestrator.cosim.instances.STEPPER_INTERFACE must match it, so
    that an extension built from an older _stepper.c (an install not redone after a pull) is refused by
    name instead of failing inside a run. */
-#define STEPPER_INTERFACE 2
+#define STEPPER_INTERFACE 3
 
 PyMODINIT_FUNC PyInit__stepper(void)
 {

@@ -47,6 +47,7 @@ STEPPER_VARIABLE = "CSTR_COSIM_STEPPER"
 SET_FAILED, STEP_FAILED, GET_FAILED, NON_FINITE = 1, 2, 3, 4
 FAILURES = {SET_FAILED: ("fmi2SetReal failed", 0), STEP_FAILED: ("fmi2DoStep failed", 0)}
 FAILURES |= {GET_FAILED: ("fmi2GetReal failed", 1)}
+READ_FAILED, EXCHANGE_FAILED = 1, 2  # what refused in initialization's moves of values (_stepper.c)
 _said_python_loop = False
 
 
@@ -282,6 +283,22 @@ class Plan:
             if c.c_get_real(c.handle, call.out_vr, call.n_out, call.out_val) > 1:
                 return call.component
         return None
+
+    def initial_values(self, exchange: bool, compiled: bool) -> tuple[int, int, int]:
+        """Initialization's moves of values: read every output (read_outputs) and, with `exchange`,
+        exchange them in stepping order (exchange). Returns (0, -1, 0), or (READ_FAILED or
+        EXCHANGE_FAILED, the position of the component refusing, its status). With `compiled`
+        the compiled core makes the same calls in the same order (one call, not ten from Python)."""
+        if compiled:
+            return compiled_core().initial_exchange(self, exchange)
+        refused = self.read_outputs()
+        if refused is not None:
+            return READ_FAILED, refused, 3
+        for k in range(len(self.components) if exchange else 0):
+            status = self.exchange(k)
+            if status > 1:
+                return EXCHANGE_FAILED, k, status
+        return 0, -1, 0
 
     def exchange(self, k: int) -> int:
         """Set component k's inputs from the values and read its outputs; the worst status."""

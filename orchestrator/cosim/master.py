@@ -35,6 +35,8 @@ from pathlib import Path
 
 from fmus.components.problem import Roles
 from orchestrator.cosim.algorithm import (
+    EXCHANGE_FAILED,
+    READ_FAILED,
     STEPPER_VARIABLE,
     STEPPERS,
     Plan,
@@ -168,7 +170,7 @@ class CoSimulation:
         compiled = (resolve_stepper(stepper) if stepper else self.stepper) == "compiled" and not self.fmi3
         started = time.perf_counter()
         recording = self.recorder.recording(experiment)
-        failure = self.start(settings, experiment)
+        failure = self.start(settings, experiment, compiled)
         stepped = stepping = 0.0
         if failure is None:
             step = step_compiled if compiled else step_python
@@ -185,19 +187,19 @@ class CoSimulation:
             guids={n: c.md.guid for n, c in self.components.items()},
         )
 
-    def start(self, settings: list, experiment: Experiment) -> Failure | None:
+    def start(self, settings: list, experiment: Experiment, compiled: bool | None = None) -> Failure | None:
         """Bring every instance to the start of a run with these settings (check_parameters'):
         restore the FMU states saved after an initialization with the same settings and
         experiment (5x faster than reset and initialization on the native FMUs), else reset and
         initialize. The states are saved when a run repeats the previous one's settings, where
         every component can save them: saving costs a tenth of an initialization, wasted on runs
-        that never repeat (a tune's)."""
+        that never repeat (a tune's). `compiled`: see initialize."""
         key = ([(c.name, setter, vr, value) for c, setter, vr, value in settings], experiment.start, experiment.stop)
         if key == self._saved_for:
-            return self._restore(experiment)
+            return self._restore(experiment, compiled)
         repeated = key == self._last_start
         self._last_start, self._saved_for = key, None
-        failure = self.initialize(settings, experiment)
+        failure = self.initialize(settings, experiment, compiled)
         if failure is None and repeated and all(c.can_save for c in self.components.values()):
             for component in self.components.values():
                 if component.c_get_state(component.handle, ctypes.byref(component.state)) > 1:
@@ -205,7 +207,7 @@ class CoSimulation:
             self._saved_for = key
         return failure
 
-    def _restore(self, experiment: Experiment) -> Failure | None:
+    def _restore(self, experiment: Experiment, compiled: bool | None) -> Failure | None:
         """Every instance back to its state saved after initialization, the outputs read again:
         the run starts as after reset and initialization, in fewer calls."""
         for component in self.components.values():
@@ -213,17 +215,26 @@ class CoSimulation:
             if component.c_set_state(component.handle, component.state) > 1:
                 self._saved_for = None
                 return component.failure(experiment.start, "fmi2SetFMUstate failed")
-        return self._read_outputs(experiment)
+        return self._move_initial_values(experiment, False, compiled)
 
-    def _read_outputs(self, experiment: Experiment) -> Failure | None:
-        refused = self.plan.read_outputs()
-        if refused is None:
-            return None
-        return self.plan.components[refused].failure(experiment.start, "initial fmi2GetReal failed")
+    def _move_initial_values(self, experiment: Experiment, exchange: bool, compiled: bool | None) -> Failure | None:
+        """Read every output and, with `exchange`, exchange the values in stepping order
+        (Plan.initial_values; through the compiled core where `compiled`, default this
+        CoSimulation's stepper): the failure of the first FMU to refuse, or None."""
+        if compiled is None:
+            compiled = self.stepper == "compiled" and not self.fmi3
+        code, k, status = self.plan.initial_values(exchange, compiled)
+        if code == READ_FAILED:
+            return self.plan.components[k].failure(experiment.start, "initial fmi2GetReal failed")
+        if code == EXCHANGE_FAILED:
+            return self.plan.components[k].failure(experiment.start, f"initial exchange: status {STATUS[status]}")
+        return None
 
-    def initialize(self, settings: list, experiment: Experiment) -> Failure | None:
+    def initialize(self, settings: list, experiment: Experiment, compiled: bool | None = None) -> Failure | None:
         """Reset every instance, set up the experiment, set these settings (check_parameters')
-        and initialize: the failure of the first FMU to refuse, or None."""
+        and initialize: the failure of the first FMU to refuse, or None. The values move through
+        the compiled core where `compiled` (default: where this CoSimulation steps with it); the
+        calls and the samples are the same either way."""
         phase = "reset"
         try:
             for component in self.components.values():
@@ -242,27 +253,23 @@ class CoSimulation:
                 component.enter_initialization_mode()
         except Exception as error:
             return component.failure(experiment.start, f"{phase} failed: {error}")
-        return self._exchange_initial_values(experiment)
+        return self._exchange_initial_values(experiment, compiled)
 
-    def _exchange_initial_values(self, experiment: Experiment) -> Failure | None:
+    def _exchange_initial_values(self, experiment: Experiment, compiled: bool | None) -> Failure | None:
         """Initial values, in Initialization Mode (as FMI 2.0 intends, and libcosim and fmpy's
         container do): read all outputs, then exchange in stepping order, so that every FMU
         leaves initialization with its inputs connected (a PID's derivative filter starts on the
         true error) and no buffer holds a previous run's values; then exit initialization."""
-        failure = self._read_outputs(experiment)
+        failure = self._move_initial_values(experiment, True, compiled)
         if failure is not None:
             return failure
-        for k, component in enumerate(self.plan.components):
-            status = self.plan.exchange(k)
-            if status > 1:
-                return component.failure(experiment.start, f"initial exchange: status {STATUS[status]}")
         for component in self.components.values():
             # fmi2Error with the reason logged (our FMUs, through the shim on linux64); a pythonfmu
             # FMU without it returns fmi2OK, and its Error message logged meanwhile is the refusal.
             status = component.c_exit_initialization(component.handle)
             if status > 1 or any(logged >= 3 for logged, _ in component.messages):
                 return component.failure(experiment.start, f"initialization refused (fmi2{STATUS[status]})")
-        return self._read_outputs(experiment)  # the outputs as the FMUs start stepping
+        return self._move_initial_values(experiment, False, compiled)  # the outputs as the FMUs start stepping
 
     # --- life cycle ----------------------------------------------------------------------
 
