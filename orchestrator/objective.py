@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -41,24 +41,24 @@ def cost_terms(samples: np.ndarray, roles: Roles) -> dict[str, float]:
     """The three integrals of J over the samples (trapezoid rule), each separately, on the
     columns the roles name (the estimation term 0 without estimates).
 
-    The arithmetic is numpy.trapezoid's, written out once for the three integrands (same
-    results to the bit): the pruning monitor calls this on every new second of a run, where
-    numpy.trapezoid's generality cost more than the native FMUs' stepping of that second."""
+    The arithmetic is numpy.trapezoid's (same results to the bit), written out once for the three
+    integrands stacked as the rows of one array: the pruning monitor calls this on every new stint
+    of a run, where a numpy call per integrand and step cost more than the stepping of those rows."""
     t = samples["time"]
     if len(t) < 2:
         return dict.fromkeys(TERMS, 0.0)
-    e = samples[roles.reference] - samples[roles.output]
     distance = estimation_distance(samples, roles)
-    dt = t[1:] - t[:-1]
-    return {
-        "itae": _trapezoid(t * np.abs(e), dt),
-        "estimation": 0.0 if distance is None else _trapezoid(distance, dt),
-        "effort": _trapezoid(samples[roles.input] ** 2, dt),
-    }
+    integrands = np.empty((3, len(t)))
+    np.multiply(t, np.abs(samples[roles.reference] - samples[roles.output]), out=integrands[0])
+    integrands[1] = 0.0 if distance is None else distance
+    np.square(samples[roles.input], out=integrands[2])
+    itae, estimation, effort = _trapezoid(integrands, t[1:] - t[:-1]).tolist()
+    return {"itae": itae, "estimation": 0.0 if distance is None else estimation, "effort": effort}
 
 
-def _trapezoid(y: np.ndarray, dt: np.ndarray) -> float:
-    return float((dt * (y[1:] + y[:-1]) / 2.0).sum())
+def _trapezoid(y: np.ndarray, dt: np.ndarray) -> np.ndarray:
+    """The trapezoid rule along y's last axis (a row per integrand), numpy.trapezoid's arithmetic."""
+    return (dt * (y[..., 1:] + y[..., :-1]) / 2.0).sum(axis=-1)
 
 
 @dataclass
@@ -74,6 +74,7 @@ class Evaluation:
     wall_time_s: float = 0.0
     violation: float = 0.0  # total normalized violation of the requirements (a lower bound if pruned)
     values: dict[str, float] = field(default_factory=dict)  # the required metrics, worst or mean over scenarios
+    stepping_time_s: float = 0.0  # the steps alone, over all scenarios (what wall_time_s is set beside)
 
     @property
     def score(self) -> float:
@@ -81,8 +82,9 @@ class Evaluation:
         return score(self.J, self.violation)
 
     def to_dict(self) -> dict:
-        """The journal's form (iterations.jsonl, checkpoint.json): every field by name."""
-        return asdict(self)
+        """The journal's form (iterations.jsonl, checkpoint.json): every field by name (its values
+        shared, not copied: dataclasses.asdict's deep copy was a third of a checkpoint's cost)."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
 
     @classmethod
     def from_dict(cls, data: dict) -> Evaluation:
@@ -158,7 +160,7 @@ class Objective:
         required += [m for m in self.spec.metrics if m not in required]
         scores: list[float] = []
         done_metrics: list[dict[str, float]] = []  # the required metrics of each finished scenario
-        totals, simulated = dict.fromkeys(TERMS, 0.0), 0.0
+        totals, simulated, stepped = dict.fromkeys(TERMS, 0.0), 0.0, 0.0
 
         def lower(partial_J: float, partial_metrics: dict[str, float]) -> tuple[float, float]:
             """Lower bounds of the design's J and violation, given the finished scenarios and
@@ -188,18 +190,22 @@ class Objective:
                     str(error),
                     simulated,
                     time.perf_counter() - started,
+                    stepping_time_s=stepped,
                 )
             simulated += result["time"][-1] - self.experiment.start if len(result.samples) else 0.0
+            stepped += result.stepping_time_s
             terms = cost_terms(result.samples, self.roles)
             wall = time.perf_counter() - started
             if result.status in (RunStatus.FAILED, RunStatus.DIVERGED):
                 reason = result.describe()
-                return Evaluation(theta, math.inf, dict.fromkeys(TERMS, math.inf), "failed", reason, simulated, wall)
+                failed = dict.fromkeys(TERMS, math.inf)
+                return Evaluation(theta, math.inf, failed, "failed", reason, simulated, wall, stepping_time_s=stepped)
             J_scenario = self.weighted(terms)
             if result.status is RunStatus.STOPPED:
                 J, excess = lower(J_scenario, lower_bounds(result.samples, required, self.roles))
+                J = J if excess > 0 else max(J, bound)
                 return Evaluation(
-                    theta, J if excess > 0 else max(J, bound), terms, "pruned", result.message, simulated, wall, excess
+                    theta, J, terms, "pruned", result.message, simulated, wall, excess, stepping_time_s=stepped
                 )
             if self.spec.aggregate == "mean":
                 totals = {term: totals[term] + terms[term] / n for term in TERMS}
@@ -212,7 +218,8 @@ class Objective:
         J = max(scores) if self.spec.aggregate == "worst" else sum(scores) / n
         values = aggregate(done_metrics, required, self.spec.aggregate) if required else {}
         excess = violation(values, self.spec.requirements)
-        return Evaluation(theta, J, totals, "ok", "", simulated, time.perf_counter() - started, excess, values)
+        wall = time.perf_counter() - started
+        return Evaluation(theta, J, totals, "ok", "", simulated, wall, excess, values, stepped)
 
     def _monitor(self, lower: Callable, bound: float, required: list[str]) -> Monitor:
         """A run's monitor: it stops the run once |output| leaves the roles' divergence bound

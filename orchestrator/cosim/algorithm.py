@@ -19,6 +19,7 @@ import graphlib
 import math
 import os
 import sys
+import time
 from collections.abc import Callable, Container, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -46,6 +47,7 @@ STEPPER_VARIABLE = "CSTR_COSIM_STEPPER"
 SET_FAILED, STEP_FAILED, GET_FAILED, NON_FINITE = 1, 2, 3, 4
 FAILURES = {SET_FAILED: ("fmi2SetReal failed", 0), STEP_FAILED: ("fmi2DoStep failed", 0)}
 FAILURES |= {GET_FAILED: ("fmi2GetReal failed", 1)}
+READ_FAILED, EXCHANGE_FAILED = 1, 2  # what refused in initialization's moves of values (_stepper.c)
 _said_python_loop = False
 
 
@@ -282,6 +284,22 @@ class Plan:
                 return call.component
         return None
 
+    def initial_values(self, exchange: bool, compiled: bool) -> tuple[int, int, int]:
+        """Initialization's moves of values: read every output (read_outputs) and, with `exchange`,
+        exchange them in stepping order (exchange). Returns (0, -1, 0), or (READ_FAILED or
+        EXCHANGE_FAILED, the position of the component refusing, its status). With `compiled`
+        the compiled core makes the same calls in the same order (one call, not ten from Python)."""
+        if compiled:
+            return compiled_core().initial_exchange(self, exchange)
+        refused = self.read_outputs()
+        if refused is not None:
+            return READ_FAILED, refused, 3
+        for k in range(len(self.components) if exchange else 0):
+            status = self.exchange(k)
+            if status > 1:
+                return EXCHANGE_FAILED, k, status
+        return 0, -1, 0
+
     def exchange(self, k: int) -> int:
         """Set component k's inputs from the values and read its outputs; the worst status."""
         c, call = self.components[k], self._bound[False][k]
@@ -354,8 +372,10 @@ def _python_loop(plan: Plan, rows: list, recording: Recording, experiment: Exper
             row.insert(0, t0 + (k + 1) * h)
             append(row)
             if monitor is not None and len(rows) % every == 0:
+                looked = time.perf_counter()
                 recording.take(rows)
                 stop = monitor(recording.samples())
+                recording.looking_s += time.perf_counter() - looked
                 if stop is not None:
                     return stop.failure(rows[-1][0])
     return None
@@ -367,7 +387,7 @@ def step_compiled(plan: Plan, recording: Recording, experiment: Experiment, moni
     Python loop calls it. Returns a failure or None."""
     h, t0, n_steps = experiment.step, experiment.start, experiment.n_steps
     jacobi = experiment.algorithm == "jacobi"
-    rows = np.empty((recording.capacity, 1 + len(plan.values)))
+    rows = recording.full_rows(1 + len(plan.values))
     rows[0, 0], rows[0, 1:] = t0, plan.values
     k, row = 0, 1
     while True:
@@ -378,7 +398,9 @@ def step_compiled(plan: Plan, recording: Recording, experiment: Experiment, moni
         if code:
             return plan.failure(code, failed, t0 + k * h, h, index)
         if monitor is not None and row == stop and row % every == 0:
+            looked = time.perf_counter()
             verdict = monitor(recording.samples())
+            recording.looking_s += time.perf_counter() - looked
             if verdict is not None:
                 return verdict.failure(float(rows[row - 1, 0]))
         if k >= n_steps:

@@ -21,14 +21,12 @@ from xml.etree import ElementTree
 from fmpy import read_model_description
 from fmpy.fmi1 import calloc, free
 from fmpy.fmi2 import (
-    FMU2Slave,
     fmi2CallbackAllocateMemoryTYPE,
     fmi2CallbackFreeMemoryTYPE,
     fmi2CallbackFunctions,
     fmi2CallbackLoggerTYPE,
     fmi2FMUstate,
 )
-from fmpy.fmi3 import FMU3Slave
 from fmpy.model_description import ScalarVariable
 
 from fmus import compat
@@ -37,7 +35,7 @@ from fmus.components.problem import value_range
 from orchestrator.cosim.errors import ConfigError
 from orchestrator.cosim.result import Failure, RunStatus
 
-STEPPER_INTERFACE = 2  # _stepper.c's STEPPER_INTERFACE: the calling convention this engine speaks
+STEPPER_INTERFACE = 3  # _stepper.c's STEPPER_INTERFACE: the calling convention this engine speaks
 STEPPER_MISSING = ""  # why the compiled core cannot be imported, where it cannot
 try:
     from orchestrator.cosim import _stepper  # type: ignore[attr-defined]  # the C extension, no stub
@@ -148,7 +146,7 @@ class Component(Description):
             )
         except ArchiveError as error:
             raise ConfigError(f"component {name}: {error}") from None
-        self.fmu = (FMU3Slave if self.fmi3 else FMU2Slave)(
+        self.fmu = (compat.FMU3Slave if self.fmi3 else compat.FMU2Slave)(
             guid=self.md.guid,
             unzipDirectory=self.unzip_dir,
             modelIdentifier=self.md.coSimulation.modelIdentifier,

@@ -1,0 +1,127 @@
+"""Issue 29: what surrounds a run's steps. The tune's fast paths give the history the plain paths
+give, and `orchestrator bench` sets each overhead figure beside the stepping of the same runs."""
+
+from __future__ import annotations
+
+import csv
+import io
+
+import numpy as np
+import pytest
+
+from orchestrator import objective
+from orchestrator.tune import Progress, TuneSettings, read_checkpoint, run_tune
+
+SMALL = {"population": 6, "iterations": 2, "workers": 1, "stop": 5.0}
+
+
+def _plain_cost_terms(samples, roles):
+    """J's three integrals as numpy.trapezoid computes them, one integrand at a time."""
+    t = samples["time"]
+    if len(t) < 2:
+        return dict.fromkeys(objective.TERMS, 0.0)
+    distance = objective.estimation_distance(samples, roles)
+    return {
+        "itae": float(np.trapezoid(t * np.abs(samples[roles.reference] - samples[roles.output]), t)),
+        "estimation": 0.0 if distance is None else float(np.trapezoid(distance, t)),
+        "effort": float(np.trapezoid(samples[roles.input] ** 2, t)),
+    }
+
+
+def _small_tune(native_dir, out) -> None:
+    """A 6 x 2 tune of 5 s runs on one worker, no figures (pruning happens in its second iteration)."""
+    settings = TuneSettings(**SMALL)
+    run_tune(settings, out, fmu_dir=native_dir, progress=Progress(settings, io.StringIO()), figures=False)
+
+
+def _history(out) -> tuple[list, list]:
+    """A tune's evaluations without their timings, and its evaluations.csv without wall_time_s."""
+    journal = [
+        {k: v for k, v in e.items() if k not in ("wall_time_s", "stepping_time_s")}
+        for iteration in read_checkpoint(out)["evaluations"]
+        for e in iteration
+    ]
+    with open(out / "evaluations.csv", newline="") as f:
+        rows = [{k: v for k, v in row.items() if k != "wall_time_s"} for row in csv.DictReader(f)]
+    return journal, rows
+
+
+@pytest.fixture(scope="module")
+def fast_tune(native_dir, tmp_path_factory):
+    """A small tune on the native FMUs with the fast paths, once for this file."""
+    out = tmp_path_factory.mktemp("overhead") / "fast"
+    _small_tune(native_dir, out)
+    return out
+
+
+def test_the_tunes_history_with_the_one_array_integrals_is_the_plain_trapezoids(
+    native_dir, fast_tune, tmp_path, monkeypatch
+):
+    """The objective's integrals in one array operation (pruning looks and final J) give the
+    history numpy.trapezoid per integrand gives, to the bit: the same pruned runs, the same J."""
+    monkeypatch.setattr(objective, "cost_terms", _plain_cost_terms)
+    _small_tune(native_dir, tmp_path / "plain")
+    fast, plain = _history(fast_tune), _history(tmp_path / "plain")
+    assert fast == plain
+    assert any(e["status"] == "pruned" for e in fast[0])  # the pruning looks were compared too
+
+
+def test_the_tunes_history_with_the_compiled_initialization_is_the_python_ones(native_dir, fast_tune, tmp_path):
+    """Initialization's reading and exchange of values in the compiled core (with its stepping)
+    give the history the Python calls give (with the Python loop), to the bit."""
+    settings = TuneSettings(**SMALL)
+    progress = Progress(settings, io.StringIO())
+    run_tune(settings, tmp_path / "python", fmu_dir=native_dir, progress=progress, figures=False, stepper="python")
+    assert _history(fast_tune) == _history(tmp_path / "python")
+
+
+def test_the_compiled_initialization_makes_the_python_calls_and_refuses_as_they_do(native_dir):
+    """The same values after initialization either way, and the same failure where an FMU refuses
+    the first reading of its outputs or its initial exchange (an unknown value reference)."""
+    from orchestrator.cosim.master import CoSimulation
+    from orchestrator.systems import builtin_system
+
+    system = builtin_system("fl", fmu_dir=native_dir)
+    with CoSimulation(system) as cosim:
+        settings = cosim.check_parameters(system.parameters)
+        values = []
+        for compiled in (False, True, False):
+            assert cosim.initialize(settings, system.experiment, compiled) is None
+            values.append(cosim.plan.values.tobytes())
+        assert values[0] == values[1] == values[2] and any(cosim.plan.values)
+        for array, words in ((cosim.plan.out_vr, "initial fmi2GetReal failed"), (cosim.plan.in_vr, "initial exchange")):
+            kept, failures = int(array[-1]), []
+            for compiled in (False, True):
+                array[-1] = 9999  # the last component's: the others read and exchange first
+                failures.append(cosim.initialize(settings, system.experiment, compiled))
+                array[-1] = kept
+            assert failures[0] == failures[1] and words in failures[0].message, failures
+            assert "valueReference 9999" in failures[0].message or "status Error" in failures[0].message
+
+
+def test_every_evaluation_records_its_stepping_beside_its_wall_time(fast_tune):
+    """The journal sets each run's stepping (the compiled core's steps, the pruning looks left
+    out) beside its wall time: what the bench's run_overhead_ratio_tune divides."""
+    flat = [e for iteration in read_checkpoint(fast_tune)["evaluations"] for e in iteration]
+    assert all(0 < e["stepping_time_s"] < e["wall_time_s"] for e in flat)
+
+
+@pytest.fixture(scope="module")
+def overhead(native_dir):
+    from orchestrator.bench import run_overhead_bench
+
+    return run_overhead_bench(native_dir, repeats=1, campaign_runs=4, wolves=4, iterations=1)
+
+
+def test_the_bench_sets_each_overhead_figure_beside_the_stepping_of_the_same_runs(overhead):
+    from orchestrator.bench import TARGETS, extra_table
+
+    r = overhead
+    assert 0 < r["native_tune_stepping_s"] < r["native_tune_paper_budget_s"]
+    assert 0 < r["cli_tune_stepping_s"] < r["cli_tune_paper_budget_s"]
+    assert 0 < r["native_campaign_runs_per_s_2"] < r["native_campaign_stepping_runs_per_s_2"]
+    assert r["run_overhead_ratio_tune"] > 1 and r["run_overhead_ratio_campaign"] > 1
+    assert "native_campaign_10000_s" not in r  # the bench's long mode only
+    assert (TARGETS["native_tune_paper_budget_s"], TARGETS["run_overhead_ratio"]) == (2.0, 1.3)
+    table = extra_table(r)
+    assert "tune 4 x 1" in table and "a run's wall / its stepping" in table and "target <= 1.3" in table
