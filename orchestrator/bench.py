@@ -603,6 +603,11 @@ def _cores() -> int:
 
 def extra_table(r: dict) -> str:
     """Lines for the tuning and optimizer rows, when measured."""
+    return "\n".join([*_run_lines(r), *_overhead_lines(r), *_comparison_lines(r)])
+
+
+def _run_lines(r: dict) -> list[str]:
+    """The tune's, the campaign's and the native FMUs' rows."""
     lines = []
     if "tune_paper_budget_s" in r:
         lines += [
@@ -636,6 +641,12 @@ def extra_table(r: dict) -> str:
             f"{r['native_campaign_runs_per_s_2']:.1f} runs/s (target >= {TARGETS['native_campaign_runs_per_s_2']:g}); "
             f"metrics within {r['native_campaign_metrics_max_relative_difference']:.1e} of the pythonfmu runs",
         ]
+    return lines
+
+
+def _overhead_lines(r: dict) -> list[str]:
+    """The overhead rows (issue 29's figures beside their stepping) and the certificate's."""
+    lines = []
     if "run_overhead_ratio_tune" in r:
         lines += [
             f"  overhead (native FMUs, 2 workers, medians of {r['overhead_repeats']} rounds), each beside the "
@@ -662,6 +673,12 @@ def extra_table(r: dict) -> str:
             f"{r['certificate_proof_boxes']} sub-boxes, margin {r['certificate_proof_margin']:.3g}; target <= "
             f"{TARGETS['certificate_proof_s']:g} s), search {r['certificate_search_s']:.1f} s (not rigorous)"
         )
+    return lines
+
+
+def _comparison_lines(r: dict) -> list[str]:
+    """The long rows and the optimizer comparisons: fronts, multi-fidelity, GWO against libraries."""
+    lines = []
     if "front_comparison" in r:
         medians = r["front_comparison"]["median"]
         lines.append(
@@ -700,7 +717,7 @@ def extra_table(r: dict) -> str:
         if default in medians:
             low = medians[default] <= min(medians["mealpy"], medians["niapy"])
             lines.append(f"    the default ({default}) at least as low as both libraries: {'yes' if low else 'NO'}")
-    return "\n".join(lines)
+    return lines
 
 
 def _table(r: dict) -> str:
