@@ -6,7 +6,6 @@ order), writes one PNG and returns its path; `analysis.report` decides what to d
 
 from __future__ import annotations
 
-import csv
 import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -19,9 +18,8 @@ import numpy as np  # noqa: E402
 from matplotlib.ticker import ScalarFormatter  # noqa: E402
 
 from analysis.plots import _save  # noqa: E402  (tight layout, dpi, close: one convention for all figures)
+from analysis.traces import Trace  # noqa: E402  (column name -> samples, as analysis.traces reads them)
 from fmus.components.problem import TRANSIENT, Roles  # noqa: E402
-
-Trace = dict[str, np.ndarray]  # column name -> samples, as read from a traces/<controller>/run<k>.csv
 
 LATE = TRANSIENT  # s: the "after the transient" window of the *_after_2s metrics
 LABELS = {
@@ -56,14 +54,6 @@ def colors(names: Sequence[str]) -> dict[str, tuple]:
     """One colour per controller, the same in every figure."""
     cmap = plt.get_cmap("tab10" if len(names) <= 10 else "tab20")
     return {name: cmap(i % cmap.N) for i, name in enumerate(names)}
-
-
-def read_trace(path: Path) -> Trace:
-    """A trace CSV (header row of column names, then numbers) as name -> array; keeps dotted names."""
-    with open(path, newline="") as f:
-        header = next(csv.reader(f))
-    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
-    return {name.strip(): data[:, i] for i, name in enumerate(header)}
 
 
 def trace_roles(trace: Trace) -> Roles:

@@ -1,6 +1,6 @@
 """The HTML report of a Monte Carlo campaign folder, for a control engineer.
 
-`write_report(campaign_dir)` reads campaign.sqlite (or runs.csv), summary.json, traces/ and the
+`write_report(campaign_dir)` reads campaign.sqlite (or runs.csv), summary.json, traces.parquet and the
 tune.json of each tuned controller, draws the figures into campaign_dir/figures/ (see
 `analysis.campaign_plots`) and writes campaign_dir/report.html: one self-contained page, no
 JavaScript, figures by relative path. A partial campaign or missing inputs give a partial report
@@ -15,7 +15,6 @@ import datetime
 import html
 import json
 import math
-import re
 import sqlite3
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -34,6 +33,7 @@ from analysis.metrics import (
     metric_statistics,
     share_interval,
 )
+from analysis.traces import TRACES, read_traces, trace_folder
 from fmus.components.problem import CONTROLLER_KINDS, NOMINAL, PARAMETER_KIND
 
 METRICS = (*METRIC_NAMES, "wall_time_s", "stepping_time_s", "real_time_factor")
@@ -249,11 +249,6 @@ def _gains(gains: Mapping | None) -> str:
     return ", ".join(f"{k} = {fmt(v)}" for k, v in (gains or {}).items()) or "—"
 
 
-def slug(name: str) -> str:
-    """The traces/ folder name of a controller: non-alphanumerics replaced by _."""
-    return re.sub(r"[^0-9A-Za-z]", "_", name)
-
-
 # ----------------------------------------------------------------------------- the report
 
 
@@ -269,8 +264,7 @@ class _Report:
         self.stats = {
             n: {m: metric_statistics(r[m] for r in campaign.ok_runs(n) if m in r) for m in METRICS} for n in self.names
         }
-        self.trace_files = {n: self._find_traces(n) for n in self.names}
-        self._traces: dict[Path, cp.Trace | None] = {}
+        self.traces = self._read_traces()
         self.tunes = {n: self._load_tune(n) for n in self.names}
         # The requirements (metric -> upper limit) come with summary.json ([campaign.requirements]
         # or the tune's); they are no setting of the runs.
@@ -281,24 +275,14 @@ class _Report:
 
     # -- inputs
 
-    def _find_traces(self, name: str) -> dict[int, Path]:
-        folder = self.c.folder / "traces" / slug(name)
-        found = {}
-        for path in folder.glob("run*.csv"):
-            index = path.stem[3:]
-            if index.isdigit():
-                found[int(index)] = path
-        return found
-
-    def trace(self, path: Path) -> cp.Trace | None:
-        """A trace, read once; None (and a note) if it cannot be read."""
-        if path not in self._traces:
-            try:
-                self._traces[path] = cp.read_trace(path)
-            except (OSError, ValueError, StopIteration) as exc:
-                self.c.notes.append(f"Trace {path.relative_to(self.c.folder)} could not be read ({exc}).")
-                self._traces[path] = None
-        return self._traces[path]
+    def _read_traces(self) -> dict[str, dict[int, cp.Trace]]:
+        """Each controller's traces by run, from traces.parquet; none (and a note) if it cannot be read."""
+        try:
+            found = read_traces(self.c.folder)
+        except (OSError, ValueError) as exc:  # pyarrow's errors are these
+            self.c.notes.append(f"{TRACES} could not be read ({exc}).")
+            found = {}
+        return {n: {run: t for (name, run), t in found.items() if name == n} for n in self.names}
 
     def _load_tune(self, name: str) -> tuple[Path | None, dict | None, str]:
         """(path, tune.json content, message) of a controller's tune; content None if absent."""
@@ -356,7 +340,7 @@ class _Report:
         )
 
     def fig_name(self, kind: str, name: str) -> str:
-        return f"{kind}_{self.names.index(name)}_{slug(name)}.png"
+        return f"{kind}_{self.names.index(name)}_{trace_folder(name)}.png"
 
     def failures(self, name: str) -> tuple[int, int, float]:
         """(failed runs, recorded runs, failed share; NaN without runs) of a controller."""
@@ -389,12 +373,11 @@ class _Report:
     def median_trace(self, name: str) -> tuple[dict, cp.Trace] | None:
         """The ok run at the median of the ranking metric among those with a trace."""
         metric = self.ranking_metric(name)
-        runs = [r for r in self.ranked(name, metric) if r["run"] in self.trace_files[name]] if metric else []
+        runs = [r for r in self.ranked(name, metric) if r["run"] in self.traces[name]] if metric else []
         if not runs:
             return None
         row = runs[(len(runs) - 1) // 2]
-        trace = self.trace(self.trace_files[name][row["run"]])
-        return (row, trace) if trace is not None else None
+        return row, self.traces[name][row["run"]]
 
     def draws(self, row: dict) -> dict[str, float]:
         """The drawn parameters of a run (the draws JSON; Da, b, gamma columns if it is absent)."""
@@ -440,12 +423,12 @@ class _Report:
             ("campaign.sqlite", (f / "campaign.sqlite").exists()),
             ("runs.csv", (f / "runs.csv").exists()),
             ("summary.json", self.c.summary is not None),
-            ("traces/", (f / "traces").is_dir()),
+            (TRACES, (f / TRACES).exists()),
         ]
         rows: list[tuple[str, str]] = [
             (k, Html('<span class="ok">found</span>' if v else '<span class="bad">missing</span>')) for k, v in found
         ]
-        rows += [(f"traces of {n}", f"{len(self.trace_files[n])} files") for n in self.names]
+        rows += [(f"traces of {n}", f"{len(self.traces[n])} runs") for n in self.names]
         rows += [(f"tune.json of {n}", msg) for n, (_, _, msg) in self.tunes.items()]
         out = [
             para(
@@ -454,11 +437,10 @@ class _Report:
             ),
             table(["input", "state"], rows),
         ]
-        if not (f / "traces").is_dir():
+        if not (f / TRACES).exists():
             out.append(
                 warn(
-                    "No traces/ folder: the tracking figures (Figs. 9-11) and the worst runs' trajectories "
-                    "cannot be drawn."
+                    f"No {TRACES}: the tracking figures (Figs. 9-11) and the worst runs' trajectories cannot be drawn."
                 )
             )
         if not any(data for _, data, _ in self.tunes.values()):
@@ -487,8 +469,7 @@ class _Report:
             failed, recorded, _ = self.failures(n)
             rows.append((n, recorded, planned, recorded - failed, failed, self.share(failed, recorded)))
             for r in (r for r in self.c.runs_of(n) if r["status"] != "ok"):
-                path = self.trace_files[n].get(r["run"])
-                tr = self.trace(path) if path else None
+                tr = self.traces[n].get(r["run"])
                 ends = f"to t = {fmt(float(tr['time'][-1]))} s" if tr is not None and len(tr["time"]) else "none"
                 failures.append(
                     (n, r["run"], r.get("Da"), r.get("b"), r.get("gamma"), r["status"], r["reason"] or "—", ends)
@@ -608,11 +589,7 @@ class _Report:
                 out.append(warn(f"{n}: no trace of an ok run, no tracking figure."))
                 continue
             row, median = medians[n]
-            traces = [
-                t
-                for r in self.c.ok_runs(n)
-                if r["run"] in self.trace_files[n] and (t := self.trace(self.trace_files[n][r["run"]])) is not None
-            ]
+            traces = [t for r in self.c.ok_runs(n) if (t := self.traces[n].get(r["run"])) is not None]
             metric = self.ranking_metric(n)
             caption = (
                 f"{n}: median run (run {row['run']}, by {cp.label(metric or 'rank')}) with the min/max envelope over "
@@ -829,8 +806,7 @@ class _Report:
             row = self.ranked(n, metric)[-1]
             out.append(para(f"Run {row['run']} (largest {cp.label(metric)}) drew:"))
             out.append(self._draws_table(row))
-            path = self.trace_files[n].get(row["run"])
-            tr = self.trace(path) if path else None
+            tr = self.traces[n].get(row["run"])
             if tr is None:
                 out.append(warn(f"No trace of run {row['run']}: its trajectory cannot be drawn."))
                 continue
@@ -885,7 +861,7 @@ class _Report:
             if not conv.exists():
                 out.append(warn(f"No convergence.csv beside {path}: no convergence figures."))
                 continue
-            folder = self.figures / f"tune_{self.names.index(n)}_{slug(n)}"
+            folder = self.figures / f"tune_{self.names.index(n)}_{trace_folder(n)}"
             folder.mkdir(exist_ok=True)
             try:  # genfromtxt's own column names, so that plot_convergence finds them
                 columns = np.genfromtxt(conv, delimiter=",", names=True, max_rows=1, deletechars="").dtype.names or ()

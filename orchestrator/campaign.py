@@ -4,9 +4,10 @@ Each run is a co-simulation of the FMUs: the drawn values go to the plant FMU (a
 component parameter given a range); the observer and controller keep their nominal model.
 Every controller is run on the same draws. Runs are executed by an engine, a local process pool
 or a Dask cluster, in batches; each worker loads the FMU set once and resets it between runs.
-Finished runs are committed to campaign.sqlite as their batch comes back, so a killed campaign
-loses only the runs in flight and `--resume` completes exactly the table an uninterrupted
-campaign gives.
+Finished runs are committed to campaign.sqlite as they come back, in groups of at most about
+FLUSH_S seconds' worth, their traces to analysis.traces' file just before, so a killed campaign
+loses only the runs in flight and those of the last fraction of a second, and `--resume`
+completes exactly the table (and the traces) an uninterrupted campaign gives.
 """
 
 from __future__ import annotations
@@ -14,9 +15,10 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import re
+import multiprocessing
 import sys
 import time
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -25,22 +27,24 @@ import numpy as np
 
 from analysis.metrics import DEFAULT_CONFIDENCE, METRIC_NAMES
 from analysis.sensitivity import saltelli_points, saltelli_runs
+from analysis.traces import TraceWriter, export_csv
 from fmus.components.problem import CONTROLLER_KINDS, PLANT_BOX, interval, kind_named
 from orchestrator.checks import level, non_negative, whole_number
 from orchestrator.context import RunContext
 from orchestrator.controllers import DEFAULT_CONTROLLERS, ControllerSpec
 from orchestrator.cosim.errors import ConfigError
-from orchestrator.cosim.system import check_experiment, check_seed, read_settings_table
+from orchestrator.cosim.system import Experiment, check_experiment, check_seed, read_settings_table
 from orchestrator.interrupt import deferred_interrupts
 from orchestrator.pool import check_workers, worker_pool
 from orchestrator.requirements import requirements_from_table
 from orchestrator.resume import FolderLock
-from orchestrator.runs import Worker, run_pool_batch, start_worker
+from orchestrator.runs import CampaignTask, FinishedRun, Worker, run_pool_batch, start_worker
 from orchestrator.store import RUN_METRICS, ResultStore, StoredRun
 from orchestrator.study import Study, certificate_scope, check_roles_for, load_study, study_kind
 from orchestrator.systems import builtin_system
 
 SAMPLERS = ("random", "lhs", "sobol", "vertices", "cases", "saltelli")  # saltelli: runs base samples, N(2k+2) runs
+FLUSH_S = 0.25  # about the longest a finished run waits to be stored (one commit and one trace part per flush)
 MAX_RUNS = 1_000_000  # draws per campaign: each is held in memory as a task per controller, then a row
 _KEYS = {
     "runs",
@@ -221,8 +225,6 @@ def _worst_plants(controllers: tuple) -> tuple[dict[str, float], ...]:
 def draw(settings: CampaignSettings) -> list[dict[str, float]]:
     """The parameter values of every run, from the sampler (scipy.stats.qmc for LHS and Sobol,
     SALib for Saltelli's scheme)."""
-    from scipy.stats import qmc
-
     names = list(settings.ranges)
     low = np.array([settings.ranges[n][0] for n in names])
     high = np.array([settings.ranges[n][1] for n in names])
@@ -239,11 +241,14 @@ def draw(settings: CampaignSettings) -> list[dict[str, float]]:
         else:
             if settings.sampler == "random":
                 unit = np.random.default_rng(settings.seed).random((settings.runs, len(names)))
-            elif settings.sampler == "lhs":
-                unit = qmc.LatinHypercube(d=len(names), seed=settings.seed).random(settings.runs)
-            else:
-                unit = qmc.Sobol(d=len(names), scramble=True, seed=settings.seed).random(settings.runs)
-            points = qmc.scale(unit, low, high) if len(names) else np.zeros((settings.runs, 0))
+            else:  # scipy.stats takes seconds to import on a loaded machine: only for the samplers that need it
+                from scipy.stats import qmc
+
+                if settings.sampler == "lhs":
+                    unit = qmc.LatinHypercube(d=len(names), seed=settings.seed).random(settings.runs)
+                else:
+                    unit = qmc.Sobol(d=len(names), scramble=True, seed=settings.seed).random(settings.runs)
+            points = unit * (high - low) + low if len(names) else np.zeros((settings.runs, 0))  # qmc.scale's formula
         draws = [dict(zip(names, map(float, row), strict=True)) for row in points]
     if settings.noise_std > 0:
         for k, d in enumerate(draws):  # a noise sequence of its own per run, the same for every controller
@@ -259,23 +264,12 @@ def draw(settings: CampaignSettings) -> list[dict[str, float]]:
 # --- the campaign -------------------------------------------------------------------------
 
 
-def tasks_for(settings: CampaignSettings, draws: list[dict], done: set) -> list[dict]:
-    experiment = {
-        "start": 0.0,
-        "stop": settings.stop,
-        "step": settings.step,
-        "output_interval": settings.output_interval,
-        "algorithm": "gauss-seidel",
-    }
+def tasks_for(settings: CampaignSettings, draws: list[dict], done: set) -> list[CampaignTask]:
+    """The tasks still to run: every controller on every draw, less the (controller, run) pairs done."""
+    experiment = Experiment(start=0.0, stop=settings.stop, step=settings.step, output_interval=settings.output_interval)
+    campaign = settings.campaign_id
     return [
-        {
-            "campaign": settings.campaign_id,
-            "controller": asdict(c),
-            "run": k,
-            "draws": d,
-            "experiment": experiment,
-            "study": settings.study,
-        }
+        CampaignTask(campaign, c, k, d, experiment)
         for c in settings.controllers
         for k, d in enumerate(draws)
         if (c.name, k) not in done
@@ -293,11 +287,13 @@ def run_campaign(
     worker_wait: float = 60.0,
     header: str | None = None,
     stepper: str | None = None,
+    traces_csv: bool = False,
 ) -> dict:
     """Run (or complete) a campaign in out_dir; return its summary. On Dask, a cluster without
     workers for worker_wait seconds stops it (RunError; the stored runs stay for --resume).
     `header` is printed to `stream` once the settings have been checked against the FMUs; every
-    worker steps with `stepper` (None: the default)."""
+    worker steps with `stepper` (None: the default). The traces go to traces.parquet, and with
+    `traces_csv` also to traces/<controller>/run<k>.csv."""
     out_dir, stream = Path(out_dir), stream if stream is not None else sys.stderr  # when called, not imported
     if not scheduler:
         check_workers(workers, "--workers")
@@ -331,15 +327,20 @@ def run_campaign(
         total = len(settings.controllers) * len(draws)
         progress = _Progress(total, len(done), stream)
         size = settings.batch or (2 if scheduler else 1)
+        kinds = tuple(dict.fromkeys(c.kind for c in settings.controllers))  # the FMU sets a worker loads
         batches = [tasks[i : i + size] for i in range(0, len(tasks), size)]
         if scheduler:
             from orchestrator.cluster import run_on_dask
 
             assert client is not None  # connected above, before the folder was made
-            results = run_on_dask(client, scheduler, context, batches, worker_wait=worker_wait)
+            results = run_on_dask(client, scheduler, context, batches, worker_wait=worker_wait, kinds=kinds)
         else:
-            results = _run_local(context, batches, workers)
-        _store_batches(results, out_dir, store, progress, interruptible=not scheduler)
+            results = _run_local(context, kinds, batches, workers)
+        traces = TraceWriter(out_dir, done)
+        _store_batches(results, store, traces, progress, interruptible=not scheduler)
+        traces.compact()
+        if traces_csv:
+            export_csv(out_dir)
         store.export_csv(settings.campaign_id, out_dir / "runs.csv")
         stored = store.rows(settings.campaign_id)  # read once: the summary and the sensitivity
         summary = summarize(stored, settings)
@@ -406,18 +407,39 @@ def sensitivity(rows: list[StoredRun], settings: CampaignSettings, draws: list[d
     }
 
 
-def _store_batches(results, out_dir: Path, store: ResultStore, progress, interruptible: bool) -> None:
-    """Write each batch's traces and store its rows as the batches come; with `interruptible`,
-    Ctrl-C stops between batches (see interrupt.py)."""
+def _store_batches(
+    results: Iterator[list[FinishedRun]], store: ResultStore, traces: TraceWriter, progress, interruptible: bool
+) -> None:
+    """Store the runs as their batches come, grouped so that commits cost little: each flush
+    writes its traces durably, then commits its rows in one transaction (see analysis.traces).
+    A flush waits for more runs only while the next batch is expected (from the last interval
+    between batches) before the oldest waiting run has waited FLUSH_S, so a kill loses the runs
+    in flight and at most about FLUSH_S of finished ones; an engine sends an empty batch when
+    nothing came for a while. The runs received are flushed on every exit but a kill; with
+    `interruptible`, Ctrl-C stops between batches (see interrupt.py)."""
+    pending: list[FinishedRun] = []
+    arrived = oldest = time.monotonic()
+
+    def flush() -> None:
+        traces.write([run.trace for run in pending if run.trace is not None])
+        store.add([run.row for run in pending])
+        pending.clear()
+
     with deferred_interrupts(enabled=interruptible) as interrupt:
-        for rows in results:
-            _write_traces(out_dir, rows)
-            for row in rows:
-                row.pop("trace", None)
-                row.pop("trace_columns", None)
-            store.add(rows)
-            progress(len(rows), sum(r["status"] != "ok" for r in rows))
-            interrupt.check()
+        try:
+            for finished in results:
+                now = time.monotonic()
+                gap, arrived = now - arrived, now
+                if finished:
+                    oldest = oldest if pending else now
+                    pending.extend(finished)
+                    progress(len(finished), sum(run.row.status != "ok" for run in finished))
+                if pending and now - oldest + gap >= FLUSH_S:
+                    flush()
+                interrupt.check()
+        finally:
+            if pending:
+                flush()
 
 
 def _check_against_the_fmus(
@@ -460,37 +482,27 @@ def _check_against_the_fmus(
     return scope
 
 
-def _run_local(context: RunContext, batches: list, workers: int):
+def _run_local(
+    context: RunContext, kinds: tuple[str, ...], batches: list[list[CampaignTask]], workers: int
+) -> Iterator[list[FinishedRun]]:
+    """The batches' runs on `workers` local processes (in this one for a single worker)."""
     if workers <= 1:
-        worker = Worker(context)  # loaded before the first run, as a pool worker's
+        worker = Worker(context, kinds)  # loaded before the first run, as a pool worker's
         try:
             for batch in batches:
                 yield worker.run_batch(batch)
         finally:
             worker.close()
         return
-    with worker_pool(workers, start_worker, context) as pool:
-        yield from pool.imap_unordered(run_pool_batch, batches)
-
-
-def _write_traces(out_dir: Path, rows: list[dict]) -> None:
-    for row in rows:
-        if not row.get("trace"):
-            continue
-        folder = out_dir / "traces" / trace_folder(row["controller"])
-        folder.mkdir(parents=True, exist_ok=True)
-        np.savetxt(
-            folder / f"run{row['run']}.csv",
-            np.array(row["trace"]),
-            delimiter=",",
-            fmt="%.8g",
-            header=",".join(row["trace_columns"]),
-            comments="",
-        )
-
-
-def trace_folder(controller: str) -> str:
-    return re.sub(r"[^A-Za-z0-9]", "_", controller)
+    with worker_pool(workers, start_worker, context, kinds) as pool:
+        found = pool.imap_unordered(run_pool_batch, batches)
+        while True:
+            try:
+                yield found.next(timeout=FLUSH_S)
+            except multiprocessing.TimeoutError:
+                yield []  # nothing came for a while: the runs that did can be stored
+            except StopIteration:
+                return
 
 
 class _Progress:

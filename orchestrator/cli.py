@@ -269,6 +269,11 @@ def _add_campaign(commands) -> None:
         action="store_true",
         help="skip report.html and its figures (write them later with `orchestrator report DIR`)",
     )
+    campaign.add_argument(
+        "--traces-csv",
+        action="store_true",
+        help="also export traces.parquet as traces/<controller>/run<k>.csv (with --resume: of a finished campaign)",
+    )
     _stepper_argument(campaign)
     campaign.set_defaults(command=_campaign, name="campaign")
 
@@ -779,6 +784,7 @@ def _campaign(args: argparse.Namespace) -> int:
             worker_wait=args.worker_wait,
             header=header,
             stepper=args.stepper,
+            traces_csv=args.traces_csv,
         )
     except KeyboardInterrupt:
         return _interrupted(args, "campaign.sqlite", "finished runs are stored in")
@@ -801,7 +807,8 @@ def _campaign(args: argparse.Namespace) -> int:
     if any(entry["runs"] for entry in summary["controllers"].values()):
         print(f"(in brackets: each share's exact {summary['confidence']:.0%} interval)")
     report = None if args.no_report else _write_report(args.out)
-    print(f"wrote {args.out / 'campaign.sqlite'}, runs.csv, summary.json" + (f", {report}" if report else ""))
+    traces = "traces.parquet" + (", traces/" if args.traces_csv else "")
+    print(f"wrote {args.out / 'campaign.sqlite'}, runs.csv, summary.json, {traces}" + (f", {report}" if report else ""))
     return 0
 
 

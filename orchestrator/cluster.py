@@ -21,7 +21,7 @@ from distributed import Client, KilledWorker, WorkerPlugin, wait
 
 from orchestrator.context import RunContext
 from orchestrator.cosim.errors import ConfigError, RunError
-from orchestrator.runs import Worker, failed_row
+from orchestrator.runs import CampaignTask, FinishedRun, Worker, failed_row
 
 
 class FMUPlugin(WorkerPlugin):
@@ -31,12 +31,12 @@ class FMUPlugin(WorkerPlugin):
 
     name = "cstr-cosim-fmus"
 
-    def __init__(self, context: RunContext):
-        self.context = context
+    def __init__(self, context: RunContext, kinds: tuple[str, ...] | None = None):
+        self.context, self.kinds = context, kinds
 
     def setup(self, worker) -> None:
         self.idle: queue.SimpleQueue[Worker] = queue.SimpleQueue()
-        self.idle.put(Worker(self.context))
+        self.idle.put(Worker(self.context, self.kinds))
 
     def teardown(self, worker) -> None:
         while not self.idle.empty():
@@ -48,14 +48,14 @@ class FMUPlugin(WorkerPlugin):
         try:
             lent = self.idle.get_nowait()
         except queue.Empty:
-            lent = Worker(self.context)
+            lent = Worker(self.context, self.kinds)
         try:
             yield lent
         finally:
             self.idle.put(lent)
 
 
-def run_batch(tasks: list[dict]) -> list[dict]:
+def run_batch(tasks: list[CampaignTask]) -> list[FinishedRun]:
     """A batch on a Worker of this Dask worker's plugin (the task's key names run_batch)."""
     from distributed import get_worker
 
@@ -83,19 +83,25 @@ def connect(address: str, timeout: float) -> Client:
 
 
 def run_on_dask(
-    client: Client, address: str, context: RunContext, batches: list[list[dict]], worker_wait: float = 60.0
-) -> Iterator[list[dict]]:
+    client: Client,
+    address: str,
+    context: RunContext,
+    batches: list[list[CampaignTask]],
+    worker_wait: float = 60.0,
+    kinds: tuple[str, ...] | None = None,
+) -> Iterator[list[FinishedRun]]:
     """Yield the rows of each batch as it finishes on the cluster of `client` (at `address`),
-    and close the client at the end.
+    an empty list after each second in which none did, and close the client at the end.
 
     A finished batch is released at once, so a worker that dies later costs no recomputation;
     a batch whose runs kill worker after worker (Dask's KilledWorker) comes back as failed rows.
     A cluster left without any worker for `worker_wait` seconds ends the campaign with a
     RunError (the batches yielded so far are stored; `--resume` completes the rest), where
-    Dask alone would wait for a worker forever.
+    Dask alone would wait for a worker forever. The workers load the FMUs of the controller
+    `kinds` (None: every kind).
     """
     try:
-        client.register_plugin(FMUPlugin(context))
+        client.register_plugin(FMUPlugin(context, kinds))
         futures = client.map(run_batch, batches, pure=False)
         batch_of = {future.key: batch for future, batch in zip(futures, batches, strict=True)}
         pending, without_workers = set(futures), None
@@ -106,6 +112,7 @@ def run_on_dask(
             except TimeoutError:
                 done = set()
             if not done:
+                yield []  # nothing finished this second: the campaign may store what did
                 if client.nthreads():
                     without_workers = None
                     continue
@@ -123,7 +130,7 @@ def run_on_dask(
                     rows = future.result()
                 except KilledWorker as error:
                     rows = [
-                        failed_row(task, f"the worker running this batch died repeatedly: {error}")
+                        FinishedRun(failed_row(task, f"the worker running this batch died repeatedly: {error}"), None)
                         for task in batch_of[future.key]
                     ]
                 future.release()

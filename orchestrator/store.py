@@ -211,14 +211,14 @@ class ResultStore:
                     )
 
     @_guarded
-    def add(self, rows: list[dict]) -> int:
+    def add(self, rows: list[StoredRun]) -> int:
         """Store finished runs in one transaction; return how many were new."""
         placeholders = ", ".join("?" for _ in COLUMNS)
         with self.db:
             before = self.db.total_changes
             self.db.executemany(
                 f"INSERT OR IGNORE INTO runs ({', '.join(COLUMNS)}) VALUES ({placeholders})",
-                [tuple(row.get(c) for c in COLUMNS) for row in rows],
+                [tuple(values[c] for c in COLUMNS) for values in (row.columns() for row in rows)],
             )
             return self.db.total_changes - before
 

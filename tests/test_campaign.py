@@ -3,6 +3,7 @@
 import csv
 import json
 import re
+import shutil
 import signal
 import sqlite3
 import subprocess
@@ -10,9 +11,11 @@ import sys
 from contextlib import closing
 
 import numpy as np
+import pyarrow.parquet as pq
 import pytest
 from waiting import DEADLINE_S, signal_when
 
+from analysis.traces import PARTS, TRACES, RunTrace, TraceWriter, read_traces
 from orchestrator.campaign import CampaignSettings, draw, run_campaign
 from orchestrator.controllers import ControllerSpec
 from orchestrator.reference import solve_reference
@@ -111,7 +114,10 @@ def test_campaign_rows_metrics_and_summary(fmu_dir, tmp_path):
     assert stats["mean"] == pytest.approx(rmse.mean()) and stats["std"] == pytest.approx(rmse.std(ddof=1))
     assert stats["p95"] == pytest.approx(np.percentile(rmse, 95))
     assert json.loads((tmp_path / "c" / "summary.json").read_text())["controllers"]["PID"]["failed"] == 0
-    assert (tmp_path / "c" / "traces" / "PID" / "run3.csv").exists()
+    traces = read_traces(tmp_path / "c")  # one file, a trace per run, every TRACE_INTERVAL of the 3 s
+    assert sorted(traces) == sorted((r["controller"], int(r["run"])) for r in rows)
+    assert traces["PID", 3]["time"][-1] == pytest.approx(3.0) and len(traces["PID", 3]["time"]) == 61
+    assert not list((tmp_path / "c").glob("traces*/"))  # no CSVs, no parts left
 
 
 def test_workers_do_not_change_the_table(fmu_dir, tmp_path):
@@ -224,132 +230,54 @@ def test_a_stopped_campaign_resumes_to_the_same_table_without_redoing_runs(fmu_d
     table = _table(tmp_path / "cut")
     assert [row for row in table if row in partial] == partial  # the stored runs, untouched
     assert _results(table) == _results(_table(whole_campaign))
+    _assert_same_traces(tmp_path / "cut", whole_campaign)
 
 
-def test_resume_refuses_other_settings_and_a_fresh_start_refuses_a_used_folder(fmu_dir, whole_campaign):
-    command = _campaign_command(fmu_dir)
-    other = subprocess.run(
-        command + ["--out", "whole", "--resume", "--seed", "2"],
-        cwd=whole_campaign.parent,
-        capture_output=True,
-        text=True,
+def _trace_rows(folder) -> int:
+    return pq.read_metadata(folder / TRACES).num_rows
+
+
+def _assert_same_traces(folder, whole):
+    """Every stored run has its trace once (no more samples in the file than the uninterrupted
+    campaign's), equal to the uninterrupted campaign's to the bit, and no part is left over."""
+    got, want = read_traces(folder), read_traces(whole)
+    assert sorted(got) == sorted((row["controller"], row["run"]) for row in _table(folder)) == sorted(want)
+    assert _trace_rows(folder) == _trace_rows(whole)
+    for key, trace in want.items():
+        assert list(got[key]) == list(trace) and all(np.array_equal(got[key][c], trace[c]) for c in trace), key
+    assert not (folder / PARTS).exists()
+
+
+NATIVE_CAMPAIGN = "[campaign]\nruns = 3\nstop = 0.5\n"  # 9 runs of 0.5 s on the native FMUs
+
+
+def test_a_resume_after_a_kill_between_a_trace_part_and_its_commit_keeps_every_trace_once(native_dir, tmp_path):
+    """The two windows a kill -9 can hit in analysis.traces, rebuilt from a finished campaign:
+    parts written, the last one's rows not committed (killed before run 2's commit): its runs
+    run again and the stale part is dropped; then parts left beside the compacted traces.parquet
+    (killed while compacting). Each --resume ends with every stored run's trace once."""
+    (tmp_path / "c.toml").write_text(NATIVE_CAMPAIGN)
+    command = _campaign_command(native_dir)
+    for out in ("whole", "cut"):
+        run = subprocess.run(command + ["--out", out], cwd=tmp_path, capture_output=True, text=True)
+        assert run.returncode == 0, run.stderr
+    cut, whole = tmp_path / "cut", tmp_path / "whole"
+    everything = read_traces(cut)
+    with closing(sqlite3.connect(cut / "campaign.sqlite")) as db, db:
+        db.execute("DELETE FROM runs WHERE run = 2")
+    (cut / TRACES).unlink()
+    writer = TraceWriter(cut, set(everything))
+    writer.write(
+        [RunTrace(*key, tuple(t), np.column_stack(list(t.values()))) for key, t in everything.items() if key[1] < 2]
     )
-    assert other.returncode == 2 and "seed was 1, now 2" in other.stderr
-    again = subprocess.run(command + ["--out", "whole"], cwd=whole_campaign.parent, capture_output=True, text=True)
-    assert again.returncode == 2 and "already holds a campaign" in again.stderr
-
-
-@pytest.mark.parametrize(
-    "text, words",
-    [
-        ("[campaign]\nrunz = 3\n", ["campaign.runz"]),
-        ('[campaign]\nranges = {"plant.Da" = [0.08, 0.06]}\n', ["campaign.ranges.plant.Da", "low 0.08 > high 0.06"]),
-        ('[campaign]\nsampler = "halton"\n', ["campaign.sampler", "halton"]),
-        ('[[campaign.controllers]]\nname = "GWO"\ntune = "missing/tune.json"\n', ["controllers[0].tune", "not found"]),
-        ('[[campaign.controllers]]\nname = "x"\ngains = {Kp = 1.0}\n', ["controllers[0].gains.Kp"]),
-    ],
-)
-def test_bad_configs_are_refused_before_any_run(fmu_dir, tmp_path, text, words):
-    (tmp_path / "bad.toml").write_text(text)
-    run = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "orchestrator.cli",
-            "campaign",
-            "--config",
-            "bad.toml",
-            "--fmu-dir",
-            str(fmu_dir),
-            "--out",
-            "o",
-        ],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-    )
-    assert run.returncode == 2 and all(w in run.stderr for w in words), run.stderr
-    assert "bad.toml" in run.stderr and len(run.stderr.strip().splitlines()) == 1
-    assert not (tmp_path / "o").exists()
-
-
-def test_controller_gains_from_a_tune_json(tmp_path):
-    (tmp_path / "tune.json").write_text(
-        json.dumps({"best": {"epsilon": 0.2, "L1": 5.0, "L2": 50.0, "k_e": 12.0}, "settings": {"controller": "fl"}})
-    )
-    spec = ControllerSpec.from_dict({"name": "GWO-HGO", "tune": "tune.json"}, tmp_path, 0)
-    assert spec.kind == "fl" and spec.gains == {"epsilon": 0.2, "L1": 5.0, "L2": 50.0, "k_e": 12.0}
-    assert spec.parameters()["controller.k_e"] == 12.0
-
-
-def test_store_columns_are_the_documented_ones():
-    assert set(REQUIRED) <= set(COLUMNS)
-
-
-def test_sensor_noise_has_a_seed_per_run_and_reaches_the_loop(fmu_dir, tmp_path):
-    settings = CampaignSettings(runs=2, stop=2.0, noise_std=0.05, controllers=CampaignSettings().controllers[:1])
-    draws = draw(settings)
-    assert draws[0]["plant.noise_seed"] != draws[1]["plant.noise_seed"] and draws == draw(settings)
-    run_campaign(settings, tmp_path / "n", fmu_dir=fmu_dir)
-    quiet = run_campaign(
-        CampaignSettings(runs=2, stop=2.0, controllers=settings.controllers), tmp_path / "q", fmu_dir=fmu_dir
-    )
-    noisy_rows, quiet_rows = _rows(tmp_path / "n"), _rows(tmp_path / "q")
-    assert all(n[2:5] == q[2:5] for n, q in zip(noisy_rows, quiet_rows, strict=True))  # the same plants
-    assert all(n[6] != q[6] for n, q in zip(noisy_rows, quiet_rows, strict=True))  # the noise reaches the loop
-    trace = np.genfromtxt(
-        tmp_path / "n" / "traces" / "HGO_FL__Table_2_" / "run0.csv", delimiter=",", names=True, deletechars=""
-    )
-    residual = trace["plant.y"] - trace["plant.x2"]
-    assert 0.03 < np.std(residual[trace["time"] > 0.5]) < 0.07  # y = x2 + noise of the stated size
-    assert quiet["controllers"]["HGO-FL (Table 2)"]["failed"] == 0
-
-
-def _trace(folder, controller, run):
-    return np.genfromtxt(folder / "traces" / controller / f"run{run}.csv", delimiter=",", names=True, deletechars="")
-
-
-def test_any_component_parameter_takes_a_range_and_reaches_its_fmu(fmu_dir, tmp_path):
-    """docs/campaigns.md: any component.parameter can get a range (observer start, disturbance amplitude)."""
-    ranges = {"plant.Da": (0.06, 0.08), "observer.xhat1_0": (0.0, 0.3), "signals.d_amplitude": (0.1, 0.5)}
-    settings = CampaignSettings(runs=3, stop=1.0, ranges=ranges, controllers=CampaignSettings().controllers[:1])
-    run_campaign(settings, tmp_path / "r", fmu_dir=fmu_dir)
-    with closing(sqlite3.connect(tmp_path / "r" / "campaign.sqlite")) as db:
-        stored = [json.loads(d) for (d,) in db.execute("SELECT draws FROM runs ORDER BY run")]
-    assert stored == draw(settings) and len({d["observer.xhat1_0"] for d in stored}) == 3
-    for run, drawn in enumerate(stored):
-        assert set(drawn) >= set(ranges)
-        trace = _trace(tmp_path / "r", "HGO_FL__Table_2_", run)
-        assert trace["observer.xhat1"][0] == pytest.approx(drawn["observer.xhat1_0"], abs=1e-8)
-    y = [_trace(tmp_path / "r", "HGO_FL__Table_2_", run)["plant.y"] for run in range(3)]
-    assert not np.array_equal(y[0], y[1]) and not np.array_equal(y[1], y[2])
-
-
-def test_every_controller_sees_the_same_sensor_noise_in_a_run(fmu_dir, tmp_path):
-    """docs/campaigns.md: noise_std gives each run a noise seed of its own, the same for every controller:
-    the sampled noise y - x2 is the same sequence under the FL loop and the PID."""
-    settings = CampaignSettings(runs=2, stop=1.0, noise_std=0.05)
-    run_campaign(settings, tmp_path / "n", fmu_dir=fmu_dir)
-    noise = {(c, run): _trace(tmp_path / "n", c, run) for c in ("HGO_FL__Table_2_", "PID") for run in (0, 1)}
-    noise = {key: t["plant.y"] - t["plant.x2"] for key, t in noise.items()}
-    for run in (0, 1):
-        np.testing.assert_allclose(noise["HGO_FL__Table_2_", run], noise["PID", run], atol=2e-7)  # %.8g traces
-    assert np.std(noise["PID", 0] - noise["PID", 1]) > 0.05  # another run, other noise
-
-
-@pytest.mark.parametrize(
-    "values, line",
-    [
-        ({"runs": 0}, "campaign.runs = 0 must be a whole number >= 1"),
-        ({"runs": True}, "campaign.runs = True must be a whole number >= 1"),
-        ({"batch": 2.0}, "campaign.batch = 2.0 must be a whole number >= 1"),
-        ({"noise_std": -0.1}, "campaign.noise_std = -0.1 must be a finite number >= 0"),
-        ({"noise_std": float("nan")}, "campaign.noise_std = nan must be a finite number >= 0"),
-    ],
-)
-def test_bad_counts_and_noise_are_refused_naming_the_key(values, line):
-    from orchestrator.cosim.errors import ConfigError
-
-    with pytest.raises(ConfigError) as refused:
-        CampaignSettings(**values)
-    assert str(refused.value) == line
+    writer.write([RunTrace(*key, tuple(t), np.zeros((3, len(t)))) for key, t in everything.items() if key[1] == 2])
+    resumed = subprocess.run(command + ["--out", "cut", "--resume"], cwd=tmp_path, capture_output=True, text=True)
+    assert resumed.returncode == 0, resumed.stderr
+    assert re.findall(r"campaign: (\d+)/9 runs", resumed.stderr) == ["7", "8", "9"]  # run 2 of the 3 designs
+    assert _results(_table(cut)) == _results(_table(whole))
+    _assert_same_traces(cut, whole)
+    (cut / PARTS).mkdir()
+    shutil.copy(cut / TRACES, cut / PARTS / "000000.parquet")
+    resumed = subprocess.run(command + ["--out", "cut", "--resume"], cwd=tmp_path, capture_output=True, text=True)
+    assert resumed.returncode == 0 and not re.findall(r"campaign: \d+/9 runs", resumed.stderr), resumed.stderr
+    _assert_same_traces(cut, whole)

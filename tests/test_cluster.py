@@ -30,6 +30,7 @@ from distributed import (  # declared dependency: missing means fail, not skip
 from waiting import DEADLINE_S, wait_until
 
 from analysis.metrics import METRIC_NAMES
+from analysis.traces import read_traces
 from orchestrator.campaign import CampaignSettings, run_campaign
 from orchestrator.controllers import DEFAULT_CONTROLLERS
 from orchestrator.store import COLUMNS, COST_METRICS
@@ -215,7 +216,7 @@ def test_cluster_campaign_stores_the_rows_of_the_local_engine(cluster, fmu_dir, 
     assert len(got) == 12 and all(r["status"] == "ok" for r in got), [(r["run"], r["reason"]) for r in got]
     assert all(r[m] is not None for r in got for m in ("rmse", "mae", "max_abs_e", "iae"))
     assert all(entry["runs"] == 6 and entry["failed"] == 0 for entry in summary["controllers"].values())
-    assert len(list((tmp_path / "dask" / "traces").rglob("run*.csv"))) == 12
+    assert sorted(read_traces(tmp_path / "dask")) == sorted((r["controller"], r["run"]) for r in got)
     # Every batch ran on a worker of the cluster, one task each. Which worker takes which batch is the
     # scheduler's choice: on a loaded machine one worker has been seen to take all 12 while the
     # other was slow to start, so spreading is not asserted here; the killed-worker tests below show
@@ -341,7 +342,7 @@ def test_campaign_survives_a_worker_killed_for_good_mid_campaign(cluster, fmu_di
 
     assert campaign_id == settings.campaign_id
     got = _rows(db)
-    assert len(list((out / "traces").rglob("run*.csv"))) == total
+    assert sorted(read_traces(out)) == sorted((r["controller"], r["run"]) for r in got)  # each once
     _assert_same_rows(
         got,
         want,

@@ -19,6 +19,7 @@ import pytest  # noqa: E402
 
 from analysis.metrics import tracking_metrics  # noqa: E402
 from analysis.report import load_campaign, write_report  # noqa: E402
+from analysis.traces import RunTrace, TraceWriter  # noqa: E402
 from orchestrator.study import builtin_study  # noqa: E402
 
 COLUMNS = [
@@ -120,13 +121,6 @@ def _trace(amplitude: float, tau: float, stop: float = 20.0) -> dict[str, np.nda
     }
 
 
-def _write_trace(path: Path, trace: dict[str, np.ndarray]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "w") as f:
-        f.write(",".join(TRACE_COLUMNS) + "\n")
-        np.savetxt(f, np.column_stack([trace[c] for c in TRACE_COLUMNS]), delimiter=",", fmt="%.10g")
-
-
 def make_campaign(
     folder: Path,
     controllers: list[dict],
@@ -136,7 +130,7 @@ def make_campaign(
     summary: bool = True,
     tune: dict | None = None,
 ) -> list[dict]:
-    """Write campaign.sqlite, runs.csv, (summary.json, traces/, tune/) into folder; return the rows."""
+    """Write campaign.sqlite, runs.csv, (summary.json, traces.parquet, tune/) into folder; return the rows."""
     folder.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(7)
     settings = {
@@ -148,10 +142,9 @@ def make_campaign(
         "step": 0.001,
         "controllers": controllers,
     }
-    rows = []
+    rows, run_traces = [], []
     all_draws = [{p: float(rng.uniform(*r)) for p, r in RANGES.items()} for _ in range(runs)]  # shared by all
     for k, ctrl in enumerate(controllers):
-        slug = re.sub(r"[^0-9A-Za-z]", "_", ctrl["name"])
         for run, draws in enumerate(all_draws):
             row = dict.fromkeys(COLUMNS)
             row.update(
@@ -174,9 +167,13 @@ def make_campaign(
                 samples = np.rec.fromarrays([trace[c] for c in TRACE_COLUMNS], names=TRACE_COLUMNS)
                 m = tracking_metrics(samples, builtin_study().roles).as_dict()
                 row.update(status="ok", reason="", **{c: m[c] for c in COLUMNS if c in m})
-            if traces:
-                _write_trace(folder / "traces" / slug / f"run{run}.csv", trace)
+            values = np.column_stack([trace[c] for c in TRACE_COLUMNS])
+            run_traces.append(RunTrace(ctrl["name"], run, tuple(TRACE_COLUMNS), values))
             rows.append(row)
+    if traces:  # as a campaign writes them
+        writer = TraceWriter(folder, {(r["controller"], r["run"]) for r in rows})
+        writer.write(run_traces)
+        writer.compact()
     con = sqlite3.connect(folder / "campaign.sqlite")
     con.execute("CREATE TABLE campaign(key TEXT PRIMARY KEY, value TEXT)")
     con.executemany(
@@ -370,7 +367,9 @@ def test_an_ehgo_design_gets_the_ehgo_fl_certificate(tmp_path):
 def test_runs_csv_stands_in_for_a_missing_sqlite(campaign, tmp_path):
     folder, _, _ = campaign
     copy = tmp_path / "copy"
-    shutil.copytree(folder, copy, ignore=shutil.ignore_patterns("figures", "report.html", "campaign.sqlite", "traces"))
+    shutil.copytree(
+        folder, copy, ignore=shutil.ignore_patterns("figures", "report.html", "campaign.sqlite", "traces.parquet")
+    )
     from_db, from_csv = load_campaign(folder), load_campaign(copy)
     assert from_csv.source == "runs.csv" and any("campaign.sqlite is missing" in n for n in from_csv.notes)
     assert from_csv.settings == from_db.settings  # from summary.json
@@ -388,7 +387,7 @@ def test_missing_inputs_are_named(tmp_path):
     page = write_report(tmp_path).read_text(encoding="utf-8")
     for heading in HEADINGS:
         assert f"<h2>{html.escape(heading)}</h2>" in page
-    assert "No traces/ folder" in page and "No traces of ok runs" in page
+    assert "No traces.parquet" in page and "No traces of ok runs" in page
     assert "tune.json not found at nowhere/tune.json" in page
     assert "No tune.json for any controller" in page
     assert "summary.json is missing" in page

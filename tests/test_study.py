@@ -344,7 +344,7 @@ def test_campaign_a_study_over_its_plants_parameters_agrees_with_an_independent_
     tune = str(jacket_dir / "tune" / "tune.json")
     run = orchestrator(
         "campaign", "--study", "campaign.toml", "--fmu-dir", str(native_dir), "--tune", tune, "--tune", tune,
-        "--workers", "1", "--out", "camp", cwd=jacket_dir,
+        "--workers", "1", "--out", "camp", "--traces-csv", cwd=jacket_dir,
     )  # fmt: skip
     assert run.returncode == 0, run.stderr
     rows = _rows(jacket_dir / "camp" / "runs.csv")
