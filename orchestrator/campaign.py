@@ -13,10 +13,12 @@ completes exactly the table (and the traces) an uninterrupted campaign gives.
 from __future__ import annotations
 
 import hashlib
+import importlib
 import json
 import math
 import multiprocessing
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
@@ -27,7 +29,7 @@ import numpy as np
 
 from analysis.metrics import DEFAULT_CONFIDENCE, METRIC_NAMES
 from analysis.sensitivity import saltelli_points, saltelli_runs
-from analysis.traces import TraceWriter, export_csv
+from analysis.traces import TraceFileError, TraceWriter, export_csv
 from fmus.components.problem import CONTROLLER_KINDS, PLANT_BOX, interval, kind_named
 from orchestrator.checks import level, non_negative, whole_number
 from orchestrator.context import RunContext
@@ -315,7 +317,7 @@ def run_campaign(
         if client is not None:
             client.close()
         raise
-    store, results = None, None
+    store, results, preload = None, None, None
     try:
         store = ResultStore(out_dir / "campaign.sqlite")
         store.begin(settings.campaign_id, settings.comparable(), resume)
@@ -336,7 +338,12 @@ def run_campaign(
             results = run_on_dask(client, scheduler, context, batches, worker_wait=worker_wait, kinds=kinds)
         else:
             results = _run_local(context, kinds, batches, workers)
-        traces = TraceWriter(out_dir, done)
+        try:
+            traces = TraceWriter(out_dir, done)
+        except TraceFileError as error:  # a damaged traces.parquet or part: refused, not overwritten
+            raise ConfigError(f"{error}; remove it to go on without the traces it held") from None
+        preload = threading.Thread(target=_import, args=("pyarrow.parquet", "scipy.stats"), daemon=True)
+        preload.start()  # the traces' and the summary's modules: seconds of imports, taken while the workers start
         _store_batches(results, store, traces, progress, interruptible=not scheduler)
         traces.compact()
         if traces_csv:
@@ -353,6 +360,8 @@ def run_campaign(
         if found is not None:
             write_json(out_dir / "sensitivity.json", found)
     finally:
+        if preload is not None:
+            preload.join()  # not left importing while the interpreter exits
         close = getattr(results, "close", None)
         if close is not None:  # a generator: its pool and FMUs go now, on every exit path
             close()
@@ -480,6 +489,11 @@ def _check_against_the_fmus(
             raise
         raise ConfigError(f"{settings.study}: {text}") from None
     return scope
+
+
+def _import(*modules: str) -> None:
+    for name in modules:
+        importlib.import_module(name)
 
 
 def _run_local(

@@ -281,3 +281,8 @@ def test_a_resume_after_a_kill_between_a_trace_part_and_its_commit_keeps_every_t
     resumed = subprocess.run(command + ["--out", "cut", "--resume"], cwd=tmp_path, capture_output=True, text=True)
     assert resumed.returncode == 0 and not re.findall(r"campaign: \d+/9 runs", resumed.stderr), resumed.stderr
     _assert_same_traces(cut, whole)
+    (cut / TRACES).write_bytes((cut / TRACES).read_bytes()[:5000])  # a damaged file is refused in one line
+    refused = subprocess.run(command + ["--out", "cut", "--resume"], cwd=tmp_path, capture_output=True, text=True)
+    last = refused.stderr.strip().splitlines()[-1]
+    assert refused.returncode == 2 and "Traceback" not in refused.stderr, refused.stderr
+    assert f"{cut.name}/{TRACES}: not a readable trace file" in last and "remove it" in last, last
