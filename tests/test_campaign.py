@@ -258,10 +258,10 @@ def test_a_resume_after_a_kill_between_a_trace_part_and_its_commit_keeps_every_t
     (killed while compacting). Each --resume ends with every stored run's trace once."""
     (tmp_path / "c.toml").write_text(NATIVE_CAMPAIGN)
     command = _campaign_command(native_dir)
-    for out in ("whole", "cut"):
-        run = subprocess.run(command + ["--out", out], cwd=tmp_path, capture_output=True, text=True)
-        assert run.returncode == 0, run.stderr
+    run = subprocess.run(command + ["--out", "whole"], cwd=tmp_path, capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
     cut, whole = tmp_path / "cut", tmp_path / "whole"
+    shutil.copytree(whole, cut)
     everything = read_traces(cut)
     with closing(sqlite3.connect(cut / "campaign.sqlite")) as db, db:
         db.execute("DELETE FROM runs WHERE run = 2")
