@@ -72,6 +72,9 @@ def connect(address: str, timeout: float) -> Client:
     silenced: the campaign reports what happened in one line."""
     for name in ("distributed", *(n for n in logging.root.manager.loggerDict if n.startswith("distributed."))):
         logging.getLogger(name).setLevel(logging.CRITICAL)  # each: dask's config gives some a level of their own
+    # A result given up on (run_on_dask: its worker died) leaves the client's fetch to end, when the
+    # client closes, with an exception asyncio would log with a traceback.
+    logging.getLogger("asyncio").setLevel(logging.CRITICAL)
     try:
         return Client(address, timeout=timeout)
     except (OSError, TimeoutError) as error:
@@ -125,16 +128,18 @@ def run_on_dask(
                         f"campaign again with --resume"
                     )
                 continue
+            finished = []
             for future in done:
                 try:
-                    rows = future.result()
+                    finished.append(future.result(timeout=1.0))
                 except KilledWorker as error:
-                    rows = [
-                        FinishedRun(failed_row(task, f"the worker running this batch died repeatedly: {error}"), None)
-                        for task in batch_of[future.key]
-                    ]
+                    reason = f"the worker running this batch died repeatedly: {error}"
+                    finished.append([FinishedRun(failed_row(task, reason), None) for task in batch_of[future.key]])
+                except TimeoutError:  # computed, but its worker died before the result came: rescheduled,
+                    pending.add(future)  # and waited for again (where a cluster without workers ends it)
+                    continue
                 future.release()
-                yield rows
+            yield from finished
     except (CancelledError, OSError) as error:  # the scheduler lost: futures cancelled, comms closed
         reason = (str(error).splitlines() or [type(error).__name__])[0].rstrip(":")
         raise RunError(
