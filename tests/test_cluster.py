@@ -280,7 +280,10 @@ def test_campaign_survives_a_worker_killed_for_good_mid_campaign(cluster, fmu_di
             return _stored_runs(db) >= 2
 
         _wait_until(some_stored, "the first stored runs", cluster, interval=0.05)
-        # The victim: a worker that has a batch running right now (with one thread each, both do).
+        # The victim: a worker that has a batch running right now (with one thread each, both do,
+        # but for the moment between a batch's end and the scheduler's next: the snapshot waits it out).
+        running = lambda: some_stored() and any(cluster.client.processing().values())  # noqa: E731
+        _wait_until(running, "a running batch", cluster, interval=0.01)
         processing = {address: keys for address, keys in cluster.client.processing().items() if keys}
         victims = [name for name, w in cluster.workers().items() if w["address"] in processing]
         assert victims, f"no worker is running a batch: {processing}"
