@@ -273,6 +273,11 @@ def _add_campaign(commands) -> None:
         help="skip report.html and its figures (write them later with `orchestrator report DIR`)",
     )
     campaign.add_argument(
+        "--traces-csv",
+        action="store_true",
+        help="also export traces.parquet as traces/<controller>/run<k>.csv (with --resume: of a finished campaign)",
+    )
+    campaign.add_argument(
         "--cases",
         type=Path,
         metavar="FILE",
@@ -828,13 +833,15 @@ def _campaign(args: argparse.Namespace) -> int:
             worker_wait=args.worker_wait,
             header=header,
             stepper=args.stepper,
+            traces_csv=args.traces_csv,
         )
     except KeyboardInterrupt:
         return _interrupted(args, "campaign.sqlite", "finished runs are stored in")
     for line in campaign_summary(summary):
         print(line)
     report = None if args.no_report else _write_report(args.out)
-    print(f"wrote {args.out / 'campaign.sqlite'}, runs.csv, summary.json" + (f", {report}" if report else ""))
+    traces = "traces.parquet" + (", traces/" if args.traces_csv else "")
+    print(f"wrote {args.out / 'campaign.sqlite'}, runs.csv, summary.json, {traces}" + (f", {report}" if report else ""))
     return 0
 
 

@@ -24,7 +24,8 @@ from typing import Any
 import numpy as np
 
 from analysis.metrics import METRIC_NAMES
-from orchestrator.campaign import CampaignSettings, _check_against_the_fmus, draw, tasks_for, trace_folder
+from analysis.traces import trace_folder
+from orchestrator.campaign import CampaignSettings, _check_against_the_fmus, draw, tasks_for
 from orchestrator.checks import whole_number
 from orchestrator.context import RunContext
 from orchestrator.cosim.errors import ConfigError
@@ -34,7 +35,8 @@ from orchestrator.outputs import read_json, write_json
 from orchestrator.pool import check_workers, worker_pool
 from orchestrator.requirements import INFEASIBLE, Requirement
 from orchestrator.resume import FolderLock, check_resume
-from orchestrator.runs import Worker, run_pool_batch, start_worker
+from orchestrator.runs import CampaignTask, Worker, run_pool_batch, start_worker
+from orchestrator.store import StoredRun
 from orchestrator.tune import CHECKPOINT, _checkpoint, read_checkpoint
 from tuning.optimizer import METHODS
 
@@ -95,11 +97,11 @@ class Point:
         return cls(**data)
 
 
-def _point(row: dict, draws: dict[str, float], metric: str, requirements: tuple[Requirement, ...]) -> Point:
+def _point(row: StoredRun, draws: dict[str, float], metric: str, requirements: tuple[Requirement, ...]) -> Point:
     """The Point of a campaign row: a failed run is the worst a plant can be (score -1e100)."""
-    metrics = {m: row.get(m) for m in METRIC_NAMES}  # not the run's cost: a result is the same on every machine
-    if row["status"] != "ok":
-        return Point(draws, row["status"], metrics, None, -INFEASIBLE, True)
+    metrics = {m: row.metrics.get(m) for m in METRIC_NAMES}  # not the run's cost: the same on every machine
+    if row.status != "ok":
+        return Point(draws, row.status, metrics, None, -INFEASIBLE, True)
     values = {m: math.nan if (v := metrics[m]) is None else float(v) for m in METRIC_NAMES}
     broken = any(r.excess(values[r.metric]) > 0 for r in requirements)
     if metric == MARGIN:
@@ -128,9 +130,10 @@ class _Runs:
             pool = self.stack.enter_context(worker_pool(workers, start_worker, context))
             self.map = lambda batches: pool.map(run_pool_batch, batches)
 
-    def __call__(self, tasks: list[dict]) -> list[dict]:
+    def __call__(self, tasks: list[CampaignTask]) -> list[StoredRun]:
         size = max(1, math.ceil(len(tasks) / self.workers))
-        return [row for rows in self.map([tasks[i : i + size] for i in range(0, len(tasks), size)]) for row in rows]
+        batches = [tasks[i : i + size] for i in range(0, len(tasks), size)]
+        return [finished.row for runs in self.map(batches) for finished in runs]
 
     def close(self) -> None:
         self.stack.close()
@@ -159,7 +162,7 @@ class _Search:
     def evaluate(self, points: list[dict[str, float]]) -> list[Point]:
         """The campaign's rows of this controller at `points`, as Points."""
         name = self.controller.name
-        tasks = [t for t in tasks_for(self.campaign, points, set()) if t["controller"]["name"] == name]
+        tasks = [t for t in tasks_for(self.campaign, points, set()) if t.controller.name == name]
         requirements = tuple(Requirement(m, limit) for m, limit in self.campaign.requirements.items())
         rows = self.runs(tasks)
         return [_point(row, p, self.worst.metric, requirements) for row, p in zip(rows, points, strict=True)]
