@@ -332,16 +332,7 @@ def run_campaign(
         tasks = tasks_for(settings, draws, done)
         total = len(settings.controllers) * len(draws)
         progress = _Progress(total, len(done), stream)
-        size = settings.batch or (2 if scheduler else 1)
-        kinds = tuple(dict.fromkeys(c.kind for c in settings.controllers))  # the FMU sets a worker loads
-        batches = [tasks[i : i + size] for i in range(0, len(tasks), size)]
-        if scheduler:
-            from orchestrator.cluster import run_on_dask
-
-            assert client is not None  # connected above, before the folder was made
-            results = run_on_dask(client, scheduler, context, batches, worker_wait=worker_wait, kinds=kinds)
-        else:
-            results = _run_local(context, kinds, batches, workers)
+        results = _results(settings, context, tasks, workers, scheduler, client, worker_wait)
         try:
             traces = TraceWriter(out_dir, done)
         except TraceFileError as error:  # a damaged traces.parquet or part: refused, not overwritten
@@ -352,17 +343,7 @@ def run_campaign(
         traces.compact()
         if traces_csv:
             export_csv(out_dir)
-        store.export_csv(settings.campaign_id, out_dir / "runs.csv")
-        stored = store.rows(settings.campaign_id)  # read once: the summary and the sensitivity
-        summary = summarize(stored, settings)
-        if scope:
-            summary["certificate_scope"] = scope
-        from orchestrator.outputs import write_json
-
-        write_json(out_dir / "summary.json", summary)
-        found = sensitivity(stored, settings, draws)
-        if found is not None:
-            write_json(out_dir / "sensitivity.json", found)
+        summary = _write_results(settings, draws, store, out_dir, scope)
     finally:
         if preload is not None:
             preload.join()  # not left importing while the interpreter exits
@@ -374,6 +355,38 @@ def run_campaign(
         lock.release()
         if client is not None:
             client.close()
+    return summary
+
+
+def _results(
+    settings: CampaignSettings, context: RunContext, tasks: list, workers: int, scheduler, client, wait: float
+):
+    """The batches' results as they come, from the local pool or the Dask cluster (a generator)."""
+    size = settings.batch or (2 if scheduler else 1)
+    kinds = tuple(dict.fromkeys(c.kind for c in settings.controllers))  # the FMU sets a worker loads
+    batches = [tasks[i : i + size] for i in range(0, len(tasks), size)]
+    if scheduler:
+        from orchestrator.cluster import run_on_dask
+
+        assert client is not None  # connected before the folder was made
+        return run_on_dask(client, scheduler, context, batches, worker_wait=wait, kinds=kinds)
+    return _run_local(context, kinds, batches, workers)
+
+
+def _write_results(settings: CampaignSettings, draws: list[dict], store: ResultStore, out_dir: Path, scope) -> dict:
+    """runs.csv, summary.json and (when there are indices to give) sensitivity.json of the stored
+    rows, read once; the summary."""
+    from orchestrator.outputs import write_json
+
+    store.export_csv(settings.campaign_id, out_dir / "runs.csv")
+    stored = store.rows(settings.campaign_id)
+    summary = summarize(stored, settings)
+    if scope:
+        summary["certificate_scope"] = scope
+    write_json(out_dir / "summary.json", summary)
+    found = sensitivity(stored, settings, draws)
+    if found is not None:
+        write_json(out_dir / "sensitivity.json", found)
     return summary
 
 
