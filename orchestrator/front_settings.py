@@ -26,8 +26,8 @@ def check_objectives(objectives: object, choose: object, optimizer: object) -> t
                 f"{list(names)!r}: unknown objective {name!r} (J terms and metrics: {', '.join(OBJECTIVE_NAMES)})",
                 "tune.objectives",
             )
-    method = optimizer or "mogwo"
-    if method not in MULTI_METHODS:
+    method = "mogwo" if optimizer == "" else optimizer  # only the default is replaced
+    if not isinstance(method, str) or method not in MULTI_METHODS:
         raise ConfigError(
             f"{optimizer!r}: a tune with objectives takes one of {', '.join(MULTI_METHODS)}",
             "tune.optimizer",

@@ -311,7 +311,7 @@ def _checked(s: TuneSettings) -> dict[str, Any]:
     check_experiment("tune", stop=s.stop, step=step, output_interval=step)
     check_experiment("tune", {"step": "fine_step"}, stop=s.stop, step=s.fine_step, output_interval=s.fine_step)
     objectives: tuple[str, ...] = ()
-    optimizer = s.optimizer or "igwo"
+    optimizer = "igwo" if s.optimizer == "" else s.optimizer  # only the default is replaced: [] is refused
     if s.objectives or s.choose != "knee":
         from orchestrator.front_settings import check_objectives
 
