@@ -464,8 +464,8 @@ def test_a_scheduler_killed_mid_campaign_is_a_fault_in_one_line_and_resume_compl
     (the cluster's fault, not the input's), no traceback; the runs stored stay, and --resume with
     the local engine completes the campaign with the local engine's rows."""
     runs = 4
-    config = tmp_path / "campaign.toml"
-    config.write_text(f"[campaign]\nruns = {runs}\nstop = 5.0\nbatch = 1\n" + TWO_TOML)
+    config = tmp_path / "campaign.toml"  # runs long enough that the scheduler dies with most of them out
+    config.write_text(f"[campaign]\nruns = {runs}\nstop = 10.0\nbatch = 1\n" + TWO_TOML)
     out, log = tmp_path / "dask", tmp_path / "cli.log"
     db = out / "campaign.sqlite"
 
@@ -495,6 +495,6 @@ def test_a_scheduler_killed_mid_campaign_is_a_fault_in_one_line_and_resume_compl
     )
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     want = _local_reference(
-        CampaignSettings(controllers=TWO, runs=runs, stop=5.0, batch=1), tmp_path / "local", fmu_dir
+        CampaignSettings(controllers=TWO, runs=runs, stop=10.0, batch=1), tmp_path / "local", fmu_dir
     )
     _assert_same_rows(_rows(db), want, f"the scheduler killed with {kept} runs stored, then resumed locally")
