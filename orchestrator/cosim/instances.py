@@ -377,3 +377,12 @@ def _check_range(component: Description, variable, value) -> None:
     high = None if variable.max is None else float(variable.max)
     if (low is not None and value < low) or (high is not None and value > high):
         raise ConfigError(f"{where} is outside its range {value_range(low, high)} declared by {component.path.name}")
+
+
+def distinct_units(descriptions) -> list:
+    """The unit definitions of several model descriptions, each name once (the first wins)."""
+    units: dict[str, object] = {}
+    for md in descriptions:
+        for unit in md.unitDefinitions:
+            units.setdefault(unit.name, unit)
+    return list(units.values())

@@ -2,26 +2,24 @@
 
 `CoSimulation` owns time and the FMU instances over the other roles: loading and instances
 (`orchestrator.cosim.instances`: archive checks, instantiation, logger routing), the algorithm
-(`orchestrator.cosim.algorithm`: the connections, the stepping order, the plan and its two
-steppers) and the observers (`orchestrator.cosim.observers`: the recording, the monitor).
+(`orchestrator.cosim.algorithm`: the connections, the stepping order, the plan and its two steppers) and the observers
+(`orchestrator.cosim.observers`: the recording, the monitor).
 
-Building checks the system against the FMUs (names, causalities, unconnected inputs, algebraic
-loops) and raises ConfigError naming the component and variable. Each FMU is extracted (what
-runs here) and instantiated once; every run resets the instances, sets the run's parameters (or,
-repeating saved settings, restores the FMU states saved after initialization) and steps with
-fmpy's raw FMI functions on preallocated buffers: one fmi2SetReal, one fmi2DoStep and one
-fmi2GetReal per component per step. A run that fails returns a failed SimulationResult with the
-samples up to then; it never raises.
+Building checks the system against the FMUs (names, causalities, unconnected inputs, algebraic loops) and raises
+ConfigError naming the component and variable. Each FMU is extracted (what runs here) and instantiated once; every run
+resets the instances, sets the run's parameters (or, repeating saved settings, restores the FMU states saved after
+initialization) and steps with fmpy's raw FMI functions on preallocated buffers: one fmi2SetReal, one fmi2DoStep and
+one fmi2GetReal per component per step. A run that fails returns a failed SimulationResult with the samples up to
+then; it never raises.
 
-Two steppers run that loop and give bit-identical samples: the compiled core
-(`orchestrator.cosim._stepper`, C, calling the FMUs' functions through the pointers fmpy loaded,
-without the GIL) and the Python loop it replaces. The default is the compiled one where it was
-built, else the Python loop (said once); `CoSimulation(stepper=...)` chooses.
+Two steppers run that loop and give bit-identical samples: the compiled core (`orchestrator.cosim._stepper`, C,
+calling the FMUs' functions through the pointers fmpy loaded, without the GIL) and the Python loop it replaces. The
+default is the compiled one where it was built, else the Python loop (said once); `CoSimulation(stepper=...)` chooses.
 
-FMI 3.0 co-simulation FMUs run too, alone or beside 2.0 ones (fmpy's FMU3Slave; fmi3SetFloat64,
-fmi3DoStep and fmi3GetFloat64 behind the same calls as the 2.0 functions, their Float64 and Int32
-variables taken as Real and Integer). The compiled core calls FMI 2.0 functions only: a system
-with a 3.0 component steps with the Python loop, whichever stepper is asked for.
+FMI 3.0 co-simulation FMUs run too, alone or beside 2.0 ones (fmpy's FMU3Slave; fmi3SetFloat64, fmi3DoStep and
+fmi3GetFloat64 behind the same calls as the 2.0 functions, their Float64 and Int32 variables taken as Real and
+Integer). The compiled core calls FMI 2.0 functions only: a system with a 3.0 component steps with the Python loop,
+whichever stepper is asked for.
 """
 
 from __future__ import annotations
@@ -47,7 +45,7 @@ from orchestrator.cosim.algorithm import (
     step_python,
 )
 from orchestrator.cosim.errors import ConfigError
-from orchestrator.cosim.instances import STATUS, Component, kind
+from orchestrator.cosim.instances import STATUS, Component, distinct_units, kind
 from orchestrator.cosim.observers import Monitor, Recorder
 from orchestrator.cosim.result import Failure, SimulationResult
 from orchestrator.cosim.substeps import check_substeps
@@ -124,10 +122,9 @@ class CoSimulation:
     def check_initialization(
         self, parameters: dict[str, object] | None = None, experiment: Experiment | None = None
     ) -> None:
-        """Run the FMUs' initialization with the system's and these "component.parameter"
-        values, and raise ConfigError with the reason when one refuses it: the checks an FMU
-        makes that FMI's min/max cannot state (epsilon > 0, u_min <= u_max, a step schedule's
-        syntax), before any step and before anything is written."""
+        """Run the FMUs' initialization with the system's and these "component.parameter" values, and raise ConfigError
+        with the reason when one refuses it: the checks an FMU makes that FMI's min/max cannot state (epsilon > 0,
+        u_min <= u_max, a step schedule's syntax), before any step and before anything is written."""
         experiment = experiment or self.system.experiment
         settings = self.check_parameters(self.system.with_parameters(parameters or {}).parameters)
         failure = self.initialize(settings, experiment)
@@ -159,12 +156,10 @@ class CoSimulation:
     ) -> SimulationResult:
         """Reset, apply the system's and these "component.parameter" values, and simulate.
 
-        Bad parameter names or types raise ConfigError before anything runs; a failure of an
-        FMU during the run is returned as a failed result. `monitor`, when given, sees the
-        samples recorded so far (a structured array) every `monitor_every` recorded rows; a
-        Stop it returns ends the run early with the Stop's status (stopped, or diverged) and
-        reason. `stepper` overrides this CoSimulation's stepper for this run.
-        """
+        Bad parameter names or types raise ConfigError before anything runs; a failure of an FMU during the run is
+        returned as a failed result. `monitor`, when given, sees the samples recorded so far (a structured array) every
+        `monitor_every` recorded rows; a Stop it returns ends the run early with the Stop's status (stopped, or
+        diverged) and reason. `stepper` overrides this CoSimulation's stepper for this run."""
         experiment = experiment or self.system.experiment
         settings = self.check_parameters(self.system.with_parameters(parameters or {}).parameters)
         compiled = (resolve_stepper(stepper) if stepper else self.stepper) == "compiled" and not self.fmi3
@@ -188,12 +183,11 @@ class CoSimulation:
         )
 
     def start(self, settings: list, experiment: Experiment, compiled: bool | None = None) -> Failure | None:
-        """Bring every instance to the start of a run with these settings (check_parameters'):
-        restore the FMU states saved after an initialization with the same settings and
-        experiment (5x faster than reset and initialization on the native FMUs), else reset and
-        initialize. The states are saved when a run repeats the previous one's settings, where
-        every component can save them: saving costs a tenth of an initialization, wasted on runs
-        that never repeat (a tune's). `compiled`: see initialize."""
+        """Bring every instance to the start of a run with these settings (check_parameters'): restore the FMU states
+        saved after an initialization with the same settings and experiment (5x faster than reset and initialization
+        on the native FMUs), else reset and initialize. The states are saved when a run repeats the previous one's
+        settings, where every component can save them: saving costs a tenth of an initialization, wasted on runs that
+        never repeat (a tune's). `compiled`: see initialize."""
         key = ([(c.name, setter, vr, value) for c, setter, vr, value in settings], experiment.start, experiment.stop)
         if key == self._saved_for:
             return self._restore(experiment, compiled)
@@ -221,8 +215,7 @@ class CoSimulation:
         """Read every output and, with `exchange`, exchange the values in stepping order
         (Plan.initial_values; through the compiled core where `compiled`, default this
         CoSimulation's stepper): the failure of the first FMU to refuse, or None."""
-        if compiled is None:
-            compiled = self.stepper == "compiled" and not self.fmi3
+        compiled = self.stepper == "compiled" if compiled is None else compiled  # a 3.0 system steps in Python
         code, k, status = self.plan.initial_values(exchange, compiled)
         if code == READ_FAILED:
             return self.plan.components[k].failure(experiment.start, "initial fmi2GetReal failed")
@@ -231,10 +224,9 @@ class CoSimulation:
         return None
 
     def initialize(self, settings: list, experiment: Experiment, compiled: bool | None = None) -> Failure | None:
-        """Reset every instance, set up the experiment, set these settings (check_parameters')
-        and initialize: the failure of the first FMU to refuse, or None. The values move through
-        the compiled core where `compiled` (default: where this CoSimulation steps with it); the
-        calls and the samples are the same either way."""
+        """Reset every instance, set up the experiment, set these settings (check_parameters') and initialize: the
+        failure of the first FMU to refuse, or None. The values move through the compiled core where `compiled`
+        (default: where this CoSimulation steps with it); the calls and the samples are the same either way."""
         phase = "reset"
         try:
             for component in self.components.values():
@@ -286,15 +278,6 @@ class CoSimulation:
 
     def __exit__(self, *exc) -> None:
         self.close()
-
-
-def distinct_units(descriptions) -> list:
-    """The unit definitions of several model descriptions, each name once (the first wins)."""
-    units: dict[str, object] = {}
-    for md in descriptions:
-        for unit in md.unitDefinitions:
-            units.setdefault(unit.name, unit)
-    return list(units.values())
 
 
 def check_runs(system: SystemDescription) -> None:
