@@ -254,8 +254,8 @@ def test_campaign_survives_a_worker_killed_for_good_mid_campaign(cluster, fmu_di
     restarts it, and the scheduler must reschedule its in-flight batch on the surviving worker."""
     runs, controllers = 10, 2
     total = runs * controllers
-    config = tmp_path / "campaign.toml"
-    config.write_text(f"[campaign]\nruns = {runs}\nstop = 5.0\nbatch = 1\n" + TWO_TOML)
+    config = tmp_path / "campaign.toml"  # runs long enough to kill a worker mid-campaign, even on a loaded machine
+    config.write_text(f"[campaign]\nruns = {runs}\nstop = 10.0\nbatch = 1\n" + TWO_TOML)
     out = tmp_path / "dask"
     db = out / "campaign.sqlite"
     log = tmp_path / "cli.log"
@@ -303,7 +303,7 @@ def test_campaign_survives_a_worker_killed_for_good_mid_campaign(cluster, fmu_di
             cluster,
         )
         # The serial local reference, on the core the killed worker left free.
-        settings = CampaignSettings(controllers=TWO, runs=runs, stop=5.0, batch=1)
+        settings = CampaignSettings(controllers=TWO, runs=runs, stop=10.0, batch=1)
         want = _local_reference(settings, tmp_path / "local", fmu_dir)
         try:
             code = cli.wait(timeout=DEADLINE_S)

@@ -696,6 +696,10 @@ def _compile_host(compiler: list[str], out: Path, extra=(), source: Path = HOST_
             # mingw-w64 runtime it built for them; unstripped it builds a second one (~3 CPU-minutes)
             *(["-ldl"] if out.suffix != ".exe" else ["-g0", "-s"]),
         ],
+        # Outside the checkout: zig keys its mingw-w64 runtime by the path of its lib folder, which it
+        # takes relative to the working directory when the venv is below it (the Quickstart's .venv),
+        # so a compile from the checkout builds a second runtime (2-3 CPU-minutes) beside the DLLs'.
+        cwd=out.parent,
         capture_output=True,
         text=True,
     )
