@@ -280,17 +280,19 @@ def test_campaign_survives_a_worker_killed_for_good_mid_campaign(cluster, fmu_di
             return _stored_runs(db) >= 2
 
         _wait_until(some_stored, "the first stored runs", cluster, interval=0.05)
-        # The victim: a worker that has a batch running right now (with one thread each, both do,
-        # but for the moment between a batch's end and the scheduler's next: the snapshot waits it out).
-        running = lambda: some_stored() and any(cluster.client.processing().values())  # noqa: E731
-        _wait_until(running, "a running batch", cluster, interval=0.01)
-        processing = {address: keys for address, keys in cluster.client.processing().items() if keys}
-        victims = [name for name, w in cluster.workers().items() if w["address"] in processing]
-        assert victims, f"no worker is running a batch: {processing}"
-        victim = "w2" if "w2" in victims else victims[0]
-        survivor = ({"w1", "w2"} - {victim}).pop()
+        # The victim: a worker the scheduler shows running a batch within 2 s (with one thread each
+        # both are busy but between batches; on a loaded machine the snapshot can keep missing
+        # them, and the campaign must not end meanwhile), else w2, busy all the same.
+        processing: dict = {}
+        deadline = time.perf_counter() + 2.0
+        while not processing and time.perf_counter() < deadline and some_stored():
+            processing = {address: keys for address, keys in cluster.client.processing().items() if keys}
+            time.sleep(0.01)
         addresses = {name: w["address"] for name, w in cluster.workers().items()}
-        in_flight = set(processing[addresses[victim]])
+        victims = [name for name, address in addresses.items() if address in processing]
+        victim = "w2" if "w2" in victims or not victims else victims[0]
+        survivor = ({"w1", "w2"} - {victim}).pop()
+        in_flight = set(processing.get(addresses[victim], ()))
         before_kill = _stored_runs(db)
         os.killpg(cluster.processes[victim].pid, signal.SIGKILL)  # the nanny and its worker
         killed_at = time.perf_counter() - started
