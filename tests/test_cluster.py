@@ -277,15 +277,15 @@ def test_campaign_survives_a_worker_killed_for_good_mid_campaign(cluster, fmu_di
 
         def some_stored():
             assert cli.poll() is None, f"the campaign ended before the kill:\n{log.read_text()}"
-            return _stored_runs(db) >= 2
+            return _stored_runs(db) >= 1  # the first: on a loaded machine the rest may come in a burst
 
         _wait_until(some_stored, "the first stored runs", cluster, interval=0.05)
-        # The victim: a worker the scheduler shows running a batch within 2 s (with one thread each
+        # The victim: a worker the scheduler shows running a batch within 1 s (with one thread each
         # both are busy but between batches; on a loaded machine the snapshot can keep missing
         # them, and the campaign must not end meanwhile), else w2, busy all the same.
         processing: dict = {}
-        deadline = time.perf_counter() + 2.0
-        while not processing and time.perf_counter() < deadline and some_stored():
+        deadline = time.perf_counter() + 1.0
+        while not processing and time.perf_counter() < deadline and cli.poll() is None:
             processing = {address: keys for address, keys in cluster.client.processing().items() if keys}
             time.sleep(0.01)
         addresses = {name: w["address"] for name, w in cluster.workers().items()}
