@@ -12,6 +12,7 @@ from __future__ import annotations
 import io
 import math
 import os
+import re
 import signal
 import socket
 import sqlite3
@@ -274,12 +275,13 @@ def test_campaign_survives_a_worker_killed_for_good_mid_campaign(cluster, fmu_di
     stream = get_task_stream(client=cluster.client)
     stream.__enter__()
     try:
+        finished = re.compile(r"campaign: ([1-9]\d*)/\d+ runs")  # the CLI's progress: rows wait for a flush
 
-        def some_stored():
+        def some_finished():
             assert cli.poll() is None, f"the campaign ended before the kill:\n{log.read_text()}"
-            return _stored_runs(db) >= 1  # the first: on a loaded machine the rest may come in a burst
+            return finished.search(log.read_text()) is not None
 
-        _wait_until(some_stored, "the first stored runs", cluster, interval=0.05)
+        _wait_until(some_finished, "the first finished run", cluster, interval=0.05)
         # The victim: a worker the scheduler shows running a batch within 1 s (with one thread each
         # both are busy but between batches; on a loaded machine the snapshot can keep missing
         # them, and the campaign must not end meanwhile), else w2, busy all the same.
@@ -293,11 +295,11 @@ def test_campaign_survives_a_worker_killed_for_good_mid_campaign(cluster, fmu_di
         victim = "w2" if "w2" in victims or not victims else victims[0]
         survivor = ({"w1", "w2"} - {victim}).pop()
         in_flight = set(processing.get(addresses[victim], ()))
-        before_kill = _stored_runs(db)
+        before_kill = max(int(k) for k in finished.findall(log.read_text()))  # runs finished
         os.killpg(cluster.processes[victim].pid, signal.SIGKILL)  # the nanny and its worker
         killed_at = time.perf_counter() - started
         cluster.processes[victim].wait(timeout=DEADLINE_S)
-        assert 0 < before_kill < total, f"{before_kill} of {total} stored at the kill: too late to test anything"
+        assert 0 < before_kill < total, f"{before_kill} of {total} finished at the kill: too late to test anything"
 
         _wait_until(
             lambda: sorted(cluster.workers()) == [survivor],
@@ -323,7 +325,7 @@ def test_campaign_survives_a_worker_killed_for_good_mid_campaign(cluster, fmu_di
         if str(t["key"]).startswith("run_batch"):
             done_on.setdefault(t["key"], []).append(t["worker"])
     print(
-        f"{victim} killed at {killed_at:.1f} s with {before_kill}/{total} runs stored and {len(in_flight)} "
+        f"{victim} killed at {killed_at:.1f} s with {before_kill}/{total} runs finished and {len(in_flight)} "
         f"batch(es) on it; campaign finished at {elapsed:.1f} s (exit {code}); {len(done_on)} batches, "
         f"{sum(len(w) > 1 for w in done_on.values())} of them computed twice"
     )
@@ -479,7 +481,9 @@ def test_a_scheduler_killed_mid_campaign_is_a_fault_in_one_line_and_resume_compl
                 argv, stdout=handle, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True
             )
         try:
-            _wait_until(lambda: db.exists() and _stored_runs(db) >= 1, "the first stored run", solo, interval=0.05)
+            # the first finished run, by the CLI's progress line: its row may wait for the next flush
+            finished = re.compile(r"campaign: [1-9]\d*/\d+ runs")
+            _wait_until(lambda: finished.search(log.read_text()) is not None, "the first finished run", solo, 0.05)
             os.killpg(solo.processes["scheduler"].pid, signal.SIGKILL)
             code = cli.wait(timeout=DEADLINE_S)
         finally:
