@@ -114,6 +114,8 @@ def run_on_dask(
                 done, pending = wait(pending, timeout=1.0, return_when="FIRST_COMPLETED")
             except TimeoutError:
                 done = set()
+            except ValueError as error:  # dask's wait finds no client once the scheduler is gone
+                raise OSError(str(error)) from None
             if not done:
                 yield []  # nothing finished this second: the campaign may store what did
                 if client.nthreads():
