@@ -680,12 +680,16 @@ def _comparison_lines(r: dict) -> list[str]:
     """The long rows and the optimizer comparisons: fronts, multi-fidelity, GWO against libraries."""
     lines = []
     if "front_comparison" in r:
-        medians = r["front_comparison"]["median"]
+        front = r["front_comparison"]
+        medians, p = front["median"], front.get("wilcoxon_p_against_last", {"mogwo": front["wilcoxon_p"]})
+        first, last = next(iter(medians)), list(medians)[-1]
         lines.append(
             f"  the paper's front (itae, effort, peak |u|; 30 x 50), median hypervolume over "
-            f"{len(r['front_comparison']['hypervolume']['mogwo'])} seeds: mogwo {medians['mogwo']:.6g}, nsga2 "
-            f"{medians['nsga2']:.6g} (paired Wilcoxon p {r['front_comparison']['wilcoxon_p']:.2g}); mogwo at least "
-            f"nsga2's median: {'yes' if medians['mogwo'] >= medians['nsga2'] else 'NO'}"
+            f"{len(front['hypervolume'][last])} seeds: "
+            + ", ".join(
+                f"{m} {v:.6g}" + (f" (paired Wilcoxon p {p[m]:.2g})" if m in p else "") for m, v in medians.items()
+            )
+            + f"; {first} at least {last}'s median: {'yes' if medians[first] >= medians[last] else 'NO'}"
         )
     if "fidelity_tunes" in r:
         lines.append(
@@ -815,9 +819,10 @@ def run_fidelity_bench(native_dir: Path, seed: int = 0, stepper: str | None = No
 
 
 def run_front_bench(native_dir: Path, seeds: int = 5) -> dict:
-    """Issue 28's front done-when: MOGWO's hypervolume against NSGA-II's on the paper's problem
-    (three objectives itae, effort, peak_abs_u; 30 x 50 each, serial, native FMUs), seeds
-    0..seeds-1, paired (one reference point per seed), with the paired Wilcoxon p."""
+    """Issue 28's front done-when: MOGWO-CD's (the default) and MOGWO's hypervolume against
+    NSGA-II's on the paper's problem (three objectives itae, effort, peak_abs_u; 30 x 50 each,
+    serial, native FMUs), seeds 0..seeds-1, paired (one reference point per seed), with each one's
+    paired Wilcoxon p against NSGA-II."""
     from orchestrator.front import compare_methods
     from orchestrator.tune import TuneSettings
 

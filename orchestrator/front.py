@@ -1,6 +1,6 @@
 """A multi-objective tune (`[tune] objectives = [...]`): the front of designs, not one J.
 
-The optimizer (tuning.mogwo: MOGWO by default, pymoo's NSGA-II) is told each design's objective
+The optimizer (tuning.mogwo: MOGWO-CD by default, the published MOGWO, pymoo's NSGA-II) is told each design's objective
 vector and its total violation of the requirements, so feasible designs come first (Deb's
 constrained dominance, tuning.pareto). The front is the non-dominated set of every design
 evaluated; its hypervolume is recorded per iteration against a reference point fixed by the
@@ -306,13 +306,14 @@ def compare_methods(
     settings: TuneSettings,
     fmu_dir: Path | None,
     seeds: range | list[int],
-    methods: tuple[str, str] = ("mogwo", "nsga2"),
+    methods: tuple[str, ...] = ("mogwo-cd", "mogwo", "nsga2"),
 ) -> dict:
     """The hypervolume of each method's front at equal budget (settings' population x iterations,
-    its objectives), per seed: paired, each seed's two fronts measured against one reference point
-    (the worst finite values over both methods' evaluations plus 10 % of their range). Returns
-    {"hypervolume": {method: [per seed]}, "median": {method: ...}, "wilcoxon_p": ...,
-    "evaluations": {method: [per seed]}}."""
+    its objectives), per seed: paired, each seed's fronts measured against one reference point
+    (the worst finite values over all the methods' evaluations plus 10 % of their range). Returns
+    {"hypervolume": {method: [per seed]}, "median": {method: ...}, "wilcoxon_p": the first
+    method's paired Wilcoxon p against the last, "wilcoxon_p_against_last": {method: p} for each
+    other method, "evaluations": {method: [per seed]}}."""
     from tuning.benchmarks import paired_wilcoxon
 
     spec = front_spec(objective_spec(settings, fmu_dir), settings.objectives)
@@ -336,10 +337,12 @@ def compare_methods(
             reference = reference_point(np.vstack(list(evaluated.values())))
             for method, F in evaluated.items():
                 volumes[method].append(hypervolume(F[non_dominated(F)], reference))
-    first, second = methods
+    last = methods[-1]
+    against = {m: paired_wilcoxon(volumes[m], volumes[last]) for m in methods[:-1]}
     return {
         "hypervolume": volumes,
         "median": {m: float(np.median(v)) for m, v in volumes.items()},
-        "wilcoxon_p": paired_wilcoxon(volumes[first], volumes[second]),
+        "wilcoxon_p": against[methods[0]],
+        "wilcoxon_p_against_last": against,
         "evaluations": counts,
     }

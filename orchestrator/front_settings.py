@@ -10,11 +10,12 @@ from tuning.mogwo import MULTI_METHODS
 
 OBJECTIVE_NAMES = (*TERMS, *(m for m in METRIC_NAMES if m not in TERMS))  # a J term first (itae is both)
 KNEE = "knee"
+DEFAULT_METHOD = "mogwo-cd"  # the published MOGWO stays as "mogwo"
 
 
 def check_objectives(objectives: object, choose: object, optimizer: object) -> tuple[tuple[str, ...], str]:
     """The objectives (two or three distinct J terms or per-run metrics) as a tuple and the
-    optimizer (default mogwo); ConfigError naming the key otherwise. The rule `choose` is "knee"
+    optimizer (default mogwo-cd); ConfigError naming the key otherwise. The rule `choose` is "knee"
     or one of the objectives."""
     names = tuple(objectives) if isinstance(objectives, (list, tuple)) else None
     if names is None or not 2 <= len(names) <= 3 or len(set(names)) != len(names):
@@ -26,7 +27,7 @@ def check_objectives(objectives: object, choose: object, optimizer: object) -> t
                 f"{list(names)!r}: unknown objective {name!r} (J terms and metrics: {', '.join(OBJECTIVE_NAMES)})",
                 "tune.objectives",
             )
-    method = "mogwo" if optimizer == "" else optimizer  # only the default is replaced
+    method = DEFAULT_METHOD if optimizer == "" else optimizer  # only the default is replaced
     if not isinstance(method, str) or method not in MULTI_METHODS:
         raise ConfigError(
             f"{optimizer!r}: a tune with objectives takes one of {', '.join(MULTI_METHODS)}",

@@ -104,7 +104,7 @@ class TuneSettings:
     """What a tune does; the defaults are the paper's budget (30 wolves, 50 iterations, 20 s)."""
 
     controller: str = "fl"
-    optimizer: str = ""  # "": igwo (mogwo with objectives); "gwo" is the paper's Algorithm 1 (docs/tuning.md)
+    optimizer: str = ""  # "": igwo (mogwo-cd with objectives); "gwo" is the paper's Algorithm 1 (docs/tuning.md)
     population: int = 30
     iterations: int = 50
     seed: int = 0

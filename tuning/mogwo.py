@@ -1,4 +1,4 @@
-"""Multi-objective optimizers behind one ask/tell interface: MOGWO (the default) and pymoo's NSGA-II.
+"""Multi-objective optimizers behind one ask/tell interface: MOGWO, MOGWO-CD (the default) and pymoo's NSGA-II.
 
 `ask()` gives the candidates to evaluate, `tell(objectives, violation)` takes back their objective
 vectors (rows, every objective minimized; inf for a failed run) and total normalized violations
@@ -10,20 +10,31 @@ and delta drawn for each wolf from an external archive of non-dominated designs 
 the archive's grid cells (sparse cells preferred, `leader_pressure`); when the archive overflows,
 members of crowded cells are removed (`deletion_pressure`). Dominance is Deb's constrained one
 (tuning.pareto), so feasible designs come first.
+
+MOGWO-CD (`mogwo-cd`, the default): MOGWO with the archive of MOPSO-CD (Raquel & Naval 2005) and
+local leaders. Alpha is drawn by NSGA-II's crowded binary tournament (Deb et al. 2002: of two
+random archive members, the one of larger crowding distance, so the front's extremes and sparse
+stretches lead more often); beta and delta are alpha's two nearest archive members in objective
+space (scaled to the archive's range); an overflowing archive loses its most crowded member, never
+an extreme. Why: with three leaders drawn apart, the move's mean of three lands between distant
+front members, in decision space off the front; on the paper's three-objective problem MOGWO's
+late iterations added few non-dominated designs and its front had about half as many as
+NSGA-II's, the hypervolume lost where itae trades against effort (docs/tuning.md).
 """
 
 from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from typing import Any, ClassVar
 
 import numpy as np
 
 from tuning.optimizer import _as_generator, _validate_bounds, _validate_count
-from tuning.pareto import Grid, non_dominated
+from tuning.pareto import Grid, crowding_distance, non_dominated
 
-__all__ = ["MOGWO", "MULTI_METHODS", "NSGA2", "MultiObjectiveOptimizer", "make_multi_optimizer"]
+__all__ = ["MOGWO", "CrowdingMOGWO", "MULTI_METHODS", "NSGA2", "MultiObjectiveOptimizer", "make_multi_optimizer"]
 
 FAILED = 1e30  # what NSGA-II is told for a failed run's objectives and violation (pymoo needs finite values)
 
@@ -103,13 +114,13 @@ class MOGWO(MultiObjectiveOptimizer):
         if self.nit == 0 or not len(self.archive_x):
             return self.low + self.rng.random((self.population, self.dim)) * (self.high - self.low)
         a = 2.0 - 2.0 * (self.nit - 1) / self.iterations  # as tuning.gwo: 2 at the first move
-        grid = self._grid()
+        pick = self._picker()
         moved = np.empty((self.population, self.dim))
         for w, wolf in enumerate(self.wolves):
             chosen = np.zeros(len(self.archive_x), dtype=bool)
             steps = []
             for _ in range(3):  # alpha, beta, delta: distinct archive members while there are enough
-                k = grid.select(self.rng, self.leader_pressure, exclude=chosen)
+                k = pick(chosen)
                 chosen[k] = True
                 leader = self.archive_x[k]
                 r1, r2 = self.rng.random(self.dim), self.rng.random(self.dim)
@@ -117,8 +128,18 @@ class MOGWO(MultiObjectiveOptimizer):
             moved[w] = np.mean(steps, axis=0)
         return moved
 
+    def _picker(self) -> Callable[[np.ndarray], int]:
+        """A leader drawer over the current archive: given the members already chosen for this
+        wolf, the next leader's index (here by roulette over the grid's cells)."""
+        grid = self._grid()
+        return lambda chosen: grid.select(self.rng, self.leader_pressure, exclude=chosen)
+
     def _grid(self) -> Grid:
         return Grid(self.archive_f, self.divisions)
+
+    def _surplus(self) -> int:
+        """The archive member to remove when it overflows: one of a crowded grid cell."""
+        return self._grid().crowded(self.rng, self.deletion_pressure)
 
     def _observe(self, candidates: np.ndarray, objectives: np.ndarray, violation: np.ndarray) -> None:
         self.wolves = candidates.copy()
@@ -130,12 +151,43 @@ class MOGWO(MultiObjectiveOptimizer):
         index = np.flatnonzero(keep)[np.sort(first)]
         self.archive_x, self.archive_f, self.archive_v = X[index], F[index], v[index]
         while len(self.archive_x) > self.archive_size:
-            k = self._grid().crowded(self.rng, self.deletion_pressure)
+            k = self._surplus()
             self.archive_x, self.archive_f, self.archive_v = (
                 np.delete(self.archive_x, k, axis=0),
                 np.delete(self.archive_f, k, axis=0),
                 np.delete(self.archive_v, k),
             )
+
+
+class CrowdingMOGWO(MOGWO):
+    """MOGWO with MOPSO-CD's archive and local leaders (module docstring): alpha by a crowded
+    binary tournament, beta and delta alpha's nearest archive neighbours in objective space, and
+    the least crowded member kept when the archive overflows (its extremes never removed)."""
+
+    name = "mogwo-cd"
+
+    def _picker(self) -> Callable[[np.ndarray], int]:
+        F = self.archive_f
+        distance = crowding_distance(F)
+        span = F.max(axis=0) - F.min(axis=0)
+        scaled = (F - F.min(axis=0)) / np.where(span > 0, span, 1.0)
+        alpha = 0
+
+        def pick(chosen: np.ndarray) -> int:
+            nonlocal alpha
+            if not chosen.any():  # alpha: the less crowded of two members drawn at random
+                i, j = self.rng.integers(len(F), size=2)
+                alpha = int(i if distance[i] >= distance[j] else j)
+                return alpha
+            if chosen.all():  # an archive of fewer than three: the leaders repeat alpha
+                return alpha
+            gap = np.where(chosen, math.inf, np.linalg.norm(scaled - scaled[alpha], axis=1))
+            return int(np.argmin(gap))  # the nearest member not yet chosen (the first on a tie)
+
+        return pick
+
+    def _surplus(self) -> int:
+        return int(np.argmin(crowding_distance(self.archive_f)))
 
 
 class NSGA2(MultiObjectiveOptimizer):
@@ -169,13 +221,13 @@ class NSGA2(MultiObjectiveOptimizer):
         self.algorithm.tell(infills=self._pop)
 
 
-MULTI_METHODS: dict[str, type[MultiObjectiveOptimizer]] = {"mogwo": MOGWO, "nsga2": NSGA2}
+MULTI_METHODS: dict[str, type[MultiObjectiveOptimizer]] = {"mogwo-cd": CrowdingMOGWO, "mogwo": MOGWO, "nsga2": NSGA2}
 
 
 def make_multi_optimizer(
     method: str, bounds: Any, objectives: int, population: int = 30, iterations: int = 50, seed: Any = None
 ) -> MultiObjectiveOptimizer:
-    """A new multi-objective optimizer of `method` (mogwo or nsga2); ValueError for another name."""
+    """A new multi-objective optimizer of `method` (a name of MULTI_METHODS); ValueError for another name."""
     if method not in MULTI_METHODS:
         raise ValueError(f"unknown multi-objective method {method!r}; known: {', '.join(MULTI_METHODS)}")
     return MULTI_METHODS[method](bounds, objectives, population, iterations, seed)

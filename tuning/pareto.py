@@ -8,9 +8,11 @@ Pareto dominance. A design whose objectives are not all finite (a failed run) is
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-__all__ = ["Grid", "dominates", "hypervolume", "knee", "non_dominated", "reference_point"]
+__all__ = ["Grid", "crowding_distance", "dominates", "hypervolume", "knee", "non_dominated", "reference_point"]
 
 
 def dominates(a: np.ndarray, b: np.ndarray) -> bool:
@@ -56,6 +58,21 @@ def hypervolume(front: np.ndarray, reference: np.ndarray) -> float:
     F = np.asarray(front, dtype=float).reshape(-1, len(reference))
     F = F[np.all(reference > F, axis=1)]
     return float(HV(ref_point=np.asarray(reference, dtype=float))(F)) if len(F) else 0.0
+
+
+def crowding_distance(front: np.ndarray) -> np.ndarray:
+    """NSGA-II's crowding distance of each point of a front (Deb et al. 2002): per objective, the
+    gap between its two neighbours over the front's range, summed; inf at each objective's extremes
+    (the first and last in a stable sort), so that trimming by it keeps them."""
+    F = np.asarray(front, dtype=float)
+    distance = np.zeros(len(F))
+    for column in F.T:
+        order = np.argsort(column, kind="stable")
+        span = column[order[-1]] - column[order[0]]
+        if span > 0 and len(F) > 2:
+            distance[order[1:-1]] += (column[order[2:]] - column[order[:-2]]) / span
+        distance[order[[0, -1]]] = math.inf
+    return distance
 
 
 def knee(front: np.ndarray) -> int:
