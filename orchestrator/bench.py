@@ -697,6 +697,13 @@ def _comparison_lines(r: dict) -> list[str]:
             f"{r['fidelity_J_relative_difference']:+.2%}, cost {r['fidelity_cost_share_steps']:.2f} of its steps, "
             f"{r['fidelity_cost_share_wall']:.2f} of its evaluations' wall time (goal: within 1 % at <= 1/3)"
         )
+    if "fidelity_horizon_J_relative_difference" in r:
+        lines.append(
+            f"  EHGO-FL tune scoring 3 s then 20 s (step 0.002, a tenth promoted) against step 0.002: J at step "
+            f"0.001 {r['fidelity_horizon_J_relative_difference']:+.2%}, cost "
+            f"{r['fidelity_horizon_cost_share_steps']:.2f} of its steps, {r['fidelity_horizon_cost_share_wall']:.2f} "
+            f"of its evaluations' wall time"
+        )
     if "gwo_comparison_skipped" in r:
         lines.append("  " + r["gwo_comparison_skipped"])
     if "gwo_comparison" in r:
@@ -778,11 +785,15 @@ def _table(r: dict) -> str:
     return "\n".join(lines)
 
 
+HORIZON_TUNE = "fidelity 3 s -> 20 s at 0.002"  # a shorter horizon first: the EHGO's observer substeps at any step
+
+
 def run_fidelity_bench(native_dir: Path, seed: int = 0, stepper: str | None = None) -> dict:
     """Issue 28's multi-fidelity done-when: the EHGO-FL tune (30 x 50, serial, native FMUs) at its
     tuning step 0.002 against the same tune scoring at 0.02 -> 0.005 -> 0.002 (a quarter promoted
-    each time): the best design's J at step 0.001 and the cost (communication steps and the
-    evaluations' wall time) of each."""
+    each time) and against one scoring 3 s of the horizon first, at step 0.002, then the best tenth
+    over the whole 20 s (HORIZON_TUNE): the best design's J at step 0.001 and the cost
+    (communication steps and the evaluations' wall time) of each."""
     import tempfile
 
     from orchestrator.tune import Progress, TuneSettings, run_tune
@@ -790,6 +801,7 @@ def run_fidelity_bench(native_dir: Path, seed: int = 0, stepper: str | None = No
     tunes: dict[str, dict[str, Any]] = {
         "step 0.002": {},
         "fidelity 0.02-0.005-0.002": {"fidelity": (0.02, 0.005, 0.002), "promote": 0.25},
+        HORIZON_TUNE: {"fidelity": (0.002, 0.002), "fidelity_stops": (3.0, 20.0), "promote": 0.1},
     }
     rows = {}
     with tempfile.TemporaryDirectory(prefix="cstr_bench_fidelity_") as tmp:
@@ -809,12 +821,15 @@ def run_fidelity_bench(native_dir: Path, seed: int = 0, stepper: str | None = No
                 "evaluation_wall_s": sum(e["wall_time_s"] for e in runs),
                 "wall_time_s": tuned.wall_time_s,
             }
-    base, fid = rows["step 0.002"], rows["fidelity 0.02-0.005-0.002"]
+    base, fid, horizon = rows["step 0.002"], rows["fidelity 0.02-0.005-0.002"], rows[HORIZON_TUNE]
     return {
         "fidelity_tunes": rows,
         "fidelity_J_relative_difference": fid["J_at_0.001"] / base["J_at_0.001"] - 1.0,
         "fidelity_cost_share_steps": fid["steps"] / base["steps"],
         "fidelity_cost_share_wall": fid["evaluation_wall_s"] / base["evaluation_wall_s"],
+        "fidelity_horizon_J_relative_difference": horizon["J_at_0.001"] / base["J_at_0.001"] - 1.0,
+        "fidelity_horizon_cost_share_steps": horizon["steps"] / base["steps"],
+        "fidelity_horizon_cost_share_wall": horizon["evaluation_wall_s"] / base["evaluation_wall_s"],
     }
 
 

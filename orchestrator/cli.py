@@ -368,8 +368,8 @@ def _add_bench(commands) -> None:
     bench.add_argument(
         "--long",
         action="store_true",
-        help="add the long rows: a campaign of 10,000 runs to the overhead rows, MOGWO against NSGA-II on the "
-        "paper's front (about 150 s) and the EHGO-FL tune with and without multi-fidelity (about 45 s)",
+        help="add the long rows: a campaign of 10,000 runs to the overhead rows, MOGWO-CD and MOGWO against NSGA-II "
+        "on the paper's front (about 110 s) and the EHGO-FL tune with and without multi-fidelity (about 60 s)",
     )
     _stepper_argument(bench)
     bench.set_defaults(command=_bench, name="bench")

@@ -1,5 +1,8 @@
 """Multi-fidelity scoring for a tune (`[tune] fidelity = [0.02, 0.005, 0.001]`): successive halving over steps.
 
+A level is a step and, with `fidelity_stops = [3.0, 20.0]`, a horizon: a coarse level may
+simulate a shorter time (at the same step or a coarser one), the last level the tune's whole stop.
+
 Every candidate of an iteration is scored at the first (coarsest) step; the best `promote` share
 of them (at least one; by Deb's rules, failed runs never) is scored again at the next step, the
 best share of those at the next, and so on. The optimizer is told a score that ranks a design
@@ -25,9 +28,12 @@ from orchestrator.pool import worker_pool
 FIDELITY_TIER = 1e200  # above any score a design of the finest step is told (J, or Deb's 1e100 x (1 + violation))
 
 
-def check_fidelity(steps: object, promote: object, step: object, stop: float, objectives: bool) -> tuple[float, ...]:
-    """The steps (two or more, strictly decreasing, each a whole step of the horizon) as a tuple;
-    ConfigError naming the key otherwise (also for a `step` other than the first, or a front)."""
+def check_fidelity(
+    steps: object, promote: object, step: object, stop: float, objectives: bool, stops: bool = False
+) -> tuple[float, ...]:
+    """The steps (two or more, strictly decreasing, or with `stops` (tune.fidelity_stops given)
+    non-increasing, each a whole step of the horizon) as a tuple; ConfigError naming the key
+    otherwise (also for a `step` other than the first, or a front)."""
     if objectives:
         raise ConfigError("tune.fidelity applies to a single-objective tune (not with tune.objectives)")
     values = tuple(steps) if isinstance(steps, (list, tuple)) else None
@@ -35,12 +41,45 @@ def check_fidelity(steps: object, promote: object, step: object, stop: float, ob
         raise ConfigError(f"{steps!r} must be a list of two or more steps, coarse to fine", "tune.fidelity")
     for k, value in enumerate(values):
         check_experiment("tune", {"step": f"fidelity[{k}]"}, stop=stop, step=value, output_interval=value)
-    if any(fine >= coarse for coarse, fine in zip(values, values[1:], strict=False)):
-        raise ConfigError(f"{list(values)!r}: each step must be finer than the one before", "tune.fidelity")
+    if any(fine > coarse or (fine == coarse and not stops) for coarse, fine in zip(values, values[1:], strict=False)):
+        what = "no coarser than" if stops else "finer than"
+        raise ConfigError(f"{list(values)!r}: each step must be {what} the one before", "tune.fidelity")
     if step is not None and step != values[0]:
         raise ConfigError(f"{step!r}: with tune.fidelity the tuning step is its first, {values[0]!r}", "tune.step")
     if isinstance(promote, bool) or not isinstance(promote, (int, float)) or not 0 < promote <= 1:
         raise ConfigError(f"{promote!r} must be a share in (0, 1]", "tune.promote")
+    return tuple(float(v) for v in values)
+
+
+def check_fidelity_stops(stops: object, steps: tuple[float, ...], stop: float) -> tuple[float, ...]:
+    """Each fidelity level's horizon (`tune.fidelity_stops`, one per step, non-decreasing, the last
+    the tune's stop; each a whole number of its level's steps) as a tuple, () when not given; a
+    level must differ from the one before in its step or its horizon. ConfigError naming the key
+    otherwise."""
+    if stops == ():
+        return ()
+    values = tuple(stops) if isinstance(stops, (list, tuple)) else None
+    if (
+        values is None
+        or len(values) != len(steps)
+        or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in values)
+    ):
+        raise ConfigError(
+            f"{stops!r} must be a list of {len(steps)} horizons, one per fidelity step", "tune.fidelity_stops"
+        )
+    for k, (value, step) in enumerate(zip(values, steps, strict=True)):
+        if 0 < value < step:
+            raise ConfigError(f"{value!r} is shorter than its level's step {step:g}", f"tune.fidelity_stops[{k}]")
+        check_experiment("tune", {"stop": f"fidelity_stops[{k}]"}, stop=value, step=step, output_interval=step)
+    if values[-1] != stop or any(b < a for a, b in zip(values, values[1:], strict=False)):
+        raise ConfigError(
+            f"{list(values)!r}: each horizon must be no shorter than the one before, the last the tune's stop "
+            f"({stop:g})",
+            "tune.fidelity_stops",
+        )
+    levels = list(zip(steps, values, strict=True))
+    if any(a == b for a, b in zip(levels, levels[1:], strict=False)):
+        raise ConfigError(f"{list(values)!r}: a level repeats the step and horizon before it", "tune.fidelity_stops")
     return tuple(float(v) for v in values)
 
 
@@ -65,18 +104,17 @@ class StagedEvaluation(Evaluation):
         return FIDELITY_TIER * (self.tier + (self.rank + 1) / 1e6)  # ranks < 1e6: the order kept
 
 
-_objectives: dict[float, Objective] = {}
+_objectives: dict[int, Objective] = {}  # this process's objective of each level
 
 
 def _start(specs: list[ObjectiveSpec]) -> None:
-    for spec in specs:
-        assert spec.experiment is not None
-        _objectives[spec.experiment.step] = Objective(spec)
+    for level, spec in enumerate(specs):
+        _objectives[level] = Objective(spec)
 
 
-def _evaluate(task: tuple[float, list[float]]) -> Evaluation:
-    step, theta = task
-    return _objectives[step].evaluate(theta)
+def _evaluate(task: tuple[int, list[float]]) -> Evaluation:
+    level, theta = task
+    return _objectives[level].evaluate(theta)
 
 
 def _order(evaluations: Sequence[Evaluation]) -> list[int]:
@@ -88,17 +126,21 @@ def _order(evaluations: Sequence[Evaluation]) -> list[int]:
 class StagedEvaluator:
     """orchestrator.tune.Evaluator's interface (submit, close) over one objective per step."""
 
-    def __init__(self, spec: ObjectiveSpec, steps: tuple[float, ...], promote: float, workers: int):
+    def __init__(
+        self, spec: ObjectiveSpec, steps: tuple[float, ...], promote: float, workers: int, stops: tuple[float, ...] = ()
+    ):
         base = spec.experiment or spec.system.experiment
         self.steps, self.promote = steps, promote
+        horizons = stops or (base.stop,) * len(steps)  # a level: a step and a horizon
         specs = [
-            replace(spec, experiment=replace(base, step=s, output_interval=max(base.output_interval, s))) for s in steps
+            replace(spec, experiment=replace(base, step=s, stop=h, output_interval=max(base.output_interval, s)))
+            for s, h in zip(steps, horizons, strict=True)
         ]
         self.pool = worker_pool(workers, _start, specs) if workers > 1 else None
         if self.pool is None:
             _start(specs)
 
-    def _map(self, tasks: list[tuple[float, list[float]]]) -> list[Evaluation]:
+    def _map(self, tasks: list[tuple[int, list[float]]]) -> list[Evaluation]:
         if self.pool is None:
             return [_evaluate(task) for task in tasks]
         return self.pool.map_async(_evaluate, tasks, chunksize=1).get()
@@ -114,7 +156,7 @@ class StagedEvaluator:
         stages: list[list] = [[] for _ in population]
         last: dict[int, tuple[int, Evaluation]] = {}
         for level, step in enumerate(self.steps):
-            results = self._map([(step, population[i]) for i in current])
+            results = self._map([(level, population[i]) for i in current])
             for i, e in zip(current, results, strict=True):
                 stages[i].append([step, e.J, e.simulated_s, e.wall_time_s])
                 last[i] = (level, e)
@@ -149,15 +191,20 @@ class StagedEvaluator:
         _objectives.clear()
 
 
-def fidelity_record(flat: list[Evaluation], steps: tuple[float, ...], promote: float) -> dict:
-    """tune.json's `fidelity`: the steps, the promoted share, and per step the evaluations it got,
-    their simulated time, communication steps and wall time (their cost)."""
-    per_step = {s: {"step": s, "evaluations": 0, "simulated_s": 0.0, "steps": 0, "wall_time_s": 0.0} for s in steps}
+def fidelity_record(flat: list[Evaluation], steps: tuple[float, ...], promote: float, stops: tuple = ()) -> dict:
+    """tune.json's `fidelity`: the steps (and `stops`, the levels' horizons, when given), the
+    promoted share, and per level the evaluations it got, their simulated time, communication steps
+    and wall time (their cost). A design's k-th stage is its k-th level."""
+    per_step = [{"step": s, "evaluations": 0, "simulated_s": 0.0, "steps": 0, "wall_time_s": 0.0} for s in steps]
+    for entry, horizon in zip(per_step, stops, strict=False):
+        entry["stop"] = horizon
     for e in flat:
-        for step, _, simulated, wall in getattr(e, "stages", []):
-            entry = per_step[step]
+        for entry, (step, _, simulated, wall) in zip(per_step, getattr(e, "stages", []), strict=False):
             entry["evaluations"] += 1
             entry["simulated_s"] += simulated
             entry["steps"] += round(simulated / step)
             entry["wall_time_s"] += wall
-    return {"steps": list(steps), "promote": promote, "per_step": list(per_step.values())}
+    record: dict = {"steps": list(steps), "promote": promote, "per_step": per_step}
+    if stops:
+        record["stops"] = list(stops)
+    return record

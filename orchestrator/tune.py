@@ -90,13 +90,20 @@ _KEYS = {
     "objectives",
     "choose",
     "fidelity",
+    "fidelity_stops",
     "promote",
 }
 CHECKPOINT, ITERATIONS = "checkpoint.json", "iterations.jsonl"  # the tune's journal in its folder
 _NOT_COMPARED = {"workers"}  # settings that may change between an interrupted tune and its resume
 # Keys added by issue 28 (orchestrator.front, orchestrator.fidelity): left out of tune.json and the checkpoint at their
 # defaults, so that a single-objective tune writes the records it wrote before.
-_LATER_DEFAULTS: dict[str, Any] = {"objectives": (), "choose": "knee", "fidelity": (), "promote": 0.25}
+_LATER_DEFAULTS: dict[str, Any] = {
+    "objectives": (),
+    "choose": "knee",
+    "fidelity": (),
+    "fidelity_stops": (),
+    "promote": 0.25,
+}
 
 
 @dataclass(frozen=True)
@@ -134,6 +141,7 @@ class TuneSettings:
     choose: str = "knee"  # the front's chosen design: the knee, or the least of one objective
     fidelity: tuple = ()  # steps, coarse to fine: successive halving over them (orchestrator.fidelity)
     promote: float = 0.25  # with fidelity: the share of a step's designs scored again at the next
+    fidelity_stops: tuple = ()  # with fidelity: each level's horizon (default: stop for every level)
 
     def __post_init__(self) -> None:
         """Refuse a bad value naming its key, and store the normalized ones (`_checked`): the
@@ -173,7 +181,7 @@ class TuneSettings:
 
     @classmethod
     def _from_table(cls, path: Path, table: dict, overrides: dict) -> TuneSettings:
-        for key in ("noise_seeds", "objectives", "fidelity"):
+        for key in ("noise_seeds", "objectives", "fidelity", "fidelity_stops"):
             if isinstance(table.get(key), list):
                 table[key] = tuple(table[key])
         if isinstance(table.get("scenarios"), list):  # a tune.json entry: relative to the file's folder
@@ -301,10 +309,12 @@ def _checked(s: TuneSettings) -> dict[str, Any]:
         _one_of("controller", controller, tuple(CONTROLLER_KINDS))
     kind = _kind(controller, s.gains)
     fidelity: tuple[float, ...] = ()
-    if s.fidelity or s.promote != _LATER_DEFAULTS["promote"]:  # successive halving over steps
-        from orchestrator.fidelity import check_fidelity
+    fidelity_stops: tuple[float, ...] = ()
+    if s.fidelity or s.fidelity_stops or s.promote != _LATER_DEFAULTS["promote"]:  # successive halving
+        from orchestrator.fidelity import check_fidelity, check_fidelity_stops
 
-        fidelity = check_fidelity(s.fidelity, s.promote, s.step, s.stop, bool(s.objectives))
+        fidelity = check_fidelity(s.fidelity, s.promote, s.step, s.stop, bool(s.objectives), bool(s.fidelity_stops))
+        fidelity_stops = check_fidelity_stops(s.fidelity_stops, fidelity, s.stop)
     step = (fidelity[0] if fidelity else kind.tuning_step) if s.step is None else s.step
     # The horizon and the steps, each at least one whole step; a step given is never replaced
     # by a default (a step of 0 is refused, not tuned at 0.02).
@@ -330,6 +340,7 @@ def _checked(s: TuneSettings) -> dict[str, Any]:
         "optimizer": optimizer,
         "objectives": objectives,
         "fidelity": fidelity,
+        "fidelity_stops": fidelity_stops,
         "step": step,
         "bounds": _search_box(kind, controller, s.space, bounds, s.epsilon, s.scaling),
         "requirements": {r.metric: r.limit for r in requirements_from_table(s.requirements, "tune.requirements")},
@@ -783,7 +794,8 @@ def _evaluator(settings: TuneSettings, spec: ObjectiveSpec) -> Evaluator:
         return Evaluator(spec, settings.workers)
     from orchestrator.fidelity import StagedEvaluator
 
-    return StagedEvaluator(spec, settings.fidelity, settings.promote, settings.workers)  # type: ignore[return-value]
+    stops = settings.fidelity_stops
+    return StagedEvaluator(spec, settings.fidelity, settings.promote, settings.workers, stops)  # type: ignore[return-value]
 
 
 def _evaluation_type(settings: TuneSettings) -> type[Evaluation]:
@@ -936,7 +948,7 @@ def _finish(settings, spec, optimizer, log, wall_time, out_dir: Path, figures: b
     if settings.fidelity:  # how many evaluations each step got, and their cost
         from orchestrator.fidelity import fidelity_record
 
-        record["fidelity"] = fidelity_record(flat, settings.fidelity, settings.promote)
+        record["fidelity"] = fidelity_record(flat, settings.fidelity, settings.promote, settings.fidelity_stops)
     write_json(out_dir / "tune.json", record)
     _write_evaluations(out_dir / "evaluations.csv", log, space, list(settings.requirements))
     if figures:

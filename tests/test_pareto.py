@@ -212,8 +212,16 @@ def test_bad_objectives_and_fidelity_are_refused_in_one_line(tmp_path):
         (["--objectives", "itae,effort", "--optimizer", "gwo"], ["--optimizer", "mogwo"]),
     ):
         refused(orchestrator("tune", *flags, "--out", "x", cwd=tmp_path), *words)
-    (tmp_path / "f.toml").write_text("[tune]\nfidelity = [0.005, 0.02]\n")
-    refused(orchestrator("tune", "--config", "f.toml", "--out", "x", cwd=tmp_path), "tune.fidelity", "finer")
+    for table, words in (
+        ("fidelity = [0.005, 0.02]", ["tune.fidelity", "finer"]),
+        ("fidelity = [0.005, 0.005]", ["tune.fidelity", "finer"]),  # the same step twice needs horizons
+        ("fidelity = [0.005, 0.005]\nfidelity_stops = [5.0]", ["tune.fidelity_stops", "2 horizons"]),
+        ("fidelity = [0.005, 0.005]\nfidelity_stops = [5.0, 10.0]", ["tune.fidelity_stops", "stop (20)"]),
+        ("fidelity = [0.005, 0.005]\nfidelity_stops = [20.0, 20.0]", ["tune.fidelity_stops", "repeats"]),
+        ("fidelity = [0.02, 0.005]\nfidelity_stops = [0.01, 20.0]", ["tune.fidelity_stops[0]"]),
+    ):
+        (tmp_path / "f.toml").write_text(f"[tune]\n{table}\n")
+        refused(orchestrator("tune", "--config", "f.toml", "--out", "x", cwd=tmp_path), *words)
     assert not (tmp_path / "x").exists()
 
 
@@ -256,16 +264,22 @@ def test_successive_halving_ranks_the_designs_it_returns_as_step_0001(native_dir
     assert cost < len(designs) * round(5.0 / 0.001) / 2
 
 
+def _pid_fidelity_tune(native_dir: Path, folder: Path, fidelity: str) -> tuple[subprocess.CompletedProcess, dict]:
+    """A 4 x 2 PID tune over 2 s through the CLI with these fidelity keys, half promoted: the run
+    and its tune.json."""
+    (folder / "f.toml").write_text(f"[tune]\nstop = 2.0\n{fidelity}\npromote = 0.5\n")
+    run = orchestrator(
+        "tune", "--controller", "pid", "--config", "f.toml", "--fmu-dir", str(native_dir), "--wolves", "4",
+        "--iterations", "2", "--workers", "1", "--no-figures", "--out", "t", cwd=folder,
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    return run, json.loads((folder / "t" / "tune.json").read_text())
+
+
 def test_a_multi_fidelity_tune_says_what_each_step_got(native_dir, tmp_path):
     """4 x 2 PID designs at 0.02, half of each iteration's promoted to 0.005: tune.json's fidelity
     counts them, and the best design's J is its J at the finest step."""
-    (tmp_path / "f.toml").write_text("[tune]\nstop = 2.0\nfidelity = [0.02, 0.005]\npromote = 0.5\n")
-    run = orchestrator(
-        "tune", "--controller", "pid", "--config", "f.toml", "--fmu-dir", str(native_dir), "--wolves", "4",
-        "--iterations", "2", "--workers", "1", "--no-figures", "--out", "t", cwd=tmp_path,
-    )  # fmt: skip
-    assert run.returncode == 0, run.stderr
-    tuned = json.loads((tmp_path / "t" / "tune.json").read_text())
+    run, tuned = _pid_fidelity_tune(native_dir, tmp_path, "fidelity = [0.02, 0.005]")
     per_step = {entry["step"]: entry for entry in tuned["fidelity"]["per_step"]}
     assert per_step[0.02]["evaluations"] == 8 and per_step[0.005]["evaluations"] == 4
     assert per_step[0.005]["steps"] == 4 * 400 and tuned["settings"]["fidelity"] == [0.02, 0.005]
@@ -273,3 +287,41 @@ def test_a_multi_fidelity_tune_says_what_each_step_got(native_dir, tmp_path):
     finest = [e for it in journal for e in it["evaluations"] if e["step"] == 0.005]
     assert len(finest) == 4 and tuned["J"] == min(e["J"] for e in finest)
     assert f"J = {tuned['J']:.6g} at step 0.005," in run.stdout  # the finest step's J, said so
+
+
+def test_a_shorter_horizon_first_scores_the_promoted_designs_over_the_whole_horizon(native_dir):
+    """12 random EHGO-FL designs scored over 1 s, then the best half over the whole 5 s, both at
+    step 0.002 (`fidelity_stops`): the promoted designs' J is their J over 5 s to the bit, the
+    returned best is the best of them, and the cost is 12 x 500 + 6 x 2,500 communication steps."""
+    settings = TuneSettings(
+        controller="ehgo", stop=5.0, fidelity=(0.002, 0.002), fidelity_stops=(1.0, 5.0), promote=0.5
+    )
+    spec = objective_spec(settings, native_dir)
+    low, high = np.array(settings.search_space().optimizer_bounds()).T
+    designs = (low + np.random.default_rng(2).random((12, len(low))) * (high - low)).tolist()
+    staged = StagedEvaluator(spec, settings.fidelity, settings.promote, 1, settings.fidelity_stops)
+    try:
+        scored = staged.score(designs)
+    finally:
+        staged.close()
+    with Objective(spec) as objective:
+        whole = [objective.evaluate(theta) for theta in designs]
+    promoted = [i for i, e in enumerate(scored) if e.tier == 0]
+    assert len(promoted) == 6 and [scored[i].J for i in promoted] == [whole[i].J for i in promoted]
+    assert all(scored[i].simulated_s == 1.0 for i in range(12) if i not in promoted)
+    best = min(range(12), key=lambda i: scored[i].score)
+    assert best in promoted and min(whole[i].J for i in promoted) == scored[best].J
+    assert sum(round(stage[2] / stage[0]) for e in scored for stage in e.stages) == 12 * 500 + 6 * 2500
+
+
+def test_a_tune_with_fidelity_stops_says_what_each_level_got(native_dir, tmp_path):
+    """4 x 2 PID designs over 1 s, then half over the whole 2 s, at step 0.005: tune.json's fidelity
+    gives each level's horizon and cost, and the tune's J is its J over 2 s."""
+    _, tuned = _pid_fidelity_tune(native_dir, tmp_path, "fidelity = [0.005, 0.005]\nfidelity_stops = [1.0, 2.0]")
+    first, last = tuned["fidelity"]["per_step"]
+    assert (first["stop"], first["evaluations"], first["steps"]) == (1.0, 8, 8 * 200)
+    assert (last["stop"], last["evaluations"], last["steps"]) == (2.0, 4, 4 * 400)
+    assert tuned["fidelity"]["stops"] == tuned["settings"]["fidelity_stops"] == [1.0, 2.0]
+    journal = [json.loads(line) for line in (tmp_path / "t" / "iterations.jsonl").read_text().splitlines()]
+    whole = [e for it in journal for e in it["evaluations"] if len(e["stages"]) == 2]
+    assert len(whole) == 4 and tuned["J"] == min(e["J"] for e in whole)
