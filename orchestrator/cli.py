@@ -207,7 +207,11 @@ def _add_tune(commands) -> None:
     tune.add_argument(
         "--controller", choices=tuple(CONTROLLER_KINDS), help="design to tune (default fl: epsilon, L1, L2, k_e)"
     )
-    tune.add_argument("--optimizer", help="igwo (default), gwo (the paper's Algorithm 1), pso or ga")
+    tune.add_argument(
+        "--optimizer",
+        help="igwo (default), gwo (the paper's Algorithm 1), pso or ga; with --objectives mogwo-cd (default), mogwo "
+        "or nsga2",
+    )
     tune.add_argument("--wolves", type=int, help="population size (default 30, at least 4)")
     tune.add_argument("--iterations", type=int, help="iterations (default 50)")
     tune.add_argument("--workers", type=int, help="worker processes (default: all cores)")
