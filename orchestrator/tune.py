@@ -9,9 +9,11 @@ from the last finished iteration and ends where an uninterrupted tune with the s
 from __future__ import annotations
 
 import csv
+import importlib
 import json
 import math
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass, field, fields, replace
@@ -716,6 +718,7 @@ def _run_tune(
     progress.begin(optimizer.nit)
     started = time.perf_counter()
     evaluator = _evaluator(settings, spec)
+    preload = _preload_certificate(settings)
     new_evaluations = 0
     found = _by_theta(e for iteration in log for e in iteration)  # the evaluation of every point scored
 
@@ -745,6 +748,8 @@ def _run_tune(
                 interrupt.check()
     finally:
         evaluator.close()
+        if preload is not None:
+            preload.join()  # not left importing while the interpreter exits
     wall_time = elapsed_before + time.perf_counter() - started
     return _finish(settings, spec, optimizer, log, wall_time, out_dir, figures)
 
@@ -775,6 +780,24 @@ def start_journal(
     lock.acquire()
     if not resume:
         (out_dir / ITERATIONS).unlink(missing_ok=True)
+
+
+CERTIFICATE_MODULES = ("tuning.robust", "tuning.sampled")  # scipy.optimize among them: over a second to import
+
+
+def _preload_certificate(settings: TuneSettings) -> threading.Thread | None:
+    """Import the certificate's modules in a thread while the workers score (the tune's process
+    mostly waits for them then), so the certificate of the best design does not wait for them
+    at the end; None for a design that is not certified."""
+    if not settings.kind.certified:
+        return None
+    thread = threading.Thread(
+        target=lambda: [importlib.import_module(name) for name in CERTIFICATE_MODULES],
+        name="certificate-preload",
+        daemon=True,
+    )
+    thread.start()
+    return thread
 
 
 def _evaluator(settings: TuneSettings, spec: ObjectiveSpec) -> Evaluator:

@@ -125,3 +125,18 @@ def test_the_bench_sets_each_overhead_figure_beside_the_stepping_of_the_same_run
     assert (TARGETS["native_tune_paper_budget_s"], TARGETS["run_overhead_ratio"]) == (2.0, 1.3)
     table = extra_table(r)
     assert "tune 4 x 1" in table and "a run's wall / its stepping" in table and "target <= 1.3" in table
+
+
+def test_the_certificates_modules_are_imported_beside_the_scoring():
+    """A tune of a certified kind imports the certificate's modules (scipy.optimize among them,
+    over a second) in a thread while its workers score, not after the last iteration; a kind
+    without a certificate starts none."""
+    import sys
+
+    from orchestrator import tune
+
+    assert tune._preload_certificate(TuneSettings(controller="pid")) is None
+    thread = tune._preload_certificate(TuneSettings(controller="fl"))
+    assert thread is not None and thread.name == "certificate-preload"
+    thread.join()
+    assert all(name in sys.modules for name in (*tune.CERTIFICATE_MODULES, "scipy.optimize"))
