@@ -11,7 +11,7 @@ setup(
         Extension(
             "orchestrator.cosim._stepper",
             sources=["orchestrator/cosim/_stepper.c"],
-            extra_compile_args=["-O2", "-Wall", "-Wextra", "-Werror"],
+            extra_compile_args=["-O2", "-ffp-contract=off", "-Wall", "-Wextra", "-Werror"],
             optional=True,
         )
     ]

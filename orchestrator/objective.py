@@ -11,9 +11,10 @@ cannot change the optimizer's course and is stopped early ("pruned"), told its p
 
 from __future__ import annotations
 
+import functools
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields
 
 import numpy as np
@@ -21,6 +22,7 @@ import numpy as np
 from analysis.metrics import estimation_distance, tracking_metrics
 from fmus.components.problem import Roles, SearchSpace
 from orchestrator.cosim.errors import ConfigError
+from orchestrator.cosim.instances import compiled_core
 from orchestrator.cosim.master import CoSimulation
 from orchestrator.cosim.observers import Monitor
 from orchestrator.cosim.result import RunStatus, Stop
@@ -41,9 +43,16 @@ def cost_terms(samples: np.ndarray, roles: Roles) -> dict[str, float]:
     """The three integrals of J over the samples (trapezoid rule), each separately, on the
     columns the roles name (the estimation term 0 without estimates).
 
-    The arithmetic is numpy.trapezoid's (same results to the bit), written out once for the three
-    integrands stacked as the rows of one array: the pruning monitor calls this on every new stint
-    of a run, where a numpy call per integrand and step cost more than the stepping of those rows."""
+    The arithmetic is numpy.trapezoid's (same results to the bit): in the compiled core where it
+    was built and the samples are a table of float64 columns (a run's recording), else written
+    out once in numpy for the three integrands stacked as the rows of one array. The pruning
+    monitor calls this on every new stint of a run, where numpy's calls cost a third of a tuning
+    run's stepping."""
+    columns = _columns(samples.dtype, roles) if samples.flags.c_contiguous else None
+    if columns is not None and compiled_core() is not None:
+        rows = samples.view(np.float64).reshape(len(samples), samples.dtype.itemsize // 8)
+        itae, estimation, effort = compiled_core().cost_integrals(rows, columns)
+        return {"itae": itae, "estimation": estimation, "effort": effort}
     t = samples["time"]
     if len(t) < 2:
         return dict.fromkeys(TERMS, 0.0)
@@ -54,6 +63,21 @@ def cost_terms(samples: np.ndarray, roles: Roles) -> dict[str, float]:
     np.square(samples[roles.input], out=integrands[2])
     itae, estimation, effort = _trapezoid(integrands, t[1:] - t[:-1]).tolist()
     return {"itae": itae, "estimation": 0.0 if distance is None else estimation, "effort": effort}
+
+
+@functools.lru_cache(maxsize=64)
+def _columns(dtype: np.dtype, roles: Roles) -> np.ndarray | None:
+    """The positions of time, the reference, output and input, then each (state, estimate) pair,
+    in rows of this structured dtype, for the compiled core's integrals; None unless the dtype
+    is packed float64 columns (a run's recording) holding them all."""
+    names = dtype.names or ()
+    fields: Mapping[str, tuple] = dtype.fields or {}
+    if dtype.itemsize != 8 * len(names) or any(fields[n][0] != np.float64 for n in names):
+        return None
+    wanted = ["time", roles.reference, roles.output, roles.input, *(n for pair in roles.estimates for n in pair)]
+    if not set(wanted) <= set(names):
+        return None
+    return np.array([fields[n][1] // 8 for n in wanted], dtype=np.int64)
 
 
 def _trapezoid(y: np.ndarray, dt: np.ndarray) -> np.ndarray:

@@ -127,6 +127,30 @@ def test_the_bench_sets_each_overhead_figure_beside_the_stepping_of_the_same_run
     assert "tune 4 x 1" in table and "a run's wall / its stepping" in table and "target <= 1.3" in table
 
 
+def test_the_compiled_integrals_are_numpys_to_the_bit():
+    """J's integrals in the compiled core (the pruning looks' and the final J's) equal
+    numpy.trapezoid per integrand on recordings of every length numpy's pairwise summation
+    treats apart (under 8, up to 128, halves above; 8192 is numpy's buffer), with 0 to 3
+    estimate pairs, values of mixed magnitudes and uneven time steps."""
+    from fmus.components.problem import Roles
+    from orchestrator.cosim.instances import compiled_core
+
+    rng = np.random.default_rng(29)
+    names = ["time", "y", "r", "u", "x1", "h1", "x2", "h2", "x3", "h3"]
+    dtype = np.dtype([(n, np.float64) for n in names])
+    for n in [*range(0, 140), 255, 256, 257, 1001, 8191, 8193, 20001]:
+        table = rng.standard_normal((n, len(names))) * rng.choice([1e-3, 1.0, 1e3], size=len(names))
+        table[:, 0] = np.cumsum(rng.uniform(0.001, 0.03, n))
+        samples = table.view(dtype).reshape(n)
+        for pairs in range(4):
+            roles = Roles("r", "y", "u", tuple((f"x{k}", f"h{k}") for k in range(1, pairs + 1)))
+            expected = _plain_cost_terms(samples, roles)
+            columns = objective._columns(dtype, roles)
+            assert compiled_core().cost_integrals(table, columns) == tuple(expected[t] for t in objective.TERMS)
+            assert objective.cost_terms(samples, roles) == expected
+            assert objective.cost_terms(samples[n // 3 :], roles) == _plain_cost_terms(samples[n // 3 :], roles)
+
+
 def test_the_certificates_modules_are_imported_beside_the_scoring():
     """A tune of a certified kind imports the certificate's modules (scipy.optimize among them,
     over a second) in a thread while its workers score, not after the last iteration; a kind

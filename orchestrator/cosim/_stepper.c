@@ -18,7 +18,9 @@
 
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
+#include <math.h>
 #include <stdarg.h>
+#include <stdlib.h>
 #include <stdint.h>
 #include <stdio.h>
 #include <string.h>
@@ -236,6 +238,106 @@ static PyObject *initial_exchange(PyObject *self, PyObject *args)
     return Py_BuildValue("inn", code, code ? c : (Py_ssize_t)-1, (Py_ssize_t)(code ? status : 0));
 }
 
+/* numpy's pairwise summation of a[0 .. n-1] (DOUBLE_pairwise_sum in numpy's loops_utils.h.src), the
+   order numpy's sum of a contiguous float64 row adds in: under 8 values one by one; up to 128 in 8
+   accumulators combined in pairs, the rest one by one; above, the two halves (the first a multiple
+   of 8) summed apart and added. The same order gives the same rounding, so the same bits. */
+static double pairwise_sum(const double *a, Py_ssize_t n)
+{
+    if (n < 8) {
+        double res = 0.;
+        for (Py_ssize_t i = 0; i < n; i++)
+            res += a[i];
+        return res;
+    }
+    if (n <= 128) {
+        double r[8];
+        Py_ssize_t i;
+        for (int j = 0; j < 8; j++)
+            r[j] = a[j];
+        for (i = 8; i < n - (n % 8); i += 8)
+            for (int j = 0; j < 8; j++)
+                r[j] += a[i + j];
+        double res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]));
+        for (; i < n; i++)
+            res += a[i];
+        return res;
+    }
+    Py_ssize_t n2 = n / 2;
+    n2 -= n2 % 8;
+    return pairwise_sum(a, n2) + pairwise_sum(a + n2, n - n2);
+}
+
+/* cost_integrals(rows, columns) -> (itae, estimation, effort)
+
+   J's three integrals over recorded rows (float64 [n][w], C-contiguous), the trapezoid rule with
+   numpy's arithmetic (orchestrator.objective.cost_terms: the same operations in the same order,
+   each trapezoid's (dt * (y[i+1] + y[i])) / 2, summed pairwise as numpy sums): columns (int64)
+   are time, reference, output, input, then (state, estimate) pairs; the integrands t |r - y|,
+   the estimates' distance (|x - xhat| for one pair, hypot of the differences folded left for
+   more, 0 without) and u^2. */
+static PyObject *cost_integrals(PyObject *self, PyObject *args)
+{
+    (void)self;
+    PyObject *rows_object, *columns_object;
+    if (!PyArg_ParseTuple(args, "OO", &rows_object, &columns_object))
+        return NULL;
+    Py_buffer rows, columns;
+    if (PyObject_GetBuffer(rows_object, &rows, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | PyBUF_ND) != 0)
+        return NULL;
+    if (PyObject_GetBuffer(columns_object, &columns, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) != 0) {
+        PyBuffer_Release(&rows);
+        return NULL;
+    }
+    const long long *col = columns.buf;
+    const Py_ssize_t n_cols = columns.len / 8, width = rows.ndim == 2 ? rows.shape[1] : 0;
+    const Py_ssize_t n = width ? rows.shape[0] : 0, pairs = (n_cols - 4) / 2;
+    int valid = rows.itemsize == 8 && rows.ndim == 2 && columns.itemsize == 8 && n_cols >= 4 && n_cols % 2 == 0;
+    for (Py_ssize_t k = 0; valid && k < n_cols; k++)
+        valid = col[k] >= 0 && col[k] < width;
+    if (!valid) {
+        PyBuffer_Release(&rows);
+        PyBuffer_Release(&columns);
+        PyErr_SetString(PyExc_ValueError, "cost_integrals: float64 rows [n][w] and int64 columns (4 + 2k, < w)");
+        return NULL;
+    }
+    double totals[3] = {0., 0., 0.};
+    double *pieces = n >= 2 ? malloc(3 * (size_t)(n - 1) * sizeof(double)) : NULL;
+    if (n >= 2 && pieces == NULL) {
+        PyBuffer_Release(&rows);
+        PyBuffer_Release(&columns);
+        return PyErr_NoMemory();
+    }
+    if (n >= 2) {
+        const double *r = rows.buf;
+        double previous[3] = {0., 0., 0.};
+        for (Py_ssize_t i = 0; i < n; i++) {
+            const double *row = r + i * width;
+            double y[3], distance = 0.;
+            y[0] = row[col[0]] * fabs(row[col[1]] - row[col[2]]);
+            for (Py_ssize_t p = 0; p < pairs; p++) {
+                const double e = row[col[4 + 2 * p]] - row[col[5 + 2 * p]];
+                distance = p == 0 ? (pairs == 1 ? fabs(e) : e) : hypot(distance, e);
+            }
+            y[1] = distance;
+            y[2] = row[col[3]] * row[col[3]];
+            if (i > 0) {
+                const double dt = row[col[0]] - (row - width)[col[0]];
+                for (int k = 0; k < 3; k++)
+                    pieces[k * (n - 1) + i - 1] = dt * (y[k] + previous[k]) / 2.0;
+            }
+            for (int k = 0; k < 3; k++)
+                previous[k] = y[k];
+        }
+        for (int k = 0; k < 3; k++)
+            totals[k] = pairwise_sum(pieces + k * (n - 1), n - 1);
+        free(pieces);
+    }
+    PyBuffer_Release(&rows);
+    PyBuffer_Release(&columns);
+    return Py_BuildValue("ddd", totals[0], totals[1], totals[2]);
+}
+
 /* The FMI logger is variadic (a printf format and its arguments), which ctypes cannot receive.
    fmpy's proxy formats the message but hands it to one process-wide Python logger, so with several
    FMUs loaded the messages of all of them reached the last one registered. This proxy keeps the
@@ -272,6 +374,8 @@ static PyMethodDef methods[] = {
     {"run", run, METH_VARARGS, "run(plan, rows, stint): steps k0..k1-1 of a co-simulation plan (see the source)."},
     {"initial_exchange", initial_exchange, METH_VARARGS,
      "initial_exchange(plan, exchange): initialization's reading and exchange of values (see the source)."},
+    {"cost_integrals", cost_integrals, METH_VARARGS,
+     "cost_integrals(rows, columns): J's three trapezoid integrals, numpy's arithmetic (see the source)."},
     {"logger_proxy_address", logger_proxy_address, METH_NOARGS,
      "The address of the variadic FMI logger that formats a message for a per-instance target."},
     {NULL, NULL, 0, NULL},
@@ -283,7 +387,7 @@ static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_stepper", "The mast
 /* The calling convention's version: orchestrator.cosim.instances.STEPPER_INTERFACE must match it, so
    that an extension built from an older _stepper.c (an install not redone after a pull) is refused by
    name instead of failing inside a run. */
-#define STEPPER_INTERFACE 3
+#define STEPPER_INTERFACE 4
 
 PyMODINIT_FUNC PyInit__stepper(void)
 {

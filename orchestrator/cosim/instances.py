@@ -35,7 +35,7 @@ from fmus.components.problem import value_range
 from orchestrator.cosim.errors import ConfigError
 from orchestrator.cosim.result import Failure, RunStatus
 
-STEPPER_INTERFACE = 3  # _stepper.c's STEPPER_INTERFACE: the calling convention this engine speaks
+STEPPER_INTERFACE = 4  # _stepper.c's STEPPER_INTERFACE: the calling convention this engine speaks
 STEPPER_MISSING = ""  # why the compiled core cannot be imported, where it cannot
 try:
     from orchestrator.cosim import _stepper  # type: ignore[attr-defined]  # the C extension, no stub
