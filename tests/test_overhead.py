@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import io
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -164,3 +165,29 @@ def test_the_certificates_modules_are_imported_beside_the_scoring():
     assert thread is not None and thread.name == "certificate-preload"
     thread.join()
     assert all(name in sys.modules for name in (*tune.CERTIFICATE_MODULES, "scipy.optimize"))
+
+
+def test_a_runs_reset_and_initialization_call_the_fmi_functions_themselves(native_dir, monkeypatch):
+    """A run's reset, experiment, Real parameters and initialization on FMI 2.0 FMUs make no call
+    through fmpy's wrappers (a third of a native reset and initialization), and give the run
+    the wrappers give; a refused call still fails the run with fmpy's message."""
+    from fmpy.fmi1 import _FMU
+
+    from orchestrator.cosim.master import CoSimulation
+    from orchestrator.systems import builtin_system
+
+    system = builtin_system("fl", fmu_dir=native_dir)
+    gains = {"observer.epsilon": 0.5, "observer.L1": 50.0, "observer.L2": 10.0, "controller.k_e": 14.0}
+    experiment = replace(system.experiment, stop=0.5)
+    with CoSimulation(system) as cosim:
+        wrapped = cosim.run(gains, experiment)  # the first run: no reset yet
+        called: list[str] = []
+        original = _FMU._call
+        monkeypatch.setattr(_FMU, "_call", lambda self, name, *args: called.append(name) or original(self, name, *args))
+        again = cosim.run(gains, experiment)
+        assert called == [] and again.ok
+        assert np.array_equal(again.samples, wrapped.samples)
+        cosim.components["plant"]._c_setup = lambda *args: 3  # the FMU refusing its experiment
+        failure = cosim.initialize([], experiment)
+        assert failure is not None and failure.component == "plant"
+        assert "setupExperiment failed: fmi2SetupExperiment failed with status 3 (error)." in failure.message

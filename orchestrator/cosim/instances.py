@@ -19,7 +19,7 @@ from pathlib import Path
 from xml.etree import ElementTree
 
 from fmpy import read_model_description
-from fmpy.fmi1 import calloc, free
+from fmpy.fmi1 import FMICallException, calloc, free
 from fmpy.fmi2 import (
     fmi2CallbackAllocateMemoryTYPE,
     fmi2CallbackFreeMemoryTYPE,
@@ -178,6 +178,8 @@ class Component(Description):
         self.c_exit_initialization = functions["fmi2ExitInitializationMode"]
         self.c_get_state, self.c_set_state = functions["fmi2GetFMUstate"], functions["fmi2SetFMUstate"]
         self.c_free_state = functions["fmi2FreeFMUstate"]
+        self._c_reset, self._c_setup = functions["fmi2Reset"], functions["fmi2SetupExperiment"]
+        self._c_enter = functions["fmi2EnterInitializationMode"]
 
     def _fmi3_functions(self) -> None:
         """The 3.0 functions behind the 2.0 calls the master makes (value references and values
@@ -194,18 +196,39 @@ class Component(Description):
         self.c_get_state, self.c_set_state = functions["fmi3GetFMUState"], functions["fmi3SetFMUState"]
         self.c_free_state = functions["fmi3FreeFMUState"]
 
+    # A run's reset and initialization call the FMI 2.0 functions themselves, not through fmpy's
+    # wrappers (a third of a native FMU's reset and initialization), raising what fmpy raises.
+
+    def reset(self) -> None:
+        """fmi2Reset (fmi3Reset), FMICallException when it fails."""
+        if self.fmi3:
+            self.fmu.reset()
+        else:
+            _checked("fmi2Reset", self._c_reset(self.handle))
+
     def setup_experiment(self, start: float, stop: float) -> None:
         """fmi2SetupExperiment; a 3.0 FMU takes start and stop at enter_initialization_mode."""
         if self.fmi3:
             self.experiment = (start, stop)
         else:
-            self.fmu.setupExperiment(startTime=start, stopTime=stop)
+            _checked("fmi2SetupExperiment", self._c_setup(self.handle, 0, 0.0, start, 1, stop))
+
+    def set_value(self, setter: str, vr: int, value: object) -> None:
+        """One parameter's value by its fmpy setter's name (resolve_parameters'); a 2.0 Real one
+        through fmi2SetReal itself."""
+        if setter == "setReal" and not self.fmi3 and isinstance(value, float):  # _coerce made it a float
+            status = self.c_set_real(
+                self.handle, ctypes.byref(ctypes.c_uint(vr)), 1, ctypes.byref(ctypes.c_double(value))
+            )
+            _checked("fmi2SetReal", status)
+        else:
+            getattr(self.fmu, setter)([vr], [value])
 
     def enter_initialization_mode(self) -> None:
         if self.fmi3:
             self.fmu.enterInitializationMode(startTime=self.experiment[0], stopTime=self.experiment[1])
         else:
-            self.fmu.enterInitializationMode()
+            _checked("fmi2EnterInitializationMode", self._c_enter(self.handle))
 
     def last_message(self) -> str:
         """The latest message the FMU logged at Warning level or worse."""
@@ -233,6 +256,12 @@ class Component(Description):
         compat.free_instance(self.fmu, self.fmi3)
         if self.callbacks is not None:
             _MESSAGES.pop(self.callbacks.key, None)
+
+
+def _checked(function: str, status: int) -> None:
+    """Raise fmpy's FMICallException (its message) for a status worse than fmi2Warning."""
+    if status > 1:
+        raise FMICallException(function=function, status=status)
 
 
 def _check_archive(name: str, path: Path) -> list[str]:

@@ -233,13 +233,13 @@ class CoSimulation:
                 component.messages.clear()
                 if component.used:
                     phase = "reset"
-                    component.fmu.reset()
+                    component.reset()
                 component.used = True
                 phase = "setupExperiment"
                 component.setup_experiment(experiment.start, experiment.stop)
             for component, setter, vr, value in settings:
                 phase = f"{setter} of a parameter"
-                getattr(component.fmu, setter)([vr], [value])
+                component.set_value(setter, vr, value)
             for component in self.components.values():
                 phase = "fmi2EnterInitializationMode"
                 component.enter_initialization_mode()
