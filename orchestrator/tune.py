@@ -552,11 +552,18 @@ def _evaluate(task: tuple[list[float], float]) -> Evaluation:
     return _worker.evaluate(theta, bound)
 
 
+def chunk_size(tasks: int, workers: int) -> int:
+    """How many of a population's runs a worker takes at a time: two chunks per worker. One run
+    at a time (the pool's hand-off per task) cost the paper's native tune a fifth of its time;
+    two chunks each still balance runs that pruning makes of different lengths."""
+    return max(1, math.ceil(tasks / (2 * workers)))
+
+
 class Evaluator:
     """Scores a population serially or in a pool of spawned processes, each with its FMUs."""
 
     def __init__(self, spec: ObjectiveSpec, workers: int):
-        self.pool = None
+        self.pool, self.workers = None, workers
         if workers > 1:
             self.pool = worker_pool(workers, _start_worker, spec)
         else:
@@ -568,7 +575,7 @@ class Evaluator:
         tasks = list(zip(population.tolist(), bounds.tolist(), strict=True))
         if self.pool is None:
             return lambda: [_evaluate(task) for task in tasks]
-        return self.pool.map_async(_evaluate, tasks, chunksize=1).get  # runs differ in length: balance by run
+        return self.pool.map_async(_evaluate, tasks, chunksize=chunk_size(len(tasks), self.workers)).get
 
     def close(self) -> None:
         global _worker

@@ -191,3 +191,21 @@ def test_a_runs_reset_and_initialization_call_the_fmi_functions_themselves(nativ
         failure = cosim.initialize([], experiment)
         assert failure is not None and failure.component == "plant"
         assert "setupExperiment failed: fmi2SetupExperiment failed with status 3 (error)." in failure.message
+
+
+def test_the_workers_take_the_runs_in_chunks_and_give_the_serial_history(native_dir, fast_tune, tmp_path, monkeypatch):
+    """Two workers take a population in two chunks each (a hand-off per run cost a fifth of the
+    paper's native tune), and the tune's history is the serial one's to the bit."""
+    from orchestrator.pool import WorkerPool
+
+    sizes: list[int] = []
+    original = WorkerPool.map_async
+    monkeypatch.setattr(
+        WorkerPool,
+        "map_async",
+        lambda self, f, tasks, chunksize: sizes.append(chunksize) or original(self, f, tasks, chunksize),
+    )
+    settings = TuneSettings(**{**SMALL, "workers": 2})
+    run_tune(settings, tmp_path / "two", fmu_dir=native_dir, progress=Progress(settings, io.StringIO()), figures=False)
+    assert sizes == [2, 2]  # 6 runs, 2 workers
+    assert _history(tmp_path / "two") == _history(fast_tune)
