@@ -9,9 +9,11 @@ from the last finished iteration and ends where an uninterrupted tune with the s
 from __future__ import annotations
 
 import csv
+import importlib
 import json
 import math
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass, field, fields, replace
@@ -561,11 +563,18 @@ def _evaluate(task: tuple[list[float], float]) -> Evaluation:
     return _worker.evaluate(theta, bound)
 
 
+def chunk_size(tasks: int, workers: int) -> int:
+    """How many of a population's runs a worker takes at a time: two chunks per worker. One run
+    at a time (the pool's hand-off per task) cost the paper's native tune a fifth of its time;
+    two chunks each still balance runs that pruning makes of different lengths."""
+    return max(1, math.ceil(tasks / (2 * workers)))
+
+
 class Evaluator:
     """Scores a population serially or in a pool of spawned processes, each with its FMUs."""
 
     def __init__(self, spec: ObjectiveSpec, workers: int):
-        self.pool = None
+        self.pool, self.workers = None, workers
         if workers > 1:
             self.pool = worker_pool(workers, _start_worker, spec)
         else:
@@ -577,7 +586,7 @@ class Evaluator:
         tasks = list(zip(population.tolist(), bounds.tolist(), strict=True))
         if self.pool is None:
             return lambda: [_evaluate(task) for task in tasks]
-        return self.pool.map_async(_evaluate, tasks, chunksize=1).get  # runs differ in length: balance by run
+        return self.pool.map_async(_evaluate, tasks, chunksize=chunk_size(len(tasks), self.workers)).get
 
     def close(self) -> None:
         global _worker
@@ -727,6 +736,7 @@ def _run_tune(
     progress.begin(optimizer.nit)
     started = time.perf_counter()
     evaluator = _evaluator(settings, spec)
+    preload = _preload_certificate(settings)
     new_evaluations = 0
     found = _by_theta(e for iteration in log for e in iteration)  # the evaluation of every point scored
 
@@ -756,6 +766,8 @@ def _run_tune(
                 interrupt.check()
     finally:
         evaluator.close()
+        if preload is not None:
+            preload.join()  # not left importing while the interpreter exits
     wall_time = elapsed_before + time.perf_counter() - started
     return _finish(settings, spec, optimizer, log, wall_time, out_dir, figures)
 
@@ -786,6 +798,24 @@ def start_journal(
     lock.acquire()
     if not resume:
         (out_dir / ITERATIONS).unlink(missing_ok=True)
+
+
+CERTIFICATE_MODULES = ("tuning.robust", "tuning.sampled")  # scipy.optimize among them: over a second to import
+
+
+def _preload_certificate(settings: TuneSettings) -> threading.Thread | None:
+    """Import the certificate's modules in a thread while the workers score (the tune's process
+    mostly waits for them then), so the certificate of the best design does not wait for them
+    at the end; None for a design that is not certified."""
+    if not settings.kind.certified:
+        return None
+    thread = threading.Thread(
+        target=lambda: [importlib.import_module(name) for name in CERTIFICATE_MODULES],
+        name="certificate-preload",
+        daemon=True,
+    )
+    thread.start()
+    return thread
 
 
 def _evaluator(settings: TuneSettings, spec: ObjectiveSpec) -> Evaluator:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import io
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -125,3 +126,86 @@ def test_the_bench_sets_each_overhead_figure_beside_the_stepping_of_the_same_run
     assert (TARGETS["native_tune_paper_budget_s"], TARGETS["run_overhead_ratio"]) == (2.0, 1.3)
     table = extra_table(r)
     assert "tune 4 x 1" in table and "a run's wall / its stepping" in table and "target <= 1.3" in table
+
+
+def test_the_compiled_integrals_are_numpys_to_the_bit():
+    """J's integrals in the compiled core (the pruning looks' and the final J's) equal
+    numpy.trapezoid per integrand on recordings of every length numpy's pairwise summation
+    treats apart (under 8, up to 128, halves above; 8192 is numpy's buffer), with 0 to 3
+    estimate pairs, values of mixed magnitudes and uneven time steps."""
+    from fmus.components.problem import Roles
+    from orchestrator.cosim.instances import compiled_core
+
+    rng = np.random.default_rng(29)
+    names = ["time", "y", "r", "u", "x1", "h1", "x2", "h2", "x3", "h3"]
+    dtype = np.dtype([(n, np.float64) for n in names])
+    for n in [*range(0, 140), 255, 256, 257, 1001, 8191, 8193, 20001]:
+        table = rng.standard_normal((n, len(names))) * rng.choice([1e-3, 1.0, 1e3], size=len(names))
+        table[:, 0] = np.cumsum(rng.uniform(0.001, 0.03, n))
+        samples = table.view(dtype).reshape(n)
+        for pairs in range(4):
+            roles = Roles("r", "y", "u", tuple((f"x{k}", f"h{k}") for k in range(1, pairs + 1)))
+            expected = _plain_cost_terms(samples, roles)
+            columns = objective._columns(dtype, roles)
+            assert compiled_core().cost_integrals(table, columns) == tuple(expected[t] for t in objective.TERMS)
+            assert objective.cost_terms(samples, roles) == expected
+            assert objective.cost_terms(samples[n // 3 :], roles) == _plain_cost_terms(samples[n // 3 :], roles)
+
+
+def test_the_certificates_modules_are_imported_beside_the_scoring():
+    """A tune of a certified kind imports the certificate's modules (scipy.optimize among them,
+    over a second) in a thread while its workers score, not after the last iteration; a kind
+    without a certificate starts none."""
+    import sys
+
+    from orchestrator import tune
+
+    assert tune._preload_certificate(TuneSettings(controller="pid")) is None
+    thread = tune._preload_certificate(TuneSettings(controller="fl"))
+    assert thread is not None and thread.name == "certificate-preload"
+    thread.join()
+    assert all(name in sys.modules for name in (*tune.CERTIFICATE_MODULES, "scipy.optimize"))
+
+
+def test_a_runs_reset_and_initialization_call_the_fmi_functions_themselves(native_dir, monkeypatch):
+    """A run's reset, experiment, Real parameters and initialization on FMI 2.0 FMUs make no call
+    through fmpy's wrappers (a third of a native reset and initialization), and give the run
+    the wrappers give; a refused call still fails the run with fmpy's message."""
+    from fmpy.fmi1 import _FMU
+
+    from orchestrator.cosim.master import CoSimulation
+    from orchestrator.systems import builtin_system
+
+    system = builtin_system("fl", fmu_dir=native_dir)
+    gains = {"observer.epsilon": 0.5, "observer.L1": 50.0, "observer.L2": 10.0, "controller.k_e": 14.0}
+    experiment = replace(system.experiment, stop=0.5)
+    with CoSimulation(system) as cosim:
+        wrapped = cosim.run(gains, experiment)  # the first run: no reset yet
+        called: list[str] = []
+        original = _FMU._call
+        monkeypatch.setattr(_FMU, "_call", lambda self, name, *args: called.append(name) or original(self, name, *args))
+        again = cosim.run(gains, experiment)
+        assert called == [] and again.ok
+        assert np.array_equal(again.samples, wrapped.samples)
+        cosim.components["plant"]._c_setup = lambda *args: 3  # the FMU refusing its experiment
+        failure = cosim.initialize([], experiment)
+        assert failure is not None and failure.component == "plant"
+        assert "setupExperiment failed: fmi2SetupExperiment failed with status 3 (error)." in failure.message
+
+
+def test_the_workers_take_the_runs_in_chunks_and_give_the_serial_history(native_dir, fast_tune, tmp_path, monkeypatch):
+    """Two workers take a population in two chunks each (a hand-off per run cost a fifth of the
+    paper's native tune), and the tune's history is the serial one's to the bit."""
+    from orchestrator.pool import WorkerPool
+
+    sizes: list[int] = []
+    original = WorkerPool.map_async
+    monkeypatch.setattr(
+        WorkerPool,
+        "map_async",
+        lambda self, f, tasks, chunksize: sizes.append(chunksize) or original(self, f, tasks, chunksize),
+    )
+    settings = TuneSettings(**{**SMALL, "workers": 2})
+    run_tune(settings, tmp_path / "two", fmu_dir=native_dir, progress=Progress(settings, io.StringIO()), figures=False)
+    assert sizes == [2, 2]  # 6 runs, 2 workers
+    assert _history(tmp_path / "two") == _history(fast_tune)
