@@ -86,20 +86,39 @@ def compile_binary(
         raise BuildError(f"{name}: compiling for {platform} failed: {first}")
 
 
-def warm_runtime() -> None:
-    """Compile an empty win64 DLL with the FMUs' flags, so that zig builds its mingw-w64 runtime
-    (about 2 CPU-minutes, once per zig installation) and caches it now: .ci/run does it in the
-    background while it installs the other tools, and the native build then finds it cached."""
+def warm_runtime() -> tuple[str, ...]:
+    """Compile an empty library with the FMUs' flags for each platform zig builds (win64, darwin64),
+    side by side, so that zig builds each target's runtime and caches it now: mingw-w64's for win64
+    (about 2.5 CPU-minutes), compiler-rt's for darwin64 (about 20 CPU-s), once per zig installation.
+    .ci/run does it in the background while it installs the other tools; the native build then
+    finds them cached. Returns the platforms warmed (none without ziglang)."""
     zig = zig_command()
     if zig is None:
-        return
+        return ()
     import tempfile
+    from concurrent.futures import ThreadPoolExecutor
 
-    with tempfile.TemporaryDirectory() as folder:
-        (Path(folder) / "empty.c").write_text("int cstr_cosim_warm(void) { return 0; }\n")
-        target, suffix = PLATFORMS["win64"]
-        compiler = [*zig, "cc", "-target", str(target)]
-        compile_binary("zig's runtime", Path(folder), compiler, "win64", Path(folder) / f"empty{suffix}", ("empty.c",))
+    targets = {platform: target for platform, (target, _) in PLATFORMS.items() if target is not None}
+    with tempfile.TemporaryDirectory() as folder, ThreadPoolExecutor(len(targets)) as pool:
+        # exported: zig's Mach-O linker crashes on a library that exports nothing
+        (Path(folder) / "empty.c").write_text(
+            '__attribute__((visibility("default"))) int cstr_cosim_warm(void) { return 0; }\n'
+        )
+        builds = [
+            pool.submit(
+                compile_binary,
+                "zig's runtime",
+                Path(folder),
+                [*zig, "cc", "-target", target],
+                platform,
+                Path(folder) / f"empty-{platform}{PLATFORMS[platform][1]}",
+                ("empty.c",),
+            )
+            for platform, target in targets.items()
+        ]
+        for build in builds:
+            build.result()  # a BuildError names the platform
+    return tuple(targets)
 
 
 if __name__ == "__main__":  # python -m fmus.toolchain: warm zig's cache (.ci/run)

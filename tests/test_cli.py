@@ -302,12 +302,12 @@ def test_missing_or_stale_fmus_in_the_default_folder_are_built_first(fmu_dir, tm
     assert (build / "CSTRPlant.fmu").stat().st_mtime_ns == kept
 
 
-def test_report_command_writes_the_report_again(fmu_dir, tmp_path):
+def test_report_command_writes_the_report_again(native_dir, tmp_path):
     """`orchestrator report DIR` rewrites DIR/report.html from the stored campaign; a folder
     without a campaign is one line and exit 2."""
     (tmp_path / "c.toml").write_text("[campaign]\nruns = 2\nstop = 1.0\n")
     campaign = orchestrator(
-        "campaign", "--config", "c.toml", "--fmu-dir", str(fmu_dir), "--workers", "1", "--out", "c", cwd=tmp_path
+        "campaign", "--config", "c.toml", "--fmu-dir", str(native_dir), "--workers", "1", "--out", "c", cwd=tmp_path
     )
     assert campaign.returncode == 0, campaign.stderr
     first = (tmp_path / "c" / "report.html").read_text()

@@ -1058,6 +1058,13 @@ def test_orchestrator_build_native_says_what_it_built(native_dir, tmp_path, caps
     assert not (tmp_path / "none").exists()
 
 
+def test_warming_zigs_runtimes_links_a_library_for_every_platform_zig_builds(native_dir):
+    """fmus.toolchain.warm_runtime (.ci/run's background step on a new machine) links for win64
+    and darwin64, the platforms zig builds, so that both runtimes are cached before the native
+    build (after it, as here, they are cached already and this takes a second)."""
+    assert toolchain.warm_runtime() == ("win64", "darwin64")
+
+
 def test_a_tune_and_a_campaign_on_native_fmus_give_the_pythonfmu_results(fmu_dir, native_dir, tmp_path):
     """The same seeded tune and the same campaign on either folder: the same convergence and the
     same best J (to 1e-9 relative), the same table of runs."""

@@ -340,17 +340,10 @@ def test_paper_comparison_worst_run_tuning_and_certificate(campaign, certificate
     assert "Not applicable" in cert.split(html.escape(PID["name"]))[1]  # the PID: no Kharitonov test
 
 
-def test_every_fl_design_is_certified_from_its_gains_without_a_tune_json(tmp_path):
-    table2 = {**FL, "name": "Table 2", "tune": None}
-    make_campaign(tmp_path / "c", [table2], runs=2)
-    cert = _section(write_report(tmp_path / "c").read_text(encoding="utf-8"), "Robust-stability certificate")
-    assert "no tune.json given" not in cert and "Computed for this report" in cert
-    assert '<span class="ok">robust</span>' in cert and "<td>proof</td>" in cert  # the default method
-    assert "guaranteed margin" in cert and ">-0.5056</td>" in cert  # docs/certificate.md bound
-
-
-def test_an_ehgo_design_gets_the_ehgo_fl_certificate(tmp_path):
-    """The EHGO-FL design's certificate (the proof, docs/certificate.md), beside the HGO-FL one."""
+def test_every_fl_and_ehgo_design_is_certified_from_its_gains_without_a_tune_json(tmp_path):
+    """Designs without a tune.json: the HGO-FL one gets its proof (docs/certificate.md's bound),
+    the EHGO-FL one the EHGO-FL proof beside it. One campaign for both: a report draws every
+    figure."""
     from fmus.components.problem import EHGO_DESIGN
 
     ehgo = {"name": "EHGO <design>", "kind": "ehgo", "gains": dict(EHGO_DESIGN), "tune": None, "scaling": "paper"}
@@ -358,7 +351,10 @@ def test_an_ehgo_design_gets_the_ehgo_fl_certificate(tmp_path):
     make_campaign(tmp_path / "c", [table2, ehgo], runs=2)
     cert = _section(write_report(tmp_path / "c").read_text(encoding="utf-8"), "Robust-stability certificate")
     hgo_part, ehgo_part = cert.split(f"<h3>{html.escape(ehgo['name'])}</h3>")
-    assert "<td>HGO-FL</td>" in hgo_part and "<td>proof</td>" in hgo_part
+    assert "no tune.json given" not in cert
+    assert "Computed for this report" in hgo_part and "<td>HGO-FL</td>" in hgo_part
+    assert '<span class="ok">robust</span>' in hgo_part and "<td>proof</td>" in hgo_part  # the default method
+    assert "guaranteed margin" in hgo_part and ">-0.5056</td>" in hgo_part  # docs/certificate.md bound
     assert "Computed for this report" in ehgo_part and "<td>EHGO-FL</td>" in ehgo_part
     assert "<td>proof</td>" in ehgo_part and '<span class="ok">robust</span>' in ehgo_part
     assert "L3 = 3e+04" in ehgo_part  # the design it certified

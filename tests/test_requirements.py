@@ -246,14 +246,20 @@ def test_tune_json_reports_requirements_at_both_steps_and_where_the_design_sits(
     assert np.allclose(poles, expected, rtol=1e-5, atol=1e-6)
 
 
-def test_gains_at_a_bound_are_reported(fmu_dir, tmp_path):
-    """A box too narrow for k_e: the best design ends at a bound of it, and tune.json says which."""
-    narrow = TuneSettings(**{**SMALL, "iterations": 2, "bounds": {"k_e": (0.5, 0.55)}})
-    result = run_tune(narrow, tmp_path / "n", fmu_dir=fmu_dir, figures=False)
-    value = result.best["k_e"]
-    expected = [side for side, limit in (("lower", 0.5), ("upper", 0.55)) if abs(value - limit) <= 0.01 * 0.05]
-    assert expected, value  # a stiffer tracking gain is better here: it sits on the upper bound
-    assert [(e.name, e.bound) for e in result.at_bounds if e.name == "k_e"] == [("k_e", expected[0])]
+def test_gains_at_a_bound_are_reported(native_dir, tmp_path):
+    """A box too narrow for L1: the best design ends at a bound of it, and tune.json says which.
+    (An observer gain, not k_e: the small tune's best k_e leaves narrow boxes above 1 inside, and
+    a box below 1 gives designs whose proof takes 7,000-20,000 sub-boxes, up to a minute.)"""
+    narrow = TuneSettings(**{**SMALL, "iterations": 2, "bounds": {"L1": (20.0, 25.0)}})
+    result = run_tune(narrow, tmp_path / "n", fmu_dir=native_dir, figures=False)
+    value = result.best["L1"]
+    expected = [side for side, limit in (("lower", 20.0), ("upper", 25.0)) if abs(value - limit) <= 0.01 * 5.0]
+    assert expected, value  # a faster observer is better here: it sits on the upper bound
+    assert [(e.name, e.bound) for e in result.at_bounds if e.name == "L1"] == [("L1", expected[0])]
+    written = json.loads((tmp_path / "n" / "tune.json").read_text())
+    assert {"name": "L1", "bound": expected[0]}.items() <= next(
+        e for e in written["at_bounds"] if e["name"] == "L1"
+    ).items()
 
 
 def test_no_feasible_design_records_the_least_violating_one(fmu_dir, tmp_path, settings):
