@@ -209,3 +209,32 @@ def test_the_workers_take_the_runs_in_chunks_and_give_the_serial_history(native_
     run_tune(settings, tmp_path / "two", fmu_dir=native_dir, progress=Progress(settings, io.StringIO()), figures=False)
     assert sizes == [2, 2]  # 6 runs, 2 workers
     assert _history(tmp_path / "two") == _history(fast_tune)
+
+
+def test_a_native_initialization_writes_a_parameters_repr_only_to_refuse_it(native_dir):
+    """The native FMUs check their parameters at initialization without writing each value's repr
+    (up to 17 snprintf and strtod calls a value: a quarter of a reset and initialization with a
+    tune's gains), so gains of 17 digits cost what short ones do; a refusal still names the value."""
+    import statistics
+    import time
+
+    from orchestrator.cosim.master import CoSimulation
+    from orchestrator.systems import builtin_system
+
+    system = builtin_system("fl", fmu_dir=native_dir)
+    short = {"observer.epsilon": 0.5, "observer.L1": 50.0, "observer.L2": 10.0, "controller.k_e": 14.0}
+    digits = {name: value * (1 + 1 / 3) for name, value in short.items()}  # reprs of 17 digits
+    with CoSimulation(system) as cosim:
+        settings = [cosim.check_parameters(system.with_parameters(p).parameters) for p in (short, digits)]
+        times: list[list[float]] = [[], []]
+        for _ in range(300):
+            for k, setting in enumerate(settings):
+                started = time.perf_counter()
+                assert cosim.initialize(setting, system.experiment, True) is None
+                times[k].append(time.perf_counter() - started)
+        short_s, digits_s = (statistics.median(t) for t in times)
+        assert digits_s < 1.1 * short_s, (short_s, digits_s)
+        bad = system.with_parameters({"observer.epsilon": -1 / 3}).parameters
+        failure = cosim.initialize(cosim.check_parameters(bad, ranges=False), system.experiment, True)
+        assert failure is not None and failure.component == "observer"
+        assert f"parameter epsilon = {-1 / 3!r}" in failure.message, failure.message

@@ -186,6 +186,9 @@ static void check_parameters(Instance *inst)
         if (v->causality != CAUSALITY_PARAMETER || (v->type != TYPE_REAL && v->type != TYPE_INTEGER))
             continue;
         const double number = v->type == TYPE_REAL ? inst->real[vr] : (double)inst->integer[vr];
+        const int outside = v->range && (number < v->min || number > v->max);
+        if (isfinite(number) && !outside)
+            continue; /* the value's repr (up to 17 snprintf and strtod) only for a message */
         if (v->type == TYPE_REAL)
             py_repr_float(number, value, sizeof value);
         else
@@ -193,7 +196,7 @@ static void check_parameters(Instance *inst)
         if (!isfinite(number)) {
             snprintf(message, sizeof message, "parameter %s = %s is not finite", v->name, value);
             cosim_reject(inst, message);
-        } else if (v->range && (number < v->min || number > v->max)) {
+        } else {
             snprintf(message, sizeof message, "parameter %s = %s is outside its range %s", v->name, value, v->range);
             cosim_reject(inst, message);
         }
