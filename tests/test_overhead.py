@@ -188,7 +188,7 @@ def test_a_runs_reset_and_initialization_call_the_fmi_functions_themselves(nativ
         assert called == [] and again.ok
         assert np.array_equal(again.samples, wrapped.samples)
         cosim.components["plant"]._c_setup = lambda *args: 3  # the FMU refusing its experiment
-        failure = cosim.initialize([], experiment)
+        failure = cosim.initialize([], experiment, False)  # the Python calls (the compiled core's: below)
         assert failure is not None and failure.component == "plant"
         assert "setupExperiment failed: fmi2SetupExperiment failed with status 3 (error)." in failure.message
 
@@ -238,3 +238,46 @@ def test_a_native_initialization_writes_a_parameters_repr_only_to_refuse_it(nati
         failure = cosim.initialize(cosim.check_parameters(bad, ranges=False), system.experiment, True)
         assert failure is not None and failure.component == "observer"
         assert f"parameter epsilon = {-1 / 3!r}" in failure.message, failure.message
+
+
+@pytest.mark.parametrize("fmus", ["native_dir", "fmu_dir"])
+def test_one_compiled_call_resets_and_initializes_and_refuses_as_the_python_calls_do(fmus, request):
+    """A run's reset and initialization is one call of the compiled core (reset_initialize, not the
+    Python side's FMI calls): the same values after it and, where an FMU refuses its experiment, a
+    parameter's value reference or its initialization (a pythonfmu FMU logs the refusal and exits
+    initialization with fmi2OK), the same failure, fmpy's message among it."""
+    from orchestrator.cosim.master import CoSimulation
+    from orchestrator.systems import builtin_system
+
+    system = builtin_system("fl", fmu_dir=request.getfixturevalue(fmus))
+    experiment = replace(system.experiment, stop=0.5)
+    late = replace(experiment)
+    object.__setattr__(late, "start", float("nan"))  # past the Experiment's own check: the FMUs refuse it
+    with CoSimulation(system) as cosim:
+        good = cosim.check_parameters(system.with_parameters({"observer.epsilon": 0.5}).parameters)
+        bad = cosim.check_parameters(system.with_parameters({"observer.epsilon": -1 / 3}).parameters, ranges=False)
+        plant = cosim.components["plant"]
+        cases = {
+            "good": (good, experiment),
+            "bad": (bad, experiment),
+            "vr": ([(plant, "setReal", 9999, 1.0)], experiment),
+        }
+        if fmus == "native_dir":
+            cases["nan"] = (good, late)
+        outcomes = {}
+        for name, (settings, when) in cases.items():
+            runs = []
+            for compiled in (False, True):
+                failure = cosim.initialize(settings, when, compiled)
+                runs.append((failure, cosim.plan.values.tobytes() if failure is None else None))
+            assert runs[0] == runs[1], (name, runs)
+            outcomes[name] = runs[0][0]
+        assert outcomes["good"] is None
+        assert outcomes["bad"].component == "observer" and "initialization refused" in outcomes["bad"].message
+        assert outcomes["vr"].component == "plant" and "valueReference 9999" in outcomes["vr"].message
+        if fmus == "native_dir":  # a pythonfmu FMU logs the refusal, returns fmi2OK and refuses initialization
+            assert "setReal of a parameter failed: fmi2SetReal failed with status 3 (error)." in outcomes["vr"].message
+            assert "setupExperiment failed: fmi2SetupExperiment failed with status 3" in outcomes["nan"].message
+        for component in cosim.components.values():  # the Python side's calls are not made
+            component._c_reset = component._c_setup = component._c_enter = None
+        assert cosim.initialize(good, experiment, True) is None

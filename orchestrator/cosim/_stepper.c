@@ -172,6 +172,63 @@ static PyObject *run(PyObject *self, PyObject *args)
     return Py_BuildValue("LLiLL", k, row, code, failed_component, index);
 }
 
+/* initial_exchange's calls (below) on the plan's views, without the GIL: 0, or the pass that refused
+   (1 the reading, 2 the exchange) with the component's position in *at and its status in *status. */
+static int move_values(Py_buffer views[N_ARRAYS], int exchange, Py_ssize_t *at, int *status)
+{
+    const Py_ssize_t n_components = views[HANDLES].len / 8;
+    const unsigned long long *fn = views[FN].buf, *handles = views[HANDLES].buf;
+    const long long *in_start = views[IN_START].buf, *in_source = views[IN_SOURCE].buf;
+    const long long *out_start = views[OUT_START].buf;
+    const unsigned int *in_vr = views[IN_VR].buf, *out_vr = views[OUT_VR].buf;
+    double *in_val = views[IN_VAL].buf, *values = views[VALUES].buf;
+    for (int pass = 1; pass <= (exchange ? 2 : 1); pass++) {
+        for (Py_ssize_t c = 0; c < n_components; c++) {
+            set_real_t set_real = (set_real_t)(uintptr_t)fn[3 * c];
+            get_real_t get_real = (get_real_t)(uintptr_t)fn[3 * c + 1];
+            void *handle = (void *)(uintptr_t)handles[c];
+            const long long i0 = in_start[c], n_in = in_start[c + 1] - i0;
+            const long long o0 = out_start[c], n_out = out_start[c + 1] - o0;
+            int worst = 0;
+            if (pass == 2) {
+                for (long long i = i0; i < i0 + n_in; i++)
+                    in_val[i] = values[in_source[i]];
+                if (n_in)
+                    worst = set_real(handle, in_vr + i0, (size_t)n_in, in_val + i0);
+            }
+            const int got = get_real(handle, out_vr + o0, (size_t)n_out, values + o0);
+            worst = got > worst ? got : worst;
+            if (worst > 1) {
+                *at = c, *status = worst;
+                return pass;
+            }
+        }
+    }
+    return 0;
+}
+
+/* The plan's arrays as views (take_views, `values` standing in for the rows), checked: 0 with an
+   exception set if one is missing or inconsistent. */
+static int take_plan_views(PyObject *plan, Py_buffer views[N_ARRAYS])
+{
+    PyObject *objects[N_ARRAYS];
+    objects[ROWS] = PyObject_GetAttrString(plan, ARRAY_NAME[VALUES]);
+    if (objects[ROWS] == NULL)
+        return 0;
+    int ok = take_views(plan, objects, views);
+    Py_DECREF(objects[ROWS]);
+    if (!ok)
+        return 0;
+    const Py_ssize_t n_components = views[HANDLES].len / 8;
+    if (views[FN].len != 24 * n_components || views[IN_START].len != 8 * (n_components + 1) ||
+        views[OUT_START].len != 8 * (n_components + 1)) {
+        release(views, N_ARRAYS);
+        PyErr_SetString(PyExc_ValueError, "inconsistent stepping plan");
+        return 0;
+    }
+    return 1;
+}
+
 /* initial_exchange(plan, exchange) -> (code, component, status)
 
    Initialization's moves of values (orchestrator.cosim.master: CoSimulation._exchange_initial_values),
@@ -184,58 +241,123 @@ static PyObject *run(PyObject *self, PyObject *args)
 static PyObject *initial_exchange(PyObject *self, PyObject *args)
 {
     (void)self;
-    PyObject *plan, *objects[N_ARRAYS];
+    PyObject *plan;
     int exchange;
     if (!PyArg_ParseTuple(args, "Op", &plan, &exchange))
         return NULL;
-    objects[ROWS] = PyObject_GetAttrString(plan, ARRAY_NAME[VALUES]);
-    if (objects[ROWS] == NULL)
-        return NULL;
     Py_buffer views[N_ARRAYS];
-    int ok = take_views(plan, objects, views);
-    Py_DECREF(objects[ROWS]);
-    if (!ok)
+    if (!take_plan_views(plan, views))
         return NULL;
-    const Py_ssize_t n_components = views[HANDLES].len / 8;
-    const unsigned long long *fn = views[FN].buf, *handles = views[HANDLES].buf;
-    const long long *in_start = views[IN_START].buf, *in_source = views[IN_SOURCE].buf;
-    const long long *out_start = views[OUT_START].buf;
-    const unsigned int *in_vr = views[IN_VR].buf, *out_vr = views[OUT_VR].buf;
-    double *in_val = views[IN_VAL].buf, *values = views[VALUES].buf;
-    if (views[FN].len != 24 * n_components || views[IN_START].len != 8 * (n_components + 1) ||
-        views[OUT_START].len != 8 * (n_components + 1)) {
-        release(views, N_ARRAYS);
-        PyErr_SetString(PyExc_ValueError, "inconsistent stepping plan");
-        return NULL;
-    }
-    int code = 0, status = 0;
-    Py_ssize_t c = 0;
+    int code, status = 0;
+    Py_ssize_t at = -1;
     Py_BEGIN_ALLOW_THREADS
-    for (int pass = 1; pass <= (exchange ? 2 : 1) && code == 0; pass++) {
-        for (c = 0; c < n_components; c++) {
-            set_real_t set_real = (set_real_t)(uintptr_t)fn[3 * c];
-            get_real_t get_real = (get_real_t)(uintptr_t)fn[3 * c + 1];
-            void *handle = (void *)(uintptr_t)handles[c];
-            const long long i0 = in_start[c], n_in = in_start[c + 1] - i0;
-            const long long o0 = out_start[c], n_out = out_start[c + 1] - o0;
-            status = 0;
-            if (pass == 2) {
-                for (long long i = i0; i < i0 + n_in; i++)
-                    in_val[i] = values[in_source[i]];
-                if (n_in)
-                    status = set_real(handle, in_vr + i0, (size_t)n_in, in_val + i0);
-            }
-            const int got = get_real(handle, out_vr + o0, (size_t)n_out, values + o0);
-            status = got > status ? got : status;
-            if (status > 1) {
-                code = pass;
-                break;
-            }
-        }
-    }
+    code = move_values(views, exchange, &at, &status);
     Py_END_ALLOW_THREADS
     release(views, N_ARRAYS);
-    return Py_BuildValue("inn", code, code ? c : (Py_ssize_t)-1, (Py_ssize_t)(code ? status : 0));
+    return Py_BuildValue("inn", code, at, (Py_ssize_t)status);
+}
+
+typedef int (*instance_call_t)(void *);
+typedef int (*setup_t)(void *, int, double, double, int, double);
+enum { RESET_FAILED = 3, SETUP_FAILED = 4, PARAMETER_FAILED = 5, ENTER_FAILED = 6, EXIT_REFUSED = 7 };
+
+/* The per-instance target of the logger proxy (logger_proxy, below): it counts the Error and Fatal
+   messages, which refuse an initialization even where fmi2ExitInitializationMode returns fmi2OK. */
+typedef void (*formatted_logger_t)(void *, const char *, int, const char *, const char *);
+typedef struct {
+    formatted_logger_t target;
+    void *environment;
+    unsigned long long errors;
+} logger_target;
+
+/* reset_initialize(plan, start, stop, settings) -> (code, position, status)
+
+   A run's whole reset and initialization (orchestrator.cosim.master: CoSimulation.initialize), the
+   calls the Python side makes, in the same order: each component's fmi2Reset and then
+   fmi2SetupExperiment(fmi2False, 0.0, start, fmi2True, stop); one fmi2SetReal per setting
+   ((component position, value reference, value), in their order); each component's
+   fmi2EnterInitializationMode; initial_exchange(plan, True); each component's
+   fmi2ExitInitializationMode, refused above fmi2Warning or where the instance logged an Error or
+   Fatal message since this call began; initial_exchange(plan, False). plan.init_functions: uint64 [C][4]
+   (fmi2Reset, fmi2SetupExperiment, fmi2EnterInitializationMode, fmi2ExitInitializationMode);
+   plan.targets: uint64 [C], each instance's logger_target. Returns (0, -1, 0), or the first refusal:
+   its code (1-2 as initial_exchange's, RESET_FAILED .. EXIT_REFUSED), position (the component's,
+   a setting's for PARAMETER_FAILED) and status. */
+static PyObject *reset_initialize(PyObject *self, PyObject *args)
+{
+    (void)self;
+    PyObject *plan, *settings;
+    double start, stop;
+    if (!PyArg_ParseTuple(args, "OddO!", &plan, &start, &stop, &PyList_Type, &settings))
+        return NULL;
+    const Py_ssize_t n_settings = PyList_GET_SIZE(settings);
+    long long *position = PyMem_Malloc(sizeof(long long) * (size_t)(n_settings + 1));
+    unsigned int *vr = PyMem_Malloc(sizeof(unsigned int) * (size_t)(n_settings + 1));
+    double *value = PyMem_Malloc(sizeof(double) * (size_t)(n_settings + 1));
+    PyObject *objects[2] = {PyObject_GetAttrString(plan, "init_functions"), PyObject_GetAttrString(plan, "targets")};
+    Py_buffer views[N_ARRAYS], own[2] = {{0}, {0}};
+    int ok = position && vr && value && objects[0] && objects[1];
+    if (ok)
+        ok = PyObject_GetBuffer(objects[0], &own[0], PyBUF_C_CONTIGUOUS) == 0;
+    if (ok)
+        ok = PyObject_GetBuffer(objects[1], &own[1], PyBUF_C_CONTIGUOUS) == 0;
+    for (Py_ssize_t i = 0; ok && i < n_settings; i++)
+        ok = PyArg_ParseTuple(PyList_GET_ITEM(settings, i), "LId", &position[i], &vr[i], &value[i]);
+    int viewed = ok && take_plan_views(plan, views);
+    const Py_ssize_t n_components = viewed ? views[HANDLES].len / 8 : 0;
+    ok = viewed && own[0].len == 32 * n_components && own[1].len == 8 * n_components;
+    for (Py_ssize_t i = 0; ok && i < n_settings; i++)
+        ok = position[i] >= 0 && position[i] < n_components;
+    if (viewed && !ok)
+        PyErr_SetString(PyExc_ValueError, "inconsistent initialization plan or settings");
+    int code = 0, status = 0;
+    Py_ssize_t at = -1;
+    if (ok) {
+        const unsigned long long *fn = views[FN].buf, *handles = views[HANDLES].buf, *init = own[0].buf;
+        logger_target *const *targets = own[1].buf;
+        for (Py_ssize_t c = 0; c < n_components; c++) /* as the Python side clears their messages */
+            if (targets[c])
+                targets[c]->errors = 0;
+        Py_BEGIN_ALLOW_THREADS
+        for (Py_ssize_t c = 0; c < n_components && !code; c++) {
+            void *handle = (void *)(uintptr_t)handles[c];
+            if ((status = ((instance_call_t)(uintptr_t)init[4 * c])(handle)) > 1)
+                code = RESET_FAILED, at = c;
+            else if ((status = ((setup_t)(uintptr_t)init[4 * c + 1])(handle, 0, 0.0, start, 1, stop)) > 1)
+                code = SETUP_FAILED, at = c;
+        }
+        for (Py_ssize_t i = 0; i < n_settings && !code; i++) {
+            set_real_t set_real = (set_real_t)(uintptr_t)fn[3 * position[i]];
+            if ((status = set_real((void *)(uintptr_t)handles[position[i]], &vr[i], 1, &value[i])) > 1)
+                code = PARAMETER_FAILED, at = i;
+        }
+        for (Py_ssize_t c = 0; c < n_components && !code; c++)
+            if ((status = ((instance_call_t)(uintptr_t)init[4 * c + 2])((void *)(uintptr_t)handles[c])) > 1)
+                code = ENTER_FAILED, at = c;
+        if (!code)
+            code = move_values(views, 1, &at, &status);
+        for (Py_ssize_t c = 0; c < n_components && !code; c++) {
+            status = ((instance_call_t)(uintptr_t)init[4 * c + 3])((void *)(uintptr_t)handles[c]);
+            if (status > 1 || (targets[c] && targets[c]->errors))
+                code = EXIT_REFUSED, at = c;
+        }
+        if (!code)
+            code = move_values(views, 0, &at, &status);
+        Py_END_ALLOW_THREADS
+    }
+    if (viewed)
+        release(views, N_ARRAYS);
+    for (int i = 0; i < 2; i++) {
+        if (own[i].obj)
+            PyBuffer_Release(&own[i]);
+        Py_XDECREF(objects[i]);
+    }
+    PyMem_Free(position);
+    PyMem_Free(vr);
+    PyMem_Free(value);
+    if (!ok)
+        return PyErr_Occurred() ? NULL : PyErr_NoMemory();
+    return Py_BuildValue("inn", code, code ? at : (Py_ssize_t)-1, (Py_ssize_t)(code ? status : 0));
 }
 
 /* numpy's pairwise summation of a[0 .. n-1] (DOUBLE_pairwise_sum in numpy's loops_utils.h.src), the
@@ -343,17 +465,14 @@ static PyObject *cost_integrals(PyObject *self, PyObject *args)
    FMUs loaded the messages of all of them reached the last one registered. This proxy keeps the
    target per instance: the instance's componentEnvironment points at a logger_target, which names
    the Python logger (a ctypes callback taking the formatted message) and its own environment. */
-typedef void (*formatted_logger_t)(void *, const char *, int, const char *, const char *);
-
-typedef struct {
-    formatted_logger_t target;
-    void *environment;
-} logger_target;
+/* logger_target: see reset_initialize. */
 
 static void logger_proxy(void *environment, const char *instance, int status, const char *category,
                          const char *format, ...)
 {
-    const logger_target *target = environment;
+    logger_target *target = environment;
+    if (target && status >= 3) /* fmi2Error, fmi2Fatal */
+        target->errors++;
     char message[4096];
     va_list args;
     va_start(args, format);
@@ -374,6 +493,8 @@ static PyMethodDef methods[] = {
     {"run", run, METH_VARARGS, "run(plan, rows, stint): steps k0..k1-1 of a co-simulation plan (see the source)."},
     {"initial_exchange", initial_exchange, METH_VARARGS,
      "initial_exchange(plan, exchange): initialization's reading and exchange of values (see the source)."},
+    {"reset_initialize", reset_initialize, METH_VARARGS,
+     "reset_initialize(plan, start, stop, settings): a run's reset and initialization (see the source)."},
     {"cost_integrals", cost_integrals, METH_VARARGS,
      "cost_integrals(rows, columns): J's three trapezoid integrals, numpy's arithmetic (see the source)."},
     {"logger_proxy_address", logger_proxy_address, METH_NOARGS,
@@ -387,7 +508,7 @@ static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_stepper", "The mast
 /* The calling convention's version: orchestrator.cosim.instances.STEPPER_INTERFACE must match it, so
    that an extension built from an older _stepper.c (an install not redone after a pull) is refused by
    name instead of failing inside a run. */
-#define STEPPER_INTERFACE 4
+#define STEPPER_INTERFACE 5
 
 PyMODINIT_FUNC PyInit__stepper(void)
 {

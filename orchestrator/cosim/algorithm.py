@@ -48,6 +48,12 @@ SET_FAILED, STEP_FAILED, GET_FAILED, NON_FINITE = 1, 2, 3, 4
 FAILURES = {SET_FAILED: ("fmi2SetReal failed", 0), STEP_FAILED: ("fmi2DoStep failed", 0)}
 FAILURES |= {GET_FAILED: ("fmi2GetReal failed", 1)}
 READ_FAILED, EXCHANGE_FAILED = 1, 2  # what refused in initialization's moves of values (_stepper.c)
+# What refused in the compiled reset and initialization (_stepper.c's reset_initialize), as
+# CoSimulation.initialize names the phase: (code, phase, FMI function).
+INITIALIZATION_CALLS = {3: ("reset", "fmi2Reset"), 4: ("setupExperiment", "fmi2SetupExperiment")}
+INITIALIZATION_CALLS |= {5: ("setReal of a parameter", "fmi2SetReal")}
+INITIALIZATION_CALLS |= {6: ("fmi2EnterInitializationMode", "fmi2EnterInitializationMode")}
+EXIT_REFUSED = 7
 _said_python_loop = False
 
 
@@ -209,6 +215,11 @@ class Call(NamedTuple):
     component: int  # the position in the plan
 
 
+def _address(function) -> int:
+    """A ctypes function's address, for the compiled core to call."""
+    return ctypes.cast(function, ctypes.c_void_p).value or 0
+
+
 def _view(array: np.ndarray, ctype, start: int, stop: int) -> ctypes.Array:
     """A ctypes array over array[start:stop], sharing its memory."""
     return (ctype * int(stop - start)).from_buffer(array, int(start) * array.itemsize)
@@ -244,16 +255,16 @@ class Plan:
             k = position[c.dst]
             self.in_source[self.in_start[k] + self.inputs[k].index(c.input)] = self.index[(c.src, c.output)]
         self.functions = np.array(
-            [
-                [
-                    0 if c.fmi3 else ctypes.cast(f, ctypes.c_void_p).value
-                    for f in (c.c_set_real, c.c_get_real, c.c_do_step)
-                ]
-                for c in components
-            ],
+            [[0 if c.fmi3 else _address(f) for f in (c.c_set_real, c.c_get_real, c.c_do_step)] for c in components],
             dtype=np.uint64,
         ).reshape(len(components), 3)  # FMI 3.0: Python wrappers, which the compiled core cannot call
         self.handles = np.array([c.handle for c in components], dtype=np.uint64)
+        self.position = position  # a component's position in stepping order, by name
+        # The compiled reset and initialization's calls (FMI 2.0 only) and each instance's logger target.
+        self.init_functions = np.array(
+            [[0] * 4 if c.fmi3 else [_address(f) for f in c.c_initialization] for c in components], dtype=np.uint64
+        ).reshape(len(components), 4)
+        self.targets = np.array([c.log_target for c in components], dtype=np.uint64)
         self._bound = {jacobi: tuple(self._bind(k, jacobi) for k in range(len(components))) for jacobi in (False, True)}
 
     def _bind(self, k: int, jacobi: bool) -> Call:

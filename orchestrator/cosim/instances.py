@@ -35,7 +35,7 @@ from fmus.components.problem import value_range
 from orchestrator.cosim.errors import ConfigError
 from orchestrator.cosim.result import Failure, RunStatus
 
-STEPPER_INTERFACE = 4  # _stepper.c's STEPPER_INTERFACE: the calling convention this engine speaks
+STEPPER_INTERFACE = 5  # _stepper.c's STEPPER_INTERFACE: the calling convention this engine speaks
 STEPPER_MISSING = ""  # why the compiled core cannot be imported, where it cannot
 try:
     from orchestrator.cosim import _stepper  # type: ignore[attr-defined]  # the C extension, no stub
@@ -160,6 +160,7 @@ class Component(Description):
             self.fmu.instantiate(callbacks=self.callbacks, loggingOn=True)
             self._fmi2_functions()
         self.handle = self.fmu.component
+        self.log_target = 0 if self.callbacks is None else self.callbacks.target  # the compiled logger's
         self.used = False
         self.can_save = bool(self.md.coSimulation.canGetAndSetFMUstate)
         self.state = fmi2FMUstate()  # the state saved after the last initialization (NULL until then)
@@ -180,6 +181,8 @@ class Component(Description):
         self.c_free_state = functions["fmi2FreeFMUstate"]
         self._c_reset, self._c_setup = functions["fmi2Reset"], functions["fmi2SetupExperiment"]
         self._c_enter = functions["fmi2EnterInitializationMode"]
+        # reset_initialize's (_stepper.c) calls, in its order of arguments
+        self.c_initialization = (self._c_reset, self._c_setup, self._c_enter, self.c_exit_initialization)
 
     def _fmi3_functions(self) -> None:
         """The 3.0 functions behind the 2.0 calls the master makes (value references and values
@@ -292,7 +295,7 @@ def _check_archive(name: str, path: Path) -> list[str]:
 class _LoggerTarget(ctypes.Structure):
     """Where the compiled logger proxy sends an instance's formatted messages (see _stepper.c)."""
 
-    _fields_ = [("target", ctypes.c_void_p), ("environment", ctypes.c_void_p)]
+    _fields_ = [("target", ctypes.c_void_p), ("environment", ctypes.c_void_p), ("errors", ctypes.c_ulonglong)]
 
 
 _FormattedLogger = ctypes.CFUNCTYPE(
@@ -336,10 +339,11 @@ def _callbacks(messages: list) -> fmi2CallbackFunctions:
         callbacks.logger = _LOGGER
         callbacks.componentEnvironment = key
     else:
-        _TARGETS[key] = target = _LoggerTarget(ctypes.cast(_FORMATTED, ctypes.c_void_p), key)
+        _TARGETS[key] = target = _LoggerTarget(ctypes.cast(_FORMATTED, ctypes.c_void_p), key, 0)
         callbacks.logger = ctypes.cast(ctypes.c_void_p(_stepper.logger_proxy_address()), fmi2CallbackLoggerTYPE)
         callbacks.componentEnvironment = ctypes.addressof(target)
     callbacks.key = key  # which list Component.free unregisters
+    callbacks.target = 0 if _stepper is None else callbacks.componentEnvironment  # the proxy's error count
     return callbacks
 
 

@@ -31,9 +31,13 @@ import tempfile
 import time
 from pathlib import Path
 
+from fmpy.fmi1 import FMICallException
+
 from fmus.components.problem import Roles
 from orchestrator.cosim.algorithm import (
     EXCHANGE_FAILED,
+    EXIT_REFUSED,
+    INITIALIZATION_CALLS,
     READ_FAILED,
     STEPPER_VARIABLE,
     STEPPERS,
@@ -45,7 +49,7 @@ from orchestrator.cosim.algorithm import (
     step_python,
 )
 from orchestrator.cosim.errors import ConfigError
-from orchestrator.cosim.instances import STATUS, Component, distinct_units, kind
+from orchestrator.cosim.instances import STATUS, Component, compiled_core, distinct_units, kind
 from orchestrator.cosim.observers import Monitor, Recorder
 from orchestrator.cosim.result import Failure, SimulationResult
 from orchestrator.cosim.substeps import check_substeps
@@ -216,7 +220,10 @@ class CoSimulation:
         (Plan.initial_values; through the compiled core where `compiled`, default this
         CoSimulation's stepper): the failure of the first FMU to refuse, or None."""
         compiled = self.stepper == "compiled" if compiled is None else compiled  # a 3.0 system steps in Python
-        code, k, status = self.plan.initial_values(exchange, compiled)
+        return self._value_failure(*self.plan.initial_values(exchange, compiled), experiment)
+
+    def _value_failure(self, code: int, k: int, status: int, experiment: Experiment) -> Failure | None:
+        """The failure a refused reading (READ_FAILED) or initial exchange of values names, or None."""
         if code == READ_FAILED:
             return self.plan.components[k].failure(experiment.start, "initial fmi2GetReal failed")
         if code == EXCHANGE_FAILED:
@@ -227,6 +234,10 @@ class CoSimulation:
         """Reset every instance, set up the experiment, set these settings (check_parameters') and initialize: the
         failure of the first FMU to refuse, or None. The values move through the compiled core where `compiled`
         (default: where this CoSimulation steps with it); the calls and the samples are the same either way."""
+        compiled = self.stepper == "compiled" if compiled is None else compiled
+        reals = all(setter == "setReal" and isinstance(value, float) for _, setter, _, value in settings)
+        if compiled and reals and not self.fmi3 and all(c.used for c in self.components.values()):
+            return self._initialize_compiled(settings, experiment)
         phase = "reset"
         try:
             for component in self.components.values():
@@ -246,6 +257,24 @@ class CoSimulation:
         except Exception as error:
             return component.failure(experiment.start, f"{phase} failed: {error}")
         return self._exchange_initial_values(experiment, compiled)
+
+    def _initialize_compiled(self, settings: list, experiment: Experiment) -> Failure | None:
+        """initialize's calls, in its order, in one call of the compiled core (reset_initialize: a
+        native FMU's reset and initialization in a third of the time), and the same failures: a
+        refused call's FMICallException message, a refused initialization's, a refused reading's."""
+        for component in self.components.values():
+            component.messages.clear()
+        position = self.plan.position
+        values = [(position[c.name], vr, value) for c, _, vr, value in settings]
+        code, k, status = compiled_core().reset_initialize(self.plan, experiment.start, experiment.stop, values)
+        if code in INITIALIZATION_CALLS:
+            phase, function = INITIALIZATION_CALLS[code]
+            component = settings[k][0] if function == "fmi2SetReal" else self.plan.components[k]
+            error = FMICallException(function=function, status=status)
+            return component.failure(experiment.start, f"{phase} failed: {error}")
+        if code == EXIT_REFUSED:
+            return self.plan.components[k].failure(experiment.start, f"initialization refused (fmi2{STATUS[status]})")
+        return self._value_failure(code, k, status, experiment)
 
     def _exchange_initial_values(self, experiment: Experiment, compiled: bool | None) -> Failure | None:
         """Initial values, in Initialization Mode (as FMI 2.0 intends, and libcosim and fmpy's
