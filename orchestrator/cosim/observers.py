@@ -32,15 +32,16 @@ class Recording:
     """One run's recorded samples: a preallocated table of the recorded columns, filled from
     full rows (time and every output value) as the steppers produce them."""
 
-    def __init__(self, columns: list[str], column_index: np.ndarray, dtype: np.dtype, capacity: int):
+    def __init__(self, columns: list[str], column_index: np.ndarray, dtype: np.dtype, capacity: int, whole: bool):
         self.table = np.empty((capacity, len(columns)))
         self.column_index, self.dtype, self.capacity, self.filled = column_index, dtype, capacity, 0
+        self.whole = whole  # every value recorded, in order: full rows are the table's rows
         self.looking_s = 0.0  # the seconds the monitor's looks took, within the stepping (not steps)
 
     def full_rows(self, width: int) -> np.ndarray:
         """An array for full rows of `width` values: the table itself where every value is recorded
         in order (the default record), so that the compiled core writes the samples in place."""
-        if self.table.shape[1] == width and np.array_equal(self.column_index, np.arange(width)):
+        if self.whole and self.table.shape[1] == width:
             return self.table
         return np.empty((self.capacity, width))
 
@@ -75,12 +76,13 @@ class Recorder:
         self.columns = ["time", *(record or names)]
         self.column_index = np.array([0] + [1 + k for k in taken], dtype=np.intp)
         self.dtype = np.dtype([(name, np.float64) for name in self.columns])
+        self.whole = bool(np.array_equal(self.column_index, np.arange(1 + len(names))))  # once, not per run
 
     def recording(self, experiment: Experiment) -> Recording:
         """An empty recording for a run of `experiment`, or ConfigError when it cannot fit."""
         samples = experiment.n_steps // experiment.record_every + 1
         try:
-            return Recording(self.columns, self.column_index, self.dtype, samples)
+            return Recording(self.columns, self.column_index, self.dtype, samples, self.whole)
         except MemoryError:
             raise ConfigError(
                 f"experiment: {samples:,} samples of {len(self.columns)} values (stop {experiment.stop:g} every "
