@@ -44,6 +44,30 @@ class RunTrace:
     values: np.ndarray  # shape (samples, len(columns))
 
 
+def _array(values: np.ndarray, missing: np.ndarray | None = None):
+    """An arrow array over a numpy array's buffer, null where `missing`. pa.array would do, but its
+    first call imports pandas (3-4 s on a loaded machine, which held up a campaign's first flush)."""
+    import pyarrow as pa
+
+    values = np.ascontiguousarray(values)
+    validity = None if missing is None else pa.py_buffer(np.packbits(~missing, bitorder="little"))
+    nulls = 0 if missing is None else int(missing.sum())
+    return pa.Array.from_buffers(
+        pa.from_numpy_dtype(values.dtype), len(values), [validity, pa.py_buffer(values)], nulls
+    )
+
+
+def _strings(names: list[str]):
+    """An arrow string array of `names`, built from its buffers as _array's (no pandas import)."""
+    import pyarrow as pa
+
+    encoded = [name.encode() for name in names]
+    offsets = np.cumsum([0, *map(len, encoded)]).astype(np.int32)
+    return pa.Array.from_buffers(
+        pa.string(), len(names), [None, pa.py_buffer(offsets), pa.py_buffer(b"".join(encoded))]
+    )
+
+
 def _table(traces: list[RunTrace]):
     """One table of these traces (the layout in the module's docstring), built a column at a time."""
     import pyarrow as pa
@@ -54,16 +78,16 @@ def _table(traces: list[RunTrace]):
     lengths = np.array([len(t.values) for t in traces])
     data = {
         "controller": pa.DictionaryArray.from_arrays(
-            pa.array(np.repeat([names.index(t.controller) for t in traces], lengths).astype(np.int32)),
-            pa.array(names, pa.string()),
+            _array(np.repeat([names.index(t.controller) for t in traces], lengths).astype(np.int32)),
+            _strings(names),
         ),
-        "run": pa.array(np.repeat([t.run for t in traces], lengths).astype(np.int64)),
+        "run": _array(np.repeat([t.run for t in traces], lengths).astype(np.int64)),
     }
     for variable in variables:  # null where a trace has no such column
         parts = [t.values[:, t.columns.index(variable)] if variable in t.columns else None for t in traces]
         values = np.concatenate([np.zeros(n) if p is None else p for p, n in zip(parts, lengths, strict=True)])
         missing = np.repeat([p is None for p in parts], lengths)
-        data[variable] = pa.array(values, pa.float64(), mask=missing if missing.any() else None)
+        data[variable] = _array(values.astype(np.float64), missing if missing.any() else None)
     return pa.table(data).replace_schema_metadata({_META: json.dumps(columns)})
 
 
