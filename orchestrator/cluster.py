@@ -19,6 +19,7 @@ from concurrent.futures import CancelledError
 
 from distributed import Client, KilledWorker, WorkerPlugin, wait
 
+from orchestrator.campaign import FLUSH_S
 from orchestrator.context import RunContext
 from orchestrator.cosim.errors import ConfigError, RunError
 from orchestrator.runs import CampaignTask, FinishedRun, Worker, failed_row
@@ -94,7 +95,8 @@ def run_on_dask(
     kinds: tuple[str, ...] | None = None,
 ) -> Iterator[list[FinishedRun]]:
     """Yield the rows of each batch as it finishes on the cluster of `client` (at `address`),
-    an empty list after each second in which none did, and close the client at the end.
+    an empty list after each FLUSH_S in which none did (as the local pool: the campaign stores a
+    lone finished run then, not a second later), and close the client at the end.
 
     A finished batch is released at once, so a worker that dies later costs no recomputation;
     a batch whose runs kill worker after worker (Dask's KilledWorker) comes back as failed rows.
@@ -111,13 +113,13 @@ def run_on_dask(
         del futures
         while pending:
             try:
-                done, pending = wait(pending, timeout=1.0, return_when="FIRST_COMPLETED")
+                done, pending = wait(pending, timeout=FLUSH_S, return_when="FIRST_COMPLETED")
             except TimeoutError:
                 done = set()
             except ValueError as error:  # dask's wait finds no client once the scheduler is gone
                 raise OSError(str(error)) from None
             if not done:
-                yield []  # nothing finished this second: the campaign may store what did
+                yield []  # nothing finished for a while: the campaign may store what did
                 if client.nthreads():
                     without_workers = None
                     continue

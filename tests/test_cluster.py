@@ -249,6 +249,31 @@ def test_dask_batches_hold_two_runs_by_default(cluster, fmu_dir, tmp_path):
     assert len(_rows(tmp_path / "dask" / "campaign.sqlite")) == 8
 
 
+def test_a_cluster_campaign_stores_each_run_as_it_finishes(cluster, fmu_dir, tmp_path):
+    """Each finished run reaches the store within about a flush of its batch's end on a worker, as
+    on the local pool (a kill loses little finished work); the first flush once waited seconds for
+    an import pyarrow made of pandas, while the runs finished meanwhile waited with it."""
+    config = tmp_path / "campaign.toml"
+    config.write_text("[campaign]\nruns = 4\nstop = 2.0\nbatch = 1\n" + TWO_TOML)
+    db = tmp_path / "dask" / "campaign.sqlite"
+    argv = [*_campaign_command(config, fmu_dir), "--scheduler", cluster.address, "--out", str(tmp_path / "dask")]
+    stored_at: list[float] = []  # wall time at which the k-th row was first seen
+    with get_task_stream(client=cluster.client) as stream:
+        cli = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+        try:
+            while cli.poll() is None or len(stored_at) < _stored_runs(db):
+                now, count = time.time(), _stored_runs(db)
+                stored_at.extend([now] * (count - len(stored_at)))
+                time.sleep(0.02)
+        finally:
+            _, stderr = cli.communicate(timeout=DEADLINE_S)
+    assert cli.returncode == 0, stderr
+    ends = sorted(max(s["stop"] for s in t["startstops"]) for t in stream.data if str(t["key"]).startswith("run_batch"))
+    assert len(ends) == len(stored_at) == 8, (ends, stored_at)
+    late = [round(stored - end, 2) for stored, end in zip(stored_at, ends, strict=True)]
+    assert max(late) < 2.0, f"seconds from each run's end on a worker to its row in the store: {late}"
+
+
 # This test leaves the module's cluster with one worker: keep it the last one of the module.
 def test_campaign_survives_a_worker_killed_for_good_mid_campaign(cluster, fmu_dir, tmp_path):
     """SIGKILL one worker's whole process group (nanny and worker): it is really gone, nothing
