@@ -42,6 +42,10 @@ TWO = (DEFAULT_CONTROLLERS[0], DEFAULT_CONTROLLERS[-1])
 TWO_TOML = "".join(f'[[campaign.controllers]]\nname = "{c.name}"\nkind = "{c.kind}"\n' for c in TWO)
 
 DASK = Path(sys.executable).with_name("dask")
+# The kill tests' campaign, 12 runs of about 0.4 s of a worker each (10 s of simulated time took 1.1 s):
+# a kill after the first finished run still finds most of it out, on a loaded machine too, and the
+# three tests share one serial local reference.
+RUNS_KILLED, STOP_KILLED = 6, 4.0
 # The run's costs are measurements, not results; every other column must be identical.
 COMPARED = tuple(c for c in COLUMNS if c not in COST_METRICS)
 
@@ -278,10 +282,10 @@ def test_a_cluster_campaign_stores_each_run_as_it_finishes(cluster, fmu_dir, tmp
 def test_campaign_survives_a_worker_killed_for_good_mid_campaign(cluster, fmu_dir, tmp_path):
     """SIGKILL one worker's whole process group (nanny and worker): it is really gone, nothing
     restarts it, and the scheduler must reschedule its in-flight batch on the surviving worker."""
-    runs, controllers = 10, 2
+    runs, controllers = RUNS_KILLED, 2
     total = runs * controllers
     config = tmp_path / "campaign.toml"  # runs long enough to kill a worker mid-campaign, even on a loaded machine
-    config.write_text(f"[campaign]\nruns = {runs}\nstop = 10.0\nbatch = 1\n" + TWO_TOML)
+    config.write_text(f"[campaign]\nruns = {runs}\nstop = {STOP_KILLED}\nbatch = 1\n" + TWO_TOML)
     out = tmp_path / "dask"
     db = out / "campaign.sqlite"
     log = tmp_path / "cli.log"
@@ -332,7 +336,7 @@ def test_campaign_survives_a_worker_killed_for_good_mid_campaign(cluster, fmu_di
             cluster,
         )
         # The serial local reference, on the core the killed worker left free.
-        settings = CampaignSettings(controllers=TWO, runs=runs, stop=10.0, batch=1)
+        settings = CampaignSettings(controllers=TWO, runs=runs, stop=STOP_KILLED, batch=1)
         want = _local_reference(settings, tmp_path / "local", fmu_dir)
         try:
             code = cli.wait(timeout=DEADLINE_S)
@@ -412,9 +416,9 @@ def test_a_cluster_left_without_workers_stops_the_campaign_and_resume_completes_
     """Every worker gone for good: instead of waiting forever the campaign stops after
     --worker-wait with one line and status 2, the runs done so far stay stored, and --resume on
     a new worker completes the campaign with the local engine's rows."""
-    runs = 6
+    runs = RUNS_KILLED
     config = tmp_path / "campaign.toml"
-    config.write_text(f"[campaign]\nruns = {runs}\nstop = 5.0\nbatch = 1\n" + TWO_TOML)
+    config.write_text(f"[campaign]\nruns = {runs}\nstop = {STOP_KILLED}\nbatch = 1\n" + TWO_TOML)
     out, log = tmp_path / "dask", tmp_path / "cli.log"
     db = out / "campaign.sqlite"
 
@@ -424,7 +428,7 @@ def test_a_cluster_left_without_workers_stops_the_campaign_and_resume_completes_
             "--scheduler",
             solo.address,
             "--worker-wait",
-            "3",
+            "1",
             "--out",
             str(out),
         ]
@@ -448,9 +452,9 @@ def test_a_cluster_left_without_workers_stops_the_campaign_and_resume_completes_
                 _kill_group(cli)
         lines = [line for line in log.read_text().splitlines() if "error" in line]
         assert code == 1, log.read_text()  # a RunError: the cluster's fault, not the input's
-        assert len(lines) == 1 and "no worker for 3 s" in lines[0] and "--resume" in lines[0], log.read_text()
+        assert len(lines) == 1 and "no worker for 1 s" in lines[0] and "--resume" in lines[0], log.read_text()
         assert "Traceback" not in log.read_text()
-        assert stopped_after >= 3.0, stopped_after  # it waited out --worker-wait (how much longer is load)
+        assert stopped_after >= 1.0, stopped_after  # it waited out --worker-wait (how much longer is load)
         kept = _stored_runs(db)
         assert 1 <= kept < 2 * runs
 
@@ -483,7 +487,7 @@ def test_a_cluster_left_without_workers_stops_the_campaign_and_resume_completes_
             _kill_group(fresh)
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     want = _local_reference(
-        CampaignSettings(controllers=TWO, runs=runs, stop=5.0, batch=1), tmp_path / "local", fmu_dir
+        CampaignSettings(controllers=TWO, runs=runs, stop=STOP_KILLED, batch=1), tmp_path / "local", fmu_dir
     )
     _assert_same_rows(_rows(db), want, f"stopped with {kept} runs stored, then resumed on a new worker")
 
@@ -492,9 +496,9 @@ def test_a_scheduler_killed_mid_campaign_is_a_fault_in_one_line_and_resume_compl
     """The scheduler itself killed while runs are out: one line naming it and --resume, status 1
     (the cluster's fault, not the input's), no traceback; the runs stored stay, and --resume with
     the local engine completes the campaign with the local engine's rows."""
-    runs = 4
+    runs = RUNS_KILLED
     config = tmp_path / "campaign.toml"  # runs long enough that the scheduler dies with most of them out
-    config.write_text(f"[campaign]\nruns = {runs}\nstop = 10.0\nbatch = 1\n" + TWO_TOML)
+    config.write_text(f"[campaign]\nruns = {runs}\nstop = {STOP_KILLED}\nbatch = 1\n" + TWO_TOML)
     out, log = tmp_path / "dask", tmp_path / "cli.log"
     db = out / "campaign.sqlite"
 
@@ -526,6 +530,6 @@ def test_a_scheduler_killed_mid_campaign_is_a_fault_in_one_line_and_resume_compl
     )
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     want = _local_reference(
-        CampaignSettings(controllers=TWO, runs=runs, stop=10.0, batch=1), tmp_path / "local", fmu_dir
+        CampaignSettings(controllers=TWO, runs=runs, stop=STOP_KILLED, batch=1), tmp_path / "local", fmu_dir
     )
     _assert_same_rows(_rows(db), want, f"the scheduler killed with {kept} runs stored, then resumed locally")
