@@ -286,3 +286,28 @@ def test_a_resume_after_a_kill_between_a_trace_part_and_its_commit_keeps_every_t
     last = refused.stderr.strip().splitlines()[-1]
     assert refused.returncode == 2 and "Traceback" not in refused.stderr, refused.stderr
     assert f"{cut.name}/{TRACES}: not a readable trace file" in last and "remove it" in last, last
+
+
+def test_writing_traces_never_imports_pandas_and_reads_back_with_the_gaps_null(tmp_path):
+    """A campaign's trace writes, while it runs, must not wait for pandas (pyarrow's pa.array imports
+    it: 3-5 s on a loaded machine, which held up a Dask campaign's first rows; the compaction at the
+    campaign's end may); the columns built from the numpy buffers read back as written, a column a
+    controller lacks read as missing."""
+    script = f"""
+import sys
+import numpy as np
+from analysis.traces import RunTrace, TraceWriter
+traces = [RunTrace("A", 0, ("time", "x"), np.array([[0.0, 1.5], [0.1, -2.0]])),
+          RunTrace("B <b>", 3, ("time", "y"), np.array([[0.0, 7.0]]))]
+writer = TraceWriter({str(tmp_path)!r}, {{("A", 0), ("B <b>", 3)}})
+writer.write(traces)
+print("pandas" in sys.modules)
+writer.compact()
+"""
+    run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, cwd=tmp_path)
+    assert run.returncode == 0 and run.stdout.strip() == "False", run.stderr + run.stdout
+    table = pq.read_table(tmp_path / TRACES)
+    assert table.column("controller").to_pylist() == ["A", "A", "B <b>"]
+    assert table.column("run").to_pylist() == [0, 0, 3]
+    assert table.column("x").to_pylist() == [1.5, -2.0, None] and table.column("y").to_pylist() == [None, None, 7.0]
+    assert table.column("time").to_pylist() == [0.0, 0.1, 0.0]
