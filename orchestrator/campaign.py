@@ -40,13 +40,12 @@ from orchestrator.interrupt import deferred_interrupts
 from orchestrator.pool import check_workers, worker_pool
 from orchestrator.requirements import requirements_from_table
 from orchestrator.resume import FolderLock
-from orchestrator.runs import CampaignTask, FinishedRun, Worker, run_pool_batch, start_worker
+from orchestrator.runs import FLUSH_S, CampaignTask, FinishedRun, Worker, run_pool_batch, start_worker
 from orchestrator.store import RUN_METRICS, ResultStore, StoredRun
 from orchestrator.study import Study, certificate_scope, check_roles_for, load_study, study_kind
 from orchestrator.systems import builtin_system
 
 SAMPLERS = ("random", "lhs", "sobol", "vertices", "cases", "saltelli")  # saltelli: runs base samples, N(2k+2) runs
-FLUSH_S = 0.25  # about the longest a finished run waits to be stored (one commit and one trace part per flush)
 MAX_RUNS = 1_000_000  # draws per campaign: each is held in memory as a task per controller, then a row
 _KEYS = {
     "runs",

@@ -19,10 +19,9 @@ from concurrent.futures import CancelledError
 
 from distributed import Client, KilledWorker, WorkerPlugin, wait
 
-from orchestrator.campaign import FLUSH_S
 from orchestrator.context import RunContext
 from orchestrator.cosim.errors import ConfigError, RunError
-from orchestrator.runs import CampaignTask, FinishedRun, Worker, failed_row
+from orchestrator.runs import FLUSH_S, CampaignTask, FinishedRun, Worker, failed_row
 
 
 class FMUPlugin(WorkerPlugin):

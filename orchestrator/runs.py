@@ -26,6 +26,7 @@ from orchestrator.cosim.system import Experiment
 from orchestrator.store import GAIN_COLUMNS, RUN_METRICS, StoredRun
 from orchestrator.systems import builtin_system
 
+FLUSH_S = 0.25  # about the longest a finished run waits to be stored (one commit and one trace part per flush)
 TRACE_INTERVAL = 0.05
 
 
