@@ -725,3 +725,32 @@ def test_export_fmu_of_a_study_exposes_its_roles_and_follows_the_master(native_d
     # container: y 4.7e-3, u 1.1e-2, xhat2 2.2e-2); the bounds twice that; yr and d are of time.
     bounds = {"T": 0.015, "u": 0.075, "xhat1": 0.004, "xhat2": 0.035, "CA": 0.0025, "yr": 0.0, "d": 0.0}
     assert all(differences[name] <= bound for name, bound in bounds.items()), differences
+
+
+def test_a_front_and_a_shorter_horizon_first_tune_a_study_of_another_plant(native_dir, jacket_dir):
+    """Issue 28's tunes on a plant this project did not write (the jacket loop, output plant.T):
+    a two-objective front whose feasible designs none dominates (checked pairwise here), one
+    chosen; and fidelity_stops scoring every candidate over 3 s and the promoted half over the
+    whole 10 s, each level's runs and simulated time as the budget and the two scenarios give."""
+    text = LOOP.replace("[tune]\n", '[tune]\nobjectives = ["itae", "effort"]\n')
+    (jacket_dir / "front.toml").write_text(text)
+    run = orchestrator(
+        "tune", "--study", "front.toml", "--fmu-dir", str(native_dir), "--workers", "1", "--no-figures",
+        "--out", "front", cwd=jacket_dir,
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    rows = [r for r in _rows(jacket_dir / "front" / "front.csv") if r["feasible"] == "1"]
+    points = np.array([[float(r["itae"]), float(r["effort"])] for r in rows])
+    assert len(points) >= 2 and sum(r["chosen"] == "1" for r in rows) == 1
+    for p in points:
+        assert not np.any(np.all(points <= p, axis=1) & np.any(points < p, axis=1)), p
+    text = LOOP.replace("[tune]\n", "[tune]\nfidelity = [0.02, 0.02]\nfidelity_stops = [3.0, 10.0]\npromote = 0.5\n")
+    (jacket_dir / "fidelity.toml").write_text(text)
+    run = orchestrator(
+        "tune", "--study", "fidelity.toml", "--fmu-dir", str(native_dir), "--workers", "1", "--no-figures",
+        "--out", "fidelity", cwd=jacket_dir,
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    levels = json.loads((jacket_dir / "fidelity" / "tune.json").read_text())["fidelity"]["per_step"]
+    # 4 wolves x 3 iterations, half promoted, each design over the 2 scenarios of tau_j
+    assert [(lv["stop"], lv["evaluations"], lv["simulated_s"]) for lv in levels] == [(3.0, 12, 72.0), (10.0, 6, 120.0)]
