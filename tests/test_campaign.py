@@ -288,6 +288,134 @@ def test_a_resume_after_a_kill_between_a_trace_part_and_its_commit_keeps_every_t
     assert f"{cut.name}/{TRACES}: not a readable trace file" in last and "remove it" in last, last
 
 
+def test_resume_refuses_other_settings_and_a_fresh_start_refuses_a_used_folder(fmu_dir, whole_campaign):
+    command = _campaign_command(fmu_dir)
+    other = subprocess.run(
+        command + ["--out", "whole", "--resume", "--seed", "2"],
+        cwd=whole_campaign.parent,
+        capture_output=True,
+        text=True,
+    )
+    assert other.returncode == 2 and "seed was 1, now 2" in other.stderr
+    again = subprocess.run(command + ["--out", "whole"], cwd=whole_campaign.parent, capture_output=True, text=True)
+    assert again.returncode == 2 and "already holds a campaign" in again.stderr
+
+
+@pytest.mark.parametrize(
+    "text, words",
+    [
+        ("[campaign]\nrunz = 3\n", ["campaign.runz"]),
+        ('[campaign]\nranges = {"plant.Da" = [0.08, 0.06]}\n', ["campaign.ranges.plant.Da", "low 0.08 > high 0.06"]),
+        ('[campaign]\nsampler = "halton"\n', ["campaign.sampler", "halton"]),
+        ('[[campaign.controllers]]\nname = "GWO"\ntune = "missing/tune.json"\n', ["controllers[0].tune", "not found"]),
+        ('[[campaign.controllers]]\nname = "x"\ngains = {Kp = 1.0}\n', ["controllers[0].gains.Kp"]),
+    ],
+)
+def test_bad_configs_are_refused_before_any_run(fmu_dir, tmp_path, text, words):
+    (tmp_path / "bad.toml").write_text(text)
+    run = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "orchestrator.cli",
+            "campaign",
+            "--config",
+            "bad.toml",
+            "--fmu-dir",
+            str(fmu_dir),
+            "--out",
+            "o",
+        ],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+    )
+    assert run.returncode == 2 and all(w in run.stderr for w in words), run.stderr
+    assert "bad.toml" in run.stderr and len(run.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "o").exists()
+
+
+def test_controller_gains_from_a_tune_json(tmp_path):
+    (tmp_path / "tune.json").write_text(
+        json.dumps({"best": {"epsilon": 0.2, "L1": 5.0, "L2": 50.0, "k_e": 12.0}, "settings": {"controller": "fl"}})
+    )
+    spec = ControllerSpec.from_dict({"name": "GWO-HGO", "tune": "tune.json"}, tmp_path, 0)
+    assert spec.kind == "fl" and spec.gains == {"epsilon": 0.2, "L1": 5.0, "L2": 50.0, "k_e": 12.0}
+    assert spec.parameters()["controller.k_e"] == 12.0
+
+
+def test_store_columns_are_the_documented_ones():
+    assert set(REQUIRED) <= set(COLUMNS)
+
+
+def test_sensor_noise_has_a_seed_per_run_and_reaches_the_loop(fmu_dir, tmp_path):
+    settings = CampaignSettings(runs=2, stop=2.0, noise_std=0.05, controllers=CampaignSettings().controllers[:1])
+    draws = draw(settings)
+    assert draws[0]["plant.noise_seed"] != draws[1]["plant.noise_seed"] and draws == draw(settings)
+    run_campaign(settings, tmp_path / "n", fmu_dir=fmu_dir)
+    quiet = run_campaign(
+        CampaignSettings(runs=2, stop=2.0, controllers=settings.controllers), tmp_path / "q", fmu_dir=fmu_dir
+    )
+    noisy_rows, quiet_rows = _rows(tmp_path / "n"), _rows(tmp_path / "q")
+    assert all(n[2:5] == q[2:5] for n, q in zip(noisy_rows, quiet_rows, strict=True))  # the same plants
+    assert all(n[6] != q[6] for n, q in zip(noisy_rows, quiet_rows, strict=True))  # the noise reaches the loop
+    trace = read_traces(tmp_path / "n")["HGO-FL (Table 2)", 0]
+    residual = trace["plant.y"] - trace["plant.x2"]
+    assert 0.03 < np.std(residual[trace["time"] > 0.5]) < 0.07  # y = x2 + noise of the stated size
+    assert quiet["controllers"]["HGO-FL (Table 2)"]["failed"] == 0
+
+
+def _trace(folder, controller, run):
+    """A stored run's trace (traces.parquet, or the parts of a campaign not yet compacted)."""
+    return read_traces(folder)[controller, run]
+
+
+def test_any_component_parameter_takes_a_range_and_reaches_its_fmu(fmu_dir, tmp_path):
+    """docs/campaigns.md: any component.parameter can get a range (observer start, disturbance amplitude)."""
+    ranges = {"plant.Da": (0.06, 0.08), "observer.xhat1_0": (0.0, 0.3), "signals.d_amplitude": (0.1, 0.5)}
+    settings = CampaignSettings(runs=3, stop=1.0, ranges=ranges, controllers=CampaignSettings().controllers[:1])
+    run_campaign(settings, tmp_path / "r", fmu_dir=fmu_dir)
+    with closing(sqlite3.connect(tmp_path / "r" / "campaign.sqlite")) as db:
+        stored = [json.loads(d) for (d,) in db.execute("SELECT draws FROM runs ORDER BY run")]
+    assert stored == draw(settings) and len({d["observer.xhat1_0"] for d in stored}) == 3
+    for run, drawn in enumerate(stored):
+        assert set(drawn) >= set(ranges)
+        trace = _trace(tmp_path / "r", "HGO-FL (Table 2)", run)
+        assert trace["observer.xhat1"][0] == pytest.approx(drawn["observer.xhat1_0"], abs=1e-8)
+    y = [_trace(tmp_path / "r", "HGO-FL (Table 2)", run)["plant.y"] for run in range(3)]
+    assert not np.array_equal(y[0], y[1]) and not np.array_equal(y[1], y[2])
+
+
+def test_every_controller_sees_the_same_sensor_noise_in_a_run(fmu_dir, tmp_path):
+    """docs/campaigns.md: noise_std gives each run a noise seed of its own, the same for every controller:
+    the sampled noise y - x2 is the same sequence under the FL loop and the PID."""
+    settings = CampaignSettings(runs=2, stop=1.0, noise_std=0.05)
+    run_campaign(settings, tmp_path / "n", fmu_dir=fmu_dir)
+    noise = {(c, run): _trace(tmp_path / "n", c, run) for c in ("HGO-FL (Table 2)", "PID") for run in (0, 1)}
+    noise = {key: t["plant.y"] - t["plant.x2"] for key, t in noise.items()}
+    for run in (0, 1):
+        np.testing.assert_allclose(noise["HGO-FL (Table 2)", run], noise["PID", run], atol=1e-12)  # y - x2 rounded
+    assert np.std(noise["PID", 0] - noise["PID", 1]) > 0.05  # another run, other noise
+
+
+@pytest.mark.parametrize(
+    "values, line",
+    [
+        ({"runs": 0}, "campaign.runs = 0 must be a whole number >= 1"),
+        ({"runs": True}, "campaign.runs = True must be a whole number >= 1"),
+        ({"batch": 2.0}, "campaign.batch = 2.0 must be a whole number >= 1"),
+        ({"noise_std": -0.1}, "campaign.noise_std = -0.1 must be a finite number >= 0"),
+        ({"noise_std": float("nan")}, "campaign.noise_std = nan must be a finite number >= 0"),
+    ],
+)
+def test_bad_counts_and_noise_are_refused_naming_the_key(values, line):
+    from orchestrator.cosim.errors import ConfigError
+
+    with pytest.raises(ConfigError) as refused:
+        CampaignSettings(**values)
+    assert str(refused.value) == line
+
+
 def test_writing_traces_never_imports_pandas_and_reads_back_with_the_gaps_null(tmp_path):
     """A campaign's trace writes, while it runs, must not wait for pandas (pyarrow's pa.array imports
     it: 3-5 s on a loaded machine, which held up a Dask campaign's first rows; the compaction at the
