@@ -33,7 +33,7 @@ from analysis.metrics import (
     metric_statistics,
     share_interval,
 )
-from analysis.traces import TRACES, read_traces, trace_folder
+from analysis.traces import PARTS, TRACES, read_traces, trace_folder
 from fmus.components.problem import CONTROLLER_KINDS, NOMINAL, PARAMETER_KIND
 
 METRICS = (*METRIC_NAMES, "wall_time_s", "stepping_time_s", "real_time_factor")
@@ -425,6 +425,8 @@ class _Report:
             ("summary.json", self.c.summary is not None),
             (TRACES, (f / TRACES).exists()),
         ]
+        if (f / PARTS).is_dir():  # a campaign stopped before it compacted its traces: read from the parts
+            found.append((f"{PARTS}/", True))
         rows: list[tuple[str, str]] = [
             (k, Html('<span class="ok">found</span>' if v else '<span class="bad">missing</span>')) for k, v in found
         ]
@@ -437,7 +439,7 @@ class _Report:
             ),
             table(["input", "state"], rows),
         ]
-        if not (f / TRACES).exists():
+        if not any(self.traces.values()):
             out.append(
                 warn(
                     f"No {TRACES}: the tracking figures (Figs. 9-11) and the worst runs' trajectories cannot be drawn."

@@ -129,6 +129,7 @@ def make_campaign(
     traces: bool = True,
     summary: bool = True,
     tune: dict | None = None,
+    compact: bool = True,
 ) -> list[dict]:
     """Write campaign.sqlite, runs.csv, (summary.json, traces.parquet, tune/) into folder; return the rows."""
     folder.mkdir(parents=True, exist_ok=True)
@@ -173,7 +174,8 @@ def make_campaign(
     if traces:  # as a campaign writes them
         writer = TraceWriter(folder, {(r["controller"], r["run"]) for r in rows})
         writer.write(run_traces)
-        writer.compact()
+        if compact:  # else as a campaign stopped before its end leaves them: in traces.parts/
+            writer.compact()
     con = sqlite3.connect(folder / "campaign.sqlite")
     con.execute("CREATE TABLE campaign(key TEXT PRIMARY KEY, value TEXT)")
     con.executemany(
@@ -389,6 +391,18 @@ def test_missing_inputs_are_named(tmp_path):
     assert "summary.json is missing" in page
     for src in re.findall(r'<img src="([^"]+)"', page):
         assert (tmp_path / src).exists()
+
+
+def test_a_stopped_campaigns_traces_are_read_from_their_parts_and_said_so(tmp_path):
+    """A campaign stopped before it compacted its traces has traces.parts/ and no traces.parquet:
+    the report draws from the parts, lists them among its inputs, and does not say the traces
+    are missing."""
+    make_campaign(tmp_path, [FL], runs=2, compact=False)
+    assert not (tmp_path / "traces.parquet").exists() and (tmp_path / "traces.parts").is_dir()
+    page = write_report(tmp_path).read_text(encoding="utf-8")
+    inputs = _section(page, "Inputs")
+    assert "traces.parts/" in inputs and "No traces.parquet" not in page
+    assert f"<td>traces of {html.escape(FL['name'])}</td><td>2 runs</td>" in inputs
 
 
 def test_the_dashboard_leads_with_figures_that_differ_and_never_outlines_a_tie():
