@@ -23,7 +23,7 @@ import numpy as np
 from orchestrator.cosim.errors import ConfigError
 from orchestrator.cosim.system import check_experiment
 from orchestrator.objective import Evaluation, Objective, ObjectiveSpec
-from orchestrator.pool import worker_pool
+from orchestrator.pool import chunk_size, worker_pool
 
 FIDELITY_TIER = 1e200  # above any score a design of the finest step is told (J, or Deb's 1e100 x (1 + violation))
 
@@ -130,7 +130,7 @@ class StagedEvaluator:
         self, spec: ObjectiveSpec, steps: tuple[float, ...], promote: float, workers: int, stops: tuple[float, ...] = ()
     ):
         base = spec.experiment or spec.system.experiment
-        self.steps, self.promote = steps, promote
+        self.steps, self.promote, self.workers = steps, promote, workers
         horizons = stops or (base.stop,) * len(steps)  # a level: a step and a horizon
         specs = [
             replace(spec, experiment=replace(base, step=s, stop=h, output_interval=max(base.output_interval, s)))
@@ -143,7 +143,7 @@ class StagedEvaluator:
     def _map(self, tasks: list[tuple[int, list[float]]]) -> list[Evaluation]:
         if self.pool is None:
             return [_evaluate(task) for task in tasks]
-        return self.pool.map_async(_evaluate, tasks, chunksize=1).get()
+        return self.pool.map_async(_evaluate, tasks, chunksize=chunk_size(len(tasks), self.workers)).get()
 
     def submit(self, population: np.ndarray, bounds: np.ndarray) -> Callable[[], list[Evaluation]]:
         """Score a population level by level (the bounds are ignored: no pruning); on the call."""

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import multiprocessing
 import multiprocessing.pool
 import os
@@ -68,3 +69,10 @@ def _start(folder: str, initializer: Callable[..., object], initargs: tuple) -> 
     ignore_interrupts()
     tempfile.tempdir = folder  # the FMUs this worker unpacks go to the pool's folder
     initializer(*initargs)
+
+
+def chunk_size(tasks: int, workers: int) -> int:
+    """How many of a population's runs a worker takes at a time: two chunks per worker. One run
+    at a time (the pool's hand-off per task) cost the paper's native tune a fifth of its time;
+    two chunks each still balance runs that pruning makes of different lengths."""
+    return max(1, math.ceil(tasks / (2 * workers)))

@@ -49,7 +49,7 @@ from orchestrator.objective import (
     scenario_parameters,
 )
 from orchestrator.outputs import dumps, loads, write_json, write_run
-from orchestrator.pool import check_workers, worker_pool
+from orchestrator.pool import check_workers, chunk_size, worker_pool
 from orchestrator.requirements import Requirement, requirements_from_table
 from orchestrator.resume import FolderLock, check_resume
 from orchestrator.study import (
@@ -561,13 +561,6 @@ def _evaluate(task: tuple[list[float], float]) -> Evaluation:
     theta, bound = task
     assert _worker is not None, "the pool's initializer loads the objective"
     return _worker.evaluate(theta, bound)
-
-
-def chunk_size(tasks: int, workers: int) -> int:
-    """How many of a population's runs a worker takes at a time: two chunks per worker. One run
-    at a time (the pool's hand-off per task) cost the paper's native tune a fifth of its time;
-    two chunks each still balance runs that pruning makes of different lengths."""
-    return max(1, math.ceil(tasks / (2 * workers)))
 
 
 class Evaluator:

@@ -754,3 +754,12 @@ def test_a_front_and_a_shorter_horizon_first_tune_a_study_of_another_plant(nativ
     levels = json.loads((jacket_dir / "fidelity" / "tune.json").read_text())["fidelity"]["per_step"]
     # 4 wolves x 3 iterations, half promoted, each design over the 2 scenarios of tau_j
     assert [(lv["stop"], lv["evaluations"], lv["simulated_s"]) for lv in levels] == [(3.0, 12, 72.0), (10.0, 6, 120.0)]
+    run = orchestrator(
+        "tune", "--study", "fidelity.toml", "--fmu-dir", str(native_dir), "--workers", "2", "--no-figures",
+        "--out", "fidelity2", cwd=jacket_dir,
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    serial, pooled = (_rows(jacket_dir / d / "evaluations.csv") for d in ("fidelity", "fidelity2"))
+    for row in (*serial, *pooled):
+        row.pop("wall_time_s")  # a measurement; every other column is a result
+    assert serial == pooled  # two workers, each taking its chunk of a level's runs, change nothing
