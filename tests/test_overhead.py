@@ -155,16 +155,25 @@ def test_the_compiled_integrals_are_numpys_to_the_bit():
 def test_the_certificates_modules_are_imported_beside_the_scoring():
     """A tune of a certified kind imports the certificate's modules (scipy.optimize among them,
     over a second) in a thread while its workers score, not after the last iteration; a kind
-    without a certificate starts none."""
+    without a certificate starts none. In a fresh process: this one has imported them already."""
+    import subprocess
     import sys
 
-    from orchestrator import tune
-
-    assert tune._preload_certificate(TuneSettings(controller="pid")) is None
-    thread = tune._preload_certificate(TuneSettings(controller="fl"))
-    assert thread is not None and thread.name == "certificate-preload"
-    thread.join()
-    assert all(name in sys.modules for name in (*tune.CERTIFICATE_MODULES, "scipy.optimize"))
+    script = """
+import sys
+from orchestrator import tune
+from orchestrator.tune import TuneSettings
+wanted = (*tune.CERTIFICATE_MODULES, "scipy.optimize")
+before = [name for name in wanted if name in sys.modules]
+assert tune._preload_certificate(TuneSettings(controller="pid")) is None
+after_pid = [name for name in wanted if name in sys.modules]
+thread = tune._preload_certificate(TuneSettings(controller="fl"))
+thread.join()
+print(before, after_pid, thread.name, all(name in sys.modules for name in wanted))
+"""
+    run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.split() == ["[]", "[]", "certificate-preload", "True"], run.stdout
 
 
 def test_a_runs_reset_and_initialization_call_the_fmi_functions_themselves(native_dir, monkeypatch):
