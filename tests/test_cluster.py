@@ -23,6 +23,7 @@ from contextlib import closing, contextmanager, suppress
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import pyarrow.parquet as pq
 import pytest
 from distributed import (  # declared dependency: missing means fail, not skip
     Client,
@@ -31,7 +32,7 @@ from distributed import (  # declared dependency: missing means fail, not skip
 from waiting import DEADLINE_S, wait_until
 
 from analysis.metrics import METRIC_NAMES
-from analysis.traces import read_traces
+from analysis.traces import TRACES, read_traces
 from orchestrator.campaign import CampaignSettings, run_campaign
 from orchestrator.controllers import DEFAULT_CONTROLLERS
 from orchestrator.store import COLUMNS, COST_METRICS
@@ -378,7 +379,11 @@ def test_campaign_survives_a_worker_killed_for_good_mid_campaign(cluster, fmu_di
 
     assert campaign_id == settings.campaign_id
     got = _rows(db)
-    assert sorted(read_traces(out)) == sorted((r["controller"], r["run"]) for r in got)  # each once
+    traces = read_traces(out)
+    assert sorted(traces) == sorted((r["controller"], r["run"]) for r in got)  # each run has a trace
+    lengths = {len(trace["time"]) for trace in traces.values()}  # runs of one length: one sample count
+    stored = pq.read_metadata(out / TRACES).num_rows
+    assert len(lengths) == 1 and stored == lengths.pop() * len(traces), (lengths, stored)  # each once
     _assert_same_rows(
         got,
         want,
