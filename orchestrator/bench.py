@@ -681,7 +681,7 @@ def _comparison_lines(r: dict) -> list[str]:
     lines = []
     if "front_comparison" in r:
         front = r["front_comparison"]
-        medians, p = front["median"], front.get("wilcoxon_p_against_last", {"mogwo": front["wilcoxon_p"]})
+        medians, p = front["median"], front["wilcoxon_p_against_last"]
         first, last = next(iter(medians)), list(medians)[-1]
         lines.append(
             f"  the paper's front (itae, effort, peak |u|; 30 x 50), median hypervolume over "
