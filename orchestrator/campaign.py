@@ -13,12 +13,10 @@ completes exactly the table (and the traces) an uninterrupted campaign gives.
 from __future__ import annotations
 
 import hashlib
-import importlib
 import json
 import math
 import multiprocessing
 import sys
-import threading
 import time
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
@@ -37,7 +35,7 @@ from orchestrator.controllers import DEFAULT_CONTROLLERS, ControllerSpec
 from orchestrator.cosim.errors import ConfigError
 from orchestrator.cosim.system import Experiment, check_experiment, check_seed, read_settings_table
 from orchestrator.interrupt import deferred_interrupts
-from orchestrator.pool import check_workers, worker_pool
+from orchestrator.pool import check_workers, import_in_background, worker_pool
 from orchestrator.requirements import requirements_from_table
 from orchestrator.resume import FolderLock
 from orchestrator.runs import FLUSH_S, CampaignTask, FinishedRun, Worker, run_pool_batch, start_worker
@@ -336,8 +334,8 @@ def run_campaign(
             traces = TraceWriter(out_dir, done)
         except TraceFileError as error:  # a damaged traces.parquet or part: refused, not overwritten
             raise ConfigError(f"{error}; remove it to go on without the traces it held") from None
-        preload = threading.Thread(target=_import, args=("pyarrow.parquet", "scipy.stats"), daemon=True)
-        preload.start()  # the traces' and the summary's modules: seconds of imports, taken while the workers start
+        # the traces' and the summary's modules: seconds of imports, taken while the workers start
+        preload = import_in_background(("pyarrow.parquet", "scipy.stats"), "campaign-preload")
         _store_batches(results, store, traces, progress, interruptible=not scheduler)
         traces.compact()
         if traces_csv:
@@ -505,11 +503,6 @@ def _check_against_the_fmus(
             raise
         raise ConfigError(f"{settings.study}: {text}") from None
     return scope
-
-
-def _import(*modules: str) -> None:
-    for name in modules:
-        importlib.import_module(name)
 
 
 def _run_local(

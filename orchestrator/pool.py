@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import importlib
 import math
 import multiprocessing
 import multiprocessing.pool
 import os
 import shutil
 import tempfile
+import threading
 from collections.abc import Callable
 
 from orchestrator.cosim.errors import ConfigError
@@ -76,3 +78,11 @@ def chunk_size(tasks: int, workers: int) -> int:
     at a time (the pool's hand-off per task) cost the paper's native tune a fifth of its time;
     two chunks each still balance runs that pruning makes of different lengths."""
     return max(1, math.ceil(tasks / (2 * workers)))
+
+
+def import_in_background(modules: tuple[str, ...], name: str) -> threading.Thread:
+    """Import `modules` in a daemon thread named `name`, started: seconds of imports (scipy's,
+    pyarrow's) taken while the workers start or score, not after them. Join it before exiting."""
+    thread = threading.Thread(target=lambda: [importlib.import_module(m) for m in modules], name=name, daemon=True)
+    thread.start()
+    return thread

@@ -9,7 +9,6 @@ from the last finished iteration and ends where an uninterrupted tune with the s
 from __future__ import annotations
 
 import csv
-import importlib
 import json
 import math
 import sys
@@ -49,7 +48,7 @@ from orchestrator.objective import (
     scenario_parameters,
 )
 from orchestrator.outputs import dumps, loads, write_json, write_run
-from orchestrator.pool import check_workers, chunk_size, worker_pool
+from orchestrator.pool import check_workers, chunk_size, import_in_background, worker_pool
 from orchestrator.requirements import Requirement, requirements_from_table
 from orchestrator.resume import FolderLock, check_resume
 from orchestrator.study import (
@@ -802,13 +801,7 @@ def _preload_certificate(settings: TuneSettings) -> threading.Thread | None:
     at the end; None for a design that is not certified."""
     if not settings.kind.certified:
         return None
-    thread = threading.Thread(
-        target=lambda: [importlib.import_module(name) for name in CERTIFICATE_MODULES],
-        name="certificate-preload",
-        daemon=True,
-    )
-    thread.start()
-    return thread
+    return import_in_background(CERTIFICATE_MODULES, "certificate-preload")
 
 
 def _evaluator(settings: TuneSettings, spec: ObjectiveSpec) -> Evaluator:
