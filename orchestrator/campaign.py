@@ -212,6 +212,11 @@ class CampaignSettings:
         return data
 
     @property
+    def kinds(self) -> tuple[str, ...]:
+        """The controller kinds the campaign runs: the FMU sets a worker loads."""
+        return tuple(dict.fromkeys(c.kind for c in self.controllers))
+
+    @property
     def campaign_id(self) -> str:
         return hashlib.sha256(json.dumps(self.comparable(), sort_keys=True).encode()).hexdigest()[:16]
 
@@ -360,7 +365,7 @@ def _results(
 ):
     """The batches' results as they come, from the local pool or the Dask cluster (a generator)."""
     size = settings.batch or (2 if scheduler else 1)
-    kinds = tuple(dict.fromkeys(c.kind for c in settings.controllers))  # the FMU sets a worker loads
+    kinds = settings.kinds
     batches = [tasks[i : i + size] for i in range(0, len(tasks), size)]
     if scheduler:
         from orchestrator.cluster import run_on_dask

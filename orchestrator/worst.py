@@ -119,15 +119,15 @@ class _Runs:
     """The campaign's worker code for the whole search: one Worker here, or a local pool of them;
     rows come back in the order of the tasks."""
 
-    def __init__(self, context: RunContext, workers: int):
+    def __init__(self, context: RunContext, workers: int, kinds: tuple[str, ...]):
         self.stack = ExitStack()
         self.workers = workers
         if workers <= 1:
-            worker = Worker(context)
+            worker = Worker(context, kinds)
             self.stack.callback(worker.close)
             self.map: Callable = lambda batches: map(worker.run_batch, batches)
         else:
-            pool = self.stack.enter_context(worker_pool(workers, start_worker, context))
+            pool = self.stack.enter_context(worker_pool(workers, start_worker, context, kinds))
             self.map = lambda batches: pool.map(run_pool_batch, batches)
 
     def __call__(self, tasks: list[CampaignTask]) -> list[StoredRun]:
@@ -300,7 +300,7 @@ def run_worst(
         lock.acquire()
         if header:
             print(header, file=stream, flush=True)
-        runs = _Runs(RunContext.of(fmu_dir, stepper, campaign.study), workers)
+        runs = _Runs(RunContext.of(fmu_dir, stepper, campaign.study), workers, campaign.kinds)  # their FMU sets only
         try:
             controllers = {
                 c.name: _Search(campaign, worst, c, out_dir / FOLDER / trace_folder(c.name), runs, stream).run(resume)
