@@ -730,9 +730,12 @@ def test_export_fmu_of_a_study_exposes_its_roles_and_follows_the_master(native_d
 def test_a_front_and_a_shorter_horizon_first_tune_a_study_of_another_plant(native_dir, jacket_dir):
     """Issue 28's tunes on a plant this project did not write (the jacket loop, output plant.T):
     a two-objective front whose feasible designs none dominates (checked pairwise here), one
-    chosen; and fidelity_stops scoring every candidate over 3 s and the promoted half over the
-    whole 10 s, each level's runs and simulated time as the budget and the two scenarios give."""
-    text = LOOP.replace("[tune]\n", '[tune]\nobjectives = ["itae", "effort"]\n')
+    chosen; and fidelity_stops scoring every candidate over 1 s and the promoted half over the
+    whole 4 s, each level's runs and simulated time as the budget and the two scenarios give."""
+    short = LOOP.replace("stop = 10.0", "stop = 4.0")  # the tune's horizon (the experiment's is 20 s)
+    # k_e from 5: a softer design's certificate takes thousands of the proof's sub-boxes (10-30 s)
+    text = short.replace("[tune]\n", '[tune]\nobjectives = ["itae", "effort"]\n')
+    text = text.replace('"controller.k_e" = [0.5, 30.0]', '"controller.k_e" = [5.0, 30.0]')
     (jacket_dir / "front.toml").write_text(text)
     run = orchestrator(
         "tune", "--study", "front.toml", "--fmu-dir", str(native_dir), "--workers", "1", "--no-figures",
@@ -744,7 +747,7 @@ def test_a_front_and_a_shorter_horizon_first_tune_a_study_of_another_plant(nativ
     assert len(points) >= 2 and sum(r["chosen"] == "1" for r in rows) == 1
     for p in points:
         assert not np.any(np.all(points <= p, axis=1) & np.any(points < p, axis=1)), p
-    text = LOOP.replace("[tune]\n", "[tune]\nfidelity = [0.02, 0.02]\nfidelity_stops = [3.0, 10.0]\npromote = 0.5\n")
+    text = short.replace("[tune]\n", "[tune]\nfidelity = [0.02, 0.02]\nfidelity_stops = [1.0, 4.0]\npromote = 0.5\n")
     (jacket_dir / "fidelity.toml").write_text(text)
     run = orchestrator(
         "tune", "--study", "fidelity.toml", "--fmu-dir", str(native_dir), "--workers", "1", "--no-figures",
@@ -753,7 +756,7 @@ def test_a_front_and_a_shorter_horizon_first_tune_a_study_of_another_plant(nativ
     assert run.returncode == 0, run.stderr
     levels = json.loads((jacket_dir / "fidelity" / "tune.json").read_text())["fidelity"]["per_step"]
     # 4 wolves x 3 iterations, half promoted, each design over the 2 scenarios of tau_j
-    assert [(lv["stop"], lv["evaluations"], lv["simulated_s"]) for lv in levels] == [(3.0, 12, 72.0), (10.0, 6, 120.0)]
+    assert [(lv["stop"], lv["evaluations"], lv["simulated_s"]) for lv in levels] == [(1.0, 12, 24.0), (4.0, 6, 48.0)]
     run = orchestrator(
         "tune", "--study", "fidelity.toml", "--fmu-dir", str(native_dir), "--workers", "2", "--no-figures",
         "--out", "fidelity2", cwd=jacket_dir,
