@@ -21,10 +21,11 @@ import numpy as np
 
 from analysis.metrics import estimation_distance, tracking_metrics
 from fmus.components.problem import Roles, SearchSpace
+from orchestrator.cosim.algorithm import DIVERGED, PRUNED
 from orchestrator.cosim.errors import ConfigError
 from orchestrator.cosim.instances import compiled_core
 from orchestrator.cosim.master import CoSimulation
-from orchestrator.cosim.observers import Monitor
+from orchestrator.cosim.observers import Watch
 from orchestrator.cosim.result import RunStatus, Stop
 from orchestrator.cosim.system import Experiment, SystemDescription
 from orchestrator.requirements import Requirement, aggregate, lower_bounds, score, violation
@@ -161,9 +162,26 @@ class Objective:
         # (raises ConfigError).
         self.cosim.check_initialization({**spec.fixed, **self.scenarios[0]}, self.experiment)
         self.monitor_every = max(1, round(PRUNE_CHECK_S / self.experiment.output_interval))
+        self.watch = self._watch()
 
     def weighted(self, terms: dict[str, float]) -> float:
-        return sum(self.weights[term] * terms[term] for term in TERMS)
+        """J of the three terms: w_itae itae + w_estimation estimation + w_effort effort, added left
+        to right (the compiled core's watch adds them in this order too)."""
+        w = self.weights
+        return w["itae"] * terms["itae"] + w["estimation"] * terms["estimation"] + w["effort"] * terms["effort"]
+
+    def _watch(self) -> Watch | None:
+        """The pruning look the compiled core can make itself, without a call back into Python per
+        look: where the score is J alone (no required metric to bound) and the recording's columns
+        hold J's integrands; its prior and bound are each run's (PruningMonitor)."""
+        recorded = self.cosim.recorder.dtype
+        columns = _columns(recorded, self.roles)
+        if self.spec.requirements or self.spec.metrics or columns is None or compiled_core() is None:
+            return None
+        weights = (self.weights["itae"], self.weights["estimation"], self.weights["effort"])
+        worst = self.spec.aggregate == "worst"
+        output = (recorded.names or ()).index(self.roles.output)
+        return Watch(output, self.roles.divergence, columns, weights, worst, 0.0, len(self.scenarios), math.inf)
 
     def evaluate(self, theta, bound: float = math.inf) -> Evaluation:
         """Score theta; stop early once its score provably exceeds `bound` (status "pruned").
@@ -198,12 +216,10 @@ class Objective:
             return J, violation(values, [r for r in self.spec.requirements if r.metric in values])
 
         for scenario in self.scenarios:
+            monitor = PruningMonitor(self, lower, bound, required, scores)
             try:
                 result = self.cosim.run(
-                    {**parameters, **scenario},
-                    self.experiment,
-                    monitor=self._monitor(lower, bound, required),
-                    monitor_every=self.monitor_every,
+                    {**parameters, **scenario}, self.experiment, monitor=monitor, monitor_every=self.monitor_every
                 )
             except ConfigError as error:  # a candidate outside a declared range: refused, scored inf
                 return Evaluation(
@@ -218,7 +234,7 @@ class Objective:
                 )
             simulated += result["time"][-1] - self.experiment.start if len(result.samples) else 0.0
             stepped += result.stepping_time_s
-            terms = cost_terms(result.samples, self.roles)
+            terms = cost_terms(result.samples, self.roles) if monitor.integrals is None else monitor.terms()
             wall = time.perf_counter() - started
             if result.status in (RunStatus.FAILED, RunStatus.DIVERGED):
                 reason = result.describe()
@@ -245,25 +261,6 @@ class Objective:
         wall = time.perf_counter() - started
         return Evaluation(theta, J, totals, "ok", "", simulated, wall, excess, values, stepped)
 
-    def _monitor(self, lower: Callable, bound: float, required: list[str]) -> Monitor:
-        """A run's monitor: it stops the run once |output| leaves the roles' divergence bound
-        (diverged), or once the lower bounds of the score, given the samples so far, exceed
-        `bound` (pruned)."""
-        seen = {"row": 0, "J": 0.0}  # the monitor adds the new rows' share: each call costs O(new rows)
-
-        def monitor(samples: np.ndarray) -> Stop | None:
-            new = samples[max(seen["row"] - 1, 0) :]  # from the last row already counted
-            if np.max(np.abs(new[self.roles.output])) > self.roles.divergence:
-                return Stop(f"|{self.roles.output}| > {self.roles.divergence:g}", RunStatus.DIVERGED)
-            seen["row"], seen["J"] = len(samples), seen["J"] + self.weighted(cost_terms(new, self.roles))
-            J, excess = lower(seen["J"], lower_bounds(samples, required, self.roles))  # trapezoid pieces add up
-            if score(J, excess) > bound if excess > 0 else bound < J:
-                what = f"violation {excess:.6g}" if excess > 0 else f"partial J {J:.6g}"
-                return Stop(f"pruned: {what} puts the score above the bound {bound:.6g}")
-            return None
-
-        return monitor
-
     def close(self) -> None:
         self.cosim.close()
 
@@ -272,6 +269,47 @@ class Objective:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+class PruningMonitor:
+    """A run's monitor: it stops the run once |output| leaves the roles' divergence bound
+    (diverged), or once the lower bounds of the score, given the samples so far and the finished
+    scenarios' `scores`, exceed `bound` (pruned). Where the objective has a Watch the compiled
+    core makes the same looks itself (`watch`; the same rows, arithmetic and verdicts) and
+    `stopped` gives its verdict's Stop; the Python loop calls the monitor."""
+
+    def __init__(self, objective: Objective, lower: Callable, bound: float, required: list[str], scores: list[float]):
+        self.objective, self.lower, self.bound, self.required = objective, lower, bound, required
+        self.seen_row, self.seen_J = 0, 0.0  # each look adds the new rows' share: it costs O(new rows)
+        self.integrals: tuple[float, float, float] | None = None  # the compiled core's, after a watched run
+        template = objective.watch
+        self.watch = None
+        if template is not None:
+            prior = (max(scores) if scores else -math.inf) if template.worst else sum(scores)
+            self.watch = template._replace(prior=prior, bound=bound)
+
+    def __call__(self, samples: np.ndarray) -> Stop | None:
+        roles = self.objective.roles
+        new = samples[max(self.seen_row - 1, 0) :]  # from the last row already counted
+        if np.max(np.abs(new[roles.output])) > roles.divergence:
+            return self.stopped(DIVERGED, 0.0)
+        self.seen_row, self.seen_J = len(samples), self.seen_J + self.objective.weighted(cost_terms(new, roles))
+        J, excess = self.lower(self.seen_J, lower_bounds(samples, self.required, roles))  # trapezoid pieces add up
+        if score(J, excess) > self.bound if excess > 0 else self.bound < J:
+            return self.stopped(PRUNED, J, excess)
+        return None
+
+    def terms(self) -> dict[str, float]:
+        """J's terms over the run, from the compiled core's integrals (cost_terms' to the bit)."""
+        return dict(zip(TERMS, self.integrals or (), strict=True))
+
+    def stopped(self, code: int, J: float, excess: float = 0.0) -> Stop:
+        """The Stop of a look's verdict: DIVERGED, or PRUNED at the lower bound J (and violation)."""
+        if code == DIVERGED:
+            roles = self.objective.roles
+            return Stop(f"|{roles.output}| > {roles.divergence:g}", RunStatus.DIVERGED)
+        what = f"violation {excess:.6g}" if excess > 0 else f"partial J {J:.6g}"
+        return Stop(f"pruned: {what} puts the score above the bound {self.bound:.6g}")
 
 
 def scenario_parameters(scenario: dict[str, float]) -> dict[str, object]:

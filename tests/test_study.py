@@ -766,3 +766,52 @@ def test_a_front_and_a_shorter_horizon_first_tune_a_study_of_another_plant(nativ
     for row in (*serial, *pooled):
         row.pop("wall_time_s")  # a measurement; every other column is a result
     assert serial == pooled  # two workers, each taking its chunk of a level's runs, change nothing
+
+
+@pytest.mark.parametrize("aggregate", ["worst", "mean"])
+def test_the_compiled_cores_looks_prune_and_stop_runs_of_another_plant_as_the_python_monitor(
+    native_dir, jacket_dir, tmp_path, aggregate
+):
+    """The compiled core makes the pruning monitor's looks itself (issue 29): on the jacket loop,
+    recording some outputs in another order, over two scenarios, its evaluations are the Python
+    loop's and monitor's to the bit (J, terms, status, reason, simulated time): unpruned, pruned in
+    the first scenario, pruned in the second by the first's score, and stopped as diverged."""
+    from dataclasses import replace
+
+    from orchestrator.objective import Objective, ObjectiveSpec
+    from orchestrator.study import load_study
+
+    record = 'record = ["plant.T", "controller.u", "signals.yr", "observer.xhat2", "plant.CA", "observer.xhat1"]\n'
+    (tmp_path / "loop.toml").write_text(record + LOOP.replace("JacketCSTR.fmu", str(jacket_dir / "JacketCSTR.fmu")))
+    system = load_study(tmp_path / "loop.toml", native_dir).system
+    gains = {"epsilon": "observer.epsilon", "L1": "observer.L1", "L2": "observer.L2", "k_e": "controller.k_e"}
+    experiment = replace(system.experiment, stop=2.0, step=0.005, output_interval=0.01)
+    scenarios = [{"plant.tau_j": 0.05}, {"plant.tau_j": 0.15}]
+    designs = [[0.1, 10.0, 100.0, 5.0], [0.05, 20.0, 200.0, 2.0], [0.2, 5.0, 50.0, 10.0]]
+
+    def evaluations(stepper: str, divergence: float = math.inf) -> list[dict]:
+        loop = replace(system, roles=replace(system.roles, divergence=divergence))
+        spec = ObjectiveSpec(
+            loop, gains, experiment=experiment, scenarios=scenarios, aggregate=aggregate, stepper=stepper
+        )
+        with Objective(replace(spec, scenarios=scenarios[:1])) as first:
+            first_J = first.evaluate(designs[0]).J  # the first scenario's score of design 0
+        with Objective(spec) as objective:
+            assert objective.watch is not None  # the compiled core looks; the Python loop calls the monitor
+            objective.monitor_every = 30  # a look every 0.3 s of the 2 s
+            full = [objective.evaluate(theta) for theta in designs]
+            bounds = [0.2 * full[0].J, 0.95 * full[1].J, full[2].J * 2, 0.999 * first_J]
+            pruning = zip([*designs, designs[0]], bounds, strict=True)
+            runs = [*full, *(objective.evaluate(theta, bound) for theta, bound in pruning)]
+        return [{k: v for k, v in e.to_dict().items() if k not in ("wall_time_s", "stepping_time_s")} for e in runs]
+
+    compiled, python = evaluations("compiled"), evaluations("python")
+    assert compiled == python
+    assert [e["status"] for e in compiled[:6]] == ["ok", "ok", "ok", "pruned", "pruned", "ok"], compiled
+    assert compiled[3]["simulated_s"] < 2.0 < compiled[4]["simulated_s"] < 4.0  # the first scenario, the second
+    assert compiled[5]["J"] == compiled[2]["J"] and compiled[5]["terms"] == compiled[2]["terms"]
+    if aggregate == "worst":  # the first scenario passed the bound after its last look: the second's first look
+        assert compiled[6]["status"] == "pruned" and compiled[6]["simulated_s"] == pytest.approx(2.0 + 0.29)
+    compiled, python = evaluations("compiled", 3.5), evaluations("python", 3.5)  # |plant.T| passes 3.5 (yr about 4)
+    assert compiled == python
+    assert compiled[0]["status"] == "failed" and "|plant.T| > 3.5" in compiled[0]["reason"], compiled[0]

@@ -24,6 +24,7 @@
 #include <stdint.h>
 #include <stdio.h>
 #include <string.h>
+#include <time.h>
 
 typedef int (*set_real_t)(void *, const unsigned int *, size_t, const double *);
 typedef int (*get_real_t)(void *, const unsigned int *, size_t, double *);
@@ -31,7 +32,7 @@ typedef int (*do_step_t)(void *, double, double, int);
 
 /* What stopped a run of steps; the Python side turns it into the same failure the Python
    loop reports (component, time, message): orchestrator.cosim.algorithm.FAILURES. */
-enum { DONE = 0, SET_FAILED = 1, STEP_FAILED = 2, GET_FAILED = 3, NON_FINITE = 4 };
+enum { DONE = 0, SET_FAILED = 1, STEP_FAILED = 2, GET_FAILED = 3, NON_FINITE = 4, PRUNED = 5, DIVERGED = 6 };
 
 #define N_ARRAYS 11
 enum { FN, HANDLES, IN_START, IN_VR, IN_SOURCE, IN_VAL, OUT_START, OUT_VR, VALUES, SNAPSHOT, ROWS };
@@ -46,7 +47,7 @@ static void release(Py_buffer *views, int n)
         PyBuffer_Release(&views[i]);
 }
 
-/* run(plan, rows, stint) -> (k, row, code, component, index)
+/* run(plan, rows, stint[, watch]) -> (k, row, code, component, index, J, looking_s, terms)
 
    plan: an object with these arrays (orchestrator.cosim.algorithm.Plan):
      functions: uint64 [C][3] (fmi2SetReal, fmi2GetReal, fmi2DoStep), handles: uint64 [C];
@@ -56,7 +57,145 @@ static void release(Py_buffer *views, int n)
    rows: float64 [R][1 + V];
    stint: (t0, h, k0, k1, every, jacobi, row, row_stop) (orchestrator.cosim.algorithm.Stint).
    Runs steps k0 .. k1 - 1, writing rows from `row`, and returns after a failure, or when row
-   reaches row_stop. */
+   reaches row_stop.
+
+   watch (orchestrator.cosim.observers.Watch, its columns as positions in the rows): the tuning
+   objective's pruning monitor, looked at here instead of in Python. Whenever the rows written
+   (from row 0) reach a multiple of look_every, it sees the rows since its last look (that look's
+   last row included) as the Python monitor does: it ends the run with DIVERGED when |output|
+   exceeds the divergence bound in them, else it adds their J (the integrals of cost_integrals,
+   weighted: w_itae itae + w_estimation estimation + w_effort effort, left to right) to the run's
+   partial J and ends the run with PRUNED once the design's lower bound exceeds `bound`: the partial
+   J combined with the finished scenarios' `prior` (worst: max(J, prior); mean: (prior + J) / n).
+   J is that lower bound at the last look (0 without looks); terms J's three integrals over all
+   the rows written (cost_integrals' of them, to the bit; zeros without a watch); looking_s the
+   seconds of the looks and of those integrals. */
+static double pairwise_sum(const double *a, Py_ssize_t n);
+static void trapezoids(const double *r, Py_ssize_t width, const long long *col, Py_ssize_t pairs, Py_ssize_t from,
+                       Py_ssize_t to, double *pieces, Py_ssize_t stride);
+
+/* A pruning monitor's looks (run's watch argument): what it checks and what it has seen. */
+typedef struct {
+    int active, worst;
+    long long look_every, output, seen, n_scenarios;
+    double divergence, weights[3], prior, bound, J, partial, looking_s;
+    Py_buffer columns; /* int64: time, reference, output, input, (state, estimate) pairs */
+    Py_ssize_t pairs, stride, computed; /* trapezoids computed: those between rows 0 .. computed */
+    double *pieces;                     /* the run's trapezoids, pieces[k * stride + i], k the integrand */
+    double terms[3];                    /* J's integrals over the rows written, at the run's end */
+} watch;
+
+static void release_watch(watch *w)
+{
+    if (w->active) {
+        PyBuffer_Release(&w->columns);
+        PyMem_Free(w->pieces);
+        w->active = 0;
+    }
+}
+
+/* watch: (look_every, output, divergence, columns, (w_itae, w_estimation, w_effort), worst, prior,
+   n_scenarios, bound); 0 with an exception set when it is malformed. */
+static int take_watch(PyObject *object, watch *w)
+{
+    PyObject *columns;
+    if (!PyArg_ParseTuple(object, "LLdO(ddd)pdLd", &w->look_every, &w->output, &w->divergence, &columns,
+                          &w->weights[0], &w->weights[1], &w->weights[2], &w->worst, &w->prior, &w->n_scenarios,
+                          &w->bound))
+        return 0;
+    if (PyObject_GetBuffer(columns, &w->columns, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) != 0)
+        return 0;
+    const Py_ssize_t n_cols = w->columns.len / 8;
+    w->pairs = (n_cols - 4) / 2;
+    w->active = 1;
+    if (w->columns.itemsize != 8 || n_cols < 4 || n_cols % 2 || w->look_every < 1 ||
+        w->n_scenarios < 1) {
+        release_watch(w);
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "watch: (look_every >= 1, output, divergence, int64 columns "
+                                              "(4 + 2k), weights, worst, prior, n_scenarios >= 1, bound)");
+        return 0;
+    }
+    return 1;
+}
+
+/* Room for the trapezoids of n_rows rows; 0 with an exception set when there is none. */
+static int watch_room(watch *w, Py_ssize_t n_rows)
+{
+    w->stride = n_rows;
+    w->pieces = PyMem_Malloc(3 * (size_t)(n_rows > 0 ? n_rows : 1) * sizeof(double));
+    if (w->pieces == NULL)
+        PyErr_NoMemory();
+    return w->pieces != NULL;
+}
+
+/* Whether every column the watch reads is inside rows of `width` values (true without a watch). */
+static int watch_fits(const watch *w, Py_ssize_t width)
+{
+    const long long *col = w->columns.buf;
+    int fits = !w->active || (w->output >= 0 && w->output < width);
+    for (Py_ssize_t k = 0; fits && w->active && k < w->columns.len / 8; k++)
+        fits = col[k] >= 0 && col[k] < width;
+    return fits;
+}
+
+static double seconds_since(const struct timespec *started)
+{
+    struct timespec now;
+    clock_gettime(CLOCK_MONOTONIC, &now);
+    return (double)(now.tv_sec - started->tv_sec) + 1e-9 * (double)(now.tv_nsec - started->tv_nsec);
+}
+
+/* The trapezoids between rows `computed` .. row - 1 into the watch's pieces. */
+static void watch_trapezoids(watch *w, const double *rows, long long row, Py_ssize_t width)
+{
+    trapezoids(rows, width, w->columns.buf, w->pairs, w->computed, row - 1, w->pieces, w->stride);
+    if (row - 1 > w->computed)
+        w->computed = row - 1;
+}
+
+/* One look at rows[seen - 1 .. row - 1] (from row 0 at the first look): DIVERGED, PRUNED or DONE.
+   Its J is the pairwise sums of those rows' trapezoids, as cost_integrals of those rows. */
+static int look(watch *w, const double *rows, long long row, Py_ssize_t width)
+{
+    struct timespec started;
+    clock_gettime(CLOCK_MONOTONIC, &started);
+    const long long first = w->seen > 0 ? w->seen - 1 : 0;
+    int code = DONE;
+    for (long long i = first; i < row && code == DONE; i++)
+        if (fabs(rows[i * width + w->output]) > w->divergence)
+            code = DIVERGED;
+    if (code == DONE) {
+        double terms[3] = {0., 0., 0.};
+        watch_trapezoids(w, rows, row, width);
+        for (int k = 0; k < 3 && row - first >= 2; k++)
+            terms[k] = pairwise_sum(w->pieces + k * w->stride + first, row - 1 - first);
+        w->partial = w->partial + (w->weights[0] * terms[0] + w->weights[1] * terms[1] + w->weights[2] * terms[2]);
+        w->seen = row;
+        if (w->worst)
+            w->J = w->prior > w->partial ? w->prior : w->partial;
+        else
+            w->J = (w->prior + w->partial) / (double)w->n_scenarios;
+        if (w->bound < w->J)
+            code = PRUNED;
+    }
+    w->looking_s += seconds_since(&started);
+    return code;
+}
+
+/* At the run's end: J's integrals over all `row` rows written, from the trapezoids the looks
+   computed and the rest (cost_integrals of those rows, to the bit: the same trapezoids summed the
+   same way). */
+static void watch_end(watch *w, const double *rows, long long row, Py_ssize_t width)
+{
+    struct timespec started;
+    clock_gettime(CLOCK_MONOTONIC, &started);
+    watch_trapezoids(w, rows, row, width);
+    for (int k = 0; k < 3; k++)
+        w->terms[k] = row >= 2 ? pairwise_sum(w->pieces + k * w->stride, row - 1) : 0.;
+    w->looking_s += seconds_since(&started);
+}
+
 /* The plan's arrays and rows (objects[ROWS], given) as buffers in views; 0 with an exception set
    if one is missing or of the wrong item size. */
 static int take_views(PyObject *plan, PyObject *objects[N_ARRAYS], Py_buffer views[N_ARRAYS])
@@ -93,17 +232,22 @@ static int take_views(PyObject *plan, PyObject *objects[N_ARRAYS], Py_buffer vie
 static PyObject *run(PyObject *self, PyObject *args)
 {
     (void)self;
-    PyObject *plan, *objects[N_ARRAYS], *stint;
+    PyObject *plan, *objects[N_ARRAYS], *stint, *watch_object = Py_None;
     double t0, h;
     long long k0, k1, every, row, row_stop;
     int jacobi;
-    if (!PyArg_ParseTuple(args, "OOO!", &plan, &objects[ROWS], &PyTuple_Type, &stint))
+    if (!PyArg_ParseTuple(args, "OOO!|O", &plan, &objects[ROWS], &PyTuple_Type, &stint, &watch_object))
         return NULL;
     if (!PyArg_ParseTuple(stint, "ddLLLpLL", &t0, &h, &k0, &k1, &every, &jacobi, &row, &row_stop))
         return NULL;
-    Py_buffer views[N_ARRAYS];
-    if (!take_views(plan, objects, views))
+    watch w = {0};
+    if (watch_object != Py_None && !take_watch(watch_object, &w))
         return NULL;
+    Py_buffer views[N_ARRAYS];
+    if (!take_views(plan, objects, views)) {
+        release_watch(&w);
+        return NULL;
+    }
     const Py_ssize_t n_components = views[HANDLES].len / 8, n_values = views[VALUES].len / 8;
     const Py_ssize_t width = 1 + n_values, n_rows = views[ROWS].len / 8 / width;
     const unsigned long long *fn = views[FN].buf, *handles = views[HANDLES].buf;
@@ -115,9 +259,16 @@ static PyObject *run(PyObject *self, PyObject *args)
     if (views[FN].len != 24 * n_components || views[IN_START].len != 8 * (n_components + 1) ||
         views[OUT_START].len != 8 * (n_components + 1) || views[SNAPSHOT].len != views[VALUES].len ||
         views[OUT_VR].len / 4 != n_values || views[IN_VR].len / 4 != views[IN_VAL].len / 8 ||
-        views[IN_SOURCE].len / 8 != views[IN_VAL].len / 8 || row_stop > n_rows || every < 1) {
+        views[IN_SOURCE].len / 8 != views[IN_VAL].len / 8 || row_stop > n_rows || every < 1 ||
+        !watch_fits(&w, width)) {
         release(views, N_ARRAYS);
+        release_watch(&w);
         PyErr_SetString(PyExc_ValueError, "inconsistent stepping plan");
+        return NULL;
+    }
+    if (w.active && !watch_room(&w, n_rows)) {
+        release(views, N_ARRAYS);
+        release_watch(&w);
         return NULL;
     }
     const double *source = jacobi ? snapshot : values;
@@ -165,11 +316,19 @@ static PyObject *run(PyObject *self, PyObject *args)
             out[0] = t0 + (double)(k + 1) * h;
             memcpy(out + 1, values, (size_t)n_values * sizeof(double));
             row++;
+            if (w.active && row % w.look_every == 0 && (code = look(&w, rows, row, width)) != DONE) {
+                k++; /* the step that wrote the row is done */
+                break;
+            }
         }
     }
+    if (w.active)
+        watch_end(&w, rows, row, width);
     Py_END_ALLOW_THREADS
     release(views, N_ARRAYS);
-    return Py_BuildValue("LLiLL", k, row, code, failed_component, index);
+    release_watch(&w);
+    return Py_BuildValue("LLiLLdd(ddd)", k, row, code, failed_component, index, w.J, w.looking_s, w.terms[0],
+                         w.terms[1], w.terms[2]);
 }
 
 /* initial_exchange's calls (below) on the plan's views, without the GIL: 0, or the pass that refused
@@ -390,6 +549,52 @@ static double pairwise_sum(const double *a, Py_ssize_t n)
     return pairwise_sum(a, n2) + pairwise_sum(a + n2, n - n2);
 }
 
+/* J's integrands at one row (see cost_integrals): t |r - y|, the estimates' distance, u^2. */
+static void integrands(const double *row, const long long *col, Py_ssize_t pairs, double y[3])
+{
+    double distance = 0.;
+    y[0] = row[col[0]] * fabs(row[col[1]] - row[col[2]]);
+    for (Py_ssize_t p = 0; p < pairs; p++) {
+        const double e = row[col[4 + 2 * p]] - row[col[5 + 2 * p]];
+        distance = p == 0 ? (pairs == 1 ? fabs(e) : e) : hypot(distance, e);
+    }
+    y[1] = distance;
+    y[2] = row[col[3]] * row[col[3]];
+}
+
+/* The trapezoids between rows i and i + 1 of r (rows of `width` values), for i in [from, to), into
+   pieces[k * stride + i], k the integrand: (dt * (y[i + 1] + y[i])) / 2, numpy.trapezoid's terms. */
+static void trapezoids(const double *r, Py_ssize_t width, const long long *col, Py_ssize_t pairs, Py_ssize_t from,
+                       Py_ssize_t to, double *pieces, Py_ssize_t stride)
+{
+    if (to <= from)
+        return;
+    double previous[3], y[3];
+    integrands(r + from * width, col, pairs, previous);
+    for (Py_ssize_t i = from + 1; i <= to; i++) {
+        const double *row = r + i * width;
+        integrands(row, col, pairs, y);
+        const double dt = row[col[0]] - (row - width)[col[0]];
+        for (int k = 0; k < 3; k++) {
+            pieces[k * stride + i - 1] = dt * (y[k] + previous[k]) / 2.0;
+            previous[k] = y[k];
+        }
+    }
+}
+
+/* J's three trapezoid integrals over rows r[0 .. n-1] of `width` values (see cost_integrals) into
+   totals, with `pieces` room for 3 (n - 1) trapezoids; 0 for fewer than two rows. */
+static void integrate(const double *r, Py_ssize_t n, Py_ssize_t width, const long long *col, Py_ssize_t pairs,
+                      double *pieces, double totals[3])
+{
+    totals[0] = totals[1] = totals[2] = 0.;
+    if (n < 2)
+        return;
+    trapezoids(r, width, col, pairs, 0, n - 1, pieces, n - 1);
+    for (int k = 0; k < 3; k++)
+        totals[k] = pairwise_sum(pieces + k * (n - 1), n - 1);
+}
+
 /* cost_integrals(rows, columns) -> (itae, estimation, effort)
 
    J's three integrals over recorded rows (float64 [n][w], C-contiguous), the trapezoid rule with
@@ -430,31 +635,8 @@ static PyObject *cost_integrals(PyObject *self, PyObject *args)
         PyBuffer_Release(&columns);
         return PyErr_NoMemory();
     }
-    if (n >= 2) {
-        const double *r = rows.buf;
-        double previous[3] = {0., 0., 0.};
-        for (Py_ssize_t i = 0; i < n; i++) {
-            const double *row = r + i * width;
-            double y[3], distance = 0.;
-            y[0] = row[col[0]] * fabs(row[col[1]] - row[col[2]]);
-            for (Py_ssize_t p = 0; p < pairs; p++) {
-                const double e = row[col[4 + 2 * p]] - row[col[5 + 2 * p]];
-                distance = p == 0 ? (pairs == 1 ? fabs(e) : e) : hypot(distance, e);
-            }
-            y[1] = distance;
-            y[2] = row[col[3]] * row[col[3]];
-            if (i > 0) {
-                const double dt = row[col[0]] - (row - width)[col[0]];
-                for (int k = 0; k < 3; k++)
-                    pieces[k * (n - 1) + i - 1] = dt * (y[k] + previous[k]) / 2.0;
-            }
-            for (int k = 0; k < 3; k++)
-                previous[k] = y[k];
-        }
-        for (int k = 0; k < 3; k++)
-            totals[k] = pairwise_sum(pieces + k * (n - 1), n - 1);
-        free(pieces);
-    }
+    integrate(rows.buf, n, width, col, pairs, pieces, totals);
+    free(pieces);
     PyBuffer_Release(&rows);
     PyBuffer_Release(&columns);
     return Py_BuildValue("ddd", totals[0], totals[1], totals[2]);
@@ -490,7 +672,7 @@ static PyObject *logger_proxy_address(PyObject *self, PyObject *unused)
 }
 
 static PyMethodDef methods[] = {
-    {"run", run, METH_VARARGS, "run(plan, rows, stint): steps k0..k1-1 of a co-simulation plan (see the source)."},
+    {"run", run, METH_VARARGS, "run(plan, rows, stint[, watch]): steps k0..k1-1 of a co-simulation plan (see the source)."},
     {"initial_exchange", initial_exchange, METH_VARARGS,
      "initial_exchange(plan, exchange): initialization's reading and exchange of values (see the source)."},
     {"reset_initialize", reset_initialize, METH_VARARGS,
@@ -508,7 +690,7 @@ static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_stepper", "The mast
 /* The calling convention's version: orchestrator.cosim.instances.STEPPER_INTERFACE must match it, so
    that an extension built from an older _stepper.c (an install not redone after a pull) is refused by
    name instead of failing inside a run. */
-#define STEPPER_INTERFACE 5
+#define STEPPER_INTERFACE 6
 
 PyMODINIT_FUNC PyInit__stepper(void)
 {

@@ -45,6 +45,7 @@ STEPPER_VARIABLE = "CSTR_COSIM_STEPPER"
 # What ended a stint of steps (the compiled core's codes, see _stepper.c): the call that failed
 # and whether the failure is dated at the step's start (0) or its end (1).
 SET_FAILED, STEP_FAILED, GET_FAILED, NON_FINITE = 1, 2, 3, 4
+WATCH_VERDICTS = (PRUNED, DIVERGED) = (5, 6)  # a Watch's verdicts (observers.Watch)
 FAILURES = {SET_FAILED: ("fmi2SetReal failed", 0), STEP_FAILED: ("fmi2DoStep failed", 0)}
 FAILURES |= {GET_FAILED: ("fmi2GetReal failed", 1)}
 READ_FAILED, EXCHANGE_FAILED = 1, 2  # what refused in initialization's moves of values (_stepper.c)
@@ -393,18 +394,22 @@ def _python_loop(plan: Plan, rows: list, recording: Recording, experiment: Exper
 
 
 def step_compiled(plan: Plan, recording: Recording, experiment: Experiment, monitor: Monitor | None, every: int):
-    """The hot loop in C (_stepper.c): the same steps, rows and failures as step_python. With a
-    monitor it runs in stints of `every` rows and calls the monitor between them, where the
-    Python loop calls it. Returns a failure or None."""
+    """The hot loop in C (_stepper.c): the same steps, rows and failures as step_python. A
+    monitor with a Watch is looked at by the core itself, in one call for the whole run; another
+    monitor runs the loop in stints of `every` rows and is called between them, where the Python
+    loop calls it. Returns a failure or None."""
     h, t0, n_steps = experiment.step, experiment.start, experiment.n_steps
     jacobi = experiment.algorithm == "jacobi"
     rows = recording.full_rows(1 + len(plan.values))
     rows[0, 0], rows[0, 1:] = t0, plan.values
+    watch = getattr(monitor, "watch", None)
+    if watch is not None:
+        return _step_watched(plan, recording, experiment, monitor, every, rows)
     k, row = 0, 1
     while True:
         stop = len(rows) if monitor is None else min(len(rows), (row // every + 1) * every)
         stint = Stint(t0, h, k, n_steps, experiment.record_every, jacobi, row, stop)
-        k, row, code, failed, index = compiled_core().run(plan, rows, stint)
+        k, row, code, failed, index, *_ = compiled_core().run(plan, rows, stint)
         recording.take(rows[:row])
         if code:
             return plan.failure(code, failed, t0 + k * h, h, index)
@@ -416,3 +421,23 @@ def step_compiled(plan: Plan, recording: Recording, experiment: Experiment, moni
                 return verdict.failure(float(rows[row - 1, 0]))
         if k >= n_steps:
             return None
+
+
+def _step_watched(plan: Plan, recording: Recording, experiment: Experiment, monitor, every: int, rows: np.ndarray):
+    """step_compiled's run under a Watch: one call, the core looking every `every` rows as the
+    monitor would (the watch's columns taken from the recording's to the full rows'); the core
+    leaves J's three integrals over the rows recorded in monitor.integrals."""
+    watch, full = monitor.watch, recording.column_index
+    columns = full[watch.columns].astype(np.int64)
+    output, bounds = int(full[watch.output]), (watch.worst, watch.prior, watch.scenarios, watch.bound)
+    looks = (every, output, watch.divergence, columns, watch.weights, *bounds)
+    h, jacobi = experiment.step, experiment.algorithm == "jacobi"
+    stint = Stint(experiment.start, h, 0, experiment.n_steps, experiment.record_every, jacobi, 1, len(rows))
+    k, row, code, failed, index, J, looking_s, monitor.integrals = compiled_core().run(plan, rows, stint, looks)
+    recording.take(rows[:row])
+    recording.looking_s += looking_s
+    if code in WATCH_VERDICTS:
+        return monitor.stopped(code, J).failure(float(rows[row - 1, 0]))
+    if code:
+        return plan.failure(code, failed, experiment.start + k * h, h, index)
+    return None

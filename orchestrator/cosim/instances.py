@@ -35,7 +35,7 @@ from fmus.components.problem import value_range
 from orchestrator.cosim.errors import ConfigError
 from orchestrator.cosim.result import Failure, RunStatus
 
-STEPPER_INTERFACE = 5  # _stepper.c's STEPPER_INTERFACE: the calling convention this engine speaks
+STEPPER_INTERFACE = 6  # _stepper.c's STEPPER_INTERFACE: the calling convention this engine speaks
 STEPPER_MISSING = ""  # why the compiled core cannot be imported, where it cannot
 try:
     from orchestrator.cosim import _stepper  # type: ignore[attr-defined]  # the C extension, no stub
@@ -378,24 +378,27 @@ def resolve_parameters(
 
 
 def _coerce(component: str, variable, value):
-    """Check a parameter value against the variable's FMI type; return the value to set."""
-    where = f"{component}.{variable.name}"
-    if kind(variable) == "Real":
+    """Check a parameter value against the variable's FMI type; return the value to set. (The
+    messages are formatted only on a refusal: every run of a tune checks its gains here.)"""
+    real_or_integer = kind(variable)
+    if real_or_integer == "Real":
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{where} = {value!r} must be a number")
+            raise ConfigError(f"{component}.{variable.name} = {value!r} must be a number")
         return float(value)
-    if kind(variable) == "Integer":
+    if real_or_integer == "Integer":
         if isinstance(value, bool) or not (isinstance(value, int) or (isinstance(value, float) and value.is_integer())):
-            raise ConfigError(f"{where} = {value!r} must be a whole number")
+            raise ConfigError(f"{component}.{variable.name} = {value!r} must be a whole number")
         if not -(2**31) <= value < 2**31:  # an fmi2Integer is a C int: a larger value would wrap around
-            raise ConfigError(f"{where} = {value!r} is outside an FMI Integer's range [-2147483648, 2147483647]")
+            raise ConfigError(
+                f"{component}.{variable.name} = {value!r} is outside an FMI Integer's range [-2147483648, 2147483647]"
+            )
         return int(value)
     if variable.type == "Boolean":
         if not isinstance(value, bool):
-            raise ConfigError(f"{where} = {value!r} must be true or false")
+            raise ConfigError(f"{component}.{variable.name} = {value!r} must be true or false")
         return value
     if not isinstance(value, str):
-        raise ConfigError(f"{where} = {value!r} must be a string")
+        raise ConfigError(f"{component}.{variable.name} = {value!r} must be a string")
     return value
 
 
@@ -403,13 +406,15 @@ def _check_range(component: Description, variable, value) -> None:
     """Refuse a non-finite number, or one outside the variable's declared min/max."""
     if kind(variable) not in ("Real", "Integer"):
         return
-    where = f"{component.name}.{variable.name} = {value!r}"
     if not math.isfinite(value):
-        raise ConfigError(f"{where} must be a finite number")
+        raise ConfigError(f"{component.name}.{variable.name} = {value!r} must be a finite number")
     low = None if variable.min is None else float(variable.min)
     high = None if variable.max is None else float(variable.max)
     if (low is not None and value < low) or (high is not None and value > high):
-        raise ConfigError(f"{where} is outside its range {value_range(low, high)} declared by {component.path.name}")
+        raise ConfigError(
+            f"{component.name}.{variable.name} = {value!r} is outside its range {value_range(low, high)} "
+            f"declared by {component.path.name}"
+        )
 
 
 def distinct_units(descriptions) -> list:

@@ -165,7 +165,7 @@ class CoSimulation:
         `monitor_every` recorded rows; a Stop it returns ends the run early with the Stop's status (stopped, or
         diverged) and reason. `stepper` overrides this CoSimulation's stepper for this run."""
         experiment = experiment or self.system.experiment
-        settings = self.check_parameters(self.system.with_parameters(parameters or {}).parameters)
+        settings = self.check_parameters(self.system.merged_parameters(parameters or {}))
         compiled = (resolve_stepper(stepper) if stepper else self.stepper) == "compiled" and not self.fmi3
         started = time.perf_counter()
         recording = self.recorder.recording(experiment)
@@ -178,7 +178,7 @@ class CoSimulation:
             stepped = time.perf_counter() - stepping - recording.looking_s  # the steps alone
         return SimulationResult.from_array(
             recording.table[: recording.filled],
-            self.columns,
+            self.recorder.dtype,
             failure=failure,
             wall_time_s=time.perf_counter() - started,
             stepping_time_s=stepped,

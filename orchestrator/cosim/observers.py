@@ -10,7 +10,7 @@ end the run, or None.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 import numpy as np
 
@@ -23,9 +23,30 @@ from orchestrator.cosim.system import Connection, Experiment, split_name
 
 class Monitor(Protocol):
     """Sees the samples recorded so far (a structured array, a field per column) and returns a
-    Stop to end the run (stopped on purpose, e.g. pruned, or diverged), or None to go on."""
+    Stop to end the run (stopped on purpose, e.g. pruned, or diverged), or None to go on.
+
+    A monitor whose looks the compiled core can make itself also has a `watch` (a Watch, or None)
+    and `stopped(code, J)`, the Stop for the core's verdict: the run then needs one call into the
+    core, not one per look, and the core sets the monitor's `integrals` to J's three integrals
+    over the samples recorded (cost_integrals' of them, to the bit)."""
 
     def __call__(self, samples: np.ndarray) -> Stop | None: ...
+
+
+class Watch(NamedTuple):
+    """The tuning objective's pruning look in the compiled core's terms (_stepper.c's run): the
+    recorded columns of the output and of J's integrands (cost_integrals' order), the divergence
+    bound, J's weights, and how the finished scenarios' scores (`prior`: their max for `worst`,
+    else their sum over `scenarios`) bound the design's J against `bound`."""
+
+    output: int
+    divergence: float
+    columns: np.ndarray
+    weights: tuple[float, float, float]
+    worst: bool
+    prior: float
+    scenarios: int
+    bound: float
 
 
 class Recording:

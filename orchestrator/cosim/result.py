@@ -63,8 +63,12 @@ class SimulationResult:
     guids: dict[str, str] = field(default_factory=dict)
 
     @classmethod
-    def from_array(cls, data: np.ndarray, names: list[str], failure: Failure | None, **kwargs) -> SimulationResult:
-        dtype = np.dtype([(name, np.float64) for name in names])
+    def from_array(
+        cls, data: np.ndarray, columns: list[str] | np.dtype, failure: Failure | None, **kwargs
+    ) -> SimulationResult:
+        """A result of a table of float64 columns, named by `columns` (names, or the dtype of
+        float64 fields a recorder has made once)."""
+        dtype = columns if isinstance(columns, np.dtype) else np.dtype([(name, np.float64) for name in columns])
         samples = np.ascontiguousarray(data).view(dtype).reshape(len(data))
         if failure is None:
             return cls(samples=samples, **kwargs)

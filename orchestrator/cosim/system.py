@@ -120,11 +120,16 @@ class SystemDescription:
 
     def with_parameters(self, values: dict[str, object]) -> SystemDescription:
         """A copy with "component.parameter" values merged over the stored ones."""
+        return replace(self, parameters=self.merged_parameters(values))
+
+    def merged_parameters(self, values: dict[str, object]) -> dict[str, dict[str, object]]:
+        """The stored parameters with "component.parameter" values merged over them, by component
+        (with_parameters' parameters, without copying the rest of the description)."""
         merged = {name: dict(params) for name, params in self.parameters.items()}
         for key, value in values.items():
             component, name = split_name(key, "parameter")
             merged.setdefault(component, {})[name] = value
-        return replace(self, parameters=merged)
+        return merged
 
 
 def split_name(text: str, what: str) -> tuple[str, str]:
