@@ -33,10 +33,11 @@ from orchestrator.requirements import Requirement, aggregate, lower_bounds, scor
 TERMS = ("itae", "estimation", "effort")
 DEFAULT_WEIGHTS = {"itae": 1.0, "estimation": 1.0, "effort": 1e-3}
 AGGREGATES = ("worst", "mean")
-# Simulated seconds between the pruning monitor's looks at a run. Each look returns from the
-# stepping loop and integrates the new samples (about 60 us); with native FMUs a second of the
-# tuning run costs about that much, so looking every second cost a third of each evaluation,
-# while J, growing to the horizon, seldom passes the bound much earlier.
+# Simulated seconds between the pruning monitor's looks at a run. A look in Python returned from
+# the stepping loop and integrated the new samples (about 60 us, with native FMUs about a second of
+# the tuning run's stepping), so looking every second cost a third of each evaluation. The
+# compiled core's looks (a Watch) cost a few microseconds, but looking more often would change
+# the pruned runs' partial J in the tune's history, so the interval stays.
 PRUNE_CHECK_S = 5.0
 
 
@@ -47,8 +48,8 @@ def cost_terms(samples: np.ndarray, roles: Roles) -> dict[str, float]:
     The arithmetic is numpy.trapezoid's (same results to the bit): in the compiled core where it
     was built and the samples are a table of float64 columns (a run's recording), else written
     out once in numpy for the three integrands stacked as the rows of one array. The pruning
-    monitor calls this on every new stint of a run, where numpy's calls cost a third of a tuning
-    run's stepping."""
+    monitor's looks in Python call this (the Python loop's, a monitor with requirements); the
+    compiled core's looks compute the same trapezoids themselves."""
     columns = _columns(samples.dtype, roles) if samples.flags.c_contiguous else None
     if columns is not None and compiled_core() is not None:
         rows = samples.view(np.float64).reshape(len(samples), samples.dtype.itemsize // 8)
