@@ -175,13 +175,14 @@ class Objective:
         """The pruning look the compiled core can make itself, without a call back into Python per
         look: where the score is J alone (no required metric to bound) and the recording's columns
         hold J's integrands; its prior and bound are each run's (PruningMonitor)."""
-        recorded = self.cosim.recorder.dtype
+        recorded, full = self.cosim.recorder.dtype, self.cosim.recorder.column_index
         columns = _columns(recorded, self.roles)
         if self.spec.requirements or self.spec.metrics or columns is None or compiled_core() is None:
             return None
         weights = (self.weights["itae"], self.weights["estimation"], self.weights["effort"])
         worst = self.spec.aggregate == "worst"
-        output = (recorded.names or ()).index(self.roles.output)
+        output = int(full[(recorded.names or ()).index(self.roles.output)])
+        columns = full[columns].astype(np.int64)  # the full rows' positions of the recorded columns
         return Watch(output, self.roles.divergence, columns, weights, worst, 0.0, len(self.scenarios), math.inf)
 
     def evaluate(self, theta, bound: float = math.inf) -> Evaluation:

@@ -425,12 +425,8 @@ def step_compiled(plan: Plan, recording: Recording, experiment: Experiment, moni
 
 def _step_watched(plan: Plan, recording: Recording, experiment: Experiment, monitor, every: int, rows: np.ndarray):
     """step_compiled's run under a Watch: one call, the core looking every `every` rows as the
-    monitor would (the watch's columns taken from the recording's to the full rows'); the core
-    leaves J's three integrals over the rows recorded in monitor.integrals."""
-    watch, full = monitor.watch, recording.column_index
-    columns = full[watch.columns].astype(np.int64)
-    output, bounds = int(full[watch.output]), (watch.worst, watch.prior, watch.scenarios, watch.bound)
-    looks = (every, output, watch.divergence, columns, watch.weights, *bounds)
+    monitor would; the core leaves J's three integrals over the rows recorded in monitor.integrals."""
+    looks = (every, *monitor.watch)  # run's watch argument: the look interval, then the Watch's fields in order
     h, jacobi = experiment.step, experiment.algorithm == "jacobi"
     stint = Stint(experiment.start, h, 0, experiment.n_steps, experiment.record_every, jacobi, 1, len(rows))
     k, row, code, failed, index, J, looking_s, monitor.integrals = compiled_core().run(plan, rows, stint, looks)

@@ -116,6 +116,7 @@ class Description:
             raise ConfigError(f"component {name}: {path} has no binary for this platform ({binary})")
         self.name, self.path = name, path
         self.variables = {v.name: v for v in self.md.modelVariables}
+        self.settable: dict[str, tuple] = {}  # parameters and inputs looked up so far (resolve_parameters)
         # Outputs: a variable depends on the inputs its ModelStructure lists (all, when unknown).
         self.feedthrough = read_feedthrough(self.md)
 
@@ -361,20 +362,40 @@ def resolve_parameters(
                 f"parameters for {component_name!r}: no such component (components: {', '.join(components)})"
             )
         component = components[component_name]
+        settable = component.settable
         for name, value in values.items():
-            v = component.variable(name, "parameter")
+            entry = settable.get(name)
+            if entry is None:
+                entry = settable[name] = _settable_entry(component, component_name, name)
+            v, real, setter, vr, low, high = entry
             if v.causality == "input" and (component_name, name) in fed:
                 raise ConfigError(f"{component_name}.{name} is a connected input; it cannot be set")
-            if v.causality not in ("parameter", "input"):
-                raise ConfigError(
-                    f"{component_name}.{name} is {'an' if v.causality == 'output' else 'a'} "
-                    f"{v.causality}, not a parameter"
+            if real and type(value) is float:  # a tune's gains: checked inline, the messages only on a refusal
+                finite_in_range = (
+                    math.isfinite(value) and (low is None or value >= low) and (high is None or value <= high)
                 )
+                if ranges and not finite_in_range:
+                    _check_range(component, v, value)
+                resolved.append((component, setter, vr, value))
+                continue
             value = _coerce(component_name, v, value)
             if ranges:
                 _check_range(component, v, value)
-            resolved.append((component, SETTERS[v.type], v.valueReference, value))
+            resolved.append((component, setter, vr, value))
     return resolved
+
+
+def _settable_entry(component: Description, component_name: str, name: str) -> tuple:
+    """(variable, whether it is a Real, its setter, value reference, declared min, max) of a
+    parameter or input, or ConfigError naming a missing one or one of another causality."""
+    v = component.variable(name, "parameter")
+    if v.causality not in ("parameter", "input"):
+        raise ConfigError(
+            f"{component_name}.{name} is {'an' if v.causality == 'output' else 'a'} {v.causality}, not a parameter"
+        )
+    low = None if v.min is None else float(v.min)
+    high = None if v.max is None else float(v.max)
+    return v, kind(v) == "Real", SETTERS[v.type], v.valueReference, low, high
 
 
 def _coerce(component: str, variable, value):

@@ -35,9 +35,11 @@ class Monitor(Protocol):
 
 class Watch(NamedTuple):
     """The tuning objective's pruning look in the compiled core's terms (_stepper.c's run): the
-    recorded columns of the output and of J's integrands (cost_integrals' order), the divergence
-    bound, J's weights, and how the finished scenarios' scores (`prior`: their max for `worst`,
-    else their sum over `scenarios`) bound the design's J against `bound`."""
+    positions of the output and of J's integrands (cost_integrals' order) in the steppers' full
+    rows (time and every output value: a Recorder's column_index of the recorded columns), the
+    divergence bound, J's weights, and how the finished scenarios' scores (`prior`: their max for
+    `worst`, else their sum over `scenarios`) bound the design's J against `bound`. The fields
+    are in the order run's watch argument takes them, after the look interval."""
 
     output: int
     divergence: float
