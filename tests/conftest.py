@@ -52,9 +52,18 @@ def native_dir(tmp_path_factory):
     return out
 
 
+def _uses_native_dir(item) -> bool:
+    """Whether a test takes native_dir: as an argument, or as a parameter naming the fixture that
+    the test asks for with request.getfixturevalue (tests/test_overhead.py's [native_dir] case),
+    which item.fixturenames does not list: ordered among the others, such a test waited for the
+    native build on the other worker (67 s on a machine where zig built its runtime)."""
+    params = item.callspec.params.values() if hasattr(item, "callspec") else ()
+    return "native_dir" in item.fixturenames or any(value == "native_dir" for value in params if isinstance(value, str))
+
+
 def _needs_native(item) -> bool:
     """Whether a test needs the native FMUs (zig's Windows build) or builds native binaries itself."""
-    return "native_dir" in item.fixturenames or item.path.name.startswith("test_native")
+    return _uses_native_dir(item) or item.path.name.startswith("test_native")
 
 
 def pytest_collection_modifyitems(config, items):
@@ -65,7 +74,7 @@ def pytest_collection_modifyitems(config, items):
     the native tests, while the other runs the tests that need no native FMU and takes work from
     the tail of the first worker's queue when it runs out, never a test that would wait for the
     build (unless it has nothing else left)."""
-    native = [item for item in items if "native_dir" in item.fixturenames]
+    native = [item for item in items if _uses_native_dir(item)]
     if not native:
         return
     first = native[0]
