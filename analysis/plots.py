@@ -69,9 +69,15 @@ def plot_run(samples, out_dir: Path | str, roles: Roles, title: str = "") -> lis
     return written
 
 
+PNG_COMPRESSION = 1  # zlib's fastest level: the same pixels as Pillow's default 6, files about 15% larger
+
+
 def _save(fig, path: Path) -> Path:
+    """Lay out, write and close a figure (every figure of the package goes through here). The PNG
+    is compressed at PNG_COMPRESSION: encoding at the default level was a fifth of a report's
+    time in savefig, for files the report links and nobody stores by the thousand."""
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, pil_kwargs={"compress_level": PNG_COMPRESSION})
     plt.close(fig)
     return path
 

@@ -70,3 +70,25 @@ def test_tune_figures_show_the_search_bounds_on_whole_iterations(figures, tmp_pa
             assert np.allclose(ticks, np.round(ticks)), ticks
     epsilon_axis = by_name["gains.png"][0][-1]
     assert sorted(line.get_ydata()[0] for line in epsilon_axis.get_lines()[1:]) == [0.02, 0.5]
+
+
+def test_a_figure_is_written_at_the_fastest_png_compression_with_the_same_pixels(tmp_path):
+    """Encoding a PNG at Pillow's default level was a fifth of a report's time in savefig; the
+    figures are written at zlib's fastest level, and the pixels are the default level's."""
+    import matplotlib.image as mpimg
+
+    def figure():
+        fig, ax = plots.plt.subplots(figsize=(6, 3))
+        ax.plot(np.linspace(0.0, 10.0, 500), np.sin(np.linspace(0.0, 10.0, 500)), label="y")
+        ax.set_title("a run")
+        ax.legend()
+        return fig
+
+    fast = plots._save(figure(), tmp_path / "fast.png")
+    default = figure()
+    default.tight_layout()
+    default.savefig(tmp_path / "default.png", dpi=110)
+    plots.plt.close(default)
+    assert np.array_equal(mpimg.imread(fast), mpimg.imread(tmp_path / "default.png"))
+    data = fast.read_bytes()
+    assert data[data.index(b"IDAT") + 4] == 0x78 and data[data.index(b"IDAT") + 5] >> 6 == 0  # zlib FLEVEL 0: fastest
