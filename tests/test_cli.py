@@ -304,8 +304,14 @@ def test_missing_or_stale_fmus_in_the_default_folder_are_built_first(fmu_dir, tm
 
 def test_report_command_writes_the_report_again(native_dir, tmp_path):
     """`orchestrator report DIR` rewrites DIR/report.html from the stored campaign; a folder
-    without a campaign is one line and exit 2."""
-    (tmp_path / "c.toml").write_text("[campaign]\nruns = 2\nstop = 1.0\n")
+    without a campaign is one line and exit 2. Two of the three default designs (the third's
+    figures and certificate were a quarter of the two reports' CPU; tests/test_report.py draws
+    every kind)."""
+    designs = "".join(
+        f'[[campaign.controllers]]\nname = "{n}"\nkind = "{k}"\n'
+        for n, k in (("HGO-FL (Table 2)", "fl"), ("PID", "pid"))
+    )
+    (tmp_path / "c.toml").write_text("[campaign]\nruns = 2\nstop = 1.0\n" + designs)
     campaign = orchestrator(
         "campaign", "--config", "c.toml", "--fmu-dir", str(native_dir), "--workers", "1", "--out", "c", cwd=tmp_path
     )
