@@ -727,6 +727,16 @@ def test_export_fmu_of_a_study_exposes_its_roles_and_follows_the_master(native_d
     assert all(differences[name] <= bound for name, bound in bounds.items()), differences
 
 
+def _tune_study(native_dir: Path, folder: Path, name: str, text: str) -> None:
+    """`tune --study NAME.toml` of `text` in folder on one worker, no figures, into folder/NAME."""
+    (folder / f"{name}.toml").write_text(text)
+    run = orchestrator(
+        "tune", "--study", f"{name}.toml", "--fmu-dir", str(native_dir), "--workers", "1", "--no-figures",
+        "--out", name, cwd=folder,
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr
+
+
 def test_a_front_and_a_shorter_horizon_first_tune_a_study_of_another_plant(native_dir, jacket_dir):
     """Issue 28's tunes on a plant this project did not write (the jacket loop, output plant.T):
     a two-objective front whose feasible designs none dominates (checked pairwise here), one
@@ -736,24 +746,14 @@ def test_a_front_and_a_shorter_horizon_first_tune_a_study_of_another_plant(nativ
     # k_e from 5: a softer design's certificate takes thousands of the proof's sub-boxes (10-30 s)
     text = short.replace("[tune]\n", '[tune]\nobjectives = ["itae", "effort"]\n')
     text = text.replace('"controller.k_e" = [0.5, 30.0]', '"controller.k_e" = [5.0, 30.0]')
-    (jacket_dir / "front.toml").write_text(text)
-    run = orchestrator(
-        "tune", "--study", "front.toml", "--fmu-dir", str(native_dir), "--workers", "1", "--no-figures",
-        "--out", "front", cwd=jacket_dir,
-    )  # fmt: skip
-    assert run.returncode == 0, run.stderr
+    _tune_study(native_dir, jacket_dir, "front", text)
     rows = [r for r in _rows(jacket_dir / "front" / "front.csv") if r["feasible"] == "1"]
     points = np.array([[float(r["itae"]), float(r["effort"])] for r in rows])
     assert len(points) >= 2 and sum(r["chosen"] == "1" for r in rows) == 1
     for p in points:
         assert not np.any(np.all(points <= p, axis=1) & np.any(points < p, axis=1)), p
     text = short.replace("[tune]\n", "[tune]\nfidelity = [0.02, 0.02]\nfidelity_stops = [1.0, 4.0]\npromote = 0.5\n")
-    (jacket_dir / "fidelity.toml").write_text(text)
-    run = orchestrator(
-        "tune", "--study", "fidelity.toml", "--fmu-dir", str(native_dir), "--workers", "1", "--no-figures",
-        "--out", "fidelity", cwd=jacket_dir,
-    )  # fmt: skip
-    assert run.returncode == 0, run.stderr
+    _tune_study(native_dir, jacket_dir, "fidelity", text)
     levels = json.loads((jacket_dir / "fidelity" / "tune.json").read_text())["fidelity"]["per_step"]
     # 4 wolves x 3 iterations, half promoted, each design over the 2 scenarios of tau_j
     assert [(lv["stop"], lv["evaluations"], lv["simulated_s"]) for lv in levels] == [(1.0, 12, 24.0), (4.0, 6, 48.0)]

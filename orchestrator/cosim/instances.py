@@ -370,17 +370,10 @@ def resolve_parameters(
             v, real, setter, vr, low, high = entry
             if v.causality == "input" and (component_name, name) in fed:
                 raise ConfigError(f"{component_name}.{name} is a connected input; it cannot be set")
-            if real and type(value) is float:  # a tune's gains: checked inline, the messages only on a refusal
-                finite_in_range = (
-                    math.isfinite(value) and (low is None or value >= low) and (high is None or value <= high)
-                )
-                if ranges and not finite_in_range:
-                    _check_range(component, v, value)
-                resolved.append((component, setter, vr, value))
-                continue
-            value = _coerce(component_name, v, value)
+            if not (real and type(value) is float):  # a Real's float (a tune's gains) needs no coercion
+                value = _coerce(component_name, v, value)
             if ranges:
-                _check_range(component, v, value)
+                _check_range(component, v, value, low, high)
             resolved.append((component, setter, vr, value))
     return resolved
 
@@ -423,14 +416,12 @@ def _coerce(component: str, variable, value):
     return value
 
 
-def _check_range(component: Description, variable, value) -> None:
-    """Refuse a non-finite number, or one outside the variable's declared min/max."""
+def _check_range(component: Description, variable, value, low: float | None, high: float | None) -> None:
+    """Refuse a non-finite number, or one outside the variable's declared min/max (low, high)."""
     if kind(variable) not in ("Real", "Integer"):
         return
     if not math.isfinite(value):
         raise ConfigError(f"{component.name}.{variable.name} = {value!r} must be a finite number")
-    low = None if variable.min is None else float(variable.min)
-    high = None if variable.max is None else float(variable.max)
     if (low is not None and value < low) or (high is not None and value > high):
         raise ConfigError(
             f"{component.name}.{variable.name} = {value!r} is outside its range {value_range(low, high)} "
